@@ -1,0 +1,183 @@
+"""Collocation assembly of the BEM matrices H and G (linear triangles, nodal collocation).
+
+The discrete boundary integral equation at every node i is
+
+    sum_j H_ij u_j = sum_j G_ij t_j,     H, G: (3n, 3n), row 3i+k, column 3j+l,
+
+with u [m] and t [Pa] the nodal displacements and tractions. G is assembled for E = 1 Pa
+(divide by E for a real material); H is dimensionless. Integration classes per
+(node, element) pair:
+
+* far: one 7-point rule for every pair, evaluated as dense (nodes x quadrature points)
+  blocks and scattered to nodes with a sparse product;
+* near (node close to the element, not on it): the far contribution is replaced by a
+  rule on 4**level sub-triangles, the level chosen by distance / element size;
+* touching (node is a corner): G by a Duffy transform; H off-diagonal terms the same way
+  (on a flat element dr/dn = 0 and N_b vanishes at the node, so the integrand is 1/r);
+* diagonal blocks of H (free term + strongly singular part) from the rigid-body identity:
+  a rigid translation produces no traction, so every block row of H sums to zero.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .geometry import closest_point_barycentric, face_normals_areas
+from .kernels import U_PAIRS, kelvin_stack
+from .quadrature import duffy_rule, subdivided_rule, triangle_rule
+
+#: (max distance / element size, subdivision level, rule degree) of the near classes,
+#: nearest first; pairs beyond the last limit use the far rule of degree FAR_DEGREE
+NEAR_CLASSES = ((0.35, 2, 5), (0.9, 1, 5), (2.0, 0, 5))
+FAR_DEGREE = 2
+DUFFY_ORDER = 7
+_CHUNK_POINTS = 32_000  # (source, quadrature point) pairs per kernel block: stays in cache
+
+
+def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float) -> tuple[np.ndarray, np.ndarray]:
+    """Assemble H (3n, 3n) [-] and G (3n, 3n) [m/Pa for E = 1 Pa] for a closed surface.
+
+    Args:
+        vertices: (n, 3) node coordinates [m], validated by :func:`geometry.as_mesh`.
+        faces: (F, 3) int64 outward counter-clockwise triangles.
+        nu: Poisson's ratio.
+    """
+    v, f = vertices, faces
+    n = len(v)
+    normals, areas = face_normals_areas(v, f)
+    H = np.zeros((3 * n, 3 * n))
+    G = np.zeros((3 * n, 3 * n))
+    _far_pass(v, f, normals, areas, nu, H, G)
+    rows, cols, gvals, hvals = _correction_terms(v, f, normals, areas, nu)
+    size = 9 * n * n
+    flat = rows * (3 * n) + cols
+    G += np.bincount(flat, weights=gvals, minlength=size).reshape(3 * n, 3 * n)
+    H += np.bincount(flat, weights=hvals, minlength=size).reshape(3 * n, 3 * n)
+    _rigid_body_diagonal(H, n)
+    return H, G
+
+
+def _far_pass(v, f, normals, areas, nu, H, G) -> None:
+    """Every (node, element) pair with the far rule, in blocks of consecutive source nodes.
+
+    Quadrature points are ordered (q, face) so the corner weights are sums of contiguous
+    slices; corner values (corner a, face e) go to node f[e, a] by a sparse product.
+    """
+    n, nf = len(v), len(f)
+    bary, w = triangle_rule(FAR_DEGREE)
+    q = len(w)
+    y = np.einsum("qa,fad->dqf", bary, v[f]).reshape(3, q * nf, 1)    # (3, Q, 1)
+    nrm = np.tile(normals.T, (1, q))[:, :, None]                        # (3, Q, 1)
+    wj = (w[:, None] * areas[None, :]).reshape(q * nf, 1)               # (Q, 1)
+    scatter = sp.csr_matrix((np.ones(3 * nf), (f.T.ravel(), np.arange(3 * nf))),
+                            shape=(n, 3 * nf))                          # (n, 3F)
+    G4 = G.reshape(n, 3, n, 3)
+    H4 = H.reshape(n, 3, n, 3)
+    step = max(1, _CHUNK_POINTS // (nf * q))
+    buf = np.empty((q * nf, 15, step))
+    for s in range(0, n, step):
+        e = min(n, s + step)
+        m = e - s
+        kb = buf[:, :, :m]                                              # (Q, 15, m)
+        dx = y - v[s:e].T[:, None, :]                                   # (3, Q, m)
+        kelvin_stack(dx, nrm, wj, nu, out=kb.transpose(1, 0, 2))
+        corner = bary.T @ kb.reshape(q, nf * 15 * m)                    # (3, F 15 m)
+        nodal = (scatter @ corner.reshape(3 * nf, 15 * m)).reshape(n, 15, m)
+        for row, (a, b) in enumerate(U_PAIRS):
+            G4[s:e, a, :, b] = nodal[:, row, :].T
+            if a != b:
+                G4[s:e, b, :, a] = nodal[:, row, :].T
+        for a in range(3):
+            for b in range(3):
+                H4[s:e, a, :, b] = nodal[:, 6 + 3 * a + b, :].T
+
+
+def near_pairs(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(node, face, class) of the pairs needing better than the far rule (touching excluded).
+
+    Returns node (P,), face (P,) int64 and cls (P,) int index into :data:`NEAR_CLASSES`.
+    """
+    edges = np.stack([v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 1]],
+                      v[f[:, 0]] - v[f[:, 2]]], axis=1)
+    size = np.linalg.norm(edges, axis=2).max(axis=1)                    # (F,)
+    cent = v[f].mean(axis=1)
+    reach = (NEAR_CLASSES[-1][0] + 1.0) * size.max()
+    dm = cKDTree(v).sparse_distance_matrix(cKDTree(cent), reach, output_type="coo_matrix")
+    node, face = dm.row.astype(np.int64), dm.col.astype(np.int64)
+    order = np.lexsort((face, node))
+    node, face = node[order], face[order]
+    touching = np.any(f[face] == node[:, None], axis=1)
+    node, face = node[~touching], face[~touching]
+    tri = v[f[face]]
+    bc = closest_point_barycentric(v[node], tri[:, 0], tri[:, 1], tri[:, 2])
+    dist = np.linalg.norm(np.einsum("pa,pad->pd", bc, tri) - v[node], axis=1)
+    ratio = dist / size[face]
+    limits = np.array([c[0] for c in NEAR_CLASSES])
+    cls = np.searchsorted(limits, ratio, side="right")
+    keep = cls < len(NEAR_CLASSES)
+    return node[keep], face[keep], cls[keep]
+
+
+def _pair_terms(v, f, normals, areas, nu, node, face, bary, w):
+    """G and H contributions of a rule (bary (q, 3), w (q,)) on pairs (node, face).
+
+    Returns rows, cols (int64) and G, H values, each flattened from (9, P, 3) (blocks of
+    pairs are evaluated in turn to keep the kernel arrays in cache).
+    """
+    step = max(1, _CHUNK_POINTS // len(w))
+    parts = [_pair_block(v, f, normals, areas, nu, node[s:s + step], face[s:s + step], bary, w)
+             for s in range(0, len(node), step)]
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
+
+
+def _pair_block(v, f, normals, areas, nu, node, face, bary, w):
+    tri = v[f[face]]                                                    # (P, 3, 3)
+    y = np.einsum("qa,pad->dpq", bary, tri)                             # (3, P, q)
+    dx = y - v[node].T[:, :, None]
+    k = kelvin_stack(dx, normals[face].T[:, :, None], areas[face][:, None] * w[None, :], nu)
+    corner = k @ bary                                                   # (15, P, 3)
+    p = len(node)
+    gfull = np.empty((9, p, 3))
+    for row, (a, b) in enumerate(U_PAIRS):
+        gfull[3 * a + b] = corner[row]
+        gfull[3 * b + a] = corner[row]
+    kk = np.arange(9)
+    rows = 3 * node[None, :, None] + (kk // 3)[:, None, None]
+    cols = 3 * f[face][None, :, :] + (kk % 3)[:, None, None]
+    rows = np.broadcast_to(rows, (9, p, 3))
+    return rows.ravel(), cols.ravel(), gfull.ravel(), corner[6:].ravel()
+
+
+def _correction_terms(v, f, normals, areas, nu):
+    """Near and touching corrections: accurate rule minus the far rule already added."""
+    fb, fw = triangle_rule(FAR_DEGREE)
+    parts = []
+    node, face, cls = near_pairs(v, f)
+    for c, (_, level, degree) in enumerate(NEAR_CLASSES):
+        sel = cls == c
+        if not np.any(sel):
+            continue
+        sb, sw = subdivided_rule(level, degree)
+        bary = np.concatenate([sb, fb])
+        w = np.concatenate([sw, -fw])
+        parts.append(_pair_terms(v, f, normals, areas, nu, node[sel], face[sel], bary, w))
+    db, dw = duffy_rule(DUFFY_ORDER)
+    allf = np.arange(len(f))
+    for a in range(3):
+        perm = [(j - a) % 3 for j in range(3)]
+        bary = np.concatenate([db[:, perm], fb])
+        w = np.concatenate([dw, -fw])
+        parts.append(_pair_terms(v, f, normals, areas, nu, f[:, a], allf, bary, w))
+    rows = np.concatenate([p[0] for p in parts])
+    cols = np.concatenate([p[1] for p in parts])
+    return rows, cols, np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts])
+
+
+def _rigid_body_diagonal(H: np.ndarray, n: int) -> None:
+    """Set each diagonal 3x3 block of H to minus the sum of the off-diagonal blocks of its row."""
+    H4 = H.reshape(n, 3, n, 3)
+    ar = np.arange(n)
+    H4[ar, :, ar, :] = 0.0
+    H4[ar, :, ar, :] = -H4.sum(axis=2)

@@ -1,0 +1,349 @@
+"""Equation (1) of the paper: the translation of the body under penalty contact.
+
+    m x'' = kappa * V * F_hat  -  R * x'  +  m g  -  c_air * x'
+
+* ``V``: volume of the undeformed body (rest mesh at the current pose) inside the collider.
+* ``F_hat``: unit vector from the centroid of that volume to the centre of mass.
+* ``kappa`` (N/m^3) and ``R`` (N s/m) act only while V > 0 (contact); they are the
+  per-segment constants the refit changes. ``c_air`` (N s/m) is a constant linear drag.
+* Rotation is kinematic: in contact the body rolls, omega = n x v_t / rho; in flight it
+  keeps its angular velocity.
+
+Flight phases are solved in closed form (gravity plus linear drag) and contact starts are
+located on them by conservative advancement and bracketing; contact phases are integrated
+with adaptive Dormand-Prince 5(4) and their ends located on the quintic dense output, then
+hit exactly with one more step. Event times are resolved to ``EVENT_TOL`` seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import rotation as rot
+from .contact import ClippingMesh, PlaneCollider
+from .errors import ParameterError, SimulationError
+from .integrator import bracket_root, dopri_step, hermite_cubic, hermite_quintic
+
+EVENT_TOL = 1e-9           # s, width of the bracket an event time is located in
+MAX_STEPS_PER_CONTACT = 200_000
+MAX_PHASES = 20_000
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Constants of one bounce: ``kappa`` N/m^3 (> 0) and contact damping ``damping`` N s/m (>= 0)."""
+
+    kappa: float
+    damping: float = 0.0
+
+    def __post_init__(self):
+        if not np.isfinite(self.kappa) or self.kappa <= 0:
+            raise ParameterError("kappa", f"must be a positive stiffness in N/m^3, got {self.kappa}")
+        if not np.isfinite(self.damping) or self.damping < 0:
+            raise ParameterError("damping", f"must be zero or a positive N s/m, got {self.damping}")
+
+
+@dataclass
+class State:
+    """Rigid state at time ``t`` (s): centre of mass ``x`` (3,) m, velocity ``v`` (3,) m/s,
+    orientation ``q`` (4,) w,x,y,z and angular velocity ``omega`` (3,) rad/s (world frame)."""
+
+    t: float
+    x: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    omega: np.ndarray
+
+    def copy(self) -> "State":
+        return State(self.t, self.x.copy(), self.v.copy(), self.q.copy(), self.omega.copy())
+
+
+@dataclass
+class FlightPhase:
+    """Closed-form flight from ``start`` until ``t1`` (s)."""
+
+    start: State
+    t1: float
+
+
+@dataclass
+class ContactPhase:
+    """Integrated contact: step end points, arrays (k,) t, (k,3) x, v, a, (k,4) q, dq/dt."""
+
+    index: int
+    collider: int
+    params: ContactParams
+    t: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    peak_volume: float
+    ended: bool                      # False when the simulated time ran out during contact
+    end: State = field(repr=False, default=None)
+
+
+class BounceModel:
+    """Equation (1) for one rigid body against plane colliders.
+
+    Args:
+        body: an ``ElasticBody`` (its rest vertices define V).
+        colliders: list of ``PlaneCollider``.
+        gravity: (3,) m/s^2.
+        air_drag: linear drag c_air, N s/m (flight and contact; never refit).
+        rtol: relative accuracy of contact integration (lengths scaled by the body size).
+    """
+
+    def __init__(self, body, colliders, gravity=(0.0, 0.0, -9.81), air_drag: float = 0.0,
+                 rtol: float = 1e-6):
+        self.body = body
+        self.mass = float(body.mass)
+        self.colliders = list(colliders)
+        if not self.colliders:
+            raise ParameterError("colliders", "at least one collider is needed")
+        for c in self.colliders:
+            if not isinstance(c, PlaneCollider):
+                raise ParameterError("colliders", f"only plane colliders are supported, got {type(c).__name__}")
+        self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3)
+        if not np.isfinite(self.gravity).all():
+            raise ParameterError("gravity", f"must be 3 finite numbers, got {gravity!r}")
+        if not np.isfinite(air_drag) or air_drag < 0:
+            raise ParameterError("air_drag", f"must be zero or a positive N s/m, got {air_drag}")
+        if not (1e-12 <= rtol <= 1e-2):
+            raise ParameterError("rtol", f"must be within 1e-12..1e-2, got {rtol}")
+        self.air_drag = float(air_drag)
+        self.drag_rate = self.air_drag / self.mass          # 1/s
+        self.rtol = float(rtol)
+        self.mesh = ClippingMesh(body.local_vertices, body.faces)
+        self.size = self.mesh.bounding_radius
+
+    # ------------------------------------------------------------------ geometry
+    def lowest_height(self, x: np.ndarray, q: np.ndarray) -> tuple[float, int]:
+        """Smallest signed height (m) of the rest mesh above any collider, and that collider."""
+        r = rot.to_matrix(q)
+        best, which = np.inf, 0
+        for i, c in enumerate(self.colliders):
+            h = self.mesh.lowest_height(r, x, c)
+            if h < best:
+                best, which = h, i
+        return best, which
+
+    # ------------------------------------------------------------------ flight (closed form)
+    def flight(self, s: State, t: np.ndarray | float):
+        """Closed-form flight from state ``s`` to times ``t`` (k,) -> x (k,3), v (k,3), q (k,4)."""
+        tau = np.atleast_1d(np.asarray(t, dtype=np.float64)) - s.t
+        b = self.drag_rate
+        bt = b * tau
+        if b == 0.0:
+            phi1, phi2 = tau, 0.5 * tau * tau
+        else:
+            small = np.abs(bt) < 1e-4
+            phi1 = np.where(small, tau * (1 - bt / 2 + bt * bt / 6), -np.expm1(-bt) / max(b, 1e-300))
+            phi2 = np.where(small, tau * tau * (0.5 - bt / 6 + bt * bt / 24),
+                            (tau - phi1) / max(b, 1e-300))
+        decay = np.exp(-bt)
+        x = s.x + phi1[:, None] * s.v + phi2[:, None] * self.gravity
+        v = decay[:, None] * s.v + phi1[:, None] * self.gravity
+        q = rot.multiply(rot.from_rotation_vector(tau[:, None] * s.omega), s.q)
+        return x, v, q
+
+    def _flight_height(self, s: State, t: float) -> tuple[float, int]:
+        x, _, q = self.flight(s, t)
+        return self.lowest_height(x[0], q[0])
+
+    def next_contact(self, s: State, t_end: float) -> float | None:
+        """First time in (s.t, t_end] at which the body touches a collider, or None.
+
+        Conservative advancement: a step never exceeds the lowest height divided by a bound
+        on how fast that height can fall, so no contact is stepped over; the crossing is then
+        bracketed to ``EVENT_TOL``. The returned time is the bracket's early end (V = 0).
+        """
+        speed_rot = float(np.linalg.norm(s.omega)) * self.size
+        accel = float(np.linalg.norm(self.gravity))
+        t = s.t
+        g, _ = self._flight_height(s, t)
+        # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
+        min_dt = None
+        for _ in range(1_000_000):
+            if t >= t_end:
+                return None
+            _, v, _ = self.flight(s, t)
+            vn = max(float(np.linalg.norm(v[0])), 1e-9)
+            rate = vn + speed_rot
+            if min_dt is None:
+                min_dt = 1e-4 * self.size / (rate + np.sqrt(accel * self.size) + 1e-12)
+            dt = max(g, 0.0) / rate
+            rate += (accel + self.drag_rate * vn) * dt          # speed can grow over the step
+            dt = max(max(g, 0.0) / rate, min_dt)
+            t_next = min(t + dt, t_end)
+            g_next, _ = self._flight_height(s, t_next)
+            if g_next < 0.0:
+                return self._bracket_flight(s, t, t_next)
+            t, g = t_next, g_next
+        raise SimulationError("contact search did not converge; check the initial state")
+
+    def _bracket_flight(self, s: State, a: float, b: float) -> float:
+        """Shrink [a, b] with height(a) >= 0 > height(b) to EVENT_TOL; return a (V = 0 there)."""
+        f = lambda tt: self._flight_height(s, tt)[0]
+        a, _ = bracket_root(f, a, f(a), b, f(b), EVENT_TOL)
+        return a
+
+    # ------------------------------------------------------------------ contact (integrated)
+    def _rhs_factory(self, params: ContactParams, dominant: list):
+        """Right-hand side of (1) plus kinematic rolling, for y = [x(3), v(3), q(4)]."""
+        m = self.mass
+        kappa, damp = params.kappa, params.damping
+        cols = self.colliders
+        g = self.gravity
+        c_air = self.air_drag
+        volume_seen = [0.0]
+
+        def rhs(t, y):
+            x, v = y[0:3], y[3:6]
+            q = y[6:10] / np.sqrt(y[6:10] @ y[6:10])
+            r = rot.to_matrix(q)
+            force = np.zeros(3)
+            vol_total, best_v, best = 0.0, -1.0, dominant[0]
+            best_c = None
+            for i, c in enumerate(cols):
+                p = self.mesh.clip(r, x, c)
+                if p.volume > 0.0:
+                    arm = x - p.centroid
+                    dist = np.sqrt(arm @ arm)
+                    if dist > 0.0:
+                        force += (kappa * p.volume / dist) * arm
+                    vol_total += p.volume
+                    if p.volume > best_v:
+                        best_v, best, best_c = p.volume, i, p.centroid
+            c = cols[best]
+            # Trial stages may probe deep states; a sunk body is refused on accepted steps.
+            height = max(float((x - c.point) @ c.normal), 1e-12 * self.size)
+            a = g + force / m - ((damp if vol_total > 0.0 else 0.0) + c_air) / m * v
+            n = c.normal
+            v_t = v - (v @ n) * n
+            if best_c is not None:
+                patch = best_c - ((best_c - c.point) @ n) * n
+                rho = float(np.sqrt((x - patch) @ (x - patch)))
+            else:
+                rho = height
+            omega = _cross(n, v_t) / rho
+            volume_seen[0] = vol_total
+            out = np.empty(10)
+            out[0:3] = v
+            out[3:6] = a
+            out[6:10] = rot.derivative(q, omega)
+            return out
+
+        return rhs, volume_seen
+
+    def contact(self, s: State, params: ContactParams, index: int, t_end: float,
+                h0: float | None = None) -> ContactPhase:
+        """Integrate contact ``index`` from state ``s`` (touching, V = 0) until V returns to 0.
+
+        Returns the phase with its step end points; ``phase.end`` is the state at the located
+        end of contact (or at ``t_end`` when time runs out first, with ``ended`` False).
+        """
+        _, which = self.lowest_height(s.x, s.q)
+        dominant = [which]
+        rhs, volume_seen = self._rhs_factory(params, dominant)
+        y = np.concatenate([s.x, s.v, s.q])
+        t = s.t
+        f = rhs(t, y)
+        vscale = max(float(np.linalg.norm(s.v)), np.sqrt(np.linalg.norm(self.gravity) * self.size), 1e-6)
+        tol = self.rtol * np.concatenate([np.full(3, self.size), np.full(3, vscale), np.full(4, 1.0)])
+        h = h0 if h0 else 0.01 * self.size / vscale
+        h_max = max(0.05, 10 * h)
+        ts, ys, fs = [t], [y], [f]
+        peak = 0.0
+        penetrated = False
+        ended = False
+        for _ in range(MAX_STEPS_PER_CONTACT):
+            if t >= t_end:
+                break
+            h = min(h, t_end - t, h_max)
+            y_new, f_new, err = dopri_step(rhs, t, y, f, h)
+            en = float(np.sqrt(np.mean((err / tol) ** 2)))
+            if not np.isfinite(en):
+                h *= 0.1
+                continue
+            if en > 1.0:
+                h *= max(0.2, 0.9 * en ** -0.2)
+                continue
+            t_new = t + h
+            y_new[6:10] /= np.linalg.norm(y_new[6:10])
+            g_new, _ = self.lowest_height(y_new[0:3], y_new[6:10])
+            if penetrated and g_new >= 0.0:
+                t_e, y_e, f_e = self._locate_end(rhs, t, y, f, t_new, y_new, f_new)
+                ts.append(t_e), ys.append(y_e), fs.append(f_e)
+                t, y, f = t_e, y_e, f_e
+                ended = True
+                break
+            if g_new < 0.0:
+                penetrated = True
+                self._check_not_sunk(y_new[0:3], t_new)
+            peak = max(peak, volume_seen[0])
+            ts.append(t_new), ys.append(y_new), fs.append(f_new)
+            t, y, f = t_new, y_new, f_new
+            h *= min(5.0, 0.9 * max(en, 1e-10) ** -0.2)
+        else:
+            raise SimulationError(
+                f"contact {index} needed more than {MAX_STEPS_PER_CONTACT} steps; the contact is "
+                f"too stiff for the mass (lower kappa or raise the mass)")
+        ya, fa = np.array(ys), np.array(fs)
+        phase = ContactPhase(index=index, collider=dominant[0], params=params, t=np.array(ts),
+                             x=ya[:, 0:3], v=ya[:, 3:6], a=fa[:, 3:6], q=ya[:, 6:10],
+                             qdot=fa[:, 6:10], peak_volume=peak, ended=ended)
+        omega = _omega_from_qdot(y[6:10], f[6:10])
+        phase.end = State(t, y[0:3].copy(), y[3:6].copy(), y[6:10].copy(), omega)
+        phase.last_step = h
+        return phase
+
+    def _check_not_sunk(self, x: np.ndarray, t: float):
+        for i, c in enumerate(self.colliders):
+            if float((x - c.point) @ c.normal) <= 0.0:
+                raise SimulationError(
+                    f"the body sank through collider {i} at t = {t:.4f} s: kappa is too low "
+                    f"for this mass and speed; raise kappa or lower the drop height")
+
+    def _locate_end(self, rhs, t0, y0, f0, t1, y1, f1):
+        """End of contact inside the step [t0, t1]: height(t0) < 0 <= height(t1).
+
+        Bisect on the dense output, then take one exact step to the bracket's late end;
+        if that lands still inside (interpolation error), bisect with exact steps.
+        """
+        h = t1 - t0
+
+        def height(tt):
+            sfrac = np.array([(tt - t0) / h])
+            x, _ = hermite_quintic(y0[0:3], y0[3:6], f0[3:6], y1[0:3], y1[3:6], f1[3:6], h, sfrac)
+            q = hermite_cubic(y0[6:10], f0[6:10], y1[6:10], f1[6:10], h, sfrac)[0]
+            return self.lowest_height(x[0], q / np.linalg.norm(q))[0]
+
+        a, b = bracket_root(height, t0, height(t0), t1, height(t1), EVENT_TOL)
+        # The exact step can land a hair inside where the interpolant said outside: nudge
+        # later by growing amounts (never past t1, where the height is known >= 0).
+        nudge = EVENT_TOL
+        for _ in range(60):
+            y_e, f_e, _ = dopri_step(rhs, t0, y0, f0, b - t0)
+            y_e[6:10] /= np.linalg.norm(y_e[6:10])
+            if self.lowest_height(y_e[0:3], y_e[6:10])[0] >= 0.0:
+                return b, y_e, f_e
+            b = min(b + nudge, t1)
+            nudge *= 2.0
+            if b >= t1:
+                break
+        return t1, y1, f1
+
+
+def _omega_from_qdot(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+    """World angular velocity from dq/dt = 0.5 [0, omega] q: omega = 2 (dq/dt q*)_vec."""
+    conj = q * np.array([1.0, -1.0, -1.0, -1.0])
+    return 2.0 * rot.multiply(qdot, conj)[1:4]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two (3,) vectors without np.cross's per-call overhead."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])

@@ -1,0 +1,105 @@
+"""Adaptive Dormand-Prince 5(4) steps and quintic Hermite dense output.
+
+Used only for contact phases of equation (1); flight is in closed form (dynamics.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Dormand & Prince (1980) RK5(4)7M tableau.
+_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+_A = [
+    [],
+    [1 / 5],
+    [3 / 40, 9 / 40],
+    [44 / 45, -56 / 15, 32 / 9],
+    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
+    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
+    [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
+]
+_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
+_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+
+
+def dopri_step(rhs, t: float, y: np.ndarray, f0: np.ndarray, h: float):
+    """One Dormand-Prince step of size h from (t, y) with f0 = rhs(t, y).
+
+    Returns (y_new, f_new, err) where err (len(y),) is the embedded error estimate and
+    f_new = rhs(t + h, y_new) (first-same-as-last, so the next step reuses it).
+    """
+    k = [f0]
+    for i in range(1, 7):
+        yi = y + h * sum(a * kj for a, kj in zip(_A[i], k) if a != 0.0)
+        k.append(rhs(t + _C[i] * h, yi))
+    y_new = y + h * sum(b * kj for b, kj in zip(_B, k) if b != 0.0)
+    err = h * sum(e * kj for e, kj in zip(_E, k) if e != 0.0)
+    return y_new, k[6], err
+
+
+def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):
+    """Quintic Hermite interpolation of position and velocity on a step.
+
+    x*, v*, a* (3,) position, velocity and acceleration at the step ends, h the step (s),
+    s (k,) fractions in [0,1]. Returns (k,3) positions and (k,3) velocities.
+    """
+    s = np.asarray(s, dtype=np.float64)[:, None]
+    s2, s3 = s * s, s * s * s
+    # Basis of the quintic matching value, slope and curvature at both ends.
+    h00 = 1 - 10 * s3 + 15 * s3 * s - 6 * s3 * s2
+    h10 = s - 6 * s3 + 8 * s3 * s - 3 * s3 * s2
+    h20 = 0.5 * s2 - 1.5 * s3 + 1.5 * s3 * s - 0.5 * s3 * s2
+    h01 = 10 * s3 - 15 * s3 * s + 6 * s3 * s2
+    h11 = -4 * s3 + 7 * s3 * s - 3 * s3 * s2
+    h21 = 0.5 * s3 - s3 * s + 0.5 * s3 * s2
+    x = h00 * x0 + h * h10 * v0 + h * h * h20 * a0 + h01 * x1 + h * h11 * v1 + h * h * h21 * a1
+    d00 = -30 * s2 + 60 * s3 - 30 * s3 * s
+    d10 = 1 - 18 * s2 + 32 * s3 - 15 * s3 * s
+    d20 = s - 4.5 * s2 + 6 * s3 - 2.5 * s3 * s
+    d01 = -d00
+    d11 = -12 * s2 + 28 * s3 - 15 * s3 * s
+    d21 = 1.5 * s2 - 4 * s3 + 2.5 * s3 * s
+    v = (d00 * x0 + h * d10 * v0 + h * h * d20 * a0 + d01 * x1 + h * d11 * v1 + h * h * d21 * a1) / h
+    return x, v
+
+
+def hermite_cubic(y0, dy0, y1, dy1, h: float, s: np.ndarray):
+    """Cubic Hermite of (m,) values with slopes over a step h at fractions s (k,) -> (k,m)."""
+    s = np.asarray(s, dtype=np.float64)[:, None]
+    s2, s3 = s * s, s * s * s
+    return ((2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * dy0
+            + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * dy1)
+
+
+def bracket_root(fun, a: float, fa: float, b: float, fb: float, tol: float):
+    """Shrink [a, b] with fa >= 0 > fb (or fa < 0 <= fb) around the sign change of ``fun``.
+
+    Illinois-modified regula falsi with a bisection fallback; returns (a, b) with the sign
+    property kept and b - a <= tol. Deterministic.
+    """
+    side = 0
+    for _ in range(200):
+        if b - a <= tol:
+            break
+        denom = fb - fa
+        m = b - fb * (b - a) / denom if denom != 0.0 else 0.5 * (a + b)
+        # Keep the trial point inside and away from the ends, else bisect.
+        span = b - a
+        if not (a + 0.01 * span < m < b - 0.01 * span):
+            m = 0.5 * (a + b)
+        if m - a < 0.5 * tol:
+            m = a + 0.5 * tol
+        if b - m < 0.5 * tol:
+            m = b - 0.5 * tol
+        fm = fun(m)
+        if (fm >= 0.0) == (fa >= 0.0):
+            a, fa = m, fm
+            if side == -1:
+                fb *= 0.5
+            side = -1
+        else:
+            b, fb = m, fm
+            if side == 1:
+                fa *= 0.5
+            side = 1
+    return a, b

@@ -1,0 +1,55 @@
+"""Quaternion helpers (w, x, y, z order, unit quaternions, rotations of world vectors)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def normalize(q: np.ndarray) -> np.ndarray:
+    """(..., 4) -> (..., 4) unit quaternions; w made non-negative is NOT done (keeps continuity)."""
+    q = np.asarray(q, dtype=np.float64)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a*b of (..., 4) arrays (rotation b first, then a)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def to_matrix(q: np.ndarray) -> np.ndarray:
+    """(4,) unit quaternion -> (3, 3) rotation matrix (acts on column vectors)."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def from_rotation_vector(rv: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vectors (axis * angle, rad) -> (..., 4) unit quaternions."""
+    rv = np.asarray(rv, dtype=np.float64)
+    angle = np.linalg.norm(rv, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(half)/angle, with its limit 1/2 at angle -> 0 (series keeps it smooth)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(half) / safe)
+    return np.concatenate([np.cos(half), rv * k], axis=-1)
+
+
+def derivative(q: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """dq/dt (4,) for world angular velocity omega (3,) rad/s: 0.5 * [0, omega] * q."""
+    w, x, y, z = q
+    a, b, c = omega
+    return 0.5 * np.array([-a * x - b * y - c * z, a * w + b * z - c * y,
+                           b * w + c * x - a * z, c * w + a * y - b * x])

@@ -1,0 +1,242 @@
+"""SCENE.json (version 1) in, OUT.json out. SI units; positions are centre-of-mass positions.
+
+Every malformed value raises ``SceneError`` whose ``field`` is the JSON path of the value
+(``body.mass``, ``colliders[1].normal``), so the CLI can print one line a user can act on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .contact import PlaneCollider
+from .dynamics import ContactParams
+from .errors import ElasticAnimError, MeshError, SceneError
+from .mesh import ElasticBody, icosphere
+
+SCENE_VERSION = 1
+
+
+@dataclass
+class Scene:
+    """A parsed scene: everything ``simulate`` needs, plus the frame rate for output."""
+
+    body: ElasticBody
+    colliders: list
+    gravity: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    orientation: np.ndarray
+    angular_velocity: np.ndarray
+    contact: ContactParams
+    segments: list = field(default_factory=list)
+    air_drag: float = 0.0
+    duration: float = 3.0
+    fps: float = 24.0
+    rtol: float = 1e-6
+
+    def simulate_kwargs(self) -> dict:
+        return dict(colliders=self.colliders, gravity=self.gravity, position=self.position,
+                    velocity=self.velocity, orientation=self.orientation,
+                    angular_velocity=self.angular_velocity, contact=self.contact,
+                    segments=self.segments, air_drag=self.air_drag, duration=self.duration,
+                    rtol=self.rtol)
+
+    def frame_times(self) -> np.ndarray:
+        """Times (k,) s of frames 0..floor(duration*fps)."""
+        n = int(math.floor(self.duration * self.fps + 1e-9))
+        return np.arange(n + 1) / self.fps
+
+
+# ---------------------------------------------------------------- typed readers
+def _obj(value, path: str) -> dict:
+    if not isinstance(value, dict):
+        raise SceneError(path, f"must be an object, got {type(value).__name__}")
+    return value
+
+
+def _check_keys(d: dict, path: str, allowed: set):
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        where = f"{path}.{unknown[0]}" if path else unknown[0]
+        raise SceneError(where, f"unknown field (allowed: {', '.join(sorted(allowed))})")
+
+
+def _number(value, path: str, positive=False, non_negative=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise SceneError(path, f"must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise SceneError(path, f"must be greater than 0, got {value!r}")
+    if non_negative and value < 0:
+        raise SceneError(path, f"must be 0 or more, got {value!r}")
+    return float(value)
+
+
+def _vector(value, path: str, size: int = 3) -> np.ndarray:
+    if not isinstance(value, (list, tuple)) or len(value) != size:
+        raise SceneError(path, f"must be a list of {size} numbers, got {value!r}")
+    return np.array([_number(v, f"{path}[{i}]") for i, v in enumerate(value)])
+
+
+def _params(value, path: str) -> ContactParams:
+    d = _obj(value, path)
+    _check_keys(d, path, {"kappa", "damping"})
+    if "kappa" not in d:
+        raise SceneError(f"{path}.kappa", "is required (contact stiffness, N/m^3)")
+    return ContactParams(_number(d["kappa"], f"{path}.kappa", positive=True),
+                         _number(d.get("damping", 0.0), f"{path}.damping", non_negative=True))
+
+
+def _mesh(value, path: str, base_dir: str):
+    if isinstance(value, str):
+        full = value if os.path.isabs(value) else os.path.join(base_dir, value)
+        if not os.path.isfile(full):
+            raise SceneError(path, f"mesh file not found: {full}")
+        import trimesh
+        try:
+            m = trimesh.load(full, force="mesh", process=False)
+        except Exception as exc:  # trimesh raises many types for unreadable files
+            raise SceneError(path, f"cannot read mesh file {full}: {exc}") from None
+        if not hasattr(m, "faces") or len(m.faces) == 0:
+            raise SceneError(path, f"no triangles in {full}")
+        # Merge duplicated vertices (OBJ/STL seams) so the surface is closed by index.
+        m.merge_vertices()
+        return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+    d = _obj(value, path)
+    if "vertices" in d or "faces" in d:
+        _check_keys(d, path, {"vertices", "faces"})
+        try:
+            return np.asarray(d.get("vertices"), float), np.asarray(d.get("faces"), np.int64)
+        except (TypeError, ValueError):
+            raise SceneError(path, "vertices must be [[x,y,z],...] and faces [[i,j,k],...]") from None
+    _check_keys(d, path, {"primitive", "radius", "subdivisions", "extents"})
+    kind = d.get("primitive")
+    if kind == "icosphere":
+        r = _number(d.get("radius", 0.5), f"{path}.radius", positive=True)
+        sub = d.get("subdivisions", 3)
+        if isinstance(sub, bool) or not isinstance(sub, int) or not 0 <= sub <= 7:
+            raise SceneError(f"{path}.subdivisions", f"must be an integer 0..7, got {sub!r}")
+        return icosphere(r, sub)
+    if kind == "box":
+        import trimesh
+        ext = _vector(d.get("extents", [1, 1, 1]), f"{path}.extents")
+        if (ext <= 0).any():
+            raise SceneError(f"{path}.extents", "must be positive")
+        m = trimesh.creation.box(extents=ext)
+        return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+    raise SceneError(f"{path}.primitive", f"must be 'icosphere' or 'box', got {kind!r}")
+
+
+def parse_scene(data, base_dir: str = ".") -> Scene:
+    """Build a ``Scene`` from the decoded SCENE.json ``data``; mesh paths relative to base_dir."""
+    d = _obj(data, "scene")
+    _check_keys(d, "", {"version", "body", "colliders", "gravity", "initial", "contact",
+                        "segments", "air_drag", "time", "tolerance"})
+    if d.get("version") != SCENE_VERSION:
+        raise SceneError("version", f"must be {SCENE_VERSION}, got {d.get('version')!r}")
+    body_d = _obj(d.get("body"), "body")
+    _check_keys(body_d, "body", {"mesh", "mass", "density"})
+    if ("mass" in body_d) == ("density" in body_d):
+        raise SceneError("body.mass", "give exactly one of body.mass (kg) or body.density (kg/m^3)")
+    mass = _number(body_d["mass"], "body.mass", positive=True) if "mass" in body_d else None
+    density = _number(body_d["density"], "body.density", positive=True) if "density" in body_d else None
+    if "mesh" not in body_d:
+        raise SceneError("body.mesh", "is required (a file path or {\"primitive\": ...})")
+    verts, faces = _mesh(body_d["mesh"], "body.mesh", base_dir)
+    try:
+        body = ElasticBody(verts, faces, mass=mass, density=density)
+    except MeshError as exc:
+        raise SceneError("body.mesh", str(exc)) from None
+
+    colliders = []
+    for i, c in enumerate(d.get("colliders", [{"type": "plane"}])):
+        path = f"colliders[{i}]"
+        c = _obj(c, path)
+        _check_keys(c, path, {"type", "point", "normal"})
+        if c.get("type", "plane") != "plane":
+            raise SceneError(f"{path}.type", f"only 'plane' is supported, got {c.get('type')!r}")
+        normal = _vector(c.get("normal", [0, 0, 1]), f"{path}.normal")
+        if np.linalg.norm(normal) < 1e-12:
+            raise SceneError(f"{path}.normal", "must not be the zero vector")
+        colliders.append(PlaneCollider(_vector(c.get("point", [0, 0, 0]), f"{path}.point"), normal))
+    if not isinstance(d.get("colliders", []), list) or not colliders:
+        raise SceneError("colliders", "must be a non-empty list")
+
+    init = _obj(d.get("initial", {}), "initial")
+    _check_keys(init, "initial", {"position", "velocity", "orientation", "angular_velocity"})
+    q = _vector(init.get("orientation", [1, 0, 0, 0]), "initial.orientation", 4)
+    if np.linalg.norm(q) < 1e-12:
+        raise SceneError("initial.orientation", "quaternion must not be zero")
+
+    segments_d = d.get("segments", [])
+    if not isinstance(segments_d, list):
+        raise SceneError("segments", "must be a list of {\"kappa\", \"damping\"}")
+    time_d = _obj(d.get("time", {}), "time")
+    _check_keys(time_d, "time", {"duration", "fps"})
+    return Scene(
+        body=body, colliders=colliders,
+        gravity=_vector(d.get("gravity", [0, 0, -9.81]), "gravity"),
+        position=_vector(init.get("position", [0, 0, 1.5]), "initial.position"),
+        velocity=_vector(init.get("velocity", [0, 0, 0]), "initial.velocity"),
+        orientation=q / np.linalg.norm(q),
+        angular_velocity=_vector(init.get("angular_velocity", [0, 0, 0]), "initial.angular_velocity"),
+        contact=_params(d.get("contact", {"kappa": 2.5e5}), "contact"),
+        segments=[_params(s, f"segments[{j}]") for j, s in enumerate(segments_d)],
+        air_drag=_number(d.get("air_drag", 0.0), "air_drag", non_negative=True),
+        duration=_number(time_d.get("duration", 3.0), "time.duration", positive=True),
+        fps=_number(time_d.get("fps", 24), "time.fps", positive=True),
+        rtol=_number(d.get("tolerance", 1e-6), "tolerance", positive=True),
+    )
+
+
+def load_scene(path: str) -> Scene:
+    """Read and parse SCENE.json at ``path``."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except FileNotFoundError:
+        raise SceneError("scene", f"file not found: {path}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise SceneError("scene", f"not valid JSON: {exc}") from None
+    return parse_scene(data, os.path.dirname(os.path.abspath(path)))
+
+
+def _list(a) -> list:
+    return [float(v) for v in np.asarray(a, dtype=float).reshape(-1)]
+
+
+def trajectory_to_json(scene: Scene, traj) -> dict:
+    """OUT.json (version 1) for a simulated scene."""
+    times = scene.frame_times()
+    pos, ori, contact = traj.sample(times)
+    b = scene.body
+    return {
+        "version": SCENE_VERSION,
+        "body": {"mass": b.mass, "volume": b.volume, "center_of_mass": _list(b.center_of_mass),
+                 "inertia": [_list(r) for r in b.inertia]},
+        "contacts": [{"index": c.index, "start_time": c.start_time, "end_time": c.end_time,
+                      "start_position": _list(c.start_position), "end_position": _list(c.end_position),
+                      "peak_volume": c.peak_volume, "collider": c.collider}
+                     for c in traj.contacts],
+        "segments": [{"kappa": c.kappa, "damping": c.damping} for c in traj.contacts],
+        "frames": [{"frame": i, "time": float(t), "position": _list(pos[i]),
+                    "orientation": _list(ori[i]), "in_contact": bool(contact[i])}
+                   for i, t in enumerate(times)],
+    }
+
+
+def write_json(data: dict, path: str):
+    """Write JSON atomically (a temp file renamed over the target: never a half-written file)."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=1)
+        fh.write("\n")
+    os.replace(tmp, path)
+
+
+__all__ = ["Scene", "parse_scene", "load_scene", "trajectory_to_json", "write_json",
+           "ElasticAnimError"]

@@ -1,0 +1,98 @@
+"""The simulated motion: a sequence of flight and contact phases, sampled at any times."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rotation as rot
+from .dynamics import BounceModel, ContactPhase, FlightPhase
+from .integrator import hermite_cubic, hermite_quintic
+
+
+@dataclass
+class Contact:
+    """One contact: ``index`` j, start/end time (s), centre of mass (3,) m where it starts and
+    ends (the paper's collision markers), peak penetrating volume (m^3), collider index, and
+    the constants it used. ``end_time`` is None if the simulated time ran out during it."""
+
+    index: int
+    start_time: float
+    end_time: float | None
+    start_position: np.ndarray
+    end_position: np.ndarray
+    peak_volume: float
+    collider: int
+    kappa: float
+    damping: float
+
+
+class Trajectory:
+    """Result of ``simulate``: phases in time order covering [0, duration]."""
+
+    def __init__(self, model: BounceModel, phases: list, duration: float):
+        self.model = model
+        self.phases = phases
+        self.duration = float(duration)
+        self._starts = np.array([_phase_start(p) for p in phases])
+        self.contacts = [
+            Contact(index=p.index, start_time=float(p.t[0]),
+                    end_time=float(p.t[-1]) if p.ended else None,
+                    start_position=p.x[0].copy(), end_position=p.x[-1].copy(),
+                    peak_volume=p.peak_volume, collider=p.collider,
+                    kappa=p.params.kappa, damping=p.params.damping)
+            for p in phases if isinstance(p, ContactPhase)]
+
+    def sample(self, times):
+        """Positions (k,3) m, orientations (k,4) w,x,y,z and in_contact (k,) bool at times (k,) s."""
+        times = np.asarray(times, dtype=np.float64).reshape(-1)
+        pos = np.empty((len(times), 3))
+        ori = np.empty((len(times), 4))
+        contact = np.zeros(len(times), dtype=bool)
+        which = np.clip(np.searchsorted(self._starts, times, side="right") - 1, 0, len(self.phases) - 1)
+        for i in np.unique(which):
+            sel = np.flatnonzero(which == i)
+            p = self.phases[i]
+            if isinstance(p, FlightPhase):
+                x, _, q = self.model.flight(p.start, times[sel])
+            else:
+                x, q = _sample_contact(p, times[sel])
+                contact[sel] = (times[sel] < p.t[-1]) | (not p.ended)
+            pos[sel], ori[sel] = x, q
+        # Keep quaternion signs continuous so interpolation in Blender never flips.
+        if len(ori) > 1:
+            flips = np.cumprod(np.where(np.einsum("ij,ij->i", ori[1:], ori[:-1]) < 0, -1.0, 1.0))
+            ori[1:] *= flips[:, None]
+        return pos, ori, contact
+
+    def marker_positions(self) -> np.ndarray:
+        """(2k, 3) centre of mass at start and end of every contact, in order."""
+        out = []
+        for c in self.contacts:
+            out.append(c.start_position)
+            out.append(c.end_position)
+        return np.array(out).reshape(-1, 3)
+
+
+def _phase_start(p) -> float:
+    return p.start.t if isinstance(p, FlightPhase) else float(p.t[0])
+
+
+def _sample_contact(p: ContactPhase, times: np.ndarray):
+    """Quintic Hermite positions and normalised cubic Hermite orientations inside a contact."""
+    tt = np.clip(times, p.t[0], p.t[-1])
+    k = np.clip(np.searchsorted(p.t, tt, side="right") - 1, 0, max(len(p.t) - 2, 0))
+    x = np.empty((len(tt), 3))
+    q = np.empty((len(tt), 4))
+    if len(p.t) == 1:
+        x[:] = p.x[0]
+        q[:] = p.q[0]
+        return x, q
+    for j in np.unique(k):
+        sel = np.flatnonzero(k == j)
+        h = p.t[j + 1] - p.t[j]
+        s = (tt[sel] - p.t[j]) / h
+        x[sel], _ = hermite_quintic(p.x[j], p.v[j], p.a[j], p.x[j + 1], p.v[j + 1], p.a[j + 1], h, s)
+        q[sel] = hermite_cubic(p.q[j], p.qdot[j], p.q[j + 1], p.qdot[j + 1], h, s)
+    return x, rot.normalize(q)

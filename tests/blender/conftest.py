@@ -1,0 +1,93 @@
+"""Blender tests: install the built linux zip into a throwaway Blender user folder.
+
+``BLENDER_USER_RESOURCES`` must point at the temporary folder before ``bpy`` is first
+imported, so this is done at import time of this conftest (engine tests never import bpy).
+The extension under test is always the installed copy ``bl_ext.user_default.elastic_anim``,
+never the checkout.
+"""
+
+import atexit
+import importlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import tomllib
+
+import pytest
+
+USER_DIR = tempfile.mkdtemp(prefix="elastic_anim_blender_user_")
+os.environ["BLENDER_USER_RESOURCES"] = USER_DIR
+atexit.register(shutil.rmtree, USER_DIR, ignore_errors=True)
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+EXT_MODULE = "bl_ext.user_default.elastic_anim"
+SOURCES = ("__init__.py", "blender_manifest.toml", "operators", "ui", "elastic_anim",
+           "requirements.txt")
+
+
+def zip_path() -> str:
+    """The linux-x64 package ``make build`` writes."""
+    with open(os.path.join(ROOT, "blender_manifest.toml"), "rb") as fh:
+        manifest = tomllib.load(fh)
+    return os.path.join(ROOT, "dist", f"{manifest['id']}-{manifest['version']}-linux-x64.zip")
+
+
+def _newest_source_mtime() -> float:
+    newest = 0.0
+    for name in SOURCES:
+        path = os.path.join(ROOT, name)
+        if os.path.isfile(path):
+            newest = max(newest, os.path.getmtime(path))
+        for dirpath, dirnames, filenames in os.walk(path):
+            dirnames[:] = [d for d in dirnames if d != "__pycache__"]
+            for f in filenames:
+                if f.endswith((".py", ".toml")):
+                    newest = max(newest, os.path.getmtime(os.path.join(dirpath, f)))
+    return newest
+
+
+@pytest.fixture(scope="session")
+def extension_zip() -> str:
+    """Path of the built zip; (re)built when missing or older than the sources."""
+    path = zip_path()
+    if not os.path.isfile(path) or os.path.getmtime(path) < _newest_source_mtime():
+        subprocess.run([sys.executable, os.path.join(ROOT, "tools", "build_extension.py"),
+                        "--platform", "linux-x64"], check=True)
+    return path
+
+
+@pytest.fixture(scope="session")
+def ext(extension_zip):
+    """The installed and enabled extension module."""
+    import bpy
+    result = bpy.ops.extensions.package_install_files(
+        filepath=extension_zip, repo="user_default", enable_on_install=True)
+    assert result == {'FINISHED'}
+    module = importlib.import_module(EXT_MODULE)
+    return module
+
+
+@pytest.fixture(scope="session")
+def engine(ext):
+    """The engine package bundled in the installed extension."""
+    return importlib.import_module(EXT_MODULE + ".elastic_anim")
+
+
+@pytest.fixture
+def scene(ext):
+    """An empty scene: frames 1-48 at 24 fps, default gravity, frame 1 current."""
+    import bpy
+    for obj in list(bpy.data.objects):
+        bpy.data.objects.remove(obj)
+    for coll in (bpy.data.meshes, bpy.data.actions):
+        for item in list(coll):
+            coll.remove(item)
+    sc = bpy.context.scene
+    sc.frame_start, sc.frame_end = 1, 48
+    sc.render.fps, sc.render.fps_base = 24, 1.0
+    sc.use_gravity = True
+    sc.gravity = (0.0, 0.0, -9.81)
+    sc.frame_set(1)
+    return sc

@@ -1,0 +1,172 @@
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from elastic_anim.contact import PlaneCollider
+from elastic_anim.dynamics import BounceModel, ContactParams
+from elastic_anim.errors import CancelledError, ParameterError, SimulationError
+from elastic_anim.mesh import ElasticBody, icosphere
+from elastic_anim.simulate import simulate
+
+G = np.array([0.0, 0.0, -9.81])
+
+
+@pytest.fixture(scope="module")
+def ball():
+    v, f = icosphere(0.5, 3)
+    return ElasticBody(v, f, mass=1.0)
+
+
+def drop(body, z=1.5, kappa=2.5e5, damping=0.0, duration=4.0, rtol=1e-6, **kw):
+    return simulate(body, [PlaneCollider()], G, position=[0, 0, z], contact=ContactParams(kappa, damping),
+                    duration=duration, rtol=rtol, **kw)
+
+
+def apexes(traj, n=20001):
+    t = np.linspace(0, traj.duration, n)
+    p, _, _ = traj.sample(t)
+    c = traj.contacts
+    return np.array([p[(t > c[i].end_time) & (t < c[i + 1].start_time), 2].max()
+                     for i in range(len(c) - 1) if c[i].end_time is not None])
+
+
+def test_free_flight_is_the_closed_form_parabola(ball):
+    v0 = np.array([1.2, -0.4, 3.0])
+    traj = simulate(ball, [PlaneCollider()], G, position=[0, 0, 2.0], velocity=v0,
+                    angular_velocity=[0.0, 2.0, 0.0], duration=3.0)
+    t = np.linspace(0, traj.contacts[0].start_time, 50, endpoint=False)
+    p, q, contact = traj.sample(t)
+    expect = np.array([0, 0, 2.0]) + v0 * t[:, None] + 0.5 * G * t[:, None] ** 2
+    np.testing.assert_allclose(p, expect, atol=1e-12)
+    assert not contact.any()
+    # constant spin about y in flight: rotation angle = 2 t
+    angle = 2 * np.arccos(np.clip(np.abs(q[:, 0]), 0, 1))
+    np.testing.assert_allclose(angle, (2.0 * t) % (2 * np.pi), atol=1e-9)
+
+
+def test_air_drag_flight_matches_numerical_integration(ball):
+    c_air = 0.3
+    v0 = np.array([2.0, 0.0, 4.0])
+    traj = simulate(ball, [PlaneCollider()], G, position=[0, 0, 1.0], velocity=v0, air_drag=c_air, duration=0.5)
+    t_end = traj.contacts[0].start_time if traj.contacts else 0.5
+    sol = solve_ivp(lambda t, y: np.r_[y[3:], G - c_air / ball.mass * y[3:]], (0, t_end),
+                    np.r_[0, 0, 1.0, v0], rtol=1e-12, atol=1e-12, dense_output=True)
+    t = np.linspace(0, t_end, 30)
+    p, _, _ = traj.sample(t)
+    np.testing.assert_allclose(p, sol.sol(t)[:3].T, atol=1e-9)
+
+
+def test_contact_start_time_is_located_to_a_microsecond(ball):
+    z0 = 1.5
+    traj = drop(ball, z0, duration=1.0)
+    lowest = ball.local_vertices[:, 2].min()
+    expect = np.sqrt(2 * (z0 + lowest) / 9.81)
+    assert traj.contacts[0].start_time == pytest.approx(expect, abs=1e-6)
+    model = traj.model
+    c = traj.contacts[0]
+    for t_event, sign in ((c.start_time, -1), (c.end_time, +1)):
+        before, _, _ = traj.sample([t_event - 1e-6])
+        after, _, _ = traj.sample([t_event + 1e-6])
+        q = np.array([1.0, 0, 0, 0])
+        h_before = model.lowest_height(before[0], q)[0]
+        h_after = model.lowest_height(after[0], q)[0]
+        assert sign * h_after > 0 > sign * h_before
+
+
+def test_no_damping_returns_to_drop_height(ball):
+    traj = drop(ball, 1.5, duration=6.0)
+    a = apexes(traj)
+    assert len(a) >= 4
+    np.testing.assert_allclose(a, 1.5, rtol=2e-3)
+    assert np.abs(a - 1.5).max() / 1.0 < 1e-3      # in practice well inside the 0.2 % floor
+
+
+def test_damping_lowers_every_bounce(ball):
+    traj = drop(ball, 1.5, damping=2.0, duration=6.0)
+    a = apexes(traj)
+    assert len(a) >= 3 and np.all(np.diff(a) < 0) and a[0] < 1.5
+
+
+def test_results_converge_as_tolerance_tightens(ball):
+    ref = drop(ball, 1.5, duration=3.0, rtol=1e-10).contacts[2].end_time
+    errs = [abs(drop(ball, 1.5, duration=3.0, rtol=r).contacts[2].end_time - ref) for r in (1e-4, 1e-6, 1e-8)]
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 1e-6
+
+
+@pytest.mark.parametrize("kappa,mass", [(1e3, 1e-3), (1e3, 1.0), (1e6, 1.0), (1e6, 1e3),
+                                        (1e9, 1e-3), (1e9, 1.0), (1e9, 1e3)])
+def test_stable_over_stiffness_and_mass_range(kappa, mass):
+    v, f = icosphere(0.5, 3)
+    body = ElasticBody(v, f, mass=mass)
+    traj = drop(body, 1.0, kappa=kappa, duration=2.2)
+    a = apexes(traj, n=200001)
+    assert len(traj.contacts) >= 2 and len(a) >= 1
+    np.testing.assert_allclose(a, 1.0, rtol=2e-3)
+
+
+def test_too_soft_for_the_mass_says_so():
+    v, f = icosphere(0.5, 3)
+    body = ElasticBody(v, f, mass=1e3)
+    with pytest.raises(SimulationError, match="kappa"):
+        drop(body, 1.0, kappa=1e3, duration=2.0)
+
+
+def test_deterministic(ball):
+    a = simulate(ball, [PlaneCollider()], G, position=[0, 0, 1.2], velocity=[1, 0.3, 0],
+                 angular_velocity=[0, 0, 3], contact=ContactParams(2e5, 0.5), duration=3.0)
+    b = simulate(ball, [PlaneCollider()], G, position=[0, 0, 1.2], velocity=[1, 0.3, 0],
+                 angular_velocity=[0, 0, 3], contact=ContactParams(2e5, 0.5), duration=3.0)
+    t = np.arange(73) / 24
+    for x, y in zip(a.sample(t), b.sample(t)):
+        assert np.array_equal(x, y)
+
+
+def test_rolling_rotation_follows_translation(ball):
+    traj = simulate(ball, [PlaneCollider()], G, position=[0, 0, 1.0], velocity=[2.0, 0, 0], duration=1.5)
+    c = traj.contacts[0]
+    model = traj.model
+    phase = next(p for p in traj.phases if hasattr(p, "t"))
+    # After the contact the body spins about +y (rolling towards +x), omega = v_t / rho.
+    omega = phase.end.omega
+    assert omega[1] > 0 and abs(omega[0]) < 1e-9 and abs(omega[2]) < 1e-9
+    assert omega[1] == pytest.approx(phase.end.v[0] / (c.end_position[2]), rel=0.05)
+
+
+def test_segments_override_from_their_contact_on(ball):
+    seg = [ContactParams(2.5e5, 0.0), ContactParams(1e5, 1.0)]
+    traj = drop(ball, 1.5, duration=5.0, segments=seg)
+    ks = [(c.kappa, c.damping) for c in traj.contacts]
+    assert ks[0] == (2.5e5, 0.0) and all(k == (1e5, 1.0) for k in ks[1:])
+
+
+def test_starting_in_contact_and_resting(ball):
+    traj = drop(ball, 0.495, damping=50.0, duration=5.0)
+    assert traj.contacts[0].start_time == 0.0
+    p, _, contact = traj.sample([5.0])
+    assert contact[0]
+    # at rest: kappa V = m g
+    model = traj.model
+    vol = model.mesh.clip(np.eye(3), p[0], PlaneCollider()).volume
+    assert 2.5e5 * vol == pytest.approx(9.81, rel=1e-3)
+
+
+def test_bad_parameters_are_typed(ball):
+    with pytest.raises(ParameterError):
+        ContactParams(-1.0)
+    with pytest.raises(ParameterError):
+        ContactParams(1e5, -0.1)
+    with pytest.raises(ParameterError):
+        drop(ball, 1.5, duration=-1)
+    with pytest.raises(ParameterError):
+        simulate(ball, [PlaneCollider()], G, position=[0, np.nan, 1], duration=1.0)
+    with pytest.raises(ParameterError):
+        BounceModel(ball, [], G)
+
+
+def test_progress_and_cancel(ball):
+    seen = []
+    drop(ball, 1.5, duration=2.0, progress=lambda f: seen.append(f) or False)
+    assert seen and seen[-1] == pytest.approx(1.0) and all(np.diff(seen) >= 0)
+    with pytest.raises(CancelledError):
+        drop(ball, 1.5, duration=2.0, progress=lambda f: True)

@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import ConvexHull, Delaunay
+
+from elastic_anim import rotation as rot
+from elastic_anim.contact import ClippingMesh, PlaneCollider
+from elastic_anim.mesh import ElasticBody, icosphere
+
+
+def cap(r, d):
+    return np.pi * d * d * (3 * r - d) / 3
+
+
+def cap_centroid_depth(r, d):
+    """Distance of the spherical cap's centroid below the sphere centre (closed form)."""
+    return 3 * (2 * r - d) ** 2 / (4 * (3 * r - d))
+
+
+@pytest.mark.parametrize("d", [0.05, 0.2, 0.5, 1.0, 1.7])
+def test_spherical_cap_closed_form(d):
+    errs = []
+    for sub in (3, 4, 5):
+        v, f = icosphere(1.0, sub)
+        b = ElasticBody(v, f, mass=1.0)
+        m = ClippingMesh(b.local_vertices, b.faces)
+        p = m.clip(np.eye(3), np.array([0.0, 0.0, 1.0 - d]), PlaneCollider())
+        errs.append(abs(p.volume - cap(1.0, d)) / cap(1.0, d))
+        # centroid lies straight below the centre, at the cap's centroid depth
+        assert abs(p.centroid[0]) < 1e-12 and abs(p.centroid[1]) < 1e-12
+        depth = (1.0 - d) - p.centroid[2]
+        assert depth == pytest.approx(cap_centroid_depth(1.0, d), rel=20 * errs[-1] + 1e-3)
+    # error is the polyhedral discretisation error: it shrinks ~4x per subdivision
+    assert errs[1] / errs[2] > 2.5 and errs[0] / errs[1] > 2.5
+    assert errs[2] < 1e-2
+
+
+def exact_convex_clip(points, plane_n, plane_p):
+    """Volume and centroid of {convex hull of points} below the plane, via scipy's Qhull."""
+    s = (points - plane_p) @ plane_n
+    pts = [points[s <= 0]]
+    hull = ConvexHull(points)
+    for a, b in {tuple(sorted(e)) for simplex in hull.simplices for e in
+                 [(simplex[0], simplex[1]), (simplex[1], simplex[2]), (simplex[0], simplex[2])]}:
+        if (s[a] < 0) != (s[b] < 0):
+            w = s[a] / (s[a] - s[b])
+            pts.append((points[a] + w * (points[b] - points[a]))[None])
+    # all pairs: for a box, hull edges include face diagonals, which is fine (still convex cut)
+    cut = np.vstack(pts)
+    if len(cut) < 4:
+        return 0.0, None
+    tri = Delaunay(cut)
+    tets = cut[tri.simplices]
+    vol = np.abs(np.linalg.det(tets[:, 1:] - tets[:, :1])) / 6
+    return vol.sum(), (vol[:, None] * tets.mean(axis=1)).sum(0) / vol.sum()
+
+
+def test_rotated_box_is_exact():
+    m = trimesh.creation.box(extents=[2.0, 1.0, 3.0])
+    b = ElasticBody(m.vertices, m.faces, mass=1.0)
+    cm = ClippingMesh(b.local_vertices, b.faces)
+    rng = np.random.default_rng(7)
+    plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])
+    for _ in range(25):
+        q = rot.normalize(rng.normal(size=4))
+        x = plane.point + plane.normal * rng.uniform(-0.8, 1.5) + rng.normal(size=3) * [1, 1, 0]
+        r = rot.to_matrix(q)
+        p = cm.clip(r, x, plane)
+        world = b.local_vertices @ r.T + x
+        vol, cen = exact_convex_clip(world, plane.normal, plane.point)
+        assert p.volume == pytest.approx(vol, rel=1e-10, abs=1e-12)
+        if vol > 1e-9:
+            np.testing.assert_allclose(p.centroid, cen, atol=1e-9)
+
+
+def test_non_convex_two_boxes_and_limits():
+    a = trimesh.creation.box(extents=[1, 1, 1])
+    bx = trimesh.creation.box(extents=[1, 1, 2])
+    bx.apply_translation([3, 0, 0.5])
+    both = trimesh.util.concatenate([a, bx])
+    b = ElasticBody(both.vertices, both.faces, mass=1.0)
+    cm = ClippingMesh(b.local_vertices, b.faces)
+    plane = PlaneCollider([0, 0, 0.2], [0, 0, 1])
+    p = cm.clip(np.eye(3), b.center_of_mass, plane)
+    # box a spans z -0.5..0.5 -> 0.7 below; box b spans z -0.5..1.5 -> 0.7 below
+    assert p.volume == pytest.approx(1.4, rel=1e-12)
+    np.testing.assert_allclose(p.centroid, [1.5, 0.0, -0.15], atol=1e-12)
+    far = cm.clip(np.eye(3), b.center_of_mass + [0, 0, 10], plane)
+    assert far.volume == 0.0
+    sunk = cm.clip(np.eye(3), b.center_of_mass - [0, 0, 10], plane)
+    assert sunk.volume == pytest.approx(b.volume, rel=1e-12)
+    np.testing.assert_allclose(sunk.centroid, b.center_of_mass - [0, 0, 10], atol=1e-9)

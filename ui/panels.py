@@ -1,0 +1,89 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""3D View sidebar, tab "Elastic": bake buttons, status and settings."""
+
+import bpy
+
+
+class _ElasticPanel:
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Elastic"
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.object
+        return obj is not None and obj.type == 'MESH'
+
+
+class VIEW3D_PT_elastic_anim(_ElasticPanel, bpy.types.Panel):
+    """Bake / Clear and the state of the bake of the active object."""
+
+    bl_label = "Elastic Anim"
+
+    def draw_header(self, context):
+        self.layout.prop(context.object.elastic_anim, "enabled", text="")
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.object.elastic_anim
+        row = layout.row(align=True)
+        row.scale_y = 1.3
+        row.operator("elastic_anim.bake", text="Rebake" if settings.bake.baked else "Bake",
+                     icon='PHYSICS')
+        row.operator("elastic_anim.clear_bake", text="Clear", icon='X')
+        state = settings.bake
+        if state.baked:
+            layout.label(text=f"Baked frames {state.frame_start}-{state.frame_end}, "
+                              f"{state.contacts} contacts", icon='CHECKMARK')
+        else:
+            layout.label(text="Not baked", icon='INFO')
+
+
+class VIEW3D_PT_elastic_anim_physics(_ElasticPanel, bpy.types.Panel):
+    """Mass, contact constants and the floor."""
+
+    bl_label = "Physics"
+    bl_parent_id = "VIEW3D_PT_elastic_anim"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.object.elastic_anim
+        col = layout.column()
+        col.prop(settings, "mass")
+        col.prop(settings, "kappa")
+        col.prop(settings, "damping")
+        col.prop(settings, "air_drag")
+        col.prop(settings, "collider")
+        scene = context.scene
+        if scene.use_gravity:
+            g = scene.gravity
+            col.label(text=f"Gravity (scene): {g[0]:.2f}, {g[1]:.2f}, {g[2]:.2f} m/s\u00b2")
+        else:
+            col.label(text="Gravity off in the scene settings", icon='ERROR')
+
+
+class VIEW3D_PT_elastic_anim_launch(_ElasticPanel, bpy.types.Panel):
+    """Initial velocity, spin and the frame range."""
+
+    bl_label = "Launch"
+    bl_parent_id = "VIEW3D_PT_elastic_anim"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.object.elastic_anim
+        col = layout.column()
+        col.prop(settings, "initial_velocity")
+        col.prop(settings, "initial_angular_velocity")
+        col.prop(settings, "use_scene_range")
+        sub = col.column(align=True)
+        sub.enabled = not settings.use_scene_range
+        sub.prop(settings, "frame_start")
+        sub.prop(settings, "frame_end")
+
+
+CLASSES = (VIEW3D_PT_elastic_anim, VIEW3D_PT_elastic_anim_physics,
+           VIEW3D_PT_elastic_anim_launch)
