@@ -157,26 +157,27 @@ class BounceModel:
     def next_contact(self, s: State, t_end: float) -> float | None:
         """First time in (s.t, t_end] at which the body touches a collider, or None.
 
-        Conservative advancement: a step never exceeds the lowest height divided by a bound
-        on how fast that height can fall, so no contact is stepped over; the crossing is then
-        bracketed to ``EVENT_TOL``. The returned time is the bracket's early end (V = 0).
+        First a closed-form jump: the centre of mass must come within the bounding radius of
+        a plane before any vertex can touch it. Then conservative advancement: a step never
+        exceeds the lowest height divided by a bound on how fast that height can fall, so no
+        contact is stepped over; the crossing is then bracketed to ``EVENT_TOL``. The
+        returned time is the bracket's early end (V = 0 there).
         """
-        speed_rot = float(np.linalg.norm(s.omega)) * self.size
+        t = max(s.t, self._safe_time(s, t_end))
+        spin = float(np.linalg.norm(s.omega)) * self.size
         accel = float(np.linalg.norm(self.gravity))
-        t = s.t
+        normals = np.array([c.normal for c in self.colliders])
         g, _ = self._flight_height(s, t)
         # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
-        min_dt = None
+        min_dt = 1e-4 * self.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * self.size) + 1e-12)
         for _ in range(1_000_000):
             if t >= t_end:
                 return None
             _, v, _ = self.flight(s, t)
-            vn = max(float(np.linalg.norm(v[0])), 1e-9)
-            rate = vn + speed_rot
-            if min_dt is None:
-                min_dt = 1e-4 * self.size / (rate + np.sqrt(accel * self.size) + 1e-12)
+            speed = float(np.linalg.norm(v[0]))
+            rate = float(np.abs(normals @ v[0]).max()) + spin + 1e-12
             dt = max(g, 0.0) / rate
-            rate += (accel + self.drag_rate * vn) * dt          # speed can grow over the step
+            rate += (accel + self.drag_rate * speed) * dt          # the speed can grow over the step
             dt = max(max(g, 0.0) / rate, min_dt)
             t_next = min(t + dt, t_end)
             g_next, _ = self._flight_height(s, t_next)
@@ -184,6 +185,27 @@ class BounceModel:
                 return self._bracket_flight(s, t, t_next)
             t, g = t_next, g_next
         raise SimulationError("contact search did not converge; check the initial state")
+
+    def _safe_time(self, s: State, t_end: float) -> float:
+        """Latest time before which no vertex can touch any collider (closed form, no drag).
+
+        The centre of mass height over plane c is h0 + vn tau + gn tau^2 / 2; no contact is
+        possible while it exceeds the bounding radius.
+        """
+        if self.drag_rate != 0.0:
+            return s.t
+        first = t_end
+        for c in self.colliders:
+            h0 = float((s.x - c.point) @ c.normal) - self.size
+            if h0 <= 0.0:
+                return s.t
+            vn, gn = float(s.v @ c.normal), float(self.gravity @ c.normal)
+            roots = np.roots([0.5 * gn, vn, h0]) if gn != 0.0 else (np.array([-h0 / vn]) if vn else [])
+            real = [r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
+            if real:
+                first = min(first, s.t + min(real))
+        # Back off by a relative hair so rounding can never put the start past the contact.
+        return max(s.t, first - 1e-9 * max(1.0, first))
 
     def _bracket_flight(self, s: State, a: float, b: float) -> float:
         """Shrink [a, b] with height(a) >= 0 > height(b) to EVENT_TOL; return a (V = 0 there)."""
@@ -260,6 +282,8 @@ class BounceModel:
         peak = 0.0
         penetrated = False
         ended = False
+        first_step = None
+        self.rejected = getattr(self, "rejected", 0)
         for _ in range(MAX_STEPS_PER_CONTACT):
             if t >= t_end:
                 break
@@ -271,7 +295,10 @@ class BounceModel:
                 continue
             if en > 1.0:
                 h *= max(0.2, 0.9 * en ** -0.2)
+                self.rejected += 1
                 continue
+            if first_step is None:
+                first_step = h
             t_new = t + h
             y_new[6:10] /= np.linalg.norm(y_new[6:10])
             g_new, _ = self.lowest_height(y_new[0:3], y_new[6:10])
@@ -298,7 +325,7 @@ class BounceModel:
                              qdot=fa[:, 6:10], peak_volume=peak, ended=ended)
         omega = _omega_from_qdot(y[6:10], f[6:10])
         phase.end = State(t, y[0:3].copy(), y[3:6].copy(), y[6:10].copy(), omega)
-        phase.last_step = h
+        phase.first_step = first_step or h
         return phase
 
     def _check_not_sunk(self, x: np.ndarray, t: float):

@@ -85,7 +85,7 @@ def run(model: BounceModel, start: State, contact: ContactParams, segments: list
             in_contact = True
         else:
             phase = model.contact(state, params_for_contact(j, contact, segments), j, duration, h0)
-            h0 = phase.last_step
+            h0 = phase.first_step
             phases.append(phase)
             j += 1
             state = phase.end

@@ -1,0 +1,158 @@
+"""One-sided frictionless contact squash of a free elastic body (inertia relief).
+
+Precompute once per (proxy, nu): the free-body compliance A (3n, 3n), E = 1 Pa, with the
+contact load balanced by the d'Alembert body force of the rigid acceleration it causes and
+the rigid modes removed (see :mod:`.rigid`). Per contact frame only a system the size of the
+contact set is solved (capacitance-matrix form, as in James & Pai's ArtDefo): with unknown
+normal pressures p_s at the active (node, plane) pairs s,
+
+    K p = d,   K_st = n_s^T A_(node s, node t) n_t,   d_s = penetration depth,
+
+so the active nodes land on their planes with zero tangential traction and every other node
+is traction-free. The active set is iterated: pairs with p < 0 are released, nodes left below
+a plane are added. Displacements are independent of E; pressures scale with E.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+
+from ..errors import ParameterError
+from .cache import cache_key, cached_compliance
+from .geometry import as_mesh
+from .rigid import RigidBody
+from .solver import ElastostaticBEM, check_material
+
+MAX_ACTIVE_SET_ITERATIONS = 100
+
+
+def _planes(plane_point, plane_normal) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(plane_point, dtype=np.float64)
+    nrm = np.asarray(plane_normal, dtype=np.float64)
+    p = p.reshape(1, 3) if p.shape == (3,) else p
+    nrm = nrm.reshape(1, 3) if nrm.shape == (3,) else nrm
+    if p.ndim != 2 or p.shape[1] != 3 or nrm.shape != p.shape:
+        raise ParameterError("plane_point", "plane_point and plane_normal must be (3,) or (k, 3)")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(nrm))):
+        raise ParameterError("plane_normal", "contains non-finite values")
+    length = np.linalg.norm(nrm, axis=1)
+    if np.any(length < 1e-12):
+        raise ParameterError("plane_normal", "must be a non-zero vector")
+    return p, nrm / length[:, None]
+
+
+class ContactDeformer:
+    """Squash of a proxy surface pressed against rigid planes.
+
+    Args:
+        vertices: (n, 3) proxy vertices in the body frame [m] (relative to the centre of mass).
+        faces: (F, 3) outward triangles of the closed proxy.
+        youngs_modulus: E [Pa] (only scales the pressures).
+        poisson_ratio: nu in [0, 0.4999].
+        cache_dir: folder for the .npz compliance cache, or None for memory-only caching.
+
+    Attributes after :meth:`deform`: ``peak_pressure`` [Pa], ``pressures`` (n,) nodal contact
+    pressure [Pa] (summed over planes), ``contact_nodes`` (m,) int, ``iterations``.
+    ``cache_source`` is "memory", "disk" or "computed".
+    """
+
+    def __init__(self, vertices, faces, youngs_modulus, poisson_ratio, cache_dir=None):
+        self.youngs_modulus, self.poisson_ratio = check_material(youngs_modulus, poisson_ratio)
+        self.vertices, self.faces = as_mesh(vertices, faces)
+        self.n = len(self.vertices)
+        self.body = RigidBody(self.vertices, self.faces)
+        self.size = float(np.linalg.norm(np.ptp(self.vertices, axis=0)))
+        key = cache_key(self.vertices, self.faces, self.poisson_ratio)
+        self.compliance_t, self.cache_source = cached_compliance(
+            key, 3 * self.n, self._compute, cache_dir)
+        self._rows = self.compliance_t.reshape(self.n, 3, 3 * self.n)
+        self.peak_pressure = 0.0
+        self.pressures = np.zeros(self.n)
+        self.contact_nodes = np.zeros(0, dtype=np.int64)
+        self.iterations = 0
+        self._response = None
+
+    def _compute(self) -> np.ndarray:
+        bem = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
+        return bem.compliance().T
+
+    def rigid_pose(self, world_vertices) -> tuple[np.ndarray, np.ndarray]:
+        """Rotation (3, 3) and translation (3,) with world = body @ R.T + c (least squares)."""
+        w = np.asarray(world_vertices, dtype=np.float64)
+        if w.shape != (self.n, 3):
+            raise ParameterError("world_vertices", f"expected shape ({self.n}, 3), got {w.shape}")
+        if not np.all(np.isfinite(w)):
+            raise ParameterError("world_vertices", "contains non-finite values")
+        cb, cw = self.vertices.mean(axis=0), w.mean(axis=0)
+        u, _, vt = np.linalg.svd((self.vertices - cb).T @ (w - cw))
+        d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+        rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+        c = cw - cb @ rot.T
+        misfit = np.abs(self.vertices @ rot.T + c - w).max()
+        if misfit > 1e-5 * self.size:
+            raise ParameterError("world_vertices", "is not a rigid motion of the proxy vertices "
+                                 f"(misfit {misfit:.3g} m)")
+        return rot, c
+
+    def deform(self, world_vertices, plane_point, plane_normal) -> np.ndarray:
+        """Displacements (n, 3) [m, world frame] squashing the body onto the plane(s).
+
+        Args:
+            world_vertices: (n, 3) proxy vertices at the current rigid pose [m].
+            plane_point, plane_normal: (3,) or (k, 3); normals point out of the collider.
+        """
+        rot, _ = self.rigid_pose(world_vertices)
+        w = np.asarray(world_vertices, dtype=np.float64)
+        points, normals = _planes(plane_point, plane_normal)
+        k = len(points)
+        depth = np.einsum("pd,pd->p", points, normals)[None, :] - w @ normals.T   # (n, k)
+        nb = normals @ rot                                  # plane normals in the body frame
+        u, p, active, its = self._solve(depth, nb)
+        self.iterations = its
+        pres = np.zeros(self.n * k)
+        pres[active] = p * self.youngs_modulus
+        self.pressures = pres.reshape(self.n, k).sum(axis=1)
+        self.contact_nodes = np.unique(active // k)
+        self.peak_pressure = float(self.pressures.max()) if len(active) else 0.0
+        return u.reshape(self.n, 3) @ rot.T
+
+    def _solve(self, depth: np.ndarray, nb: np.ndarray):
+        """Active-set solve of the contact LCP; depth (n, k) [m], nb (k, 3) body normals."""
+        n, k = depth.shape
+        flat_depth = depth.ravel()
+        tol = 1e-10 * self.size
+        active = np.flatnonzero(flat_depth > 0.0)
+        if len(active) == 0:
+            return np.zeros(3 * n), np.zeros(0), active, 0
+        if self._response is None or self._response.shape[0] != n * k:
+            self._response = np.empty((n * k, 3 * n))      # rows computed on demand
+        response = self._response
+        have = np.zeros(n * k, dtype=bool)
+        u = np.zeros(3 * n)
+        p = np.zeros(0)
+        its = 0
+        for its in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
+            need = active[~have[active]]
+            if len(need):
+                # response of a unit normal pressure: n_a . rows(node)  -> (m, 3n)
+                response[need] = np.einsum("mlc,ml->mc", self._rows[need // k], nb[need % k])
+                have[need] = True
+            b = response[active]                            # (s, 3n)
+            nodes, planes = active // k, active % k
+            kmat = np.einsum("tsd,sd->st", b.reshape(len(active), n, 3)[:, nodes, :], nb[planes])
+            p = sla.lu_solve(sla.lu_factor(kmat, check_finite=False), flat_depth[active],
+                             check_finite=False)
+            if np.any(p < 0.0):
+                active = active[p >= 0.0]
+                if len(active) == 0:
+                    return np.zeros(3 * n), np.zeros(0), active, its
+                continue
+            u = p @ b
+            gap = (flat_depth - (u.reshape(n, 3) @ nb.T).ravel())
+            gap[active] = 0.0
+            add = np.flatnonzero(gap > tol)
+            if len(add) == 0:
+                break
+            active = np.union1d(active, add)
+        return u, p, active, its
