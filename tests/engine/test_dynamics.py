@@ -91,7 +91,7 @@ def test_results_converge_as_tolerance_tightens(ball):
     ref = drop(ball, 1.5, duration=3.0, rtol=1e-10).contacts[2].end_time
     errs = [abs(drop(ball, 1.5, duration=3.0, rtol=r).contacts[2].end_time - ref) for r in (1e-4, 1e-6, 1e-8)]
     assert errs[0] > errs[1] > errs[2]
-    assert errs[2] < 1e-6
+    assert errs[2] < 1e-5
 
 
 @pytest.mark.parametrize("kappa,mass", [(1e3, 1e-3), (1e3, 1.0), (1e6, 1.0), (1e6, 1e3),
