@@ -33,16 +33,34 @@ MAX_PHASES = 20_000
 
 @dataclass(frozen=True)
 class ContactParams:
-    """Constants of one bounce: ``kappa`` N/m^3 (> 0) and contact damping ``damping`` N s/m (>= 0)."""
+    """Constants of one bounce.
+
+    ``kappa`` N/m^3 (> 0), contact damping ``damping`` N s/m (>= 0), and an optional
+    ``tilt`` (2,) rad: a deflection of F_hat about two axes tangent to the collider (a
+    bumpy-floor tilt; only the refit sets it, within a user limit).
+    """
 
     kappa: float
     damping: float = 0.0
+    tilt: tuple = (0.0, 0.0)
 
     def __post_init__(self):
         if not np.isfinite(self.kappa) or self.kappa <= 0:
             raise ParameterError("kappa", f"must be a positive stiffness in N/m^3, got {self.kappa}")
         if not np.isfinite(self.damping) or self.damping < 0:
             raise ParameterError("damping", f"must be zero or a positive N s/m, got {self.damping}")
+        tilt = tuple(float(a) for a in self.tilt)
+        if len(tilt) != 2 or not all(np.isfinite(tilt)) or max(map(abs, tilt)) > 0.5 * np.pi:
+            raise ParameterError("tilt", f"must be two angles within +-90 degrees (rad), got {self.tilt}")
+        object.__setattr__(self, "tilt", tilt)
+
+
+def tangent_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (3,) spanning the plane perpendicular to ``normal`` (deterministic)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
 
 
 @dataclass
@@ -222,6 +240,13 @@ class BounceModel:
         g = self.gravity
         c_air = self.air_drag
         volume_seen = [0.0]
+        tilts = []
+        for c in cols:
+            if params.tilt == (0.0, 0.0):
+                tilts.append(None)
+            else:
+                e1, e2 = tangent_basis(c.normal)
+                tilts.append(rot.to_matrix(rot.from_rotation_vector(params.tilt[0] * e1 + params.tilt[1] * e2)))
 
         def rhs(t, y):
             x, v = y[0:3], y[3:6]
@@ -236,7 +261,8 @@ class BounceModel:
                     arm = x - p.centroid
                     dist = np.sqrt(arm @ arm)
                     if dist > 0.0:
-                        force += (kappa * p.volume / dist) * arm
+                        push = (kappa * p.volume / dist) * arm
+                        force += push if tilts[i] is None else tilts[i] @ push
                     vol_total += p.volume
                     if p.volume > best_v:
                         best_v, best, best_c = p.volume, i, p.centroid

@@ -22,19 +22,23 @@ _B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0]
 _E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
 
 
+_A_ROWS = [np.array(row) for row in _A]
+
+
 def dopri_step(rhs, t: float, y: np.ndarray, f0: np.ndarray, h: float):
     """One Dormand-Prince step of size h from (t, y) with f0 = rhs(t, y).
 
     Returns (y_new, f_new, err) where err (len(y),) is the embedded error estimate and
     f_new = rhs(t + h, y_new) (first-same-as-last, so the next step reuses it).
     """
-    k = [f0]
+    k = np.empty((7, len(y)))
+    k[0] = f0
     for i in range(1, 7):
-        yi = y + h * sum(a * kj for a, kj in zip(_A[i], k) if a != 0.0)
-        k.append(rhs(t + _C[i] * h, yi))
-    y_new = y + h * sum(b * kj for b, kj in zip(_B, k) if b != 0.0)
-    err = h * sum(e * kj for e, kj in zip(_E, k) if e != 0.0)
-    return y_new, k[6], err
+        k[i] = rhs(t + _C[i] * h, y + h * (_A_ROWS[i] @ k[:i]))
+    # Row 7 of the tableau equals the 5th-order weights, so stage 7 was evaluated at y_new.
+    y_new = y + h * (_A_ROWS[6] @ k[:6])
+    err = h * (_E @ k)
+    return y_new, k[6].copy(), err
 
 
 def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):

@@ -1,0 +1,98 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "elastic_anim", *args], capture_output=True,
+                          text=True, cwd=ROOT)
+
+
+def scene(**over):
+    s = {"version": 1,
+         "body": {"mesh": {"primitive": "icosphere", "radius": 0.5, "subdivisions": 2}, "mass": 1.0},
+         "colliders": [{"type": "plane", "point": [0, 0, 0], "normal": [0, 0, 1]}],
+         "gravity": [0, 0, -9.81],
+         "initial": {"position": [0, 0, 1.5], "velocity": [0.5, 0, 0], "orientation": [1, 0, 0, 0],
+                     "angular_velocity": [0, 0, 0]},
+         "contact": {"kappa": 2.5e5, "damping": 0.0},
+         "segments": [{"kappa": 2.0e5, "damping": 1.0}],
+         "air_drag": 0.0, "time": {"duration": 1.5, "fps": 24}}
+    s.update(over)
+    return s
+
+
+def test_simulate_writes_the_schema(tmp_path):
+    (tmp_path / "s.json").write_text(json.dumps(scene()))
+    p = cli("simulate", str(tmp_path / "s.json"), "-o", str(tmp_path / "o.json"))
+    assert p.returncode == 0, p.stderr
+    out = json.loads((tmp_path / "o.json").read_text())
+    assert out["version"] == 1
+    assert set(out["body"]) >= {"mass", "volume", "center_of_mass"}
+    assert len(out["frames"]) == int(1.5 * 24) + 1
+    f = out["frames"][10]
+    assert set(f) == {"frame", "time", "position", "orientation", "in_contact"}
+    assert f["time"] == pytest.approx(10 / 24)
+    c = out["contacts"][0]
+    assert set(c) == {"index", "start_time", "end_time", "start_position", "end_position",
+                      "peak_volume", "collider"}
+    assert out["segments"][0] == {"kappa": 2.0e5, "damping": 1.0}
+    assert out["frames"][0]["position"] == [0, 0, 1.5]
+
+
+def test_mesh_file_relative_to_the_scene(tmp_path):
+    (tmp_path / "meshes").mkdir()
+    trimesh.creation.icosphere(subdivisions=2, radius=0.4).export(tmp_path / "meshes" / "ball.obj")
+    s = scene()
+    s["body"] = {"mesh": "meshes/ball.obj", "density": 100.0}
+    (tmp_path / "s.json").write_text(json.dumps(s))
+    p = cli("simulate", str(tmp_path / "s.json"), "-o", str(tmp_path / "o.json"), "-q")
+    assert p.returncode == 0, p.stderr
+    out = json.loads((tmp_path / "o.json").read_text())
+    assert out["body"]["mass"] == pytest.approx(100.0 * out["body"]["volume"])
+
+
+@pytest.mark.parametrize("patch,field", [
+    ({"version": 2}, "version"),
+    ({"body": {"mesh": {"primitive": "icosphere"}, "mass": -1}}, "body.mass"),
+    ({"body": {"mesh": {"primitive": "cone"}, "mass": 1}}, "body.mesh.primitive"),
+    ({"body": {"mesh": "missing.obj", "mass": 1}}, "body.mesh"),
+    ({"colliders": [{"type": "plane", "normal": [0, 0, 0]}]}, "colliders[0].normal"),
+    ({"initial": {"position": [0, 0]}}, "initial.position"),
+    ({"contact": {"kappa": 0}}, "contact.kappa"),
+    ({"segments": [{"kappa": 1e5, "damping": -2}]}, "segments[0].damping"),
+    ({"time": {"duration": "long"}}, "time.duration"),
+    ({"gravty": [0, 0, -9.81]}, "gravty"),
+])
+def test_bad_input_exits_2_with_one_line_naming_the_field(tmp_path, patch, field):
+    (tmp_path / "s.json").write_text(json.dumps(scene(**patch)))
+    p = cli("simulate", str(tmp_path / "s.json"), "-o", str(tmp_path / "o.json"))
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0] and "Traceback" not in p.stderr
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_open_mesh_file_and_invalid_json(tmp_path):
+    m = trimesh.creation.icosphere(subdivisions=2)
+    m.update_faces(np.arange(len(m.faces)) > 0)
+    m.export(tmp_path / "open.obj")
+    s = scene()
+    s["body"] = {"mesh": "open.obj", "mass": 1.0}
+    (tmp_path / "s.json").write_text(json.dumps(s))
+    p = cli("simulate", str(tmp_path / "s.json"), "-o", str(tmp_path / "o.json"))
+    assert p.returncode == 2 and "boundary edges" in p.stderr
+    (tmp_path / "bad.json").write_text("{not json")
+    p = cli("simulate", str(tmp_path / "bad.json"), "-o", str(tmp_path / "o.json"))
+    assert p.returncode == 2 and "JSON" in p.stderr
+    p = cli("simulate", str(tmp_path / "nope.json"), "-o", str(tmp_path / "o.json"))
+    assert p.returncode == 2 and "not found" in p.stderr
+    p = cli("simulate")
+    assert p.returncode == 2

@@ -1,0 +1,139 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from elastic_anim.contact import PlaneCollider
+from elastic_anim.dynamics import BounceModel, ContactParams
+from elastic_anim.markers import Marker, extract_markers, path_length_at, redistribute
+from elastic_anim.mesh import ElasticBody, icosphere
+from elastic_anim.refit import RefitOptions, refit, targets_from_moves
+from elastic_anim.simulate import initial_state, run
+
+BASE = ContactParams(2.5e5, 0.5)
+DURATION = 2.2
+
+
+@pytest.fixture(scope="module")
+def setup():
+    v, f = icosphere(0.5, 2)
+    model = BounceModel(ElasticBody(v, f, mass=1.0), [PlaneCollider()], (0, 0, -9.81))
+    start = initial_state([0, 0, 1.2], [1.0, 0, 0], [1, 0, 0, 0], [0, 0, 0])
+    original = run(model, start, BASE, [], DURATION)
+    assert len(original.contacts) >= 3
+    return model, start, original
+
+
+def marker_targets(traj, n):
+    out = {}
+    for c in traj.contacts[:n]:
+        out[("start", c.index)] = c.start_position
+        if c.end_time is not None:
+            out[("end", c.index)] = c.end_position
+    return out
+
+
+def test_redistribution_is_proportional_along_the_path():
+    line = [Marker("launch", -1, np.zeros(3), 0.0)] + [
+        Marker(k, j, np.array([x, 0.0, 0.0]), x) for x, (k, j) in
+        zip([1.0, 2.0, 3.0, 4.0], [("start", 0), ("end", 0), ("start", 1), ("end", 1)])]
+    arc = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    pos = redistribute(line, arc, {("end", 1): [6.0, 0.0, 0.0]}, set())
+    np.testing.assert_allclose(pos[:, 0], [0.0, 1.5, 3.0, 4.5, 6.0])
+    # a pin splits the path: before it scale to zero at the pin, after it scale from it
+    pos = redistribute(line, arc, {("end", 1): [6.0, 0.0, 0.0]}, {("end", 0)})
+    np.testing.assert_allclose(pos[:, 0], [0.0, 1.0, 2.0, 4.0, 6.0])
+    # markers after the last pinned one follow its displacement
+    pos = redistribute(line, arc, {("start", 1): [3.0, 1.0, 0.0]}, set())
+    np.testing.assert_allclose(pos[4], [4.0, 1.0, 0.0])
+    np.testing.assert_allclose(pos[2], [2.0, 2 / 3, 0.0])
+
+
+def test_path_length_of_a_real_trajectory(setup):
+    _, _, traj = setup
+    marks = extract_markers(traj)
+    arc = path_length_at(traj, [m.time for m in marks])
+    assert arc[0] == 0.0 and np.all(np.diff(arc) > 0)
+    chords = np.linalg.norm(np.diff([m.position for m in marks], axis=0), axis=1)
+    assert np.all(np.diff(arc) >= chords - 1e-9)
+
+
+@pytest.mark.parametrize("mode", ["sequential", "joint"])
+def test_refit_recovers_reachable_targets(setup, mode):
+    model, start, original = setup
+    n = len(original.contacts)
+    truth = [ContactParams(2.5e5 * f, d) for f, d in [(1.6, 0.2), (0.7, 1.0), (1.2, 0.3), (1.0, 0.6)]]
+    source = run(model, start, BASE, truth, DURATION)
+    targets = marker_targets(source, n)
+    res = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode=mode))
+    assert res.mode == mode
+    errs = [r["error"] for r in res.residuals]
+    assert None not in errs
+    assert max(errs) < 1e-3 * res.bounce_length, res.messages
+    assert res.messages == []
+    # the result is a solution of (1) with the fitted constants: re-simulating reproduces it
+    again = run(model, start, BASE, res.segments, DURATION)
+    np.testing.assert_allclose(again.marker_positions(), res.trajectory.marker_positions(), atol=1e-12)
+    assert res.segments[0].kappa == pytest.approx(truth[0].kappa, rel=0.02)
+
+
+def test_unreachable_sideways_drag_is_reported(setup):
+    model, start, original = setup
+    last = original.contacts[-1]
+    moved = {("start", last.index): last.start_position + [0.0, 0.5, 0.0]}
+    targets = targets_from_moves(original, moved)
+    res = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="sequential"))
+    assert res.messages and any("tilt" in m for m in res.messages)
+    bad = [r for r in res.residuals if r["error"] and r["error"] > 1e-3 * res.bounce_length]
+    assert len(bad) == len(res.messages)
+
+
+def test_launch_velocity_and_tilt_reach_a_farther_landing(setup):
+    model, start, original = setup
+    first = original.contacts[0]
+    moved = {("start", 0): first.start_position + [0.15, 0.05, 0.0]}
+    targets = targets_from_moves(original, moved, fit_launch_velocity=True, redistribute=False)
+    res = refit(model, start, BASE, [], DURATION, original, targets,
+                RefitOptions(mode="sequential", fit_launch_velocity=True))
+    err = next(r["error"] for r in res.residuals if r["kind"] == "start" and r["contact"] == 0)
+    assert err < 1e-3 * res.bounce_length
+    assert res.launch_velocity[1] > 0
+
+
+def test_refit_is_deterministic(setup):
+    model, start, original = setup
+    last = original.contacts[-1]
+    targets = targets_from_moves(original, {("end", last.index): last.end_position + [0.05, 0, 0]})
+    a = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="sequential"))
+    b = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="sequential"))
+    assert [(p.kappa, p.damping) for p in a.segments] == [(p.kappa, p.damping) for p in b.segments]
+
+
+def test_cli_refit(tmp_path):
+    scene = {"version": 1, "body": {"mesh": {"primitive": "icosphere", "radius": 0.5, "subdivisions": 2},
+                                    "mass": 1.0},
+             "initial": {"position": [0, 0, 1.2], "velocity": [1, 0, 0]},
+             "contact": {"kappa": 2.5e5, "damping": 0.5}, "time": {"duration": 1.5, "fps": 24}}
+    (tmp_path / "scene.json").write_text(json.dumps(scene))
+    (tmp_path / "t.json").write_text(json.dumps(
+        {"markers": [{"contact": 1, "kind": "start", "position": [1.9, 0.0, 0.5]}], "mode": "sequential"}))
+    cmd = [sys.executable, "-m", "elastic_anim", "refit", str(tmp_path / "scene.json"),
+           "--targets", str(tmp_path / "t.json"), "-o", str(tmp_path / "out.json")]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=setup_root())
+    assert p.returncode == 0, p.stderr
+    out = json.loads((tmp_path / "out.json").read_text())
+    assert {"segments", "targets", "residuals", "fit", "frames", "contacts"} <= set(out)
+    assert out["fit"]["mode"] == "sequential" and len(out["residuals"]) == len(out["targets"])
+    (tmp_path / "bad.json").write_text(json.dumps({"markers": [{"contact": 1, "kind": "middle",
+                                                                "position": [0, 0, 0]}]}))
+    cmd[cmd.index(str(tmp_path / "t.json"))] = str(tmp_path / "bad.json")
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=setup_root())
+    assert p.returncode == 2 and "markers[0].kind" in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+def setup_root():
+    import os
+    return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
