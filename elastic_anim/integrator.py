@@ -78,23 +78,24 @@ def hermite_cubic(y0, dy0, y1, dy1, h: float, s: np.ndarray):
 def bracket_root(fun, a: float, fa: float, b: float, fb: float, tol: float):
     """Shrink [a, b] with fa >= 0 > fb (or fa < 0 <= fb) around the sign change of ``fun``.
 
-    Illinois-modified regula falsi with a bisection fallback; returns (a, b) with the sign
-    property kept and b - a <= tol. Deterministic.
+    Illinois-modified regula falsi, with a bisection step whenever three trials failed to
+    halve the bracket; returns (a, b) with the sign property kept and b - a <= tol.
+    Deterministic.
     """
     side = 0
-    for _ in range(200):
+    width_mark, since = b - a, 0
+    for _ in range(300):
         if b - a <= tol:
             break
         denom = fb - fa
         m = b - fb * (b - a) / denom if denom != 0.0 else 0.5 * (a + b)
-        # Keep the trial point inside and away from the ends, else bisect.
-        span = b - a
-        if not (a + 0.01 * span < m < b - 0.01 * span):
+        since += 1
+        if since > 3:
             m = 0.5 * (a + b)
-        if m - a < 0.5 * tol:
-            m = a + 0.5 * tol
-        if b - m < 0.5 * tol:
-            m = b - 0.5 * tol
+        if not (a <= m <= b):
+            m = 0.5 * (a + b)
+        # A trial at least tol/2 inside each end: landing on the root then closes the bracket.
+        m = min(max(m, a + 0.5 * tol), b - 0.5 * tol)
         fm = fun(m)
         if (fm >= 0.0) == (fa >= 0.0):
             a, fa = m, fm
@@ -106,4 +107,6 @@ def bracket_root(fun, a: float, fa: float, b: float, fb: float, tol: float):
             if side == 1:
                 fa *= 0.5
             side = 1
+        if b - a <= 0.5 * width_mark:
+            width_mark, since = b - a, 0
     return a, b

@@ -73,23 +73,30 @@ class RefitResult:
 
 
 class _Segments:
-    """Evaluates segments: contact j from a state, then the flight to contact j+1."""
+    """Evaluates segments: contact j from a state, then the flight to contact j+1.
+
+    ``fast`` shares the mesh but integrates at a looser tolerance: it only feeds Jacobians
+    (which steer the iteration); every residual the fit accepts comes from ``model``.
+    """
 
     def __init__(self, model: BounceModel, horizon: float):
         self.model = model
+        self.fast = BounceModel(model.body, model.colliders, model.gravity, model.air_drag,
+                                rtol=max(model.rtol, 1e-4))
         self.horizon = horizon
 
-    def run(self, state: State, params: ContactParams, j: int):
+    def run(self, state: State, params: ContactParams, j: int, fast: bool = False):
         """-> (end position (3,), next start state or None, next start position (3,))."""
-        phase = self.model.contact(state, params, j, self.horizon)
+        model = self.fast if fast else self.model
+        phase = model.contact(state, params, j, self.horizon)
         end = phase.end
         if not phase.ended:
             return end.x.copy(), None, end.x.copy()
-        t_hit = self.model.next_contact(end, self.horizon)
+        t_hit = model.next_contact(end, self.horizon)
         if t_hit is None:
-            x, v, q = self.model.flight(end, self.horizon)
+            x, v, q = model.flight(end, self.horizon)
             return end.x.copy(), None, x[0]
-        x, v, q = self.model.flight(end, t_hit)
+        x, v, q = model.flight(end, t_hit)
         nxt = State(t_hit, x[0], v[0], q[0], end.omega.copy())
         return end.x.copy(), nxt, x[0]
 
@@ -172,13 +179,14 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
             continue
         z_init = layout.z0(j)
 
-        def fun(z, j=j, state=state, z_init=z_init):
-            end, _, nxt_pos = seg.run(state, layout.params(j, z), j)
+        def fun(z, j=j, state=state, z_init=z_init, fast=False):
+            end, _, nxt_pos = seg.run(state, layout.params(j, z), j, fast)
             return np.concatenate([seg_residual(j, end, nxt_pos), reg * (z - z_init)])
 
         lo, hi = layout.bounds(j)
-        sol = least_squares(fun, np.clip(z_init, lo, hi), bounds=(lo, hi), diff_step=1e-4,
-                            x_scale=1.0, max_nfev=opt.max_iterations * (layout.per + 1), method="trf")
+        sol = least_squares(fun, np.clip(z_init, lo, hi), jac=_fast_jacobian(fun, hi),
+                            bounds=(lo, hi), x_scale=1.0, xtol=1e-8, ftol=1e-8,
+                            max_nfev=opt.max_iterations, method="trf")
         iterations += sol.nfev
         z_seq.append(sol.x)
         _, state, _ = seg.run(state, layout.params(j, sol.x), j)
@@ -202,6 +210,24 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
     return RefitResult(segments=fitted, launch_velocity=v0, trajectory=traj, targets=tgt,
                        residuals=residuals, messages=messages, mode=mode, iterations=iterations,
                        seconds=time.perf_counter() - t0, total_error=total, bounce_length=length)
+
+
+def _fast_jacobian(fun, hi, step=1e-3):
+    """Forward differences of ``fun(z, fast=True)`` (the loose-tolerance model)."""
+
+    def jac(z):
+        f0 = fun(z, fast=True)
+        J = np.empty((len(f0), len(z)))
+        for i in range(len(z)):
+            h = step * max(1.0, abs(z[i]))
+            if z[i] + h > hi[i]:
+                h = -h
+            zp = z.copy()
+            zp[i] += h
+            J[:, i] = (fun(zp, fast=True) - f0) / h
+        return J
+
+    return jac
 
 
 def _launch_state(model: BounceModel, start: State, v0: np.ndarray, duration: float):
@@ -229,7 +255,7 @@ def _fit_launch(model, start, target, length, duration, reg):
     return v_init + sol.x * scale, sol.nfev
 
 
-def _chain(seg, layout, first, n, zs, seg_residual, start_at=0, states=None):
+def _chain(seg, layout, first, n, zs, seg_residual, start_at=0, states=None, fast=False):
     """Residuals of all segments from segment ``start_at`` on; fills ``states`` (contact starts)."""
     out = []
     state = first if start_at == 0 else states[start_at]
@@ -239,7 +265,7 @@ def _chain(seg, layout, first, n, zs, seg_residual, start_at=0, states=None):
         if state is None:
             out.append(np.full(len(seg_residual(j, np.zeros(3), np.zeros(3))), 1e3))
             continue
-        end, state, nxt = seg.run(state, layout.params(j, zs[j]), j)
+        end, state, nxt = seg.run(state, layout.params(j, zs[j]), j, fast)
         out.append(seg_residual(j, end, nxt))
     return out
 
@@ -269,24 +295,26 @@ def _fit_joint(seg, layout, first, n, z_start, seg_residual, reg, opt):
     def jac(z):
         if "z" not in cache or not np.array_equal(cache["z"], z):
             fun(z)
-        states, parts = cache["states"], cache["parts"]
+        states = cache["states"]
+        # Base and perturbed runs both on the fast model, so their difference is consistent.
+        parts = _chain(seg, layout, first, n, split(z), seg_residual, 0, None, True)
         sizes = [len(p) for p in parts]
         offsets = np.concatenate([[0], np.cumsum(sizes)])
         J = np.zeros((offsets[-1] + len(z), len(z)))
         for col in range(len(z)):
             j = col // per
-            step = 1e-4 * max(1.0, abs(z[col]))
+            step = 1e-3 * max(1.0, abs(z[col]))
             if z[col] + step > hi[col]:
                 step = -step
             zp = z.copy()
             zp[col] += step
-            tail = _chain(seg, layout, first, n, split(zp), seg_residual, j, list(states))
+            tail = _chain(seg, layout, first, n, split(zp), seg_residual, j, list(states), True)
             J[offsets[j]:offsets[-1], col] = (np.concatenate(tail) - np.concatenate(parts[j:])) / step
         J[offsets[-1]:, :] = reg * np.eye(len(z))
         return J
 
     z0 = np.clip(np.concatenate(z_start), lo, hi)
-    sol = least_squares(fun, z0, jac=jac, bounds=(lo, hi), x_scale=1.0,
+    sol = least_squares(fun, z0, jac=jac, bounds=(lo, hi), x_scale=1.0, xtol=1e-8, ftol=1e-8,
                         max_nfev=opt.max_iterations, method="trf")
     return split(sol.x), sol.nfev * (1 + len(z0) // 2)
 

@@ -26,6 +26,8 @@ from . import bpy_io, collider, state, transform
 from .collider import BakeInputError
 
 ACTION_PREFIX = "EA "
+#: A body may start touching the floor, but not sunk deeper than this fraction of its radius.
+START_DEPTH_LIMIT = 0.02
 
 
 @dataclasses.dataclass
@@ -101,6 +103,8 @@ def gather(context, obj: bpy.types.Object) -> BakeInputs:
     if any(abs(s) < 1e-12 for s in obj.scale):
         raise BakeInputError(f"'{obj.name}' has a zero scale; give it a non-zero scale")
 
+    if obj.mode == 'EDIT':
+        obj.update_from_editmode()       # bake what the artist sees in Edit Mode
     context.view_layer.update()
     basis_now = bpy_io.matrix_to_numpy(obj.matrix_basis)
     parent = parent_matrix(obj, basis_now)
@@ -114,6 +118,11 @@ def gather(context, obj: bpy.types.Object) -> BakeInputs:
     faces = bpy_io.mesh_triangles(obj.data)
     body = ElasticBody(vertices, faces, mass=float(settings.mass))
     point, normal = collider.floor_plane(settings, body.center_of_mass)
+    depth = -float(((vertices - point) @ normal).min())
+    if depth > START_DEPTH_LIMIT * body.bounding_radius:
+        raise BakeInputError(
+            f"'{obj.name}' starts {depth:.3g} m inside the floor; move it above the floor "
+            "at the first frame")
     gravity = np.array(scene.gravity, dtype=np.float64) if scene.use_gravity else np.zeros(3)
     rot0 = basis0[:3, :3] / np.asarray(obj.scale, dtype=np.float64)[None, :]
     reference = transform.matrix_to_quat(transform.nearest_rotation(rot0[None]))[0]

@@ -142,4 +142,11 @@ def main() -> int:
 if __name__ == "__main__":
     code = main()
     sys.stdout.flush()
+    sys.stderr.flush()
+    bpy_module = sys.modules.get("bpy")
+    if ("--" not in sys.argv and bpy_module is not None
+            and bpy_module.app.version < (5, 0, 0)):
+        # bpy < 5.0 as a Python module can segfault while the interpreter shuts down with
+        # add-on classes registered; everything is saved by now, so skip the teardown.
+        os._exit(code)
     sys.exit(code)

@@ -157,6 +157,7 @@ def main(argv=None) -> int:
         scene.frame_set(scene.frame_start)
 
         blend = os.path.join(out, "demo.blend")
+        bpy.context.preferences.filepaths.save_version = 0   # no demo.blend1
         bpy.ops.wm.save_as_mainfile(filepath=blend)
         log(f"saved {os.path.relpath(blend, ROOT)}")
         png = os.path.join(out, "demo.png")

@@ -12,6 +12,8 @@ Public API::
     W = interpolation_matrix(pv, pf, render_vertices)  # csr (n_render, n_proxy)
 """
 
+from .contact import ContactDeformer
+from .proxy import build_proxy, interpolation_matrix
 from .solver import ElastostaticBEM
 
-__all__ = ["ElastostaticBEM"]
+__all__ = ["ElastostaticBEM", "ContactDeformer", "build_proxy", "interpolation_matrix"]

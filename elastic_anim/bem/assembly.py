@@ -20,6 +20,9 @@ with u [m] and t [Pa] the nodal displacements and tractions. G is assembled for 
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
@@ -34,6 +37,7 @@ NEAR_CLASSES = ((0.35, 2, 5), (0.9, 1, 5), (2.0, 0, 5))
 FAR_DEGREE = 2
 DUFFY_ORDER = 7
 _CHUNK_POINTS = 32_000  # (source, quadrature point) pairs per kernel block: stays in cache
+WORKERS = min(2, os.cpu_count() or 1)
 
 
 def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float) -> tuple[np.ndarray, np.ndarray]:
@@ -62,29 +66,30 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float) -> tuple[np.nda
 def _far_pass(v, f, normals, areas, nu, H, G) -> None:
     """Every (node, element) pair with the far rule, in blocks of consecutive source nodes.
 
-    Quadrature points are ordered (q, face) so the corner weights are sums of contiguous
-    slices; corner values (corner a, face e) go to node f[e, a] by a sparse product.
+    Kernel arrays are (source, quadrature point) with the long point axis innermost; points
+    are ordered (q, face) so the corner weights are one small batched matmul; corner values
+    (corner a, face e) go to node f[e, a] by a sparse product.
     """
     n, nf = len(v), len(f)
     bary, w = triangle_rule(FAR_DEGREE)
     q = len(w)
-    y = np.einsum("qa,fad->dqf", bary, v[f]).reshape(3, q * nf, 1)    # (3, Q, 1)
-    nrm = np.tile(normals.T, (1, q))[:, :, None]                        # (3, Q, 1)
-    wj = (w[:, None] * areas[None, :]).reshape(q * nf, 1)               # (Q, 1)
+    y = np.einsum("qa,fad->dqf", bary, v[f]).reshape(3, 1, q * nf)    # (3, 1, Q)
+    nrm = np.tile(normals.T, (1, q))[:, None, :]                        # (3, 1, Q)
+    wj = (w[:, None] * areas[None, :]).reshape(1, q * nf)               # (1, Q)
     scatter = sp.csr_matrix((np.ones(3 * nf), (f.T.ravel(), np.arange(3 * nf))),
                             shape=(n, 3 * nf))                          # (n, 3F)
     G4 = G.reshape(n, 3, n, 3)
     H4 = H.reshape(n, 3, n, 3)
     step = max(1, _CHUNK_POINTS // (nf * q))
-    buf = np.empty((q * nf, 15, step))
-    for s in range(0, n, step):
+
+    def block(s: int) -> None:
         e = min(n, s + step)
         m = e - s
-        kb = buf[:, :, :m]                                              # (Q, 15, m)
-        dx = y - v[s:e].T[:, None, :]                                   # (3, Q, m)
-        kelvin_stack(dx, nrm, wj, nu, out=kb.transpose(1, 0, 2))
-        corner = bary.T @ kb.reshape(q, nf * 15 * m)                    # (3, F 15 m)
-        nodal = (scatter @ corner.reshape(3 * nf, 15 * m)).reshape(n, 15, m)
+        dx = y - v[s:e].T[:, :, None]                                   # (3, m, Q)
+        k = kelvin_stack(dx, nrm, wj, nu).reshape(15 * m, q, nf)
+        corner = np.matmul(bary.T, k)                                   # (15 m, 3, F)
+        corner = np.ascontiguousarray(corner.reshape(15 * m, 3 * nf).T)  # (3F, 15 m)
+        nodal = (scatter @ corner).reshape(n, 15, m)
         for row, (a, b) in enumerate(U_PAIRS):
             G4[s:e, a, :, b] = nodal[:, row, :].T
             if a != b:
@@ -92,6 +97,18 @@ def _far_pass(v, f, normals, areas, nu, H, G) -> None:
         for a in range(3):
             for b in range(3):
                 H4[s:e, a, :, b] = nodal[:, 6 + 3 * a + b, :].T
+
+    _run_blocks(block, range(0, n, step))
+
+
+def _run_blocks(fn, starts) -> list:
+    """Run fn over block starts on up to WORKERS threads (numpy releases the GIL in its
+    loops); results in block order, so the outcome does not depend on scheduling."""
+    starts = list(starts)
+    if WORKERS <= 1 or len(starts) < 4:
+        return [fn(s) for s in starts]
+    with ThreadPoolExecutor(max_workers=WORKERS) as pool:
+        return list(pool.map(fn, starts))
 
 
 def near_pairs(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,8 +144,9 @@ def _pair_terms(v, f, normals, areas, nu, node, face, bary, w):
     pairs are evaluated in turn to keep the kernel arrays in cache).
     """
     step = max(1, _CHUNK_POINTS // len(w))
-    parts = [_pair_block(v, f, normals, areas, nu, node[s:s + step], face[s:s + step], bary, w)
-             for s in range(0, len(node), step)]
+    parts = _run_blocks(lambda s: _pair_block(v, f, normals, areas, nu, node[s:s + step],
+                                              face[s:s + step], bary, w),
+                        range(0, len(node), step))
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
 
 

@@ -118,7 +118,12 @@ class ContactDeformer:
         return u.reshape(self.n, 3) @ rot.T
 
     def _solve(self, depth: np.ndarray, nb: np.ndarray):
-        """Active-set solve of the contact LCP; depth (n, k) [m], nb (k, 3) body normals."""
+        """Active-set solve of the contact LCP; depth (n, k) [m], nb (k, 3) body normals.
+
+        Gaps are checked on the pairs within ``2 * max depth`` of their plane (only those can
+        be pushed through it); the full field is checked once at the end and the candidate
+        margin widened if anything else went through.
+        """
         n, k = depth.shape
         flat_depth = depth.ravel()
         tol = 1e-10 * self.size
@@ -129,30 +134,48 @@ class ContactDeformer:
             self._response = np.empty((n * k, 3 * n))      # rows computed on demand
         response = self._response
         have = np.zeros(n * k, dtype=bool)
-        u = np.zeros(3 * n)
+        margin = 2.0 * flat_depth.max()
+        cand = np.flatnonzero(flat_depth > -margin)
         p = np.zeros(0)
         its = 0
         for its in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
             need = active[~have[active]]
             if len(need):
-                # response of a unit normal pressure: n_a . rows(node)  -> (m, 3n)
-                response[need] = np.einsum("mlc,ml->mc", self._rows[need // k], nb[need % k])
+                # response of a unit normal pressure at (node, plane): n . rows(node) -> (m, 3n)
+                rows, nrm = self._rows[need // k], nb[need % k]
+                resp = rows[:, 0, :] * nrm[:, 0:1]
+                resp += rows[:, 1, :] * nrm[:, 1:2]
+                resp += rows[:, 2, :] * nrm[:, 2:3]
+                response[need] = resp
                 have[need] = True
-            b = response[active]                            # (s, 3n)
-            nodes, planes = active // k, active % k
-            kmat = np.einsum("tsd,sd->st", b.reshape(len(active), n, 3)[:, nodes, :], nb[planes])
-            p = sla.lu_solve(sla.lu_factor(kmat, check_finite=False), flat_depth[active],
-                             check_finite=False)
+            p = sla.lu_solve(sla.lu_factor(self._normal_block(response, active, active, nb, k).T,
+                                           check_finite=False),
+                             flat_depth[active], check_finite=False)
             if np.any(p < 0.0):
                 active = active[p >= 0.0]
                 if len(active) == 0:
                     return np.zeros(3 * n), np.zeros(0), active, its
                 continue
-            u = p @ b
-            gap = (flat_depth - (u.reshape(n, 3) @ nb.T).ravel())
-            gap[active] = 0.0
-            add = np.flatnonzero(gap > tol)
+            gap = flat_depth[cand] - p @ self._normal_block(response, active, cand, nb, k)
+            gap[np.isin(cand, active)] = 0.0
+            add = cand[gap > tol]
             if len(add) == 0:
-                break
+                u = p @ response[active]
+                full = flat_depth - (u.reshape(n, 3) @ nb.T).ravel()
+                full[active] = 0.0
+                add = np.flatnonzero(full > tol)
+                if len(add) == 0:
+                    return u, p, active, its
+                margin *= 2.0
+                cand = np.union1d(np.flatnonzero(flat_depth > -margin), add)
             active = np.union1d(active, add)
+        u = p @ response[active]
         return u, p, active, its
+
+    @staticmethod
+    def _normal_block(response, src, dst, nb, k):
+        """(len(src), len(dst)) normal displacement at pairs dst due to unit pressure at src."""
+        nodes = dst // k
+        cols = (3 * nodes[:, None] + np.arange(3)).ravel()
+        sub = response[np.ix_(src, cols)].reshape(len(src), len(dst), 3)
+        return np.einsum("std,td->st", sub, nb[dst % k])

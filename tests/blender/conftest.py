@@ -91,3 +91,22 @@ def scene(ext):
     sc.gravity = (0.0, 0.0, -9.81)
     sc.frame_set(1)
     return sc
+
+
+# bpy 4.2 as a Python module segfaults at interpreter exit once a PropertyGroup with a Python
+# callback (or any still-registered operator) was registered; Blender itself is not affected.
+# On bpy < 5.0 end the process with pytest's own exit status once pytest is done.
+_EXIT_STATUS = [0]
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS[0] = int(exitstatus)
+
+
+def pytest_unconfigure(config):
+    bpy = sys.modules.get("bpy")
+    if bpy is not None and bpy.app.version < (5, 0, 0):
+        shutil.rmtree(USER_DIR, ignore_errors=True)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[0])

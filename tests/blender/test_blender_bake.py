@@ -267,3 +267,67 @@ def test_gravity_off_and_named_object(ext, scene):
     x = bpy_io.fcurve_keys(curves[("location", 0)])[:, 1]
     assert np.allclose(z, 2.0) and np.isclose(x[-1], 47 / 24, atol=1e-5)
     assert bpy.context.active_object.animation_data is None
+
+
+def test_body_starting_inside_the_floor_is_refused(ext, scene):
+    bpy.ops.mesh.primitive_cube_add(location=(0.0, 0.0, 0.0))   # Blender's default cube
+    obj = bpy.context.active_object
+    with pytest.raises(RuntimeError, match="inside the floor"):
+        bpy.ops.elastic_anim.bake()
+    assert obj.animation_data is None and len(bpy.data.actions) == 0
+
+
+def test_bake_survives_save_and_reload(ext, scene, tmp_path):
+    obj = add_icosphere(location=(0.0, 0.0, 3.0), name="Ball")
+    obj.keyframe_insert("location", frame=1)
+    obj.animation_data.action.name = "Artist"
+    before = _snapshot(obj)
+    bpy.ops.elastic_anim.bake()
+    path = str(tmp_path / "baked.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obj = bpy.data.objects["Ball"]
+    assert obj.elastic_anim.bake.baked and obj.animation_data.action.name == "EA Ball"
+    assert "Artist" in bpy.data.actions          # kept although unassigned while baked
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.elastic_anim.clear_bake()
+    assert _snapshot(obj) == before
+
+
+class _Layout:
+    """Records ``prop`` calls of a panel's draw (panels do not draw in background mode)."""
+
+    def __init__(self, log):
+        self.log = log
+        self.use_property_split = self.use_property_decorate = False
+        self.enabled = True
+        self.scale_y = 1.0
+
+    def prop(self, data, name, **kw):
+        assert name in data.bl_rna.properties, name
+        self.log.append(name)
+
+    def operator(self, idname, **kw):
+        self.log.append(idname)
+
+    def label(self, **kw):
+        pass
+
+    def row(self, **kw):
+        return self
+
+    column = row
+
+
+def test_panels_draw_every_setting(ext, scene):
+    add_icosphere()
+    log = []
+    for name in ("VIEW3D_PT_elastic_anim", "VIEW3D_PT_elastic_anim_physics",
+                 "VIEW3D_PT_elastic_anim_launch"):
+        cls = getattr(bpy.types, name)
+        assert cls.poll(bpy.context)
+        fake = type("P", (), {"layout": _Layout(log)})()
+        cls.draw(fake, bpy.context)
+    assert {"elastic_anim.bake", "elastic_anim.clear_bake", "mass", "kappa", "damping",
+            "air_drag", "collider", "initial_velocity", "initial_angular_velocity",
+            "use_scene_range", "frame_start", "frame_end"} <= set(log)

@@ -1,0 +1,197 @@
+"""Contact squash (one-sided, inertia relief) and the compliance cache."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from elastic_anim.bem import ContactDeformer
+from elastic_anim.bem import cache as bem_cache
+from elastic_anim.errors import ParameterError
+
+E = 1.0e6
+R = 0.5
+_DEFORMERS: dict = {}
+
+
+def sphere():
+    m = trimesh.creation.icosphere(subdivisions=3, radius=R)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def deformer(nu: float) -> ContactDeformer:
+    if nu not in _DEFORMERS:
+        v, f = sphere()
+        _DEFORMERS[nu] = ContactDeformer(v, f, E, nu)
+    return _DEFORMERS[nu]
+
+
+def rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def press(cd, depth, rot=np.eye(3), centre=(0.3, -0.2, 1.0)):
+    """Body at pose (rot, centre) over the floor z = 0 lifted so the penetration is ``depth``."""
+    centre = np.asarray(centre, float)
+    world = cd.vertices @ rot.T + centre
+    floor = world[:, 2].min() + depth
+    u = cd.deform(world, [0.0, 0.0, floor], [0.0, 0.0, 1.0])
+    return world, u, floor
+
+
+@pytest.mark.parametrize("nu", [0.3, 0.49])
+def test_one_sided_contact(nu):
+    cd = deformer(nu)
+    for depth in (0.01, 0.05, 0.08):
+        world, u, floor = press(cd, depth, rotation([1, 2, 0.5], 0.7))
+        z = (world + u)[:, 2]
+        assert z.min() >= floor - 1e-9 * cd.size
+        cn = cd.contact_nodes
+        assert len(cn) >= 3
+        assert np.all(cd.pressures[cn] > 0.0)
+        assert np.all(cd.pressures >= 0.0)
+        assert np.allclose(z[cn], floor, atol=1e-9 * cd.size)
+        assert cd.peak_pressure == pytest.approx(cd.pressures.max())
+
+
+def test_zero_penetration_gives_zero_displacement():
+    cd = deformer(0.3)
+    world = cd.vertices + [0.0, 0.0, 1.0]
+    u = cd.deform(world, [0.0, 0.0, world[:, 2].min() - 1e-6], [0.0, 0.0, 1.0])
+    assert np.array_equal(u, np.zeros_like(u))
+    assert cd.peak_pressure == 0.0 and len(cd.contact_nodes) == 0
+
+
+def test_inertia_relief_no_rigid_motion():
+    """Enclosed-volume centroid and volume-mean rotation are unchanged to first order."""
+    cd = deformer(0.3)
+    rot = rotation([0.3, -1.0, 0.2], 1.1)
+    world, u, _ = press(cd, 0.05, rot)
+    f = cd.faces
+    s = 1e-4 / np.abs(u).max()                    # small multiple: first-order quantities
+    rest = trimesh.Trimesh(world, f, process=False)
+    moved = trimesh.Trimesh(world + s * u, f, process=False)
+    shift = (moved.center_mass - rest.center_mass) / s
+    assert np.linalg.norm(shift) < 1e-3 * np.abs(u).max()
+    # ∫ n × u dS = V * mean curl u = 2 V * mean rotation
+    tri = world[f]
+    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) / 2.0
+    mean_rot = np.cross(cr, u[f].mean(axis=1)).sum(axis=0) / (2 * rest.volume)
+    assert np.linalg.norm(mean_rot) * R < 1e-9 * np.abs(u).max()
+    # the squash itself is not small
+    assert np.abs(u).max() > 0.04
+
+
+def test_nearly_incompressible_keeps_volume_and_bulges():
+    v, f = sphere()
+    rest = trimesh.Trimesh(v, f, process=False)
+    r_rest = np.linalg.norm(v[:, :2], axis=1).max()
+    for nu, limit in ((0.49, 0.01),):
+        cd = deformer(nu)
+        world, u, _ = press(cd, 0.075, centre=(0.0, 0.0, 1.0))
+        moved = trimesh.Trimesh(world + u, f, process=False)
+        assert abs(moved.volume / rest.volume - 1.0) < limit
+        xy = (world + u - world.mean(axis=0))[:, :2]
+        assert np.linalg.norm(xy, axis=1).max() > r_rest * 1.005
+    # a compressible body loses clearly more volume than the nearly incompressible one
+    cd = deformer(0.3)
+    world, u, _ = press(cd, 0.075, centre=(0.0, 0.0, 1.0))
+    loss_03 = 1 - trimesh.Trimesh(world + u, f, process=False).volume / rest.volume
+    cd = deformer(0.49)
+    world, u, _ = press(cd, 0.075, centre=(0.0, 0.0, 1.0))
+    loss_049 = 1 - trimesh.Trimesh(world + u, f, process=False).volume / rest.volume
+    assert loss_03 > 2 * abs(loss_049)
+
+
+def test_hertz_scaling_loose():
+    """Contact radius a ~ sqrt(R d) and force ~ (4/3) E* sqrt(R) d^1.5 (loosely: coarse mesh)."""
+    cd = deformer(0.3)
+    es = E / (1 - 0.3 ** 2)
+    forces = []
+    for depth in (0.02, 0.08):
+        press(cd, depth, centre=(0.0, 0.0, 1.0))
+        cn = cd.contact_nodes
+        a = np.linalg.norm(cd.vertices[cn, :2], axis=1).max()
+        assert 0.5 < a / np.sqrt(R * depth) < 1.6
+        force = (cd.body.nodal_area * cd.pressures).sum()
+        assert 0.5 < force / (4.0 / 3.0 * es * np.sqrt(R) * depth ** 1.5) < 2.5
+        forces.append(force)
+    assert 4.0 < forces[1] / forces[0] < 12.0            # Hertz: 4 ** 1.5 = 8
+
+
+def test_two_planes_and_determinism():
+    cd = deformer(0.3)
+    world = cd.vertices + [0.0, 0.0, 1.0]
+    pts = np.array([[0.0, 0.0, world[:, 2].min() + 0.04], [world[:, 0].max() - 0.03, 0.0, 0.0]])
+    nrm = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
+    u1 = cd.deform(world, pts, nrm)
+    x = world + u1
+    assert x[:, 2].min() >= pts[0, 2] - 1e-9 * cd.size
+    assert x[:, 0].max() <= pts[1, 0] + 1e-9 * cd.size
+    u2 = cd.deform(world, pts, nrm)
+    assert np.array_equal(u1, u2)
+
+
+def test_deform_validation():
+    cd = deformer(0.3)
+    world = cd.vertices + 1.0
+    with pytest.raises(ParameterError):
+        cd.deform(world[:-1], [0, 0, 0], [0, 0, 1])
+    with pytest.raises(ParameterError):
+        cd.deform(world, [0, 0, 0], [0, 0, 0])
+    warped = world.copy()
+    warped[0] += 0.1
+    with pytest.raises(ParameterError):
+        cd.deform(warped, [0, 0, 0], [0, 0, 1])
+
+
+def test_disk_cache_roundtrip(tmp_path):
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    bem_cache.clear_memory_cache()
+    t0 = time.perf_counter()
+    a = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
+    t_compute = time.perf_counter() - t0
+    assert a.cache_source == "computed"
+    files = [p for p in os.listdir(tmp_path) if p.endswith(".npz")]
+    assert len(files) == 1
+    bem_cache.clear_memory_cache()
+    t0 = time.perf_counter()
+    b = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
+    t_load = time.perf_counter() - t0
+    assert b.cache_source == "disk"
+    assert t_load < 0.5 * t_compute
+    world = v + [0.0, 0.0, 0.5]
+    plane = [0.0, 0.0, world[:, 2].min() + 0.03]
+    assert np.array_equal(a.deform(world, plane, [0, 0, 1]), b.deform(world, plane, [0, 0, 1]))
+    assert ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path).cache_source == "memory"
+    # another nu is another entry
+    bem_cache.clear_memory_cache()
+    assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "computed"
+    assert len([p for p in os.listdir(tmp_path) if p.endswith(".npz")]) == 2
+
+
+def test_corrupt_cache_file_is_rewritten(tmp_path):
+    m = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    bem_cache.clear_memory_cache()
+    ref = ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path)
+    path = tmp_path / os.listdir(tmp_path)[0]
+    path.write_bytes(b"not a zip file")
+    bem_cache.clear_memory_cache()
+    again = ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path)
+    assert again.cache_source == "computed"
+    assert np.array_equal(again.compliance_t, ref.compliance_t)
+    bem_cache.clear_memory_cache()
+    assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "disk"
+    # a valid file under the wrong key is ignored
+    other = ContactDeformer(v * 1.01, f, 2e5, 0.3, cache_dir=tmp_path)
+    os.replace(tmp_path / f"{bem_cache.cache_key(other.vertices, f, 0.3)}.npz", path)
+    bem_cache.clear_memory_cache()
+    assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "computed"
