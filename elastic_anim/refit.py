@@ -20,13 +20,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .dynamics import BounceModel, ContactParams, State
 from .errors import ParameterError
+from .lsq import levenberg_marquardt
 from .simulate import params_for_contact, run
 
 MODES = ("auto", "joint", "sequential")
+FAST_RTOL = 1e-5          # tolerance of the model that only feeds Jacobians
 
 
 @dataclass
@@ -43,7 +44,7 @@ class RefitOptions:
     damping_range: float = 40.0
     regularization: float = 1e-6
     tolerance: float = 1e-3
-    max_iterations: int = 30
+    max_iterations: int = 15
 
     def validate(self):
         if self.mode not in MODES:
@@ -82,7 +83,7 @@ class _Segments:
     def __init__(self, model: BounceModel, horizon: float):
         self.model = model
         self.fast = BounceModel(model.body, model.colliders, model.gravity, model.air_drag,
-                                rtol=max(model.rtol, 1e-4))
+                                rtol=max(model.rtol, FAST_RTOL))
         self.horizon = horizon
 
     def run(self, state: State, params: ContactParams, j: int, fast: bool = False):
@@ -184,12 +185,12 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
             return np.concatenate([seg_residual(j, end, nxt_pos), reg * (z - z_init)])
 
         lo, hi = layout.bounds(j)
-        sol = least_squares(fun, np.clip(z_init, lo, hi), jac=_fast_jacobian(fun, hi),
-                            bounds=(lo, hi), x_scale=1.0, xtol=1e-8, ftol=1e-8,
-                            max_nfev=opt.max_iterations, method="trf")
-        iterations += sol.nfev
-        z_seq.append(sol.x)
-        _, state, _ = seg.run(state, layout.params(j, sol.x), j)
+        nres = len(seg_residual(j, np.zeros(3), np.zeros(3)))
+        z, _, it, _ = levenberg_marquardt(fun, _fast_jacobian(fun, hi), z_init, lo, hi,
+                                          _reached(nres, opt.tolerance), opt.max_iterations)
+        iterations += it
+        z_seq.append(z)
+        _, state, _ = seg.run(state, layout.params(j, z), j)
 
     chosen, mode = z_seq, "sequential"
     if opt.mode in ("auto", "joint"):
@@ -210,6 +211,16 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
     return RefitResult(segments=fitted, launch_velocity=v0, trajectory=traj, targets=tgt,
                        residuals=residuals, messages=messages, mode=mode, iterations=iterations,
                        seconds=time.perf_counter() - t0, total_error=total, bounce_length=length)
+
+
+def _reached(n_marker_residuals: int, tolerance: float):
+    """Stop test: every marker (3 scaled residuals each) within a tenth of the tolerance."""
+
+    def done(r):
+        m = r[:n_marker_residuals].reshape(-1, 3)
+        return len(m) == 0 or float(np.linalg.norm(m, axis=1).max()) < 0.1 * tolerance
+
+    return done
 
 
 def _fast_jacobian(fun, hi, step=1e-3):
@@ -251,8 +262,13 @@ def _fit_launch(model, start, target, length, duration, reg):
         pos = s.x if s is not None else start.x + 1e3 * length
         return np.concatenate([(pos - target) / length, 10 * reg * z])
 
-    sol = least_squares(fun, np.zeros(3), diff_step=1e-5, max_nfev=200, method="trf")
-    return v_init + sol.x * scale, sol.nfev
+    def jac(z, step=1e-6):
+        f0 = fun(z)
+        return np.stack([(fun(z + step * e) - f0) / step for e in np.eye(3)], axis=1)
+
+    big = np.full(3, 10.0)
+    z, _, it, _ = levenberg_marquardt(fun, jac, np.zeros(3), -big, big, _reached(3, 1e-4), 30)
+    return v_init + z * scale, it
 
 
 def _chain(seg, layout, first, n, zs, seg_residual, start_at=0, states=None, fast=False):
@@ -314,9 +330,10 @@ def _fit_joint(seg, layout, first, n, z_start, seg_residual, reg, opt):
         return J
 
     z0 = np.clip(np.concatenate(z_start), lo, hi)
-    sol = least_squares(fun, z0, jac=jac, bounds=(lo, hi), x_scale=1.0, xtol=1e-8, ftol=1e-8,
-                        max_nfev=opt.max_iterations, method="trf")
-    return split(sol.x), sol.nfev * (1 + len(z0) // 2)
+    nres = len(np.concatenate(_chain(seg, layout, first, n, z_start, seg_residual)))
+    z, _, it, _ = levenberg_marquardt(fun, jac, z0, lo, hi, _reached(nres, opt.tolerance),
+                                      opt.max_iterations)
+    return split(z), it
 
 
 def _report(traj, tgt, length, opt):

@@ -1,0 +1,55 @@
+"""A small bounded Levenberg-Marquardt for the refit's few-parameter problems.
+
+Why not scipy.optimize.least_squares: the refit needs to stop as soon as every marker is
+within tolerance (not at a generic relative tolerance) and to take Jacobians from a cheaper
+model than the residuals; both are simplest with an explicit loop. Deterministic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
+                        min_relative_decrease: float = 1e-3):
+    """Minimise |fun(z)|^2 over the box lo <= z <= hi.
+
+    Args:
+        fun: z (p,) -> residuals (m,).
+        jac: z (p,) -> (m, p) Jacobian (may be approximate).
+        done: residuals -> bool, stop when True (e.g. every marker within tolerance).
+    Returns (z, residuals, iterations, residual evaluations).
+    """
+    z = np.clip(np.asarray(z0, dtype=float), lo, hi)
+    r = fun(z)
+    cost = float(r @ r)
+    lam = 1e-3
+    evals = 1
+    it = 0
+    for it in range(1, max_iterations + 1):
+        if done(r):
+            break
+        J = jac(z)
+        g = J.T @ r
+        A = J.T @ J
+        scale = np.diag(A).copy()
+        scale[scale <= 0] = 1.0
+        improved = False
+        for _ in range(12):
+            dz = np.linalg.solve(A + lam * np.diag(scale), -g)
+            zn = np.clip(z + dz, lo, hi)
+            if np.array_equal(zn, z):
+                break
+            rn = fun(zn)
+            evals += 1
+            cn = float(rn @ rn)
+            if cn < cost:
+                decrease = (cost - cn) / max(cost, 1e-300)
+                z, r, cost = zn, rn, cn
+                lam = max(lam / 5.0, 1e-9)
+                improved = True
+                break
+            lam *= 5.0
+        if not improved or decrease < min_relative_decrease:
+            break
+    return z, r, it, evals
