@@ -17,6 +17,7 @@ hit exactly with one more step. Event times are resolved to ``EVENT_TOL`` second
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -113,10 +114,12 @@ class BounceModel:
         gravity: (3,) m/s^2.
         air_drag: linear drag c_air, N s/m (flight and contact; never refit).
         rtol: relative accuracy of contact integration (lengths scaled by the body size).
+        time_limit: wall-clock seconds one ``contact``/``next_contact`` call may take before
+            it gives up with a SimulationError (None: no limit).
     """
 
     def __init__(self, body, colliders, gravity=(0.0, 0.0, -9.81), air_drag: float = 0.0,
-                 rtol: float = 1e-6):
+                 rtol: float = 1e-6, time_limit: float | None = 300.0):
         self.body = body
         self.mass = float(body.mass)
         self.colliders = list(colliders)
@@ -137,6 +140,15 @@ class BounceModel:
         self.rtol = float(rtol)
         self.mesh = ClippingMesh(body.local_vertices, body.faces)
         self.size = self.mesh.bounding_radius
+        self.time_limit = time_limit
+
+    def _deadline(self) -> float:
+        return np.inf if self.time_limit is None else time.perf_counter() + self.time_limit
+
+    def _check_deadline(self, deadline: float, what: str):
+        if time.perf_counter() > deadline:
+            raise SimulationError(f"{what} took longer than {self.time_limit:g} s; the contact is "
+                                  f"too stiff for the mass or the range too long")
 
     # ------------------------------------------------------------------ geometry
     def lowest_height(self, x: np.ndarray, q: np.ndarray) -> tuple[float, int]:
@@ -188,7 +200,10 @@ class BounceModel:
         g, _ = self._flight_height(s, t)
         # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
         min_dt = 1e-4 * self.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * self.size) + 1e-12)
-        for _ in range(1_000_000):
+        deadline = self._deadline()
+        for n_iter in range(1_000_000):
+            if n_iter % 64 == 63:
+                self._check_deadline(deadline, "the contact search")
             if t >= t_end:
                 return None
             _, v, _ = self.flight(s, t)
@@ -310,7 +325,10 @@ class BounceModel:
         ended = False
         first_step = None
         self.rejected = getattr(self, "rejected", 0)
-        for _ in range(MAX_STEPS_PER_CONTACT):
+        deadline = self._deadline()
+        for n_step in range(MAX_STEPS_PER_CONTACT):
+            if n_step % 64 == 63:
+                self._check_deadline(deadline, f"contact {index}")
             if t >= t_end:
                 break
             h = min(h, t_end - t, h_max)
