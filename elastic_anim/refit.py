@@ -193,7 +193,9 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
         _, state, _ = seg.run(state, layout.params(j, z), j)
 
     chosen, mode = z_seq, "sequential"
-    if opt.mode in ("auto", "joint"):
+    seq_done = _reached(10**9, opt.tolerance)(np.concatenate(
+        _chain(seg, layout, first, n, z_seq, seg_residual))) if opt.mode == "auto" else False
+    if opt.mode == "joint" or (opt.mode == "auto" and not seq_done):
         z_joint, it = _fit_joint(seg, layout, first, n, z_seq, seg_residual, reg, opt)
         iterations += it
         if opt.mode == "joint":
@@ -332,7 +334,7 @@ def _fit_joint(seg, layout, first, n, z_start, seg_residual, reg, opt):
     z0 = np.clip(np.concatenate(z_start), lo, hi)
     nres = len(np.concatenate(_chain(seg, layout, first, n, z_start, seg_residual)))
     z, _, it, _ = levenberg_marquardt(fun, jac, z0, lo, hi, _reached(nres, opt.tolerance),
-                                      opt.max_iterations)
+                                      opt.max_iterations, broyden=True)
     return split(z), it
 
 
