@@ -19,10 +19,12 @@ def register() -> None:
         description="Elastic Anim bake settings of this object")
     for cls in operators.CLASSES + ui.UI_CLASSES:
         bpy.utils.register_class(cls)
+    operators.register_handlers()      # the handler that notices dragged markers
 
 
 def unregister() -> None:
     """Undo ``register`` in reverse order."""
+    operators.unregister_handlers()
     for cls in reversed(operators.CLASSES + ui.UI_CLASSES):
         bpy.utils.unregister_class(cls)
     del bpy.types.Object.elastic_anim

@@ -3,9 +3,19 @@
 
 Modules: ``bake`` (the operators), ``pipeline`` (gather -> simulate -> write), ``bpy_io``
 (bulk mesh/action I/O across Blender versions), ``transform`` (trajectory -> channels, numpy),
-``collider`` (floor plane), ``state`` (undo record), ``progress``.
+``collider`` (floor plane), ``state`` (undo record), ``progress``; issue 4: ``markers``
+(marker Empties and path curves), ``segments`` (per-bounce constants), ``refit`` (refit and
+reset operators), ``handlers`` (the depsgraph handler noticing dragged markers, timers).
 """
 
-from . import bake
+from . import bake, handlers, refit
 
-CLASSES = bake.CLASSES
+CLASSES = bake.CLASSES + refit.CLASSES
+
+
+def register_handlers() -> None:
+    handlers.register()
+
+
+def unregister_handlers() -> None:
+    handlers.unregister()

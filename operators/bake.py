@@ -9,7 +9,7 @@ import bpy
 from bpy.props import StringProperty
 
 from ..elastic_anim.errors import CancelledError, ElasticAnimError
-from . import pipeline, state
+from . import markers, pipeline, shape_keys, state
 from .collider import BakeInputError
 from .progress import Progress
 
@@ -45,8 +45,13 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
         try:
             inputs = pipeline.gather(context, obj)
             progress(0.02)
-            result = pipeline.simulate(inputs, progress.sub(0.02, 0.95))
+            split = shape_keys.progress_split(obj)
+            result = pipeline.simulate(inputs, progress.sub(0.02, split))
+            # The squash is computed before anything is written (a failure changes nothing).
+            squash = shape_keys.compute(obj, inputs, result,
+                                        shape_keys.stage(progress, split, 0.95))
             pipeline.write(obj, inputs, result)
+            shape_keys.write(obj, inputs, squash)     # EA <frame> shape keys + their action
             progress(1.0)
         except CancelledError:
             self.report({'WARNING'}, "Bake cancelled; the object is unchanged")
@@ -60,7 +65,7 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
         obj.elastic_anim.bake.seconds = seconds
         contacts = obj.elastic_anim.bake.contacts
         self.report({'INFO'}, f"Baked {len(inputs.frames)} frames, {contacts} contacts "
-                              f"in {seconds:.2f} s")
+                              f"in {seconds:.2f} s{shape_keys.summary(obj)}")
         return {'FINISHED'}
 
 
@@ -80,7 +85,10 @@ class ELASTIC_ANIM_OT_clear_bake(bpy.types.Operator):
         if obj is None:
             self.report({'ERROR'}, f"No object named '{self.object_name}'")
             return {'CANCELLED'}
-        if state.restore(obj):
+        removed = markers.remove_all(obj)      # marker Empties, path curves (ours only)
+        markers.forget(obj)
+        removed = shape_keys.clear(obj) or removed   # EA shape keys, their action (ours only)
+        if state.restore(obj) or removed:
             self.report({'INFO'}, f"Cleared the bake of '{obj.name}'")
         else:
             self.report({'INFO'}, f"'{obj.name}' has no bake to clear")

@@ -65,21 +65,24 @@ class ActionWriter:
 
     ``ActionWriter(obj, name).fcurve("location", 0)`` returns a new F-curve; ``assign()`` puts
     the action (and its slot on 4.4+) on the object. The action is not assigned until then, so
-    a failure half-way leaves the object untouched (call ``discard()``).
+    a failure half-way leaves the object untouched (call ``discard()``). Any animatable ID
+    works: ``ActionWriter(mesh.shape_keys, name, id_type='KEY')`` for shape-key values.
     """
 
-    def __init__(self, obj: bpy.types.Object, name: str):
+    def __init__(self, obj: bpy.types.ID, name: str, id_type: str = 'OBJECT',
+                 group: str = GROUP_NAME):
         self.action = bpy.data.actions.new(name)
         self.slot = None
         self._bag = None
         self._group = None
+        self._group_name = group
         if is_slotted():
-            self.slot = self.action.slots.new(id_type='OBJECT', name=obj.name)
+            self.slot = self.action.slots.new(id_type=id_type, name=obj.name)
             layer = self.action.layers[0] if len(self.action.layers) else self.action.layers.new("Layer")
             strip = layer.strips[0] if len(layer.strips) else layer.strips.new(type='KEYFRAME')
             self._bag = strip.channelbag(self.slot, ensure=True)
             try:
-                self._group = self._bag.groups.new(GROUP_NAME)
+                self._group = self._bag.groups.new(group)
             except (AttributeError, RuntimeError, TypeError):
                 self._group = None
 
@@ -93,7 +96,7 @@ class ActionWriter:
                 except (AttributeError, RuntimeError, TypeError):
                     pass
             return fc
-        return self.action.fcurves.new(data_path, index=index, action_group=GROUP_NAME)
+        return self.action.fcurves.new(data_path, index=index, action_group=self._group_name)
 
     def assign(self, obj: bpy.types.Object) -> None:
         """Make this the object's active action (and slot)."""

@@ -5,6 +5,8 @@
 Blender data (and is the only step that changes the object). A failure in the first two leaves
 the object exactly as it was; ``write`` builds the new action completely before it assigns it.
 Later capabilities (BEM shape keys, marker Empties) add their own write steps after the keys.
+The per-bounce constants ``Object.elastic_anim.segments`` are part of the inputs (entry j
+applies from contact j on; see ``segments.engine_segments``).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ try:  # the documented home of simulate() ...
     from ..elastic_anim.dynamics import simulate as engine_simulate
 except ImportError:  # ... and where the engine currently defines it
     from ..elastic_anim.simulate import simulate as engine_simulate
-from . import bpy_io, collider, state, transform
+from . import bpy_io, collider, markers, segments, state, transform
 from .collider import BakeInputError
 
 ACTION_PREFIX = "EA "
@@ -50,6 +52,7 @@ class BakeInputs:
     angular_velocity: np.ndarray  # (3,) rad/s
     contact: ContactParams
     air_drag: float
+    segments: list = dataclasses.field(default_factory=list)   # ContactParams per contact
 
     @property
     def duration(self) -> float:
@@ -133,7 +136,7 @@ def gather(context, obj: bpy.types.Object) -> BakeInputs:
         velocity=np.array(settings.initial_velocity, dtype=np.float64),
         angular_velocity=np.array(settings.initial_angular_velocity, dtype=np.float64),
         contact=ContactParams(kappa=float(settings.kappa), damping=float(settings.damping)),
-        air_drag=float(settings.air_drag))
+        air_drag=float(settings.air_drag), segments=segments.engine_segments(settings))
 
 
 def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
@@ -147,6 +150,7 @@ def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
         orientation=(1.0, 0.0, 0.0, 0.0),
         angular_velocity=inputs.angular_velocity,
         contact=inputs.contact,
+        segments=inputs.segments,
         air_drag=inputs.air_drag,
         duration=inputs.duration,
         progress=progress)
@@ -186,3 +190,4 @@ def write(obj: bpy.types.Object, inputs: BakeInputs, result: BakeResult) -> None
     record.frame_end = int(inputs.frames[-1])
     record.contacts = len(result.trajectory.contacts)
     obj.elastic_anim.enabled = True
+    markers.write(obj, inputs, result)    # marker Empties, path curve, per-bounce data

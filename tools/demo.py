@@ -9,7 +9,10 @@ Run with the venv's Python (Blender as the ``bpy`` module)::
 2. builds a scene: a floor plane and an icosphere thrown sideways (+x) onto it,
 3. bakes it with ``bpy.ops.elastic_anim.bake()`` and saves ``out/demo.blend``,
 4. plots the centre-of-mass trajectory (x against z) with the contact start/end points, like
-   the paper's Fig. 3, to ``out/demo.png`` (matplotlib, Agg).
+   the paper's Fig. 3, to ``out/demo.png`` (matplotlib, Agg),
+5. drags the last collision marker 30 % farther along x, refits (launch velocity and floor
+   tilt allowed), rebakes and plots the before/after figure ``out/demo_refit.png``
+   (``tools/demo_refit.py``).
 """
 
 from __future__ import annotations
@@ -166,6 +169,10 @@ def main(argv=None) -> int:
              f"Ball thrown onto the floor: {len(inputs.frames)} frames baked, {n} contacts "
              f"(kappa = {ball.elastic_anim.kappa:.0f} N/m³, R = {ball.elastic_anim.damping:g} N s/m)")
         log(f"wrote {os.path.relpath(png, ROOT)}")
+
+        import demo_refit      # tools/ is on sys.path (this script's folder)
+        refit_png = demo_refit.run(bpy, ball, out, log)["png"]
+        log(f"wrote {os.path.relpath(refit_png, ROOT)}")
     finally:
         shutil.rmtree(user, ignore_errors=True)
     return 0

@@ -85,5 +85,30 @@ class VIEW3D_PT_elastic_anim_launch(_ElasticPanel, bpy.types.Panel):
         sub.prop(settings, "frame_end")
 
 
+class VIEW3D_PT_elastic_anim_squash(_ElasticPanel, bpy.types.Panel):
+    """The squash at every contact (shape keys): material and BEM resolution."""
+
+    bl_label = "Squash"
+    bl_parent_id = "VIEW3D_PT_elastic_anim"
+
+    def draw_header(self, context):
+        self.layout.prop(context.object.elastic_anim, "deform", text="")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.object.elastic_anim
+        col = layout.column()
+        col.enabled = settings.deform
+        col.prop(settings, "poisson_ratio")
+        col.prop(settings, "youngs_modulus")
+        col.prop(settings, "bem_nodes")
+        state = settings.bake
+        if state.baked and state.squash_frames:
+            col.label(text=f"{state.squash_frames} squash frames, peak "
+                           f"{state.peak_pressure / 1000.0:.3g} kPa", icon='MOD_SOFT')
+
+
 CLASSES = (VIEW3D_PT_elastic_anim, VIEW3D_PT_elastic_anim_physics,
-           VIEW3D_PT_elastic_anim_launch)
+           VIEW3D_PT_elastic_anim_launch, VIEW3D_PT_elastic_anim_squash)

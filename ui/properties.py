@@ -8,8 +8,10 @@ edited by hand.
 """
 
 import bpy
-from bpy.props import (BoolProperty, FloatProperty, FloatVectorProperty, IntProperty,
-                       PointerProperty, StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
+
+from . import segments as _segments
 
 
 class ElasticAnimBakeState(bpy.types.PropertyGroup):
@@ -39,6 +41,18 @@ class ElasticAnimBakeState(bpy.types.PropertyGroup):
     frame_end: IntProperty(options={'HIDDEN'})
     contacts: IntProperty(options={'HIDDEN'})
     seconds: FloatProperty(options={'HIDDEN'})
+    # The squash (issue 3, operators/shape_keys.py): what the shape-key bake created.
+    basis_created: BoolProperty(options={'HIDDEN'},
+                                description="The bake added the 'Basis' shape key")
+    shape_action_name: StringProperty(options={'HIDDEN'},
+                                      description="Action of ours on the mesh's shape keys")
+    shape_had_animation_data: BoolProperty(options={'HIDDEN'})
+    shape_prev_action_name: StringProperty(options={'HIDDEN'})
+    shape_prev_action_slot: StringProperty(options={'HIDDEN'})
+    shape_prev_fake_user: BoolProperty(options={'HIDDEN'})
+    squash_frames: IntProperty(options={'HIDDEN'})
+    peak_pressure: FloatProperty(options={'HIDDEN'}, description="Pa")
+    proxy_nodes: IntProperty(options={'HIDDEN'})
 
 
 def _collider_poll(self, obj) -> bool:
@@ -84,6 +98,54 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
                              description="First baked frame (the initial pose, t = 0)")
     frame_end: IntProperty(name="End", default=250, min=0, description="Last baked frame")
     bake: PointerProperty(type=ElasticAnimBakeState, options={'HIDDEN'})
+    # Directing the bounce (issue 4): per-bounce constants, pins and refit options.
+    segments: CollectionProperty(type=_segments.ElasticAnimSegment, name="Bounces")
+    active_segment: IntProperty(name="Active Bounce", default=0, options={'HIDDEN'})
+    pins: CollectionProperty(type=_segments.ElasticAnimPin, name="Pinned Markers")
+    auto_refit: BoolProperty(
+        name="Auto Refit", default=True,
+        description="Refit and rebake as soon as a dragged marker is released")
+    refit_mode: EnumProperty(
+        name="Refit Mode", default='AUTO',
+        items=(('AUTO', "Auto", "Bounce by bounce, then all together if that lands closer"),
+               ('JOINT', "Joint", "All bounces at once"),
+               ('SEQUENTIAL', "Sequential", "Bounce by bounce, as in the paper")),
+        description="How the per-bounce constants are fitted to the markers")
+    fit_launch_velocity: BoolProperty(
+        name="Fit Launch Velocity", default=False,
+        description="Let the refit change the launch velocity (needed to move the first "
+                    "landing)")
+    use_deflection: BoolProperty(
+        name="Floor Tilt", default=False,
+        description="Let the refit tilt the contact force of each bounce (a bumpy floor), "
+                    "needed for sideways moves")
+    max_deflection_deg: FloatProperty(
+        name="Max Tilt", default=10.0, min=0.0, max=45.0, subtype='NONE',
+        description="Largest tilt of the contact force per bounce, degrees (with Floor Tilt)")
+    launch_fitted: BoolProperty(options={'HIDDEN'},
+                                description="initial_velocity was set by a refit")
+    base_velocity: FloatVectorProperty(size=3, options={'HIDDEN'},
+                                       description="initial_velocity before the first refit")
+    refit_report: StringProperty(options={'HIDDEN'},
+                                 description="Summary of the last refit ('!' lines: warnings)")
+    # The squash at every contact (issue 3).
+    deform: BoolProperty(
+        name="Deform", default=True,
+        description="Squash the mesh at every frame in contact (BEM elasticity), baked onto "
+                    "shape keys 'EA <frame>'")
+    poisson_ratio: FloatProperty(
+        name="Poisson's Ratio", default=0.45, min=0.0, max=0.4999, precision=3, step=1,
+        description="How much the body bulges sideways when squashed; near 0.5 it keeps its "
+                    "volume")
+    youngs_modulus: FloatProperty(
+        name="Young's Modulus", default=1.0e5, min=1.0, soft_min=1.0e3, soft_max=1.0e9,
+        precision=0, step=10000,
+        description="Stiffness of the material (Pa); only scales the reported contact pressure "
+                    "(the squash itself follows the contact)")
+    bem_nodes: IntProperty(
+        name="BEM Nodes", default=800, min=20, max=4000, soft_min=100, soft_max=2000,
+        description="Node budget of the surface the elasticity is solved on (finer meshes get "
+                    "a coarser proxy); more is finer and slower")
 
     def frame_range(self, scene) -> tuple[int, int]:
         """(first, last) frame of the bake, inclusive."""
@@ -93,4 +155,4 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
 
 
 #: Registration order matters: nested groups first.
-CLASSES = (ElasticAnimBakeState, ElasticAnimSettings)
+CLASSES = _segments.PROPERTY_CLASSES + (ElasticAnimBakeState, ElasticAnimSettings)

@@ -8,14 +8,18 @@ with u [m] and t [Pa] the nodal displacements and tractions. G is assembled for 
 (divide by E for a real material); H is dimensionless. Integration classes per
 (node, element) pair:
 
-* far: one 7-point rule for every pair, evaluated as dense (nodes x quadrature points)
-  blocks and scattered to nodes with a sparse product;
-* near (node close to the element, not on it): the far contribution is replaced by a
-  rule on 4**level sub-triangles, the level chosen by distance / element size;
+* far: the 3-point (degree 2) rule for every pair, evaluated as dense (nodes x quadrature
+  points) blocks and scattered to nodes with a sparse product;
+* near (node-to-element distance below 2 element sizes, node not on the element): the far
+  contribution is replaced by the 7-point rule on 4**level sub-triangles, level 0, 1, 2 by
+  distance / element size (see NEAR_CLASSES); the pairs come from a k-d tree;
 * touching (node is a corner): G by a Duffy transform; H off-diagonal terms the same way
   (on a flat element dr/dn = 0 and N_b vanishes at the node, so the integrand is 1/r);
 * diagonal blocks of H (free term + strongly singular part) from the rigid-body identity:
   a rigid translation produces no traction, so every block row of H sums to zero.
+
+Quadrature errors of these settings are ~1e-5 relative to a much finer reference (measured
+on icospheres), far below the discretisation error of flat linear elements.
 """
 
 from __future__ import annotations
@@ -40,8 +44,15 @@ _CHUNK_POINTS = 32_000  # (source, quadrature point) pairs per kernel block: sta
 WORKERS = min(2, os.cpu_count() or 1)
 
 
+def settings() -> tuple:
+    """The quadrature settings (part of the compliance cache key)."""
+    return (FAR_DEGREE, NEAR_CLASSES, DUFFY_ORDER)
+
+
 def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float) -> tuple[np.ndarray, np.ndarray]:
     """Assemble H (3n, 3n) [-] and G (3n, 3n) [m/Pa for E = 1 Pa] for a closed surface.
+
+    Both are returned Fortran-ordered (row 3i+k: collocation node i, component k).
 
     Args:
         vertices: (n, 3) node coordinates [m], validated by :func:`geometry.as_mesh`.
@@ -51,19 +62,21 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float) -> tuple[np.nda
     v, f = vertices, faces
     n = len(v)
     normals, areas = face_normals_areas(v, f)
-    H = np.zeros((3 * n, 3 * n))
-    G = np.zeros((3 * n, 3 * n))
-    _far_pass(v, f, normals, areas, nu, H, G)
+    # filled as their C-ordered transposes, returned as Fortran-ordered views: LAPACK
+    # factorises them (and takes G as right-hand sides) without transposing copies
+    ht = np.zeros((3 * n, 3 * n))
+    gt = np.zeros((3 * n, 3 * n))
+    _far_pass(v, f, normals, areas, nu, ht, gt)
     rows, cols, gvals, hvals = _correction_terms(v, f, normals, areas, nu)
     size = 9 * n * n
-    flat = rows * (3 * n) + cols
-    G += np.bincount(flat, weights=gvals, minlength=size).reshape(3 * n, 3 * n)
-    H += np.bincount(flat, weights=hvals, minlength=size).reshape(3 * n, 3 * n)
-    _rigid_body_diagonal(H, n)
-    return H, G
+    flat = cols * (3 * n) + rows
+    gt += np.bincount(flat, weights=gvals, minlength=size).reshape(3 * n, 3 * n)
+    ht += np.bincount(flat, weights=hvals, minlength=size).reshape(3 * n, 3 * n)
+    _rigid_body_diagonal(ht, n)
+    return ht.T, gt.T
 
 
-def _far_pass(v, f, normals, areas, nu, H, G) -> None:
+def _far_pass(v, f, normals, areas, nu, ht, gt) -> None:
     """Every (node, element) pair with the far rule, in blocks of consecutive source nodes.
 
     Kernel arrays are (source, quadrature point) with the long point axis innermost; points
@@ -78,8 +91,8 @@ def _far_pass(v, f, normals, areas, nu, H, G) -> None:
     wj = (w[:, None] * areas[None, :]).reshape(1, q * nf)               # (1, Q)
     scatter = sp.csr_matrix((np.ones(3 * nf), (f.T.ravel(), np.arange(3 * nf))),
                             shape=(n, 3 * nf))                          # (n, 3F)
-    G4 = G.reshape(n, 3, n, 3)
-    H4 = H.reshape(n, 3, n, 3)
+    g4 = gt.reshape(n, 3, n, 3)          # [j, l, i, k] = G[3i+k, 3j+l]
+    h4 = ht.reshape(n, 3, n, 3)
     step = max(1, _CHUNK_POINTS // (nf * q))
 
     def block(s: int) -> None:
@@ -91,12 +104,12 @@ def _far_pass(v, f, normals, areas, nu, H, G) -> None:
         corner = np.ascontiguousarray(corner.reshape(15 * m, 3 * nf).T)  # (3F, 15 m)
         nodal = (scatter @ corner).reshape(n, 15, m)
         for row, (a, b) in enumerate(U_PAIRS):
-            G4[s:e, a, :, b] = nodal[:, row, :].T
+            g4[:, b, s:e, a] = nodal[:, row, :]
             if a != b:
-                G4[s:e, b, :, a] = nodal[:, row, :].T
+                g4[:, a, s:e, b] = nodal[:, row, :]
         for a in range(3):
             for b in range(3):
-                H4[s:e, a, :, b] = nodal[:, 6 + 3 * a + b, :].T
+                h4[:, b, s:e, a] = nodal[:, 6 + 3 * a + b, :]
 
     _run_blocks(block, range(0, n, step))
 
@@ -120,9 +133,22 @@ def near_pairs(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
                       v[f[:, 0]] - v[f[:, 2]]], axis=1)
     size = np.linalg.norm(edges, axis=2).max(axis=1)                    # (F,)
     cent = v[f].mean(axis=1)
-    reach = (NEAR_CLASSES[-1][0] + 1.0) * size.max()
-    dm = cKDTree(v).sparse_distance_matrix(cKDTree(cent), reach, output_type="coo_matrix")
-    node, face = dm.row.astype(np.int64), dm.col.astype(np.int64)
+    # candidates by centroid distance, faces bucketed by size so that a few large faces
+    # do not widen the search for all (closest distance >= centroid distance - size)
+    edges_q = np.quantile(size, [0.5, 0.9, 0.99])
+    bucket = np.searchsorted(edges_q, size)
+    node_tree = cKDTree(v)
+    nodes_l, faces_l = [], []
+    for b in range(len(edges_q) + 1):
+        members = np.flatnonzero(bucket == b)
+        if len(members) == 0:
+            continue
+        reach = (NEAR_CLASSES[-1][0] + 1.0) * size[members].max()
+        dm = node_tree.sparse_distance_matrix(cKDTree(cent[members]), reach,
+                                              output_type="coo_matrix")
+        nodes_l.append(dm.row.astype(np.int64))
+        faces_l.append(members[dm.col])
+    node, face = np.concatenate(nodes_l), np.concatenate(faces_l)
     order = np.lexsort((face, node))
     node, face = node[order], face[order]
     touching = np.any(f[face] == node[:, None], axis=1)
@@ -152,8 +178,8 @@ def _pair_terms(v, f, normals, areas, nu, node, face, bary, w):
 
 def _pair_block(v, f, normals, areas, nu, node, face, bary, w):
     tri = v[f[face]]                                                    # (P, 3, 3)
-    y = np.einsum("qa,pad->dpq", bary, tri)                             # (3, P, q)
-    dx = y - v[node].T[:, :, None]
+    y = np.matmul(bary, tri)                                           # (P, q, 3)
+    dx = (y - v[node][:, None, :]).transpose(2, 0, 1)                  # (3, P, q)
     k = kelvin_stack(dx, normals[face].T[:, :, None], areas[face][:, None] * w[None, :], nu)
     corner = k @ bary                                                   # (15, P, 3)
     p = len(node)
@@ -193,9 +219,12 @@ def _correction_terms(v, f, normals, areas, nu):
     return rows, cols, np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts])
 
 
-def _rigid_body_diagonal(H: np.ndarray, n: int) -> None:
-    """Set each diagonal 3x3 block of H to minus the sum of the off-diagonal blocks of its row."""
-    H4 = H.reshape(n, 3, n, 3)
+def _rigid_body_diagonal(ht: np.ndarray, n: int) -> None:
+    """Set each diagonal 3x3 block of H to minus the sum of the off-diagonal blocks of its row.
+
+    ``ht`` is H transposed (C order): block row i of H is block column i of ht.
+    """
+    h4 = ht.reshape(n, 3, n, 3)          # [j, l, i, k]
     ar = np.arange(n)
-    H4[ar, :, ar, :] = 0.0
-    H4[ar, :, ar, :] = -H4.sum(axis=2)
+    h4[ar, :, ar, :] = 0.0
+    h4[ar, :, ar, :] = -h4.sum(axis=0).transpose(1, 0, 2)

@@ -2,7 +2,8 @@
 
 A file ``<key>.npz`` holds ``version`` (int), ``key`` (str) and ``compliance_t`` ((3n, 3n)
 float64, the transposed compliance for E = 1 Pa). The key is the SHA-256 of the format
-version, Poisson's ratio and the bytes of the proxy vertices (float64) and faces (int64).
+version, Poisson's ratio, the quadrature settings and the bytes of the proxy vertices
+(float64) and faces (int64).
 Files that cannot be read, are of another version, key or shape, or hold non-finite values
 are ignored and rewritten. Files are written atomically (temporary file + rename).
 """
@@ -18,17 +19,22 @@ from typing import Callable
 
 import numpy as np
 
+from . import assembly
+
 FORMAT_VERSION = 1
 MEMORY_ENTRIES = 4
+MEMORY_BYTES = 1 << 30          # the newest entry is always kept, even if larger
 _memory: "OrderedDict[str, np.ndarray]" = OrderedDict()
 
 
 def cache_key(vertices: np.ndarray, faces: np.ndarray, poisson_ratio: float) -> str:
-    """Hex SHA-256 of (format version, nu, vertices (n, 3) float64, faces (F, 3) int64)."""
+    """Hex SHA-256 of (format version, nu, quadrature settings, vertices (n, 3) float64,
+    faces (F, 3) int64)."""
     h = hashlib.sha256()
     h.update(b"elastic_anim.bem.compliance")
     h.update(np.int64(FORMAT_VERSION).tobytes())
     h.update(np.float64(poisson_ratio).tobytes())
+    h.update(repr(assembly.settings()).encode())
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)
     h.update(np.int64(v.shape[0]).tobytes())
@@ -52,15 +58,17 @@ def _read(path: str, key: str, size: int) -> np.ndarray | None:
 
 
 def _write(path: str, key: str, arr: np.ndarray) -> None:
+    """Write atomically; a cache that cannot be written is skipped (the result stays valid)."""
     folder = os.path.dirname(path)
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+    tmp = None
     try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, version=np.int64(FORMAT_VERSION), key=np.str_(key), compliance_t=arr)
         os.replace(tmp, path)
     except OSError:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.remove(tmp)
 
 
@@ -86,7 +94,8 @@ def cached_compliance(key: str, size: int, compute: Callable[[], np.ndarray],
             _write(path, key, arr)
     arr.flags.writeable = False
     _memory[key] = arr
-    while len(_memory) > MEMORY_ENTRIES:
+    while len(_memory) > 1 and (len(_memory) > MEMORY_ENTRIES or
+                                sum(a.nbytes for a in _memory.values()) > MEMORY_BYTES):
         _memory.popitem(last=False)
     return arr, source
 

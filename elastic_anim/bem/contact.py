@@ -17,14 +17,17 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sp
 
-from ..errors import ParameterError
+from ..errors import ParameterError, SimulationError
 from .cache import cache_key, cached_compliance
 from .geometry import as_mesh
 from .rigid import RigidBody
 from .solver import ElastostaticBEM, check_material
 
 MAX_ACTIVE_SET_ITERATIONS = 100
+#: deepest penetration accepted, as a fraction of the body's extent along the plane normal
+MAX_DEPTH_FRACTION = 0.5
 
 
 def _planes(plane_point, plane_normal) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +69,6 @@ class ContactDeformer:
         key = cache_key(self.vertices, self.faces, self.poisson_ratio)
         self.compliance_t, self.cache_source = cached_compliance(
             key, 3 * self.n, self._compute, cache_dir)
-        self._rows = self.compliance_t.reshape(self.n, 3, 3 * self.n)
         self.peak_pressure = 0.0
         self.pressures = np.zeros(self.n)
         self.contact_nodes = np.zeros(0, dtype=np.int64)
@@ -75,7 +77,7 @@ class ContactDeformer:
 
     def _compute(self) -> np.ndarray:
         bem = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
-        return bem.compliance().T
+        return bem.compliance_transposed()
 
     def rigid_pose(self, world_vertices) -> tuple[np.ndarray, np.ndarray]:
         """Rotation (3, 3) and translation (3,) with world = body @ R.T + c (least squares)."""
@@ -107,6 +109,11 @@ class ContactDeformer:
         points, normals = _planes(plane_point, plane_normal)
         k = len(points)
         depth = np.einsum("pd,pd->p", points, normals)[None, :] - w @ normals.T   # (n, k)
+        extent = np.ptp(depth, axis=0)
+        if np.any(depth.max(axis=0) > MAX_DEPTH_FRACTION * extent):
+            raise SimulationError(
+                "the body penetrates a collider by more than half its size; a linear squash "
+                "cannot resolve that (reduce the time step or raise the contact stiffness)")
         nb = normals @ rot                                  # plane normals in the body frame
         u, p, active, its = self._solve(depth, nb)
         self.iterations = its
@@ -132,6 +139,7 @@ class ContactDeformer:
             return np.zeros(3 * n), np.zeros(0), active, 0
         if self._response is None or self._response.shape[0] != n * k:
             self._response = np.empty((n * k, 3 * n))      # rows computed on demand
+            self._response.fill(0.0)                        # fault the pages in once, now
         response = self._response
         have = np.zeros(n * k, dtype=bool)
         margin = 2.0 * flat_depth.max()
@@ -142,15 +150,19 @@ class ContactDeformer:
             need = active[~have[active]]
             if len(need):
                 # response of a unit normal pressure at (node, plane): n . rows(node) -> (m, 3n)
-                rows, nrm = self._rows[need // k], nb[need % k]
-                resp = rows[:, 0, :] * nrm[:, 0:1]
-                resp += rows[:, 1, :] * nrm[:, 1:2]
-                resp += rows[:, 2, :] * nrm[:, 2:3]
-                response[need] = resp
+                # as a sparse (m, 3n) selector times the dense rows: reads 3 rows per pair
+                sel = sp.csr_matrix((nb[need % k].ravel(),
+                                     (np.repeat(np.arange(len(need)), 3),
+                                      (3 * (need // k)[:, None] + np.arange(3)).ravel())),
+                                    shape=(len(need), 3 * n))
+                response[need] = sel @ self.compliance_t
                 have[need] = True
             p = sla.lu_solve(sla.lu_factor(self._normal_block(response, active, active, nb, k).T,
                                            check_finite=False),
                              flat_depth[active], check_finite=False)
+            solved = active
+            if not np.all(np.isfinite(p)):
+                raise SimulationError("the contact system is singular (overlapping planes?)")
             if np.any(p < 0.0):
                 active = active[p >= 0.0]
                 if len(active) == 0:
@@ -160,7 +172,7 @@ class ContactDeformer:
             gap[np.isin(cand, active)] = 0.0
             add = cand[gap > tol]
             if len(add) == 0:
-                u = p @ response[active]
+                u = np.einsum("s,sc->c", p, response[active])
                 full = flat_depth - (u.reshape(n, 3) @ nb.T).ravel()
                 full[active] = 0.0
                 add = np.flatnonzero(full > tol)
@@ -169,8 +181,9 @@ class ContactDeformer:
                 margin *= 2.0
                 cand = np.union1d(np.flatnonzero(flat_depth > -margin), add)
             active = np.union1d(active, add)
-        u = p @ response[active]
-        return u, p, active, its
+        # no convergence (cycling): keep the last solve without pulling pressures
+        p = np.maximum(p, 0.0)
+        return np.einsum("s,sc->c", p, response[solved]), p, solved, its
 
     @staticmethod
     def _normal_block(response, src, dst, nb, k):

@@ -22,12 +22,13 @@ def as_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
 
     Raises:
         ParameterError if the arrays have the wrong shape; MeshError if the surface is not a
-        closed, consistently wound, outward-facing 2-manifold.
+        closed, consistently wound, outward-facing 2-manifold or has loose vertices.
     """
     v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64))
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
-        raise ParameterError("vertices", f"expected an (n, 3) array with n >= 4, got shape {v.shape}")
+        raise ParameterError("vertices",
+                             f"expected an (n, 3) array with n >= 4, got shape {v.shape}")
     if f.ndim != 2 or f.shape[1] != 3 or len(f) < 4:
         raise ParameterError("faces", f"expected an (F, 3) integer array, got shape {f.shape}")
     if not np.issubdtype(f.dtype, np.integer):
@@ -41,6 +42,10 @@ def as_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     if f.min() < 0 or f.max() >= len(v):
         raise MeshError("bad_indices", "face indices out of range of the vertex array",
                         count=int(np.sum((f < 0) | (f >= len(v)))))
+    unused = np.setdiff1d(np.arange(len(v)), f.ravel())
+    if len(unused):
+        raise MeshError("non_manifold", f"{len(unused)} vertices are not used by any face "
+                        "(delete loose vertices)", count=len(unused))
     normals, areas = face_normals_areas(v, f)
     scale = float(np.ptp(v, axis=0).max())
     degenerate = np.flatnonzero(areas <= 1e-14 * scale * scale)

@@ -15,23 +15,70 @@ from .decimate import decimate, triangle_quality
 from .geometry import as_mesh, closest_point_barycentric
 
 #: a mesh within budget is its own proxy if its worst triangle is at least this good
-MIN_OWN_QUALITY = 0.05
+MIN_OWN_QUALITY = 0.1
+#: ... and no edge is longer than this many target edge lengths
+MAX_OWN_EDGE = 3.0
+#: coarser meshes are subdivided until they have at least budget / MIN_NODES_DIVISOR nodes
+MIN_NODES_DIVISOR = 4
 CANDIDATE_FACES = 12
 
 
-def _subdivide(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """1-to-4 midpoint subdivision (same surface, same winding)."""
-    n = len(v)
+def _edge_index(f: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edge keys a*n+b (m,) and, per face, the ids of edges 01, 12, 20 (F, 3)."""
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
     uniq, inv = np.unique(key, return_inverse=True)
-    mids = 0.5 * (v[uniq // n] + v[uniq % n])
-    m = (n + inv).reshape(3, len(f)).T                   # midpoint ids of edges 01, 12, 20
-    a, b, c = f[:, 0], f[:, 1], f[:, 2]
-    m01, m12, m20 = m[:, 0], m[:, 1], m[:, 2]
-    nf = np.concatenate([np.stack(t, 1) for t in
-                         ((a, m01, m20), (m01, b, m12), (m20, m12, c), (m01, m12, m20))])
-    return np.concatenate([v, mids]), nf
+    return uniq, inv.reshape(3, len(f)).T
+
+
+def _split_edges(v: np.ndarray, f: np.ndarray, split: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split the marked edges at their midpoints (conforming red-green refinement).
+
+    Args:
+        v: (n, 3); f: (F, 3); split: (m,) bool over the edges of :func:`_edge_index`.
+    Returns (vertices, faces), same surface and winding; all-True is 1-to-4 subdivision.
+    """
+    n = len(v)
+    uniq, fe = _edge_index(f, n)
+    mid_id = np.full(len(uniq), -1)
+    mid_id[split] = n + np.arange(split.sum())
+    mids = 0.5 * (v[uniq[split] // n] + v[uniq[split] % n])
+    marked = split[fe]                                             # (F, 3) edges 01, 12, 20
+    count = marked.sum(axis=1)
+    # rotate faces: one marked edge -> it is 01; two -> the unmarked one is 20
+    shift = np.zeros(len(f), dtype=np.int64)
+    one, two = count == 1, count == 2
+    shift[one] = np.argmax(marked[one], axis=1)
+    shift[two] = (np.argmin(marked[two], axis=1) + 1) % 3
+    rot = (shift[:, None] + np.arange(3)) % 3
+    rows = np.arange(len(f))[:, None]
+    fr, mr = f[rows, rot], mid_id[fe][rows, rot]
+    a, b, c = fr[:, 0], fr[:, 1], fr[:, 2]
+    mab, mbc, mca = mr[:, 0], mr[:, 1], mr[:, 2]
+    parts = [fr[count == 0]]
+    s = one
+    parts += [np.stack([a[s], mab[s], c[s]], 1), np.stack([mab[s], b[s], c[s]], 1)]
+    s = two
+    parts += [np.stack([mab[s], b[s], mbc[s]], 1), np.stack([a[s], mab[s], mbc[s]], 1),
+              np.stack([a[s], mbc[s], c[s]], 1)]
+    s = count == 3
+    parts += [np.stack(t, 1) for t in ((a[s], mab[s], mca[s]), (mab[s], b[s], mbc[s]),
+                                        (mca[s], mbc[s], c[s]), (mab[s], mbc[s], mca[s]))]
+    return np.concatenate([v, mids]), np.concatenate(parts)
+
+
+def _edge_lengths(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Lengths (m,) of the unique edges, in :func:`_edge_index` order [m]."""
+    n = len(v)
+    uniq, _ = _edge_index(f, n)
+    return np.linalg.norm(v[uniq // n] - v[uniq % n], axis=1)
+
+
+def target_edge_length(v: np.ndarray, f: np.ndarray, nodes: int) -> float:
+    """Edge length of an equilateral mesh of the same area with ``nodes`` vertices [m]."""
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]),
+                                axis=1).sum()
+    return float(np.sqrt(4.0 * area / (np.sqrt(3.0) * 2.0 * nodes)))
 
 
 def build_proxy(vertices, faces, node_budget: int = 800) -> tuple[np.ndarray, np.ndarray]:
@@ -42,10 +89,13 @@ def build_proxy(vertices, faces, node_budget: int = 800) -> tuple[np.ndarray, np
         node_budget: wanted proxy size (>= 20).
 
     Returns:
-        (proxy_vertices (p, 3) float64, proxy_faces (q, 3) int64). A mesh within budget
-        whose triangles are all reasonable is returned unchanged (copied); a larger one is
-        decimated by quadric edge collapse; a small mesh of very poor triangles is first
-        subdivided, then decimated back to the budget (which evens the triangles out).
+        (proxy_vertices (p, 3) float64, proxy_faces (q, 3) int64), on the same surface up to
+        the decimation error. A mesh within budget, not coarser than budget / 4 nodes, with
+        no very poor or very long triangle is returned unchanged (copied). Otherwise it is
+        refined (1-to-4 subdivision while too coarse, then splitting of the edges longer than
+        4/3 of the target length) and decimated by quadric edge collapse to the budget,
+        which also evens the triangles out. Raises MeshError if the input is not a closed,
+        consistently wound manifold.
     """
     try:
         budget = int(node_budget)
@@ -53,11 +103,28 @@ def build_proxy(vertices, faces, node_budget: int = 800) -> tuple[np.ndarray, np
         raise ParameterError("node_budget", "must be an integer") from None
     if budget < 20:
         raise ParameterError("node_budget", f"must be at least 20, got {node_budget}")
-    v, f = as_mesh(vertices, faces)
-    if len(v) <= budget and triangle_quality(v, f).min() >= MIN_OWN_QUALITY:
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if f.ndim == 2 and f.size and np.issubdtype(f.dtype, np.integer) and v.ndim == 2 \
+            and f.min() >= 0 and f.max() < len(v):
+        used = np.unique(f)                       # drop loose vertices of the render mesh
+        if len(used) < len(v):
+            remap = np.full(len(v), -1)
+            remap[used] = np.arange(len(used))
+            v, f = v[used], remap[f]
+    v, f = as_mesh(v, f)
+    length = target_edge_length(v, f, budget)
+    if (budget // MIN_NODES_DIVISOR <= len(v) <= budget
+            and triangle_quality(v, f).min() >= MIN_OWN_QUALITY
+            and _edge_lengths(v, f).max() <= MAX_OWN_EDGE * length):
         return v.copy(), f.copy()
-    while len(v) <= budget:
-        v, f = _subdivide(v, f)
+    while len(v) < budget // MIN_NODES_DIVISOR:
+        v, f = _split_edges(v, f, np.ones(len(_edge_lengths(v, f)), dtype=bool))
+    for _ in range(16):
+        split = _edge_lengths(v, f) > (4.0 / 3.0) * length
+        if not np.any(split):
+            break
+        v, f = _split_edges(v, f, split)
     pv, pf = decimate(v, f, budget)
     return as_mesh(pv, pf)
 

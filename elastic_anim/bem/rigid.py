@@ -41,7 +41,10 @@ def _to_nodes(f: np.ndarray, n: int, per_slot: np.ndarray) -> np.ndarray:
 
 
 class RigidBody:
-    """Volume properties and rigid-mode operators of a closed surface (vertices (n,3), faces (F,3))."""
+    """Volume properties and rigid-mode operators of a closed surface.
+
+    Args: v (n, 3) vertices [m], f (F, 3) outward triangles (validated by ``as_mesh``).
+    """
 
     def __init__(self, v: np.ndarray, f: np.ndarray):
         n = len(v)

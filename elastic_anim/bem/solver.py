@@ -53,10 +53,11 @@ class ElastostaticBEM:
 
     Attributes:
         H: (3n, 3n) double-layer matrix [-]; G1: (3n, 3n) single-layer matrix for E = 1 Pa
-        [m/Pa]; ``H u = (G1 / E) t``. body: :class:`RigidBody` (volume, centroid, rigid modes).
+        [m/Pa]; ``H u = (G1 / E) t`` (both Fortran-ordered). body: :class:`RigidBody`
+        (volume, centroid, rigid modes).
     """
 
-    def __init__(self, vertices, faces, youngs_modulus=1.0, poisson_ratio=0.3):
+    def __init__(self, vertices, faces, youngs_modulus, poisson_ratio):
         self.youngs_modulus, self.poisson_ratio = check_material(youngs_modulus, poisson_ratio)
         self.vertices, self.faces = as_mesh(vertices, faces)
         self.n = len(self.vertices)
@@ -80,7 +81,7 @@ class ElastostaticBEM:
         n3 = 3 * self.n
         modes = self.body.modes / np.sqrt(self.n)
         modes = modes / np.linalg.norm(modes, axis=0)
-        aug = np.zeros((n3 + 6, n3 + 6))
+        aug = np.zeros((n3 + 6, n3 + 6), order="F")
         aug[:n3, :n3] = self.H
         aug[:n3, n3:] = modes
         aug[n3:, :n3] = modes.T
@@ -107,17 +108,30 @@ class ElastostaticBEM:
 
         ``u = compliance() @ t.ravel() / E`` equals ``displacements_from_tractions(t)``; column
         3j+l is the displacement field of a unit nodal traction l at node j. One dense LU
-        and 3n back-substitutions.
+        and 3n back-substitutions. (A Fortran-ordered view of :meth:`compliance_transposed`.)
         """
+        return self.compliance_transposed().T
+
+    def compliance_transposed(self) -> np.ndarray:
+        """The transpose of :meth:`compliance`, C-contiguous: row 3j+l is the nodal displacement
+        field (3n,) of a unit traction l at node j [m/Pa, E = 1 Pa]."""
         n3 = 3 * self.n
-        rhs = np.zeros((n3 + 6, n3))
+        rhs = np.zeros((n3 + 6, n3), order="F")
         rhs[:n3] = self.G1
         if self._aug_lu is not None:
-            c = sla.lu_solve(self._aug_lu, rhs, check_finite=False, overwrite_b=True)[:n3]
+            x = sla.lu_solve(self._aug_lu, rhs, check_finite=False, overwrite_b=True)
         else:
-            c = sla.solve(self._augmented(), rhs, overwrite_a=True, overwrite_b=True,
-                          check_finite=False)[:n3]
-        q = self.body.load_operator()
-        up, tp = self.body.particular_fields(self.poisson_ratio)
-        c += (up - c @ tp) @ q
-        return self.body.remove_rigid(c)
+            x = sla.solve(self._augmented(), rhs, overwrite_a=True, overwrite_b=True,
+                          check_finite=False)
+        c = x[:n3]                                   # H-bordered solve of H u = G t
+        # A = Pi (C + D Q), D = u_p - C t_p, Pi = I - R (L R)^-1 L: a rank-12 update of C
+        body = self.body
+        q = body.load_operator()
+        up, tp = body.particular_fields(self.poisson_ratio)
+        d = up - c @ tp
+        lc = body.functionals @ c + (body.functionals @ d) @ q
+        left = np.concatenate([d, -body.modes], axis=1)                     # (3n, 12)
+        right = np.concatenate([q, np.linalg.solve(body._lr, lc)], axis=0)  # (12, 3n)
+        at = right.T @ left.T                                               # (3n, 3n)
+        at += c.T
+        return at

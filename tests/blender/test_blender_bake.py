@@ -73,6 +73,7 @@ def _parented(obj):
 def test_world_motion_matches_engine(ext, scene, setup):
     obj = add_icosphere(location=(0.2, 0.1, 2.0))
     s = obj.elastic_anim
+    s.deform = False                       # rigid motion only: the squash has its own tests
     s.initial_velocity = (1.5, 0.5, 0.0)
     s.initial_angular_velocity = (0.0, 2.0, 1.0)
     if setup is not None:
@@ -90,6 +91,7 @@ def test_world_motion_matches_engine(ext, scene, setup):
 
 def test_contacts_are_visible(ext, scene):
     obj = add_icosphere(location=(0.0, 0.0, 2.0))
+    obj.elastic_anim.deform = False        # the rigid rest mesh, not the squash
     scene.frame_end = 72
     frames, com, *_ = expected_motion(obj, scene)
     bpy.ops.elastic_anim.bake()
@@ -234,6 +236,7 @@ def test_tilted_plane_collider(ext, scene):
                                      rotation=(0.0, math.radians(15), 0.0))
     floor = bpy.context.active_object
     obj = add_icosphere(location=(0.0, 0.0, 2.0))
+    obj.elastic_anim.deform = False
     obj.elastic_anim.collider = floor
     normal = np.array(floor.matrix_world.to_3x3() @ __import__("mathutils").Vector((0, 0, 1)))
     point = np.array(floor.matrix_world.translation)

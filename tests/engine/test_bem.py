@@ -125,7 +125,8 @@ def test_neumann_result_has_no_rigid_motion():
     _, t = strain_field(bem, EPS, 0.3)
     u = bem.displacements_from_tractions(t)
     lu = bem.body.functionals @ u.ravel()
-    assert np.abs(lu).max() < 1e-12 * np.abs(bem.body.functionals).sum(axis=1).max() * np.abs(u).max()
+    scale = np.abs(bem.body.functionals).sum(axis=1).max() * np.abs(u).max()
+    assert np.abs(lu).max() < 1e-12 * scale
 
 
 def test_compliance_matches_neumann_solve():
@@ -163,10 +164,13 @@ def test_input_validation():
     for kwargs, field in [({"poisson_ratio": 0.5}, "poisson_ratio"),
                           ({"poisson_ratio": -0.1}, "poisson_ratio"),
                           ({"poisson_ratio": float("nan")}, "poisson_ratio"),
+                          ({"poisson_ratio": "soft"}, "poisson_ratio"),
                           ({"youngs_modulus": 0.0}, "youngs_modulus"),
+                          ({"youngs_modulus": -5.0}, "youngs_modulus"),
                           ({"youngs_modulus": float("inf")}, "youngs_modulus")]:
+        args = {"youngs_modulus": E, "poisson_ratio": 0.3, **kwargs}
         with pytest.raises(ParameterError) as err:
-            ElastostaticBEM(m.vertices, m.faces, **kwargs)
+            ElastostaticBEM(m.vertices, m.faces, **args)
         assert err.value.field == field
     bem = ElastostaticBEM(m.vertices, m.faces, youngs_modulus=E, poisson_ratio=0.3)
     with pytest.raises(ParameterError):
@@ -176,8 +180,10 @@ def test_input_validation():
     with pytest.raises(ParameterError):
         bem.displacements_from_tractions(bad)
     with pytest.raises(MeshError) as err:
-        ElastostaticBEM(m.vertices, m.faces[1:])
+        ElastostaticBEM(m.vertices, m.faces[1:], E, 0.3)
     assert err.value.problem == "open"
     with pytest.raises(MeshError) as err:
-        ElastostaticBEM(m.vertices, m.faces[:, ::-1])
+        ElastostaticBEM(m.vertices, m.faces[:, ::-1], E, 0.3)
     assert err.value.problem == "inconsistent_winding"
+    with pytest.raises(ParameterError):
+        ElastostaticBEM(m.vertices[:, :2], m.faces, E, 0.3)

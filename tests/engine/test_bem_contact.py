@@ -195,3 +195,38 @@ def test_corrupt_cache_file_is_rewritten(tmp_path):
     os.replace(tmp_path / f"{bem_cache.cache_key(other.vertices, f, 0.3)}.npz", path)
     bem_cache.clear_memory_cache()
     assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "computed"
+
+
+def test_too_deep_penetration_is_a_typed_error():
+    from elastic_anim.errors import SimulationError
+    cd = deformer(0.3)
+    world = cd.vertices + [0.0, 0.0, 1.0]
+    with pytest.raises(SimulationError):
+        cd.deform(world, [0.0, 0.0, 1.2], [0.0, 0.0, 1.0])
+
+
+def test_contact_frames_reuse_the_precompute(monkeypatch):
+    """After construction no assembly or dense factorisation happens per frame."""
+    import scipy.linalg
+
+    from elastic_anim.bem import solver
+
+    cd = deformer(0.3)
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("dense work in a contact frame")
+
+    monkeypatch.setattr(solver, "assemble", forbidden)
+    monkeypatch.setattr(scipy.linalg, "solve", forbidden)
+    monkeypatch.setattr(np.linalg, "solve", forbidden)
+    world, u, floor = press(cd, 0.05)
+    assert (world + u)[:, 2].min() >= floor - 1e-9 * cd.size
+
+
+def test_unwritable_cache_dir_is_not_fatal(tmp_path):
+    m = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    bem_cache.clear_memory_cache()
+    cd = ContactDeformer(m.vertices, m.faces, 2e5, 0.3, cache_dir=blocker / "sub")
+    assert cd.cache_source == "computed"
