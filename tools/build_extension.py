@@ -29,6 +29,7 @@ Only the Python standard library is needed, plus an installed ``bpy`` wheel for 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import glob
 import importlib.util
 import os
@@ -220,7 +221,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--blender-ext", default=None, help="path of Blender's blender_ext.py")
     args = parser.parse_args(argv)
     platforms = args.platform or list(PLATFORMS)
-    build(platforms, os.path.abspath(args.dist), args.blender_ext or find_blender_ext())
+    # build/ (wheel cache, stage, out) is shared: concurrent builds (parallel test runs) wait
+    os.makedirs(os.path.join(ROOT, "build"), exist_ok=True)
+    with open(os.path.join(ROOT, "build", ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        build(platforms, os.path.abspath(args.dist), args.blender_ext or find_blender_ext())
     return 0
 
 
