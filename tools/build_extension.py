@@ -29,7 +29,10 @@ Only the Python standard library is needed, plus an installed ``bpy`` wheel for 
 from __future__ import annotations
 
 import argparse
-import fcntl
+try:
+    import fcntl  # POSIX: serialise concurrent builds
+except ImportError:  # Windows: no lock
+    fcntl = None
 import glob
 import importlib.util
 import os
@@ -224,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     # build/ (wheel cache, stage, out) is shared: concurrent builds (parallel test runs) wait
     os.makedirs(os.path.join(ROOT, "build"), exist_ok=True)
     with open(os.path.join(ROOT, "build", ".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+        if fcntl is not None:
+            fcntl.flock(lock, fcntl.LOCK_EX)
         build(platforms, os.path.abspath(args.dist), args.blender_ext or find_blender_ext())
     return 0
 
