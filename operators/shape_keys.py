@@ -1,22 +1,20 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The squash at every contact frame, baked onto shape keys (issue 3).
 
-Two steps, like the rest of the bake:
-
-* ``compute`` reads the settings and runs the engine's ``Squash`` on the bake's inputs and
-  trajectory. It changes nothing in Blender, so a failure or a cancel leaves the object as it
-  was. The result is one mesh-local offset per contact frame.
+* ``compute`` reads the settings, then (touching no Blender data any more: it may run in the
+  bake's worker thread once it has called ``progress``) runs the engine's ``Squash`` on the
+  bake's inputs and trajectory. It changes nothing, so a failure or a cancel leaves the object
+  as it was. The result is one mesh-local offset per contact frame.
 * ``write`` puts the offsets on the mesh as shape keys ``EA <frame>`` (relative to the basis;
   a ``Basis`` is created when the mesh has none) and keys their values 0/1/0 around their own
-  frame (CONSTANT) in an action of our own on the Key ID. The user's own shape keys and any
-  previous action of the Key are left alone (the action is put back by ``clear``).
+  frame (CONSTANT). Those F-curves go into the Key's own action when it has one (the user's
+  keys, e.g. a "Smile", keep playing beside ours), else into an action of ours.
+* ``clear`` removes only what ``write`` created (record: ``Object.elastic_anim.bake``).
 
-``clear`` removes only what ``write`` created. The record of what was created lives in
-``Object.elastic_anim.bake`` (``basis_created``, ``shape_action_name``, ``shape_prev_*``).
-
-Offsets: the engine returns displacements ``d`` in the body frame (world orientation at the
-first frame); the deformed world vertex is ``R(q) (v0 - com0 + d) + x`` and the object's world
-matrix is ``T(x) R T(-com0) M0``, so the mesh-local offset is ``inverse(M0 linear) d``.
+Offsets: the engine's displacements ``d`` are in the body frame (world orientation at the
+first frame); the object's world matrix is ``T(x) R T(-com0) M0``, so the mesh-local offset is
+``inverse(M0 linear) d``. Cached: the proxy (memory, disk), the compliance (engine) and the
+last ``Squash`` objects, so a rebake from the same pose and material only solves the frames.
 """
 
 from __future__ import annotations
@@ -35,6 +33,8 @@ import bpy
 import numpy as np
 
 from ..elastic_anim.contact import PlaneCollider
+from ..elastic_anim.errors import CancelledError
+from ..elastic_anim.mesh import ElasticBody
 from ..elastic_anim.squash import Squash, check_material
 from ..elastic_anim.bem import build_proxy
 from . import bpy_io
@@ -51,6 +51,9 @@ CACHE_BYTES = 1 << 30
 PROXY_FORMAT = 1
 _PROXY_MEMORY: "OrderedDict[str, tuple[np.ndarray, np.ndarray]]" = OrderedDict()
 _PROXY_MEMORY_ENTRIES = 8
+#: (proxy key, E, nu) -> Squash (its interpolation matrix and compliance), newest last.
+_SQUASH_MEMORY: "OrderedDict[tuple, Squash]" = OrderedDict()
+_SQUASH_MEMORY_ENTRIES = 2
 #: Seconds of each stage of the last ``compute``/``write`` (for bench/bench_bake.py).
 LAST_TIMINGS: dict = {}
 
@@ -70,12 +73,9 @@ def action_name(obj) -> str:
 # --------------------------------------------------------------------------- cache folder
 
 def cache_folder() -> str | None:
-    """Folder of the BEM cache (created), or None when no writable folder exists.
-
-    The extension's own user folder (``bpy.utils.extension_path_user``, Blender 4.2+:
-    ``<user>/extensions/.user/<repo>/elastic_anim/cache``); outside an extension install a
-    folder ``elastic_anim`` under the system temporary folder.
-    """
+    """The BEM cache folder (created; None if nothing is writable): the extension's user
+    folder ``<user>/extensions/.user/<repo>/elastic_anim/cache`` (under
+    ``BLENDER_USER_RESOURCES`` when set), else ``<tmp>/elastic_anim``."""
     package = __package__.rpartition(".")[0]
     candidates = []
     try:
@@ -112,26 +112,19 @@ def prune_cache(folder: str | None, budget: int = CACHE_BYTES) -> None:
 # --------------------------------------------------------------------------- proxy cache
 
 def _proxy_key(vertices: np.ndarray, faces: np.ndarray, budget: int) -> str:
-    h = hashlib.sha256()
-    h.update(b"elastic_anim.proxy")
-    h.update(np.int64(PROXY_FORMAT).tobytes())
-    h.update(np.int64(budget).tobytes())
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)
-    h.update(np.int64(v.shape[0]).tobytes())
-    h.update(v.tobytes())
-    h.update(np.int64(f.shape[0]).tobytes())
-    h.update(f.tobytes())
+    h = hashlib.sha256(b"elastic_anim.proxy")
+    for part in (np.int64(PROXY_FORMAT), np.int64(budget), np.int64(len(v)), v,
+                 np.int64(len(f)), f):
+        h.update(part.tobytes())
     return h.hexdigest()
 
 
 def cached_proxy(vertices: np.ndarray, faces: np.ndarray, budget: int,
                  folder: str | None) -> tuple[np.ndarray, np.ndarray]:
-    """The engine's ``build_proxy`` of the mesh, remembered in memory and in ``folder``.
-
-    Keyed by the exact bytes of the (world-space, first-frame) vertices, faces and budget, so
-    a rebake from the same start pose never decimates again.
-    """
+    """The engine's ``build_proxy`` of the mesh, remembered in memory and in ``folder``, keyed
+    by the exact bytes of the vertices, faces and budget (a rebake never decimates again)."""
     key = _proxy_key(vertices, faces, budget)
     if key in _PROXY_MEMORY:
         _PROXY_MEMORY.move_to_end(key)
@@ -141,13 +134,11 @@ def cached_proxy(vertices: np.ndarray, faces: np.ndarray, budget: int,
     if path is not None and os.path.isfile(path):
         try:
             with np.load(path, allow_pickle=False) as data:
-                if int(data["version"]) == PROXY_FORMAT and str(data["key"]) == key:
-                    pv = np.asarray(data["vertices"], dtype=np.float64)
-                    pf = np.asarray(data["faces"], dtype=np.int64)
-                    if (pv.ndim == 2 and pv.shape[1] == 3 and pf.ndim == 2 and pf.shape[1] == 3
-                            and np.all(np.isfinite(pv)) and pf.size and pf.min() >= 0
-                            and pf.max() < len(pv)):
-                        proxy = (pv, pf)
+                ok = int(data["version"]) == PROXY_FORMAT and str(data["key"]) == key
+                pv, pf = np.asarray(data["vertices"], float), np.asarray(data["faces"], np.int64)
+            if (ok and pv.ndim == pf.ndim == 2 and pv.shape[1] == pf.shape[1] == 3 and pf.size
+                    and np.all(np.isfinite(pv)) and 0 <= pf.min() and pf.max() < len(pv)):
+                proxy = (pv, pf)
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             proxy = None
     if proxy is None:
@@ -203,10 +194,6 @@ def stage(progress, start: float, end: float, label: str = "squash", step: int =
     return callback
 
 
-def _mesh_users(mesh) -> int:
-    return sum(1 for o in bpy.data.objects if o.data == mesh)
-
-
 def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     """Squash of every frame in contact (None with Deform off). Changes nothing in Blender.
 
@@ -220,12 +207,11 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     if not settings.deform:
         return None
     mesh = obj.data
-    users = _mesh_users(mesh)
+    users = sum(1 for o in bpy.data.objects if o.data == mesh)
     if users > 1:
-        raise BakeInputError(
-            f"The mesh '{mesh.name}' is shared by {users} objects and the squash would deform "
-            "all of them: make it single user (Object > Relations > Make Single User) or turn "
-            "Deform off")
+        raise BakeInputError(f"The mesh '{mesh.name}' is shared by {users} objects and the "
+                             "squash would deform all of them: make it single user (Object > "
+                             "Relations > Make Single User) or turn Deform off")
     key = mesh.shape_keys
     if key is not None and not key.use_relative:
         raise BakeInputError(f"'{obj.name}' uses absolute shape keys; the squash needs "
@@ -233,69 +219,133 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     youngs, nu = float(settings.youngs_modulus), float(settings.poisson_ratio)
     check_material(youngs, nu)
     body = inputs.body
-    n = len(mesh.vertices)
-    if len(body.vertices) != n:
+    if len(body.vertices) != len(mesh.vertices):
         raise BakeInputError(f"'{obj.name}': the mesh changed during the bake; bake again")
+    # The same body without the start translation (exact bytes whatever the object's
+    # location), so moving the object keeps the proxy and compliance caches.
+    m0 = np.asarray(inputs.matrix_world, dtype=np.float64)
+    shifted = bpy_io.mesh_vertices(mesh) @ m0[:3, :3].T
+    if np.abs(shifted + m0[:3, 3] - body.vertices).max() <= 1e-9 * (body.bounding_radius + 1):
+        body = ElasticBody(shifted, body.faces, mass=body.mass)
     folder = cache_folder()
-    timings = {}
+    budget = int(settings.bem_nodes)
+    # Blender data read: from here on only the engine (the modal bake's worker thread).
+    if progress is not None and progress(0.0):
+        raise CancelledError("squash cancelled")
     t0 = time.perf_counter()
-    proxy = cached_proxy(body.vertices, body.faces, int(settings.bem_nodes), folder)
-    t1 = time.perf_counter()
-    timings["proxy"] = t1 - t0
-    squash = Squash(body, [PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)],
-                    youngs_modulus=youngs, poisson_ratio=nu, node_budget=int(settings.bem_nodes),
-                    cache_dir=folder, proxy=proxy)
+    memo = (_proxy_key(body.vertices, body.faces, budget), youngs, nu)
+    squash = _SQUASH_MEMORY.get(memo)
+    if squash is None:
+        proxy = cached_proxy(body.vertices, body.faces, budget, folder)
+        t1 = time.perf_counter()
+        squash = Squash(body, [], youngs_modulus=youngs, poisson_ratio=nu, node_budget=budget,
+                        cache_dir=folder, proxy=proxy)
+        _SQUASH_MEMORY[memo] = squash
+        while len(_SQUASH_MEMORY) > 1 and (len(_SQUASH_MEMORY) > _SQUASH_MEMORY_ENTRIES or sum(
+                q.deformer.compliance_t.nbytes for q in _SQUASH_MEMORY.values()) > CACHE_BYTES):
+            _SQUASH_MEMORY.popitem(last=False)    # the newest stays, however large
+    else:
+        _SQUASH_MEMORY.move_to_end(memo)
+        t1 = time.perf_counter()
+    squash.colliders = [PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)]
+    squash.peak_pressure = 0.0
     t2 = time.perf_counter()
-    timings["precompute"] = t2 - t1
     indices, disp = squash.frames(result.trajectory, inputs.times, progress)
     t3 = time.perf_counter()
-    timings["frames"] = t3 - t2
-    timings["contact_frames"] = int(len(indices))
-    lin_inv = np.linalg.inv(np.asarray(inputs.matrix_world, dtype=np.float64)[:3, :3])
-    offsets = (np.asarray(disp, dtype=np.float64) @ lin_inv.T).astype(np.float32)
-    timings["offsets"] = time.perf_counter() - t3
+    offsets = (np.asarray(disp, dtype=np.float64) @ np.linalg.inv(m0[:3, :3]).T).astype(np.float32)
     prune_cache(folder)
-    LAST_TIMINGS.update(timings)
+    LAST_TIMINGS.update(proxy=t1 - t0, precompute=t2 - t1, frames=t3 - t2,
+                        contact_frames=len(indices), offsets=time.perf_counter() - t3)
     return SquashBake(frames=np.asarray(inputs.frames)[indices].astype(np.int64), offsets=offsets,
                       peak_pressure=float(squash.peak_pressure),
                       proxy_nodes=int(squash.proxy_nodes))
 
 
 # --------------------------------------------------------------------------- write / clear
+#
+# Our weights are F-curves ``key_blocks["EA 0012"].value`` in the Key's own action if it has
+# one (clear takes them out again), else in an action of ours (clear removes it once empty).
+# Record: ``shape_action_name`` the action holding our curves; ``shape_prev_action_name``
+# equal to it when that action is the user's, else the Key's action before ours.
 
-def _key_action_live(key, record) -> bool:
-    ad = key.animation_data if key is not None else None
-    return (ad is not None and ad.action is not None and bool(record.shape_action_name)
-            and ad.action.name == record.shape_action_name)
+CURVE_PATTERN = re.compile(r'^key_blocks\["EA -?\d{4,}"\]\.value$')
 
 
-def _save_key_action(key, record) -> None:
-    """Remember the Key's own action before ours replaces it (first squash bake only)."""
+def _channels(key, action):
+    """What holds ``action``'s curves for ``key`` (``.fcurves``, ``.groups``): the action itself
+    before 4.4, the channelbag of the Key's slot on 4.4+ (None without slot or strip)."""
+    if not bpy_io.is_slotted():
+        return action
     ad = key.animation_data
-    prev = ad.action if ad is not None else None
-    record.shape_had_animation_data = ad is not None
-    record.shape_prev_action_name = prev.name if prev is not None else ""
-    record.shape_prev_action_slot = bpy_io.slot_identifier(key)
-    record.shape_prev_fake_user = bool(prev.use_fake_user) if prev is not None else False
+    slot = ad.action_slot if ad is not None and ad.action == action else None
+    if slot is None or not len(action.layers) or not len(action.layers[0].strips):
+        return None
+    return action.layers[0].strips[0].channelbag(slot, ensure=True)
 
 
-def _restore_key_action(key, record) -> None:
-    """Give the Key back its previous action (and slot); remove ours if nothing uses it."""
-    ours = bpy.data.actions.get(record.shape_action_name) if record.shape_action_name else None
-    if key is not None and _key_action_live(key, record):
-        prev = (bpy.data.actions.get(record.shape_prev_action_name)
-                if record.shape_prev_action_name else None)
-        bpy_io.assign_action(key, prev, record.shape_prev_action_slot)
-        if prev is not None:
-            prev.use_fake_user = record.shape_prev_fake_user
-        ad = key.animation_data
-        if (ad is not None and not record.shape_had_animation_data and ad.action is None
-                and len(ad.drivers) == 0 and len(ad.nla_tracks) == 0):
-            key.animation_data_clear()
+def _remove_our_curves(channels) -> None:
+    for fc in [fc for fc in channels.fcurves if CURVE_PATTERN.match(fc.data_path)]:
+        channels.fcurves.remove(fc)
+    group = channels.groups.get(GROUP_NAME)      # 5.0 drops an emptied group by itself
+    if group is not None and len(group.channels) == 0:
+        channels.groups.remove(group)
+
+
+def _write_curves(channels, frames) -> None:
+    """One CONSTANT curve per frame: 0 on the frames before and after, 1 on its own frame."""
+    if bpy_io.is_slotted():
+        group = channels.groups.get(GROUP_NAME) or channels.groups.new(GROUP_NAME)
+    for frame in frames:
+        path = f'key_blocks["{key_name(frame)}"].value'
+        if bpy_io.is_slotted():
+            fc = channels.fcurves.new(path, index=0)
+            fc.group = group
+        else:
+            fc = channels.fcurves.new(path, index=0, action_group=GROUP_NAME)
+        bpy_io.write_keys(fc, np.array([frame - 1, frame, frame + 1]), np.array([0.0, 1.0, 0.0]),
+                          interpolation='CONSTANT')
+
+
+def _host_action(key, record):
+    """The Key's current action if our curves may go into it (None: assign one of ours)."""
+    ad = key.animation_data
+    action = ad.action if ad is not None else None
+    if action is None:
+        return None
+    ours = bool(record.shape_action_name) and action.name == record.shape_action_name
+    slot = getattr(key.animation_data, "action_slot", None)
+    if slot is not None and hasattr(slot, "users"):    # 4.4+: only the Key's slot matters
+        shared = len(slot.users()) > 1
+    else:
+        shared = action.users - int(action.use_fake_user) > 1
+    if shared and not ours:
+        return None                              # other IDs play these curves: keep ours apart
+    return action if _channels(key, action) is not None else None
+
+
+def _clear_curves(key, record) -> None:
+    """Take our curves out of the Key's action; an action of ours left empty goes (the Key's
+    previous one comes back)."""
+    name = record.shape_action_name
+    ours = (bpy.data.actions.get(name) if name and record.shape_prev_action_name != name
+            else None)
+    ad = key.animation_data if key is not None else None
+    if ad is not None and ad.action is not None:
+        action = ad.action
+        channels = _channels(key, action)
+        if channels is not None:
+            _remove_our_curves(channels)
+        if action == ours and (channels is None or len(channels.fcurves) == 0):
+            prev = bpy.data.actions.get(record.shape_prev_action_name or "\0")
+            bpy_io.assign_action(key, prev, record.shape_prev_action_slot)
+            if prev is not None:
+                prev.use_fake_user = record.shape_prev_fake_user
+            if (not record.shape_had_animation_data and ad.action is None
+                    and len(ad.drivers) == 0 and len(ad.nla_tracks) == 0):
+                key.animation_data_clear()
     if ours is not None and ours.users == 0:
         bpy.data.actions.remove(ours)
-    record.shape_action_name = ""
-    record.shape_prev_action_name = ""
+    record.shape_action_name = record.shape_prev_action_name = ""
     record.shape_prev_action_slot = ""
 
 
@@ -318,9 +368,7 @@ def _object_mode(obj):
 
 def _remove_our_keys(obj) -> int:
     key = obj.data.shape_keys
-    if key is None:
-        return 0
-    ours = [kb for kb in key.key_blocks if is_ours(kb) and kb != key.reference_key]
+    ours = [kb for kb in key.key_blocks if is_ours(kb) and kb != key.reference_key] if key else []
     for kb in ours:
         obj.shape_key_remove(kb)
     return len(ours)
@@ -328,14 +376,12 @@ def _remove_our_keys(obj) -> int:
 
 def _restore_active_key(obj, name: str) -> None:
     key = obj.data.shape_keys
-    if key is None:
-        return
-    index = key.key_blocks.find(name) if name else -1
-    obj.active_shape_key_index = max(index, 0)
+    if key is not None:
+        obj.active_shape_key_index = max(key.key_blocks.find(name) if name else -1, 0)
 
 
 def write(obj, inputs, bake: SquashBake | None) -> None:
-    """Replace our shape keys and their action by ``bake`` (None or no frames: remove them)."""
+    """Replace our shape keys and their curves by ``bake`` (None or no frames: remove them)."""
     if bake is None or len(bake.frames) == 0:
         clear(obj)
         return
@@ -355,18 +401,6 @@ def write(obj, inputs, bake: SquashBake | None) -> None:
         base = np.empty(3 * n, dtype=np.float32)
         reference.data.foreach_get("co", base)
         base = base.reshape(n, 3)
-
-        # The new action first (nothing is assigned until it is complete).
-        writer = bpy_io.ActionWriter(key, action_name(obj), id_type='KEY', group=GROUP_NAME)
-        try:
-            for frame in bake.frames:
-                path = f'key_blocks["{key_name(frame)}"].value'
-                bpy_io.write_keys(writer.fcurve(path, 0), np.array([frame - 1, frame, frame + 1]),
-                                  np.array([0.0, 1.0, 0.0]), interpolation='CONSTANT')
-        except BaseException:
-            writer.discard()
-            raise
-
         _remove_our_keys(obj)
         for frame, offset in zip(bake.frames, bake.offsets):
             kb = obj.shape_key_add(name=key_name(frame), from_mix=False)
@@ -375,30 +409,42 @@ def write(obj, inputs, bake: SquashBake | None) -> None:
             kb.slider_min, kb.slider_max = 0.0, 1.0
             kb.points.foreach_set("co", (base + offset).ravel())
         _restore_active_key(obj, active)
-
-        if not _key_action_live(key, record):
-            _save_key_action(key, record)
         old = bpy.data.actions.get(record.shape_action_name) if record.shape_action_name else None
-        if record.shape_prev_action_name:
-            prev = bpy.data.actions.get(record.shape_prev_action_name)
+        host = _host_action(key, record)
+        if host is None:                         # no usable action on the Key: one of ours
+            ad = key.animation_data
+            prev = ad.action if ad is not None else None
+            record.shape_had_animation_data = ad is not None
+            record.shape_prev_action_name = prev.name if prev is not None else ""
+            record.shape_prev_action_slot = bpy_io.slot_identifier(key)
+            record.shape_prev_fake_user = bool(prev is not None and prev.use_fake_user)
             if prev is not None:
                 prev.use_fake_user = True       # kept by save while unassigned
-        writer.assign(key)
-        if old is not None and old != writer.action and old.users == 0:
-            bpy.data.actions.remove(old)
-        if writer.action.name != action_name(obj) and bpy.data.actions.get(action_name(obj)) is None:
-            writer.action.name = action_name(obj)
-        record.shape_action_name = writer.action.name
+            writer = bpy_io.ActionWriter(key, action_name(obj), id_type='KEY', group=GROUP_NAME)
+            writer.assign(key)
+            host = writer.action
+        elif host != old:                        # the user's own action: ours go in beside
+            record.shape_prev_action_name = host.name
+        if (old is not None and old != host and old.users == 0
+                and record.shape_prev_action_name != old.name):
+            bpy.data.actions.remove(old)         # ours, left unassigned since the last bake
+        if (record.shape_prev_action_name != host.name and host.name != action_name(obj)
+                and bpy.data.actions.get(action_name(obj)) is None):
+            host.name = action_name(obj)
+        channels = _channels(key, host)
+        _remove_our_curves(channels)
+        _write_curves(channels, bake.frames)
+        record.shape_action_name = host.name
         mesh.update()
-    record.squash_frames = len(bake.frames)
+    record.squash_frames, record.proxy_nodes = len(bake.frames), bake.proxy_nodes
     record.peak_pressure = bake.peak_pressure
-    record.proxy_nodes = bake.proxy_nodes
     LAST_TIMINGS["write"] = time.perf_counter() - t0
 
 
 def clear(obj) -> bool:
-    """Remove our shape keys, their action (the Key's previous one comes back) and the Basis
-    if we created it and no other key remains. Returns True if anything was removed."""
+    """Remove our shape keys, their curves (an action of ours goes, the Key's previous one
+    comes back) and the Basis if we created it and no other key remains. Returns True if
+    anything was removed."""
     record = obj.elastic_anim.bake
     mesh = obj.data
     key = mesh.shape_keys if mesh is not None else None
@@ -407,7 +453,7 @@ def clear(obj) -> bool:
     if key is not None:
         with _object_mode(obj):
             active = obj.active_shape_key.name if obj.active_shape_key is not None else ""
-            _restore_key_action(key, record)
+            _clear_curves(key, record)
             removed = _remove_our_keys(obj)
             key = mesh.shape_keys
             if (record.basis_created and key is not None and len(key.key_blocks) == 1
@@ -418,11 +464,9 @@ def clear(obj) -> bool:
                 _restore_active_key(obj, active)
             mesh.update()
     else:
-        _restore_key_action(None, record)
-    record.basis_created = False
-    record.squash_frames = 0
-    record.peak_pressure = 0.0
-    record.proxy_nodes = 0
+        _clear_curves(None, record)
+    record.basis_created, record.squash_frames = False, 0
+    record.peak_pressure, record.proxy_nodes = 0.0, 0
     return bool(removed) or had_action
 
 

@@ -1,0 +1,298 @@
+"""Full bake of a 10242-vertex icosphere (rigid bounce + BEM squash on shape keys) against
+Blender's own Soft Body bake of the same mesh and frames, in one bpy process.
+
+Prints one JSON object. Run: ``.venv/bin/python bench/bench_bake.py`` (about 2-4 minutes on
+two cores). The extension is the built zip (``dist/elastic_anim-*-linux-x64.zip``, rebuilt
+when older than the sources) installed into a throwaway Blender user folder, as in the tests.
+The BEM caches live in that folder (``bpy.utils.extension_path_user``:
+``<user>/extensions/.user/user_default/elastic_anim/cache``), so a fresh folder is a cold
+cache; the in-process memory caches are emptied too for the cold runs.
+
+Options: ``--frames N`` (default 250, at 24 fps), ``--softbody-frames N`` (default 250; fewer
+are extrapolated linearly to ``--frames`` and marked so), ``--subdivisions S`` (Blender's
+icosphere primitive; default 6 = 10242 vertices, 5 is 2562), ``--budgets 400,800,1600``.
+The machine's load average is in the JSON: on a shared machine every number scales with it.
+"""
+
+import argparse
+import importlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+
+USER_DIR = tempfile.mkdtemp(prefix="elastic_anim_bench_user_")
+os.environ["BLENDER_USER_RESOURCES"] = USER_DIR      # before bpy is imported
+
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXT = "bl_ext.user_default.elastic_anim"
+SOURCES = ("__init__.py", "blender_manifest.toml", "operators", "ui", "elastic_anim")
+FPS = 24
+
+
+def zip_path() -> str:
+    with open(os.path.join(ROOT, "blender_manifest.toml"), "rb") as fh:
+        manifest = tomllib.load(fh)
+    return os.path.join(ROOT, "dist", f"{manifest['id']}-{manifest['version']}-linux-x64.zip")
+
+
+def newest_source() -> float:
+    newest = 0.0
+    for name in SOURCES:
+        path = os.path.join(ROOT, name)
+        if os.path.isfile(path):
+            newest = max(newest, os.path.getmtime(path))
+        for folder, dirs, files in os.walk(path):
+            dirs[:] = [d for d in dirs if d != "__pycache__"]
+            newest = max([newest] + [os.path.getmtime(os.path.join(folder, f))
+                                     for f in files if f.endswith((".py", ".toml"))])
+    return newest
+
+
+def install():
+    path = zip_path()
+    if not os.path.isfile(path) or os.path.getmtime(path) < newest_source():
+        subprocess.run([sys.executable, os.path.join(ROOT, "tools", "build_extension.py"),
+                        "--platform", "linux-x64"], check=True, stdout=sys.stderr)
+    result = bpy.ops.extensions.package_install_files(filepath=path, repo="user_default",
+                                                      enable_on_install=True)
+    assert result == {'FINISHED'}, result
+    return (importlib.import_module(EXT + ".operators.shape_keys"),
+            importlib.import_module(EXT + ".operators.pipeline"),
+            importlib.import_module(EXT + ".elastic_anim"))
+
+
+class StageTimer:
+    """Wraps module functions of the installed extension and sums their seconds per call."""
+
+    def __init__(self):
+        self.seconds = {}
+        self._undo = []
+
+    def wrap(self, module, name, label):
+        original = getattr(module, name)
+
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                self.seconds[label] = self.seconds.get(label, 0.0) + time.perf_counter() - t0
+        setattr(module, name, timed)
+        self._undo.append((module, name, original))
+
+    def take(self) -> dict:
+        out, self.seconds = self.seconds, {}
+        return {k: round(v, 4) for k, v in out.items()}
+
+
+def forget_memory(shape_keys, engine):
+    """Empty the in-process caches (proxy, Squash objects, compliance); disk files stay."""
+    shape_keys._PROXY_MEMORY.clear()
+    getattr(shape_keys, "_SQUASH_MEMORY", {}).clear()
+    engine.bem.cache.clear_memory_cache()
+
+
+def empty_caches(shape_keys, engine):
+    """Cold: no cache file, nothing in memory."""
+    forget_memory(shape_keys, engine)
+    folder = shape_keys.cache_folder()
+    if folder and os.path.isdir(folder):
+        shutil.rmtree(folder)
+    return shape_keys.cache_folder()
+
+
+def reset_scene(frames):
+    for obj in list(bpy.data.objects):
+        bpy.data.objects.remove(obj)
+    for coll in (bpy.data.meshes, bpy.data.actions):
+        for item in list(coll):
+            coll.remove(item)
+    sc = bpy.context.scene
+    sc.frame_start, sc.frame_end = 1, frames
+    sc.render.fps, sc.render.fps_base = FPS, 1.0
+    sc.use_gravity, sc.gravity = True, (0.0, 0.0, -9.81)
+    sc.frame_set(1)
+    return sc
+
+
+def add_ball(subdivisions, name):
+    bpy.ops.mesh.primitive_ico_sphere_add(radius=1.0, subdivisions=subdivisions,
+                                          location=(0.0, 0.0, 2.0))
+    obj = bpy.context.active_object
+    obj.name = name
+    return obj
+
+
+def timed_bake(obj, timer, shape_keys):
+    t0 = time.perf_counter()
+    result = bpy.ops.elastic_anim.bake(object_name=obj.name)
+    seconds = time.perf_counter() - t0
+    assert result == {'FINISHED'}, result
+    stages = timer.take()
+    squash = {k: (round(v, 4) if isinstance(v, float) else v)
+              for k, v in shape_keys.LAST_TIMINGS.items()}
+    return seconds, stages, squash
+
+
+def softbody_bake(subdivisions, frames):
+    """Blender's Soft Body (defaults, no goal) of the same mesh dropped on a Collision plane."""
+    bpy.ops.mesh.primitive_plane_add(size=40.0, location=(0.0, 0.0, 0.0))
+    floor = bpy.context.active_object
+    floor.modifiers.new("Collision", 'COLLISION')
+    obj = add_ball(subdivisions, "SoftBall")
+    mod = obj.modifiers.new("Softbody", 'SOFT_BODY')
+    mod.settings.use_goal = False
+    cache = mod.point_cache
+    cache.frame_start, cache.frame_end = 1, frames
+    sc = bpy.context.scene
+    sc.frame_set(1)
+    with bpy.context.temp_override(scene=sc, active_object=obj, object=obj, point_cache=cache):
+        t0 = time.perf_counter()
+        result = bpy.ops.ptcache.bake(bake=True)
+        seconds = time.perf_counter() - t0
+    assert result == {'FINISHED'}, result
+    assert cache.is_baked
+    # evidence it really fell onto the floor: lowest vertex at the last frame
+    sc.frame_set(frames)
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    co = np.empty(3 * len(ev.data.vertices), dtype=np.float32)
+    ev.data.vertices.foreach_get("co", co)
+    low = float((co.reshape(-1, 3) @ np.array(ev.matrix_world)[:3, :3].T)[:, 2].min()
+                + ev.matrix_world.translation.z)
+    sc.frame_set(1)
+    return seconds, low
+
+
+def proxy_precompute(engine, shape_keys, vertices, faces, budget, nu, youngs):
+    """Engine proxy + ContactDeformer (compliance) + Squash interpolation, empty caches."""
+    folder = tempfile.mkdtemp(prefix="elastic_anim_bench_cache_")
+    try:
+        forget_memory(shape_keys, engine)
+        body = engine.mesh.ElasticBody(vertices, faces, mass=1.0)
+        t0 = time.perf_counter()
+        pv, pf = engine.bem.build_proxy(body.vertices, body.faces, budget)
+        t1 = time.perf_counter()
+        deformer = engine.bem.ContactDeformer(np.asarray(pv) - body.center_of_mass, pf,
+                                              youngs, nu, folder)
+        t2 = time.perf_counter()
+        engine.bem.interpolation_matrix(pv, pf, body.vertices)
+        t3 = time.perf_counter()
+        return {"budget": budget, "nodes": int(deformer.n), "proxy_s": round(t1 - t0, 4),
+                "compliance_s": round(t2 - t1, 4), "interpolation_s": round(t3 - t2, 4),
+                "total_s": round(t3 - t0, 4), "cache_source": deformer.cache_source}
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=250)
+    ap.add_argument("--softbody-frames", type=int, default=250)
+    ap.add_argument("--subdivisions", type=int, default=6)
+    ap.add_argument("--budgets", default="400,800,1600")
+    args = ap.parse_args(argv)
+    started = time.perf_counter()
+    shape_keys, pipeline, engine = install()
+    timer = StageTimer()
+    timer.wrap(pipeline, "gather", "gather")
+    timer.wrap(pipeline, "simulate", "rigid_simulate")
+    timer.wrap(pipeline, "write", "rigid_write")
+    timer.wrap(shape_keys, "compute", "squash_compute")
+    timer.wrap(shape_keys, "write", "squash_write")
+
+    reset_scene(args.frames)
+    obj = add_ball(args.subdivisions, "Ball")
+    obj.elastic_anim.initial_velocity = (1.5, 0.0, 0.0)
+    settings = obj.elastic_anim
+    n_vertices = len(obj.data.vertices)
+    out = {"benchmark": "bake", "machine": platform.machine(), "cpus": os.cpu_count(),
+           "blender": bpy.app.version_string, "vertices": n_vertices, "frames": args.frames,
+           "fps": FPS, "throw": {"height_m": 2.0, "velocity_m_s": [1.5, 0.0, 0.0]},
+           "poisson_ratio": round(settings.poisson_ratio, 4), "bem_nodes": settings.bem_nodes,
+           "cache_folder": "<tmp user>/" + os.path.relpath(shape_keys.cache_folder(), USER_DIR),
+           "load_average_start": [round(x, 2) for x in os.getloadavg()]}
+
+    colds = []                  # cold twice (caches emptied before each), the faster one kept
+    for _ in range(2):
+        empty_caches(shape_keys, engine)
+        colds.append(timed_bake(obj, timer, shape_keys))
+    cold, cold_stages, cold_squash = min(colds, key=lambda run: run[0])
+    warm, warm_stages, warm_squash = timed_bake(obj, timer, shape_keys)
+    warm2, _, _ = timed_bake(obj, timer, shape_keys)
+    forget_memory(shape_keys, engine)
+    disk, disk_stages, disk_squash = timed_bake(obj, timer, shape_keys)
+    record = obj.elastic_anim.bake
+    contact_frames = int(cold_squash.get("contact_frames", 0))
+    out.update({
+        "contacts": int(record.contacts), "contact_frames": contact_frames,
+        "shape_keys": len(obj.data.shape_keys.key_blocks) - 1, "proxy_nodes": record.proxy_nodes,
+        "cold_s": round(cold, 4), "cold_runs_s": [round(run[0], 4) for run in colds],
+        "warm_s": round(min(warm, warm2), 4), "warm_runs_s": [round(warm, 4), round(warm2, 4)],
+        "disk_cache_s": round(disk, 4),
+        "warm_squash_s": round(warm_stages.get("squash_compute", 0.0)
+                               + warm_stages.get("squash_write", 0.0), 4),
+        "ms_per_contact_frame": round(1000.0 * warm_squash["frames"] / max(contact_frames, 1), 3),
+        "stages": {"cold": cold_stages, "warm": warm_stages, "disk_cache": disk_stages},
+        "shape_keys_last_timings": {"cold": cold_squash, "warm": warm_squash,
+                                    "disk_cache": disk_squash},
+    })
+    # the engine's precompute per node budget, empty caches (rest pose of the bake, world)
+    bpy.context.scene.frame_set(1)
+    vertices = pipeline.bpy_io.transform_points(
+        np.array([list(r) for r in obj.matrix_world]), pipeline.bpy_io.mesh_vertices(obj.data))
+    faces = pipeline.bpy_io.mesh_triangles(obj.data)
+    out["precompute"] = []
+    for budget in map(int, args.budgets.split(",")):   # best of 2 up to 800 nodes, else 1
+        runs = [proxy_precompute(engine, shape_keys, vertices, faces, budget,
+                                 settings.poisson_ratio, settings.youngs_modulus)
+                for _ in range(2 if budget <= 800 else 1)]
+        out["precompute"].append(min(runs, key=lambda r: r["total_s"]))
+
+    # Blender's Soft Body, same mesh, same frames (our ball removed so it costs nothing)
+    reset_scene(args.frames)
+    sb_frames = min(args.softbody_frames, args.frames)
+    sb, low = softbody_bake(args.subdivisions, sb_frames)
+    scale = args.frames / sb_frames
+    out["softbody"] = {"frames_baked": sb_frames, "seconds_measured": round(sb, 4),
+                       "extrapolated": sb_frames != args.frames,
+                       "lowest_z_at_last_frame_m": round(low, 4),
+                       "settings": "Blender defaults, use_goal off, Collision modifier on a "
+                                   "40 m plane; dropped from 2 m without horizontal velocity"}
+    out["softbody_s"] = round(sb * scale, 4)
+    out["ratio_cold_over_softbody"] = round(cold / out["softbody_s"], 4)
+    out["ratio_softbody_over_cold"] = round(out["softbody_s"] / cold, 3)
+    out["ratio_softbody_over_warm"] = round(out["softbody_s"] / out["warm_s"], 3)
+    out["goals"] = {
+        "cold_5x_faster_than_softbody": out["ratio_softbody_over_cold"] >= 5.0,
+        "warm_under_0.5_s": out["warm_s"] < 0.5,
+        "precompute_800_under_2_s": next((p["total_s"] < 2.0 for p in out["precompute"]
+                                          if p["budget"] == 800), None),
+        "contact_frame_under_5_ms": out["ms_per_contact_frame"] < 5.0}
+    out["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    out["bench_seconds"] = round(time.perf_counter() - started, 1)
+    return out
+
+
+if __name__ == "__main__":
+    # Blender and the bake print progress on fd 1: send it to stderr, keep stdout for the JSON
+    sys.stdout.flush()
+    stdout = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        result = main()
+    finally:
+        sys.stdout.flush()
+        os.dup2(stdout, 1)
+        shutil.rmtree(USER_DIR, ignore_errors=True)
+    print(json.dumps(result, indent=1), flush=True)
+    if bpy.app.version < (5, 0, 0):      # bpy 4.2 as a module may crash at exit (conftest)
+        os._exit(0)
