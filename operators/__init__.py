@@ -5,12 +5,13 @@ Modules: ``bake`` (the operators), ``pipeline`` (gather -> simulate -> write), `
 (bulk mesh/action I/O across Blender versions), ``transform`` (trajectory -> channels, numpy),
 ``collider`` (floor plane), ``state`` (undo record), ``progress``; issue 4: ``markers``
 (marker Empties and path curves), ``segments`` (per-bounce constants), ``refit`` (refit and
-reset operators), ``handlers`` (the depsgraph handler noticing dragged markers, timers).
+reset operators), ``handlers`` (the depsgraph handler noticing dragged markers, timers);
+``problems`` (select the edges that keep a mesh from being closed).
 """
 
-from . import bake, handlers, refit
+from . import bake, handlers, problems, refit
 
-CLASSES = bake.CLASSES + refit.CLASSES
+CLASSES = bake.CLASSES + refit.CLASSES + problems.CLASSES
 
 
 def register_handlers() -> None:

@@ -48,24 +48,29 @@ def plane_from_object(collider: bpy.types.Object, body_com: np.ndarray) -> tuple
         BakeInputError: not a mesh, fewer than three vertices in a line, or not flat.
     """
     if collider.type != 'MESH':
-        raise BakeInputError(f"Floor '{collider.name}' must be a mesh object (a plane)")
+        raise BakeInputError(f"Floor '{collider.name}' is not a mesh ({collider.type.title()}): "
+                             "pick a plane or another flat mesh as the Floor (Elastic > "
+                             "Physics), or clear the field to use the world floor z = 0")
+    m = bpy_io.matrix_to_numpy(collider.matrix_world)
+    if not np.all(np.isfinite(m)):
+        raise BakeInputError(f"Floor '{collider.name}' has a transform that is not a number "
+                             "(NaN or infinite): fix it in Object Properties > Transform")
     points = bpy_io.world_vertices(collider)
     try:
         point, normal, distance, size = fit_plane(points)
     except ValueError:
         raise BakeInputError(f"Floor '{collider.name}' has no area: it needs at least three "
-                             "vertices that are not in a line") from None
+                             "vertices that are not in a line; use a plane") from None
     if distance > FLATNESS_TOLERANCE * size:
         raise BakeInputError(
             f"Floor '{collider.name}' is not flat: a vertex is {distance:.4g} m off its best "
-            "plane; use a plane or a flat mesh")
+            "plane; use a plane or a flat mesh as the Floor (the floor is an infinite plane)")
     side = float(np.dot(np.asarray(body_com) - point, normal))
     if abs(side) <= 1e-9 * max(size, 1.0):
         # The body's centre is on the plane: use the mesh's own face normals.
         mesh = collider.data
         fn = np.empty(len(mesh.polygons) * 3, dtype=np.float32)
         mesh.polygons.foreach_get("normal", fn)
-        m = bpy_io.matrix_to_numpy(collider.matrix_world)
         avg = fn.reshape(-1, 3).sum(axis=0) @ np.linalg.inv(m[:3, :3])
         side = float(np.dot(avg, normal))
     if side < 0:
@@ -73,8 +78,32 @@ def plane_from_object(collider: bpy.types.Object, body_com: np.ndarray) -> tuple
     return point, normal
 
 
-def floor_plane(settings, body_com: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The collider of ``Object.elastic_anim``: its plane, or the world floor z = 0."""
-    if settings.collider is None:
+#: ID property on ``Object.elastic_anim.bake``: name of the floor object of the last bake.
+FLOOR_RECORD = "floor_name"
+
+
+def floor_plane(settings, body_com: np.ndarray, body=None, scene=None,
+                warnings: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The collider of ``Object.elastic_anim``: its plane, or the world floor z = 0.
+
+    With ``body`` and ``scene`` the floor is also checked against them: it must not be the
+    body itself and must be in the scene. A floor of the last bake that was deleted since
+    (the pointer is cleared by Blender) adds a message to ``warnings``.
+    """
+    floor = settings.collider
+    if floor is None:
+        last = settings.bake.get(FLOOR_RECORD, "") if body is not None else ""
+        if last and warnings is not None and bpy.data.objects.get(last) is None:
+            warnings.append(f"'{body.name}': the Floor '{last}' of the last bake no longer "
+                            "exists; this bake bounces on the world floor z = 0 (pick a Floor "
+                            "under Elastic > Physics to change that)")
         return np.zeros(3), np.array([0.0, 0.0, 1.0])
-    return plane_from_object(settings.collider, body_com)
+    if body is not None and floor == body:
+        raise BakeInputError(f"'{body.name}' is its own Floor: pick another object as the "
+                             "Floor (Elastic > Physics) or clear the field")
+    if scene is not None and floor.name not in scene.objects:
+        raise BakeInputError(
+            f"Floor '{floor.name}' of '{body.name if body is not None else ''}' is not in the "
+            f"scene '{scene.name}' (deleted or in another scene): pick a Floor in this scene "
+            "under Elastic > Physics, or clear the field to use the world floor z = 0")
+    return plane_from_object(floor, body_com)

@@ -31,6 +31,7 @@ class VIEW3D_PT_elastic_anim(_ElasticPanel, bpy.types.Panel):
         row.operator("elastic_anim.bake", text="Rebake" if settings.bake.baked else "Bake",
                      icon='PHYSICS')
         row.operator("elastic_anim.clear_bake", text="Clear", icon='X')
+        layout.operator("elastic_anim.select_problem_edges", icon='EDGESEL')
         state = settings.bake
         if state.baked:
             layout.label(text=f"Baked frames {state.frame_start}-{state.frame_end}, "
