@@ -70,6 +70,31 @@ def marker_info(marker):
     return owner, str(kind), int(marker.get(CONTACT_PROP, -1))
 
 
+def _is_orphan(idb) -> bool:
+    """Ours, but its owner was removed (pointer now None) or is in no scene any more."""
+    if idb.get(MARKER_PROP) not in KINDS and idb.get(CURVE_PROP) not in ("path", "ghost") \
+            and not idb.get(COLLECTION_PROP):
+        return False
+    owner = idb.get(OWNER_PROP)
+    return not isinstance(owner, bpy.types.Object) or not owner.users_scene
+
+
+def free_names(obj) -> int:
+    """Remove our orphaned markers, curves and collection that hold the names ``obj`` is about
+    to use (``Ball.end.5``, ``EA Markers Ball``), left by a removed object of the same name, so
+    the new ones get the documented names rather than ``.001``. Returns how many went."""
+    prefix, n = obj.name + ".", 0
+    for o in list(bpy.data.objects):
+        if o.name.startswith(prefix) and not _owned_by(o, obj) and _is_orphan(o):
+            _remove_object(o)
+            n += 1
+    coll = bpy.data.collections.get(collection_name(obj))
+    if coll is not None and not _owned_by(coll, obj) and _is_orphan(coll) \
+            and len(coll.all_objects) == 0 and len(coll.children) == 0:
+        bpy.data.collections.remove(coll)
+    return n
+
+
 def marker_location(marker) -> tuple:
     """World position of a marker Empty (its location when unparented)."""
     if marker.parent is None:
@@ -278,6 +303,7 @@ def write(obj, inputs, result) -> None:
     fps = float(inputs.fps)
     first = float(inputs.frames[0])
     with handlers.writing():
+        free_names(obj)
         _residuals(obj, traj)
         for c, seg in zip(traj.contacts, segs):
             seg.frame = first + c.start_time * fps

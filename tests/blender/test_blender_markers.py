@@ -487,3 +487,20 @@ def test_timer_callback_waits_for_the_debounce_then_runs(ext, scene):
     assert handlers._timer() is None                               # ran, timer ends
     assert handlers.pending() == {"refit": [], "rebake": []}
     assert tuple(empties(obj)[("end", 0)].location) != before     # rebaked: a harder bounce
+
+
+def test_a_new_object_of_a_removed_ones_name_gets_the_documented_marker_names(ext, scene):
+    old = ball()
+    bpy.ops.elastic_anim.bake(object_name=old.name)
+    stale = {o.name for o in ours(old)}
+    assert "Ball.end.0" in stale
+    bpy.data.objects.remove(old)                      # its markers are orphans now
+    assert all(o.get("elastic_anim_owner") is None for o in ours())
+    new = ball()
+    assert new.name == "Ball"
+    assert bpy.ops.elastic_anim.bake(object_name="Ball") == {'FINISHED'}
+    names = {o.name for o in ours(new)}
+    assert "Ball.launch" in names and "Ball.end.0" in names and "Ball.path" in names
+    assert not any(".00" in n for n in names)
+    assert len(ours()) == len(names)                  # the orphans that held the names went
+    assert bpy.data.collections.get("EA Markers Ball").get("elastic_anim_owner") == new
