@@ -47,7 +47,7 @@ def target_object(context, name: str):
     return getattr(context, "active_object", None) or context.view_layer.objects.active
 
 
-def _owner(obj):
+def owner_of(obj):
     """A marker Empty or path curve of ours stands for the object it belongs to."""
     if obj is None:
         return None
@@ -80,10 +80,10 @@ def targets(context, name: str, want) -> list:
             raise BakeInputError(f"No object named '{name}': check the name "
                                  "(bpy.data.objects) or leave it empty for the selection")
         return [obj]
-    active = _owner(target_object(context, ""))
+    active = owner_of(target_object(context, ""))
     others = []
     for o in _selected(context):
-        o = _owner(o)
+        o = owner_of(o)
         if o is not None and o != active and o not in others and want(o):
             others.append(o)
     others.sort(key=lambda o: o.name)

@@ -25,7 +25,7 @@ from ..elastic_anim.refit import RefitOptions, refit, targets_from_moves
 from ..elastic_anim.simulate import initial_state, run
 from ..ui.segments import NO_RESIDUAL
 from . import handlers, markers, pipeline, state
-from .bake import target_object
+from .bake import owner_of, target_object
 from .collider import BakeInputError
 
 #: Engine integration tolerance of the bake (``simulate``'s default).
@@ -210,7 +210,7 @@ class _ObjectOperator:
         description="Baked object (empty: the active object)")
 
     def _object(self, context):
-        obj = target_object(context, self.object_name)
+        obj = owner_of(target_object(context, self.object_name))   # a marker: its object
         if obj is None or obj.type != 'MESH':
             self.report({'ERROR'}, f"No mesh object named '{self.object_name}'"
                         if self.object_name else "Select the baked mesh object")

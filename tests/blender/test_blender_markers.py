@@ -504,3 +504,13 @@ def test_a_new_object_of_a_removed_ones_name_gets_the_documented_marker_names(ex
     assert not any(".00" in n for n in names)
     assert len(ours()) == len(names)                  # the orphans that held the names went
     assert bpy.data.collections.get("EA Markers Ball").get("elastic_anim_owner") == new
+
+
+def test_refit_with_a_marker_active_refits_its_object(ext, scene):
+    obj = ball()
+    bpy.ops.elastic_anim.bake(object_name=obj.name)
+    key, _ = drag_last_farther(obj, 1.05)
+    marker = empties(obj)[key]
+    bpy.context.view_layer.objects.active = marker
+    assert bpy.ops.elastic_anim.refit() == {'FINISHED'}
+    assert obj.elastic_anim.segments[key[1]].custom or obj.elastic_anim.segments[0].custom
