@@ -48,45 +48,74 @@ class Squash:
     def proxy_nodes(self) -> int:
         return len(self.proxy_local)
 
-    def displacement(self, x: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+    def displacement(self, x: np.ndarray, q: np.ndarray, out: np.ndarray | None = None
+                     ) -> np.ndarray | None:
         """Body-frame displacements (n,3) m of the render vertices at pose (x, q), or None
-        when the body touches no collider."""
+        when the body touches no collider.
+
+        Everything per render vertex is done in the body frame (the colliders are moved
+        into it): one height per vertex and collider, one sparse interpolation product and
+        the clamp. ``out`` is an optional (n, 3) array to write the result
+        into (cast to its dtype).
+        """
         r = rot.to_matrix(rot.normalize(np.asarray(q, dtype=np.float64)))
         x = np.asarray(x, dtype=np.float64)
-        world = self.render_local @ r.T + x
-        touching = [c for c in self.colliders if float(c.height(world).min()) < 0.0]
+        touching = []
+        for c in self.colliders:
+            nb = r.T @ c.normal                              # collider normal, body frame
+            # einsum, not matmul: no BLAS thread pool for these long matrix-vector products
+            # (on a loaded machine its spinning threads cost more than they gain)
+            h0 = np.einsum("ij,j->i", self.render_local, nb)  # height - (x - point) . normal
+            h0 += float((x - c.point) @ c.normal)
+            if float(h0.min()) < 0.0:
+                touching.append((c, nb, h0))
         if not touching:
             return None
         proxy_world = self.proxy_local @ r.T + x
-        du = self.deformer.deform(proxy_world, np.array([c.point for c in touching]),
-                                  np.array([c.normal for c in touching]))
+        du = self.deformer.deform(proxy_world, np.array([c.point for c, _, _ in touching]),
+                                  np.array([c.normal for c, _, _ in touching]))
         self.peak_pressure = max(self.peak_pressure, self.deformer.peak_pressure)
-        moved = world + self.weights @ du
-        for c in touching:
-            h = c.height(moved)
-            below = h < 0.0
-            moved[below] -= h[below, None] * c.normal
-        return (moved - x) @ r - self.render_local
+        du_body = du @ r
+        d = self.weights @ du_body                           # body frame (n, 3)
+        # clamp: a render vertex moves by a convex combination of proxy displacements, so
+        # only those with h0 below the largest proxy displacement along the normal (and
+        # those already clamped onto another collider) can end below
+        clamped = np.zeros(0, dtype=np.int64)
+        for _, nb, h0 in touching:
+            reach = 1.0000001 * float(np.abs(du_body @ nb).max())
+            cand = np.union1d(np.flatnonzero(h0 < reach), clamped)
+            h = h0[cand] + d[cand] @ nb
+            low = h < 0.0
+            below = cand[low]
+            if len(below):
+                d[below] -= h[low, None] * nb
+                clamped = np.union1d(clamped, below)
+        if out is not None:
+            out[...] = d
+            return out
+        return d
 
-    def frames(self, trajectory, times, progress=None):
+    def frames(self, trajectory, times, progress=None, dtype=np.float64):
         """Squash of every sampled time in contact.
 
-        Returns (indices (k,) into ``times``, displacements (k, n, 3) body frame). ``progress``
-        is called with the done fraction and may return True to cancel.
+        Returns (indices (k,) into ``times``, displacements (k, n, 3) body frame, of
+        ``dtype``: float32 halves the memory, e.g. 1 GB instead of 2 for 100k vertices and
+        900 contact frames; each frame is computed in float64). ``progress`` is called with
+        the done fraction and may return True to cancel. The result array is allocated once
+        (no per-frame copies held in a list).
         """
         pos, ori, contact = trajectory.sample(times)
         idx = np.flatnonzero(contact)
-        out = []
-        keep = []
+        n = len(self.render_local)
+        out = np.empty((len(idx), n, 3), dtype=dtype)
+        keep = np.zeros(len(idx), dtype=bool)
         for count, i in enumerate(idx):
-            d = self.displacement(pos[i], ori[i])
-            if d is not None:
-                out.append(d)
-                keep.append(i)
+            keep[count] = self.displacement(pos[i], ori[i], out=out[count]) is not None
             if progress is not None and progress((count + 1) / len(idx)):
                 raise CancelledError("squash cancelled")
-        n = len(self.render_local)
-        return np.array(keep, dtype=np.int64), (np.array(out) if out else np.zeros((0, n, 3)))
+        if not np.all(keep):
+            out = out[keep]
+        return idx[keep].astype(np.int64), out
 
 
 def check_material(youngs_modulus: float, poisson_ratio: float):

@@ -94,14 +94,23 @@ def _far_pass(v, f, normals, areas, nu, ht, gt) -> None:
     g4 = gt.reshape(n, 3, n, 3)          # [j, l, i, k] = G[3i+k, 3j+l]
     h4 = ht.reshape(n, 3, n, 3)
     step = max(1, _CHUNK_POINTS // (nf * q))
+    symmetric = q == 3 and np.allclose(bary, np.where(np.eye(3, dtype=bool), 2 / 3, 1 / 6))
 
     def block(s: int) -> None:
         e = min(n, s + step)
         m = e - s
         dx = y - v[s:e].T[:, :, None]                                   # (3, m, Q)
         k = kelvin_stack(dx, nrm, wj, nu).reshape(15 * m, q, nf)
-        corner = np.matmul(bary.T, k)                                   # (15 m, 3, F)
-        corner = np.ascontiguousarray(corner.reshape(15 * m, 3 * nf).T)  # (3F, 15 m)
+        corner = np.empty((3, nf, 15 * m))                              # (corner, F, 15 m)
+        if symmetric:
+            # 3-point rule: corner weight 2/3 at its own point, 1/6 at the others
+            ksum = k.sum(axis=1) * (1.0 / 6.0)                          # (15 m, F)
+            for a in range(3):
+                np.add(ksum, 0.5 * k[:, a, :], out=corner[a].T)
+        else:
+            for a in range(3):
+                np.einsum("q,rqf->fr", bary[:, a], k, out=corner[a])
+        corner = corner.reshape(3 * nf, 15 * m)                         # (3F, 15 m)
         nodal = (scatter @ corner).reshape(n, 15, m)
         for row, (a, b) in enumerate(U_PAIRS):
             g4[:, b, s:e, a] = nodal[:, row, :]

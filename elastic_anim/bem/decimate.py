@@ -15,6 +15,9 @@ import scipy.sparse as sp
 
 LENGTH_WEIGHT = 0.05     # weight of |edge|^2 * mean face area in the collapse cost
 MIN_QUALITY = 0.08       # reject collapses creating triangles worse than this (4 sqrt3 A / sum l^2)
+#: independent-set passes per round (more: fewer rounds, each collapse still locally cheapest)
+SELECT_PASSES = 4
+SELECT_FRACTION = 0.25
 MIN_NORMAL_DOT = 0.2     # reject collapses rotating a triangle normal by more than ~78 degrees
 
 
@@ -56,10 +59,25 @@ def _collapse_targets(v, q, edges, mean_area):
     reg = 1e-6 * mean_area                                   # keeps flat regions well posed
     mat = qe[:, :3, :3] + reg * np.eye(3)
     rhs = -qe[:, :3, 3] + reg * mid
-    det = np.linalg.det(mat)
+    # symmetric 3x3 solves by cofactors (batched LAPACK calls on 3x3 blocks are slow)
+    m00, m01, m02 = mat[:, 0, 0], mat[:, 0, 1], mat[:, 0, 2]
+    m11, m12, m22 = mat[:, 1, 1], mat[:, 1, 2], mat[:, 2, 2]
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    c11 = m00 * m22 - m02 * m02
+    c12 = m01 * m02 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    det = m00 * c00 + m01 * c01 + m02 * c02
     ok = np.abs(det) > 1e-300
     x = mid.copy()
-    x[ok] = np.linalg.solve(mat[ok], rhs[ok][:, :, None])[:, :, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_det = 1.0 / det
+        r0, r1, r2 = rhs[:, 0], rhs[:, 1], rhs[:, 2]
+        sol = np.stack([c00 * r0 + c01 * r1 + c02 * r2,
+                        c01 * r0 + c11 * r1 + c12 * r2,
+                        c02 * r0 + c12 * r1 + c22 * r2], axis=1) * inv_det[:, None]
+    x[ok] = sol[ok]
     far = ((x - mid) ** 2).sum(1) > length2                 # wild optimum: use the midpoint
     x[far] = mid[far]
     xh = np.concatenate([x, np.ones((len(x), 1))], axis=1)
@@ -102,23 +120,62 @@ def _valid(v, f, edges, x, adj):
     return ok
 
 
-def _independent(edges, rank, n):
-    """Edges whose rank is minimal over the closed 1-rings of both endpoints."""
-    big = np.iinfo(np.int64).max
-    m1 = np.full(n, big)
+def _incidence(edges, n):
+    """Grouping of the 2m edge ends by vertex: (perm (2m,), starts (n,)); ends of vertex i are
+    ``perm[starts[i]:starts[i + 1]]`` into ``concatenate([edges[:, 0], edges[:, 1]])``
+    (a counting sort: every vertex of a closed mesh has edges)."""
     both = np.concatenate([edges[:, 0], edges[:, 1]])
+    ids = np.arange(1, len(both) + 1)                 # from 1: no explicit zero to drop
+    grouping = sp.csr_matrix((ids, (both, ids - 1)), shape=(n, len(both)))
+    return grouping.data - 1, grouping.indptr[:-1]
+
+
+def _independent(edges, rank, n, incidence=None):
+    """Edges whose rank is minimal over the closed 1-rings of both endpoints."""
+    perm, starts = incidence if incidence is not None else _incidence(edges, n)
     r2 = np.concatenate([rank, rank])
-    order = np.lexsort((r2, both))
-    first = np.ones(len(both), dtype=bool)
-    first[1:] = both[order][1:] != both[order][:-1]
-    m1[both[order][first]] = r2[order][first]
+    m1 = np.minimum.reduceat(r2[perm], starts)                  # min rank at each vertex
     nb = np.concatenate([m1[edges[:, 1]], m1[edges[:, 0]]])
-    m2 = m1.copy()
-    order = np.lexsort((nb, both))
-    first[1:] = both[order][1:] != both[order][:-1]
-    sel_v, sel_r = both[order][first], nb[order][first]
-    m2[sel_v] = np.minimum(m2[sel_v], sel_r)
+    m2 = np.minimum(m1, np.minimum.reduceat(nb[perm], starts))  # ... over its closed 1-ring
     return np.flatnonzero(rank == np.minimum(m2[edges[:, 0]], m2[edges[:, 1]]))
+
+
+def _select(v, f, edges, x, rank, free, adj, n):
+    """Collapses of one round: (valid edge ids with disjoint stars, newly invalid edge ids).
+
+    Up to :data:`SELECT_PASSES` passes: each takes the edges of minimal rank over the closed
+    1-rings of both endpoints among those still free, checks them, and locks the closed
+    1-rings of the endpoints of the valid ones (their stars must stay disjoint), so one round
+    collapses several times more edges than a single pass would.
+    """
+    big = np.iinfo(np.int64).max // 2
+    incidence = _incidence(edges, n)
+    alive = free.copy()
+    locked = np.zeros(n, dtype=bool)
+    chosen, invalid = [], []
+    # later passes only among the cheapest SELECT_FRACTION of the candidates
+    cheap = rank < SELECT_FRACTION * np.count_nonzero(free)
+    for pas in range(SELECT_PASSES):
+        if pas == 1:
+            alive &= cheap
+        sel = _independent(edges, np.where(alive, rank, big), n, incidence)
+        sel = sel[alive[sel]]
+        if len(sel) == 0:
+            break
+        ok = _valid(v, f, edges[sel], x[sel], adj)
+        invalid.append(sel[~ok])
+        good = sel[ok]
+        chosen.append(good)
+        alive[sel] = False
+        ends = np.unique(edges[good].ravel())
+        locked[ends] = True
+        locked[adj[ends].indices] = True
+        alive &= ~(locked[edges[:, 0]] | locked[edges[:, 1]])
+        if not np.any(alive):
+            break
+    empty = np.zeros(0, dtype=np.int64)
+    return (np.concatenate(chosen) if chosen else empty,
+            np.concatenate(invalid) if invalid else empty)
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, target: int,
@@ -157,18 +214,15 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target: int,
         free = ~np.isin(key, blocked)
         cand = np.flatnonzero(free)
         rank = np.full(len(edges), np.iinfo(np.int64).max // 2)
-        order = cand[np.lexsort((cand, cost[cand]))]
+        order = cand[np.argsort(cost[cand], kind="stable")]   # ties: ascending edge id
         rank[order] = np.arange(len(order))
-        sel = _independent(edges, rank, n)
-        sel = sel[free[sel]]
         adj = sp.csr_matrix((np.ones(2 * len(edges)), (np.concatenate([edges[:, 0], edges[:, 1]]),
                              np.concatenate([edges[:, 1], edges[:, 0]]))), shape=(n, n))
-        ok = _valid(v, f, edges[sel], x[sel], adj)
-        blocked = np.union1d(blocked, key[sel[~ok]])
-        sel = sel[ok]
+        sel, bad = _select(v, f, edges, x, rank, free, adj, n)
+        blocked = np.union1d(blocked, key[bad])
         sel = sel[np.argsort(rank[sel])][: n - target]
         if len(sel) == 0:
-            if np.any(~ok):
+            if len(bad):
                 continue                      # newly blocked collapses: try the next ones
             if len(blocked) and not just_cleared:
                 blocked, just_cleared = np.zeros(0, dtype=np.int64), True

@@ -1,4 +1,25 @@
-"""BEM elastostatics against closed-form solutions on icospheres (162 and 642 nodes)."""
+"""BEM elastostatics against closed-form solutions on icospheres (162 and 642 nodes).
+
+The error measures are those of ``bench/bench_bem.py`` (see its ``definitions``); the bounds
+are about 1.2-1.3 times the errors measured with the current quadrature, so a regression of
+the accuracy fails here. Measured at 642 nodes (and 2562 in the bench):
+
+=====================  ========  ========  ========  ========
+measure                nu = 0    0.3       0.49      0.499
+=====================  ========  ========  ========  ========
+strain_dirichlet       0.0068    0.0066    0.0128    0.122
+strain_neumann         0.0020    0.0021    0.0156    0.151
+strain_dirichlet_dev   0.0076    0.0078    0.0082    0.0082
+strain_neumann_dev     0.0022    0.0020    0.0018    0.0018
+pressure_neumann_pR_E  0.0016    0.0009    0.0008    0.0008
+pressure_dirichlet     0.0067    0.0064    0.0130    0.122
+=====================  ========  ========  ========  ========
+
+Near nu = 0.5 the volumetric measures lose a factor ~1/(1 - 2 nu) (continuous linear
+tractions cannot carry the face-wise constant pressure of a faceted surface, and the
+single layer is nearly singular on the pressure mode); they still converge (2562 nodes:
+0.0165 and 0.040 at nu = 0.499) and the deviatoric ones do not degrade at all.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +34,27 @@ E = 2.0e6
 R = 0.5
 EPS = 1e-3 * np.array([[1.0, 0.3, 0.1], [0.3, -0.5, 0.2], [0.1, 0.2, 0.7]])
 EPS_DEV = EPS - np.trace(EPS) / 3.0 * np.eye(3)
+NUS = (0.0, 0.3, 0.49, 0.499)
 _CACHE: dict = {}
+
+#: (162-node bound, 642-node bound) per measure and nu
+BOUNDS = {
+    "strain_dirichlet": {0.0: (0.019, 0.0085), 0.3: (0.018, 0.0085), 0.49: (0.12, 0.016),
+                         0.499: (0.65, 0.15)},
+    "strain_neumann": {0.0: (0.0082, 0.0026), 0.3: (0.0082, 0.0026), 0.49: (0.085, 0.02),
+                       0.499: (0.8, 0.19)},
+    "strain_dirichlet_dev": {nu: (0.023, 0.0102) for nu in NUS},
+    "strain_neumann_dev": {0.0: (0.0099, 0.0028), 0.3: (0.009, 0.0025), 0.49: (0.0083, 0.0023),
+                           0.499: (0.0083, 0.0023)},
+    "pressure_neumann_pR_E": {0.0: (0.0054, 0.002), 0.3: (0.0031, 0.00115),
+                              0.49: (0.0043, 0.001), 0.499: (0.0043, 0.001)},
+    "pressure_dirichlet": {0.0: (0.0184, 0.0084), 0.3: (0.017, 0.008), 0.49: (0.12, 0.0163),
+                           0.499: (0.66, 0.153)},
+}
+#: measures that must meet the 1 % floor at 642 nodes, per nu
+FLOOR = {0.0: tuple(BOUNDS), 0.3: tuple(BOUNDS),
+         0.49: ("strain_dirichlet_dev", "strain_neumann_dev", "pressure_neumann_pR_E"),
+         0.499: ("strain_dirichlet_dev", "strain_neumann_dev", "pressure_neumann_pR_E")}
 
 
 def sphere_bem(k: int, nu: float) -> ElastostaticBEM:
@@ -40,73 +81,62 @@ def rigid_free(bem, u):
     return bem.body.remove_rigid(np.asarray(u).ravel()).reshape(-1, 3)
 
 
-def dirichlet_error(k, nu, eps):
-    bem = sphere_bem(k, nu)
-    u, t = strain_field(bem, eps, nu)
-    tb = bem.tractions_from_displacements(u)
-    return np.abs(tb - t).max() / np.abs(t).max()
-
-
-def neumann_error(k, nu, eps):
-    bem = sphere_bem(k, nu)
-    u, t = strain_field(bem, eps, nu)
-    ub = bem.displacements_from_tractions(t)
-    ue = rigid_free(bem, u)
-    return np.abs(ub - ue).max() / np.abs(ue).max()
-
-
-def pressure_error(k, nu, dirichlet=False):
-    """Sphere under uniform pressure p: u_r = -p (1 - 2 nu) r / E. Error relative to p R / E."""
-    bem = sphere_bem(k, nu)
+def all_errors(bem, nu) -> dict:
+    """Every measure of :data:`BOUNDS` (definitions as in bench/bench_bem.py)."""
+    res = {}
+    for suffix, eps in (("", EPS), ("_dev", EPS_DEV)):
+        u, t = strain_field(bem, eps, nu)
+        tb = bem.tractions_from_displacements(u)
+        res["strain_dirichlet" + suffix] = np.abs(tb - t).max() / np.abs(t).max()
+        ub = bem.displacements_from_tractions(t)
+        ue = rigid_free(bem, u)
+        res["strain_neumann" + suffix] = np.abs(ub - ue).max() / np.abs(ue).max()
     p = 1.0e3
     v = bem.vertices
     nrm = v / np.linalg.norm(v, axis=1, keepdims=True)
-    u_exact = -p * (1 - 2 * nu) / E * v
-    if dirichlet:
-        t = bem.tractions_from_displacements(u_exact)
-        return np.abs(t + p * nrm).max() / p
+    u_exact = -p * (1 - 2 * nu) / E * v          # u_r = -p r (1 - 2 nu) / E
     u = bem.displacements_from_tractions(-p * nrm)
-    return np.abs(u - u_exact).max() / (p * R / E)
+    res["pressure_neumann_pR_E"] = np.abs(u - u_exact).max() / (p * R / E)
+    t = bem.tractions_from_displacements(u_exact)
+    res["pressure_dirichlet"] = np.abs(t + p * nrm).max() / p
+    return res
 
 
-@pytest.mark.parametrize("nu", [0.0, 0.3])
-def test_uniform_strain_dirichlet(nu):
-    e2, e3 = dirichlet_error(2, nu, EPS), dirichlet_error(3, nu, EPS)
-    assert e2 < 0.02
-    assert e3 < 0.01
-    assert e3 < e2
+@pytest.fixture(scope="module", params=NUS)
+def errors(request):
+    """(nu, {k: {measure: error}}) for k = 2, 3 (162, 642 nodes), one nu per setup; BEMs
+    other than nu = 0.3 are dropped once measured."""
+    nu = request.param
+    out = {}
+    for k in (2, 3):
+        out[k] = all_errors(sphere_bem(k, nu), nu)
+        if nu != 0.3:
+            del _CACHE[(k, nu)]
+    return nu, out
 
 
-@pytest.mark.parametrize("nu", [0.0, 0.3])
-def test_uniform_strain_neumann_up_to_rigid_modes(nu):
-    e2, e3 = neumann_error(2, nu, EPS), neumann_error(3, nu, EPS)
-    assert e2 < 0.01
-    assert e3 < 0.005
-    assert e3 < e2
+@pytest.mark.parametrize("measure", sorted(BOUNDS))
+def test_accuracy_against_closed_forms(errors, measure):
+    nu, err = errors
+    b162, b642 = BOUNDS[measure][nu]
+    assert err[2][measure] < b162
+    assert err[3][measure] < b642
+    if measure in FLOOR[nu]:
+        assert err[3][measure] < 0.01                     # the issue's floor at ~600 nodes
 
 
-@pytest.mark.parametrize("nu", [0.0, 0.3, 0.499])
-def test_sphere_under_pressure(nu):
-    e2, e3 = pressure_error(2, nu), pressure_error(3, nu)
-    assert e3 < 0.01 and e2 < 0.01
-    assert e3 < e2
-    assert pressure_error(3, nu, dirichlet=True) < 0.01 or nu > 0.49
+def test_errors_shrink_under_refinement(errors):
+    nu, err = errors
+    for measure in BOUNDS:
+        assert err[3][measure] < 0.6 * err[2][measure], measure   # measured 0.14 .. 0.47
 
 
 def test_nearly_incompressible_does_not_blow_up():
-    """nu = 0.499: deviatoric fields stay accurate; volumetric ones are exact up to 1 % of p R/E."""
-    assert dirichlet_error(3, 0.499, EPS_DEV) < 0.01
-    assert neumann_error(3, 0.499, EPS_DEV) < 0.005
-    bem = sphere_bem(3, 0.499)
-    u, t = strain_field(bem, EPS, 0.499)
+    bem = sphere_bem(2, 0.4999)
+    u, t = strain_field(bem, EPS, 0.4999)
     assert np.all(np.isfinite(bem.tractions_from_displacements(u)))
     assert np.all(np.isfinite(bem.displacements_from_tractions(t)))
-
-
-def test_convergence_under_refinement():
-    for err in (dirichlet_error, neumann_error):
-        assert err(3, 0.3, EPS) < 0.75 * err(2, 0.3, EPS)
-    assert pressure_error(3, 0.3) < pressure_error(2, 0.3)
+    assert all_errors(bem, 0.4999)["strain_neumann_dev"] < 0.0083
 
 
 @pytest.mark.parametrize("k", [2, 3])
@@ -117,7 +147,7 @@ def test_rigid_motions_give_zero_traction(k):
     t = bem.tractions_from_displacements(np.tile([1e-3 * R, -2e-3 * R, 5e-4 * R], (len(v), 1)))
     assert np.abs(t).max() < 1e-9 * scale
     t = bem.tractions_from_displacements(np.cross([1e-3, -2e-3, 3e-3], v))
-    assert np.abs(t).max() < 1e-3 * scale
+    assert np.abs(t).max() < 3e-5 * scale      # measured 8e-6 (162), 2.3e-5 (642) nodes
 
 
 def test_neumann_result_has_no_rigid_motion():

@@ -92,13 +92,13 @@ def test_nearly_incompressible_keeps_volume_and_bulges():
     v, f = sphere()
     rest = trimesh.Trimesh(v, f, process=False)
     r_rest = np.linalg.norm(v[:, :2], axis=1).max()
-    for nu, limit in ((0.49, 0.01),):
+    for nu, limit in ((0.49, 0.004),):             # measured 0.26 %
         cd = deformer(nu)
         world, u, _ = press(cd, 0.075, centre=(0.0, 0.0, 1.0))
         moved = trimesh.Trimesh(world + u, f, process=False)
         assert abs(moved.volume / rest.volume - 1.0) < limit
         xy = (world + u - world.mean(axis=0))[:, :2]
-        assert np.linalg.norm(xy, axis=1).max() > r_rest * 1.005
+        assert np.linalg.norm(xy, axis=1).max() > r_rest * 1.01     # measured 1.5 %
     # a compressible body loses clearly more volume than the nearly incompressible one
     cd = deformer(0.3)
     world, u, _ = press(cd, 0.075, centre=(0.0, 0.0, 1.0))
@@ -106,23 +106,42 @@ def test_nearly_incompressible_keeps_volume_and_bulges():
     cd = deformer(0.49)
     world, u, _ = press(cd, 0.075, centre=(0.0, 0.0, 1.0))
     loss_049 = 1 - trimesh.Trimesh(world + u, f, process=False).volume / rest.volume
-    assert loss_03 > 2 * abs(loss_049)
+    assert loss_03 > 4 * abs(loss_049)                  # measured 1.36 % vs 0.26 %
 
 
-def test_hertz_scaling_loose():
-    """Contact radius a ~ sqrt(R d) and force ~ (4/3) E* sqrt(R) d^1.5 (loosely: coarse mesh)."""
-    cd = deformer(0.3)
-    es = E / (1 - 0.3 ** 2)
+def hertz_press(cd, depth, nu):
+    """Contact radius, force and Hertz predictions of a press of the ball by ``depth``.
+
+    Hertz: a = (3 F R / (4 E*))^(1/3), E* = E / (1 - nu^2), approach a^2 / R of points far
+    away in a half-space. The inertia-relief squash keeps the ball's centre fixed, which is
+    only R away and moves by F (3 - 2 nu) / (4 pi mu R) in the Boussinesq solution: the
+    Hertz prediction of our ``depth`` is a^2 / R minus that (see bench/bench_bem.py).
+    """
+    press(cd, depth, centre=(0.0, 0.0, 1.0))
+    cn = cd.contact_nodes
+    force = (cd.body.nodal_area * cd.pressures).sum()
+    es, mu = E / (1 - nu ** 2), E / (2 * (1 + nu))
+    a_hertz = (3 * force * R / (4 * es)) ** (1 / 3)
+    a_area = np.sqrt(cd.body.nodal_area[cn].sum() / np.pi)     # contact patch radius
+    d_centre = a_hertz ** 2 / R - force * (3 - 2 * nu) / (4 * np.pi * mu * R)
+    return a_area, a_hertz, force, d_centre
+
+
+def test_hertz_contact_radius_and_approach():
+    """642 nodes, nu = 0.3. Measured: contact radius vs Hertz(F) -5.5 %, +7.3 %, +1.7 %,
+    +0.4 % at depths 0.02 .. 0.08 (2562 nodes: +4.3 %, +0.3 %, -0.2 %, +0.5 %); approach vs
+    Hertz with the centre correction +3.0 %, -0.2 %, -4.3 %, -5.6 %; without it Hertz
+    overestimates the approach by 23 .. 46 % (first order in a / R, a / R = 0.2 .. 0.5)."""
+    nu = 0.3
+    cd = deformer(nu)
     forces = []
-    for depth in (0.02, 0.08):
-        press(cd, depth, centre=(0.0, 0.0, 1.0))
-        cn = cd.contact_nodes
-        a = np.linalg.norm(cd.vertices[cn, :2], axis=1).max()
-        assert 0.5 < a / np.sqrt(R * depth) < 1.6
-        force = (cd.body.nodal_area * cd.pressures).sum()
-        assert 0.5 < force / (4.0 / 3.0 * es * np.sqrt(R) * depth ** 1.5) < 2.5
+    for depth in (0.02, 0.04, 0.06, 0.08):
+        a_area, a_hertz, force, d_centre = hertz_press(cd, depth, nu)
+        assert abs(a_area / a_hertz - 1) < 0.09
+        assert abs(d_centre / depth - 1) < 0.07
+        assert 0.2 < (a_hertz ** 2 / R) / depth - 1 < 0.5
         forces.append(force)
-    assert 4.0 < forces[1] / forces[0] < 12.0            # Hertz: 4 ** 1.5 = 8
+    assert np.all(np.diff(forces) > 0)
 
 
 def test_two_planes_and_determinism():
