@@ -250,9 +250,13 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     squash.colliders = [PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)]
     squash.peak_pressure = 0.0
     t2 = time.perf_counter()
-    indices, disp = squash.frames(result.trajectory, inputs.times, progress)
+    # float32 from the start and mapped to mesh-local in place, frame by frame: a 100k-vertex,
+    # 1000-frame bake holds ~1 GB of offsets instead of float64 copies of several GB
+    indices, offsets = squash.frames(result.trajectory, inputs.times, progress, dtype=np.float32)
     t3 = time.perf_counter()
-    offsets = (np.asarray(disp, dtype=np.float64) @ np.linalg.inv(m0[:3, :3]).T).astype(np.float32)
+    to_local = np.linalg.inv(m0[:3, :3]).T
+    for frame_offsets in offsets:
+        frame_offsets[...] = frame_offsets.astype(np.float64) @ to_local
     prune_cache(folder)
     LAST_TIMINGS.update(proxy=t1 - t0, precompute=t2 - t1, frames=t3 - t2,
                         contact_frames=len(indices), offsets=time.perf_counter() - t3)
