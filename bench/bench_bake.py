@@ -20,11 +20,9 @@ import json
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 
 USER_DIR = tempfile.mkdtemp(prefix="elastic_anim_bench_user_")
 os.environ["BLENDER_USER_RESOURCES"] = USER_DIR      # before bpy is imported
@@ -33,38 +31,14 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+import extension_zip  # noqa: E402
 EXT = "bl_ext.user_default.elastic_anim"
-SOURCES = ("__init__.py", "blender_manifest.toml", "operators", "ui", "elastic_anim")
 FPS = 24
 
 
-def zip_path() -> str:
-    with open(os.path.join(ROOT, "blender_manifest.toml"), "rb") as fh:
-        manifest = tomllib.load(fh)
-    return os.path.join(ROOT, "dist", f"{manifest['id']}-{manifest['version']}-linux-x64.zip")
-
-
-def newest_source() -> float:
-    newest = 0.0
-    for name in SOURCES:
-        path = os.path.join(ROOT, name)
-        if os.path.isfile(path):
-            newest = max(newest, os.path.getmtime(path))
-        for folder, dirs, files in os.walk(path):
-            dirs[:] = [d for d in dirs if d != "__pycache__"]
-            newest = max([newest] + [os.path.getmtime(os.path.join(folder, f))
-                                     for f in files if f.endswith((".py", ".toml"))])
-    return newest
-
-
 def install():
-    path = zip_path()
-    if not os.path.isfile(path) or os.path.getmtime(path) < newest_source():
-        subprocess.run([sys.executable, os.path.join(ROOT, "tools", "build_extension.py"),
-                        "--platform", "linux-x64"], check=True, stdout=sys.stderr)
-    result = bpy.ops.extensions.package_install_files(filepath=path, repo="user_default",
-                                                      enable_on_install=True)
-    assert result == {'FINISHED'}, result
+    extension_zip.install(extension_zip.ensure_built(stdout=sys.stderr))
     return (importlib.import_module(EXT + ".operators.shape_keys"),
             importlib.import_module(EXT + ".operators.pipeline"),
             importlib.import_module(EXT + ".elastic_anim"))

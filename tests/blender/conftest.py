@@ -10,10 +10,8 @@ import atexit
 import importlib
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
-import tomllib
 
 import pytest
 
@@ -23,50 +21,21 @@ atexit.register(shutil.rmtree, USER_DIR, ignore_errors=True)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 EXT_MODULE = "bl_ext.user_default.elastic_anim"
-SOURCES = ("__init__.py", "blender_manifest.toml", "operators", "ui", "elastic_anim",
-           "requirements.txt")
-
-
-def zip_path() -> str:
-    """The linux-x64 package ``make build`` writes."""
-    with open(os.path.join(ROOT, "blender_manifest.toml"), "rb") as fh:
-        manifest = tomllib.load(fh)
-    return os.path.join(ROOT, "dist", f"{manifest['id']}-{manifest['version']}-linux-x64.zip")
-
-
-def _newest_source_mtime() -> float:
-    newest = 0.0
-    for name in SOURCES:
-        path = os.path.join(ROOT, name)
-        if os.path.isfile(path):
-            newest = max(newest, os.path.getmtime(path))
-        for dirpath, dirnames, filenames in os.walk(path):
-            dirnames[:] = [d for d in dirnames if d != "__pycache__"]
-            for f in filenames:
-                if f.endswith((".py", ".toml")):
-                    newest = max(newest, os.path.getmtime(os.path.join(dirpath, f)))
-    return newest
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+import extension_zip as extension_zip_tools  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def extension_zip() -> str:
     """Path of the built zip; (re)built when missing or older than the sources."""
-    path = zip_path()
-    if not os.path.isfile(path) or os.path.getmtime(path) < _newest_source_mtime():
-        subprocess.run([sys.executable, os.path.join(ROOT, "tools", "build_extension.py"),
-                        "--platform", "linux-x64"], check=True)
-    return path
+    return extension_zip_tools.ensure_built()
 
 
 @pytest.fixture(scope="session")
 def ext(extension_zip):
     """The installed and enabled extension module."""
-    import bpy
-    result = bpy.ops.extensions.package_install_files(
-        filepath=extension_zip, repo="user_default", enable_on_install=True)
-    assert result == {'FINISHED'}
-    module = importlib.import_module(EXT_MODULE)
-    return module
+    extension_zip_tools.install(extension_zip)
+    return importlib.import_module(EXT_MODULE)
 
 
 @pytest.fixture(scope="session")
