@@ -1,30 +1,39 @@
-"""Refit seconds for 3, 6 and 12 bounces, sequential and joint, on a 642-vertex ball.
+"""Refit seconds for 3, 6 and 12 bounces, sequential and joint, on 642- and 2562-vertex balls.
 
 Two cases per size: reachable targets (markers of a simulation with other per-bounce
 constants) and the last marker dragged 30 % farther (launch velocity and a 10 degree tilt
-allowed). Prints one JSON object. Run: ``.venv/bin/python bench/bench_refit.py``.
+allowed). For the drag it also times what the artist waits for: the refit plus the rebake's
+simulation sampled at every frame (24 fps), as ``elastic_anim.refit`` then
+``elastic_anim.bake`` do. Timings are the minimum of ``--repeats`` runs (the machine is
+shared: the minimum is the least disturbed). The simulate benchmark's numbers are included.
+Prints one JSON object. Run: ``.venv/bin/python bench/bench_refit.py [--quick]``.
 """
 
+import argparse
 import json
 import os
+import platform
 import sys
 import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from elastic_anim.contact import PlaneCollider  # noqa: E402
 from elastic_anim.dynamics import BounceModel, ContactParams  # noqa: E402
 from elastic_anim.mesh import ElasticBody, icosphere  # noqa: E402
 from elastic_anim.refit import RefitOptions, refit, targets_from_moves  # noqa: E402
-from elastic_anim.simulate import initial_state, run  # noqa: E402
+from elastic_anim.simulate import initial_state, run, simulate  # noqa: E402
 
 BASE = ContactParams(2.5e5, 0.3)
+FPS = 24.0
+SUBDIVISIONS = {642: 3, 2562: 4}
 
 
-def scenario(n_bounces: int):
-    v, f = icosphere(0.5, 3)
+def scenario(n_bounces: int, vertices: int = 642):
+    v, f = icosphere(0.5, SUBDIVISIONS[vertices])
     model = BounceModel(ElasticBody(v, f, mass=1.0), [PlaneCollider()], (0, 0, -9.81))
     start = initial_state([0, 0, 1.5], [1.0, 0, 0], [1, 0, 0, 0], [0, 0, 0])
     long = run(model, start, BASE, [], 30.0)
@@ -35,8 +44,30 @@ def scenario(n_bounces: int):
     return model, start, run(model, start, BASE, [], duration), duration
 
 
-def measure(n_bounces: int, mode: str) -> dict:
-    model, start, original, duration = scenario(n_bounces)
+def _timed(fn, repeats: int):
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def _worst(res) -> float:
+    return float(max(np.inf if r["error"] is None else r["error"] for r in res.residuals) / res.bounce_length)
+
+
+def rebake(model, start, res, duration):
+    """What the rebake does with the refit's constants: simulate from scratch, sample frames."""
+    traj = simulate(model.body, model.colliders, model.gravity, position=start.x,
+                    velocity=res.launch_velocity, orientation=start.q, angular_velocity=start.omega,
+                    contact=BASE, segments=res.segments, air_drag=model.air_drag, duration=duration)
+    frames = np.arange(0.0, duration + 1e-12, 1.0 / FPS)
+    return traj.sample(frames)
+
+
+def measure(n_bounces: int, mode: str, vertices: int, repeats: int) -> dict:
+    model, start, original, duration = scenario(n_bounces, vertices)
     rng = np.random.default_rng(n_bounces)
     truth = [ContactParams(BASE.kappa * rng.uniform(0.7, 1.4), rng.uniform(0.1, 0.6)) for _ in range(n_bounces)]
     source = run(model, start, BASE, truth, duration)
@@ -45,27 +76,51 @@ def measure(n_bounces: int, mode: str) -> dict:
         targets[("start", k.index)] = k.start_position
         if k.end_time is not None:
             targets[("end", k.index)] = k.end_position
-    t0 = time.perf_counter()
-    res = refit(model, start, BASE, [], duration, original, targets, RefitOptions(mode=mode))
-    reach_s = time.perf_counter() - t0
-    reach_err = max(np.inf if r["error"] is None else r["error"] for r in res.residuals) / res.bounce_length
+    reach_s, res = _timed(lambda: refit(model, start, BASE, [], duration, original, targets,
+                                        RefitOptions(mode=mode)), repeats)
 
     last = original.contacts[-1]
     farther = last.end_position.copy()
     farther[0] = start.x[0] + 1.3 * (farther[0] - start.x[0])      # 30 % farther from the launch
     moved = {("end", last.index): farther}
     opts = RefitOptions(mode=mode, fit_launch_velocity=True, max_deflection_deg=10.0)
-    targets = targets_from_moves(original, moved, fit_launch_velocity=True)
-    t0 = time.perf_counter()
-    res2 = refit(model, start, BASE, [], duration, original, targets, opts)
-    drag_s = time.perf_counter() - t0
-    return {"bounces": n_bounces, "mode": mode, "reachable_seconds": round(reach_s, 3),
-            "reachable_max_error_per_bounce": float(reach_err), "reachable_mode_used": res.mode,
+    drag_targets = targets_from_moves(original, moved, fit_launch_velocity=True)
+    drag_s, res2 = _timed(lambda: refit(model, start, BASE, [], duration, original, drag_targets, opts),
+                          repeats)
+
+    def refit_and_rebake():
+        r = refit(model, start, BASE, [], duration, original, drag_targets, opts)
+        rebake(model, start, r, duration)
+        return r
+
+    both_s, _ = _timed(refit_and_rebake, repeats)
+    rebake_s, _ = _timed(lambda: rebake(model, start, res2, duration), repeats)
+    return {"vertices": vertices, "bounces": n_bounces, "mode": mode,
+            "reachable_seconds": round(reach_s, 3),
+            "reachable_max_error_per_bounce": _worst(res), "reachable_mode_used": res.mode,
             "drag30_seconds": round(drag_s, 3),
-            "drag30_max_error_per_bounce": float(max(np.inf if r["error"] is None else r["error"] for r in res2.residuals) / res2.bounce_length),
-            "drag30_unreachable": len(res2.messages)}
+            "drag30_refit_rebake_seconds": round(both_s, 3),
+            "drag30_rebake_only_seconds": round(rebake_s, 3),
+            "drag30_max_error_per_bounce": _worst(res2),
+            "drag30_unreachable": len(res2.messages), "drag30_iterations": res2.iterations}
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="6 bounces, 642 vertices only")
+    parser.add_argument("--vertices", type=int, nargs="*", default=[642, 2562])
+    parser.add_argument("--bounces", type=int, nargs="*", default=[3, 6, 12])
+    args = parser.parse_args()
+    vertices, bounces = (args.vertices, args.bounces) if not args.quick else ([642], [6])
+    out = [measure(n, m, nv, args.repeats) for nv in vertices for n in bounces
+           for m in ("sequential", "joint")]
+    import bench_simulate
+    sim = [bench_simulate.run(SUBDIVISIONS[nv], args.repeats) for nv in vertices]
+    print(json.dumps({"benchmark": "refit", "machine": platform.machine(), "cpus": os.cpu_count(),
+                      "repeats": args.repeats, "fps": FPS, "results": out,
+                      "simulate_10s": sim}, indent=1))
 
 
 if __name__ == "__main__":
-    out = [measure(n, m) for n in (3, 6, 12) for m in ("sequential", "joint")]
-    print(json.dumps({"benchmark": "refit", "vertices": 642, "results": out}, indent=1))
+    main()

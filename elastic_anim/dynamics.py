@@ -17,6 +17,7 @@ hit exactly with one more step. Event times are resolved to ``EVENT_TOL`` second
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -25,11 +26,12 @@ import numpy as np
 from . import rotation as rot
 from .contact import ClippingMesh, PlaneCollider
 from .errors import ParameterError, SimulationError
-from .integrator import bracket_root, dopri_step, hermite_cubic, hermite_quintic
+from .integrator import _A_ROWS, _E, bracket_root, dopri_step, hermite_cubic, hermite_quintic
 
 EVENT_TOL = 1e-9           # s, width of the bracket an event time is located in
 MAX_STEPS_PER_CONTACT = 200_000
 MAX_PHASES = 20_000
+CLIP_BAND = 0.1            # contact clips start with the faces within this x size of the plane
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,9 @@ class BounceModel:
         self.mesh = ClippingMesh(body.local_vertices, body.faces)
         self.size = self.mesh.bounding_radius
         self.time_limit = time_limit
+        #: None, or a dict in which ``contact`` keeps its phases so that a repeated call with
+        #: the same inputs returns the same phase (the refit sets it while it runs).
+        self.contact_memo = None
 
     def _deadline(self) -> float:
         return np.inf if self.time_limit is None else time.perf_counter() + self.time_limit
@@ -153,7 +158,7 @@ class BounceModel:
     # ------------------------------------------------------------------ geometry
     def lowest_height(self, x: np.ndarray, q: np.ndarray) -> tuple[float, int]:
         """Smallest signed height (m) of the rest mesh above any collider, and that collider."""
-        r = rot.to_matrix(q)
+        r = _matrix(*np.asarray(q, dtype=np.float64).tolist())
         best, which = np.inf, 0
         for i, c in enumerate(self.colliders):
             h = self.mesh.lowest_height(r, x, c)
@@ -164,6 +169,8 @@ class BounceModel:
     # ------------------------------------------------------------------ flight (closed form)
     def flight(self, s: State, t: np.ndarray | float):
         """Closed-form flight from state ``s`` to times ``t`` (k,) -> x (k,3), v (k,3), q (k,4)."""
+        if self.drag_rate == 0.0 and np.ndim(t) == 0:
+            return self._flight_one(s, float(t))
         tau = np.atleast_1d(np.asarray(t, dtype=np.float64)) - s.t
         b = self.drag_rate
         bt = b * tau
@@ -179,6 +186,21 @@ class BounceModel:
         v = decay[:, None] * s.v + phi1[:, None] * self.gravity
         q = rot.multiply(rot.from_rotation_vector(tau[:, None] * s.omega), s.q)
         return x, v, q
+
+    def _flight_one(self, s: State, t: float):
+        """``flight`` at one time without drag, in scalar arithmetic (the contact search's hot path)."""
+        tau = t - s.t
+        x = s.x + tau * s.v + (0.5 * tau * tau) * self.gravity
+        v = s.v + tau * self.gravity
+        ax, ay, az = (tau * s.omega).tolist()
+        angle = math.sqrt(ax * ax + ay * ay + az * az)
+        half = 0.5 * angle
+        k = 0.5 - angle * angle / 48.0 if angle < 1e-8 else math.sin(half) / angle
+        aw, ax, ay, az = math.cos(half), ax * k, ay * k, az * k
+        bw, bx, by, bz = s.q.tolist()
+        q = np.array([[aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                       aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw]])
+        return x[None], v[None], q
 
     def _flight_height(self, s: State, t: float) -> tuple[float, int]:
         x, _, q = self.flight(s, t)
@@ -201,6 +223,7 @@ class BounceModel:
         # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
         min_dt = 1e-4 * self.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * self.size) + 1e-12)
         deadline = self._deadline()
+        jump = self.drag_rate == 0.0
         for n_iter in range(1_000_000):
             if n_iter % 64 == 63:
                 self._check_deadline(deadline, "the contact search")
@@ -217,28 +240,39 @@ class BounceModel:
             if g_next < 0.0:
                 return self._bracket_flight(s, t, t_next)
             t, g = t_next, g_next
+            if jump:
+                # Risen clear of every plane (leaving a contact): jump to where it comes back.
+                t_safe = self._safe_time(s, t_end, t)
+                if t_safe > t:
+                    t = t_safe
+                    g, _ = self._flight_height(s, t)
         raise SimulationError("contact search did not converge; check the initial state")
 
-    def _safe_time(self, s: State, t_end: float) -> float:
+    def _safe_time(self, s: State, t_end: float, t: float | None = None) -> float:
         """Latest time before which no vertex can touch any collider (closed form, no drag).
 
-        The centre of mass height over plane c is h0 + vn tau + gn tau^2 / 2; no contact is
-        possible while it exceeds the bounding radius.
+        The centre of mass height over plane c is h0 + vn tau + gn tau^2 / 2 (tau from ``t``,
+        default ``s.t``); no contact is possible while it exceeds the bounding radius.
         """
+        t = s.t if t is None else t
         if self.drag_rate != 0.0:
-            return s.t
+            return t
+        if t != s.t:
+            x, v, _ = self.flight(s, t)
+            x, v = x[0], v[0]
+        else:
+            x, v = s.x, s.v
         first = t_end
         for c in self.colliders:
-            h0 = float((s.x - c.point) @ c.normal) - self.size
+            h0 = float((x - c.point) @ c.normal) - self.size
             if h0 <= 0.0:
-                return s.t
-            vn, gn = float(s.v @ c.normal), float(self.gravity @ c.normal)
-            roots = np.roots([0.5 * gn, vn, h0]) if gn != 0.0 else (np.array([-h0 / vn]) if vn else [])
-            real = [r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
-            if real:
-                first = min(first, s.t + min(real))
+                return t
+            vn, gn = float(v @ c.normal), float(self.gravity @ c.normal)
+            roots = _positive_roots(0.5 * gn, vn, h0)
+            if roots:
+                first = min(first, t + min(roots))
         # Back off by a relative hair so rounding can never put the start past the contact.
-        return max(s.t, first - 1e-9 * max(1.0, first))
+        return max(t, first - 1e-9 * max(1.0, first))
 
     def _bracket_flight(self, s: State, a: float, b: float) -> float:
         """Shrink [a, b] with height(a) >= 0 > height(b) to EVENT_TOL; return a (V = 0 there)."""
@@ -247,8 +281,11 @@ class BounceModel:
         return a
 
     # ------------------------------------------------------------------ contact (integrated)
-    def _rhs_factory(self, params: ContactParams, dominant: list):
-        """Right-hand side of (1) plus kinematic rolling, for y = [x(3), v(3), q(4)]."""
+    def _rhs_factory(self, params: ContactParams, dominant: list, clippers=None):
+        """Right-hand side of (1) plus kinematic rolling, for y = [x(3), v(3), q(4)].
+
+        ``clippers``: one ``LocalClip`` per collider (faces near it), or None for full clips.
+        """
         m = self.mass
         kappa, damp = params.kappa, params.damping
         cols = self.colliders
@@ -262,42 +299,57 @@ class BounceModel:
             else:
                 e1, e2 = tangent_basis(c.normal)
                 tilts.append(rot.to_matrix(rot.from_rotation_vector(params.tilt[0] * e1 + params.tilt[1] * e2)))
+        if clippers is None:
+            clip_fns = [lambda r, x, c=c: self.mesh.clip(r, x, c) for c in cols]
+        else:
+            clip_fns = [lambda r, x, lc=lc: lc.clip(r, x) for lc in clippers]
+        pairs = list(zip(range(len(cols)), clip_fns, tilts))
+        normals = [c.normal for c in cols]
+        points = [c.point for c in cols]
+        floor = 1e-12 * self.size
+        inv_m = 1.0 / m
 
         def rhs(t, y):
             x, v = y[0:3], y[3:6]
-            q = y[6:10] / np.sqrt(y[6:10] @ y[6:10])
-            r = rot.to_matrix(q)
-            force = np.zeros(3)
+            qw, qx, qy, qz = y[6:10].tolist()
+            qn = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw * qn, qx * qn, qy * qn, qz * qn
+            r = _matrix(qw, qx, qy, qz)
+            force = None
             vol_total, best_v, best = 0.0, -1.0, dominant[0]
             best_c = None
-            for i, c in enumerate(cols):
-                p = self.mesh.clip(r, x, c)
+            for i, clip, tilt in pairs:
+                p = clip(r, x)
                 if p.volume > 0.0:
                     arm = x - p.centroid
-                    dist = np.sqrt(arm @ arm)
+                    dist = math.sqrt(float(arm @ arm))
                     if dist > 0.0:
                         push = (kappa * p.volume / dist) * arm
-                        force += push if tilts[i] is None else tilts[i] @ push
+                        if tilt is not None:
+                            push = tilt @ push
+                        force = push if force is None else force + push
                     vol_total += p.volume
                     if p.volume > best_v:
                         best_v, best, best_c = p.volume, i, p.centroid
-            c = cols[best]
-            # Trial stages may probe deep states; a sunk body is refused on accepted steps.
-            height = max(float((x - c.point) @ c.normal), 1e-12 * self.size)
-            a = g + force / m - ((damp if vol_total > 0.0 else 0.0) + c_air) / m * v
-            n = c.normal
-            v_t = v - (v @ n) * n
+            n, point = normals[best], points[best]
+            drag = ((damp if vol_total > 0.0 else 0.0) + c_air) * inv_m
+            a = g - drag * v if force is None else g + force * inv_m - drag * v
+            vn = v @ n
+            v_t = v - vn * n
             if best_c is not None:
-                patch = best_c - ((best_c - c.point) @ n) * n
-                rho = float(np.sqrt((x - patch) @ (x - patch)))
+                patch = best_c - ((best_c - point) @ n) * n
+                d = x - patch
+                rho = math.sqrt(float(d @ d))
             else:
-                rho = height
-            omega = _cross(n, v_t) / rho
+                # Trial stages may probe deep states; a sunk body is refused on accepted steps.
+                rho = max(float((x - point) @ n), floor)
+            ox, oy, oz = (_cross(n, v_t) / rho).tolist()
             volume_seen[0] = vol_total
             out = np.empty(10)
             out[0:3] = v
             out[3:6] = a
-            out[6:10] = rot.derivative(q, omega)
+            out[6:10] = (0.5 * (-ox * qx - oy * qy - oz * qz), 0.5 * (ox * qw + oy * qz - oz * qy),
+                         0.5 * (oy * qw + oz * qx - ox * qz), 0.5 * (oz * qw + ox * qy - oy * qx))
             return out
 
         return rhs, volume_seen
@@ -309,9 +361,27 @@ class BounceModel:
         Returns the phase with its step end points; ``phase.end`` is the state at the located
         end of contact (or at ``t_end`` when time runs out first, with ``ended`` False).
         """
+        memo = self.contact_memo
+        if memo is not None:
+            key = (s.t, s.x.tobytes(), s.v.tobytes(), s.q.tobytes(), params, index, h0)
+            hit = memo.get(key)
+            # The same steps are taken for any t_end beyond every step the phase proposed.
+            if hit is not None and (t_end == hit[2] or (hit[0].ended and t_end >= hit[1])):
+                return hit[0]
+            phase = self._contact(s, params, index, t_end, h0)
+            memo[key] = (phase, phase.t_needed, t_end)
+            return phase
+        return self._contact(s, params, index, t_end, h0)
+
+    def _contact(self, s: State, params: ContactParams, index: int, t_end: float,
+                 h0: float | None = None) -> ContactPhase:
         _, which = self.lowest_height(s.x, s.q)
         dominant = [which]
-        rhs, volume_seen = self._rhs_factory(params, dominant)
+        r0 = rot.to_matrix(s.q)
+        # Only faces near each collider are clipped (rebuilt if the body goes deeper or turns).
+        clippers = [self.mesh.local(r0, s.x, c, CLIP_BAND * self.size) for c in self.colliders]
+        rhs, volume_seen = self._rhs_factory(params, dominant, clippers)
+        lowest = self._local_lowest(clippers)
         y = np.concatenate([s.x, s.v, s.q])
         t = s.t
         f = rhs(t, y)
@@ -324,6 +394,7 @@ class BounceModel:
         penetrated = False
         ended = False
         first_step = None
+        t_needed = t
         self.rejected = getattr(self, "rejected", 0)
         deadline = self._deadline()
         for n_step in range(MAX_STEPS_PER_CONTACT):
@@ -331,6 +402,7 @@ class BounceModel:
                 self._check_deadline(deadline, f"contact {index}")
             if t >= t_end:
                 break
+            t_needed = max(t_needed, t + min(h, h_max))
             h = min(h, t_end - t, h_max)
             y_new, f_new, err = dopri_step(rhs, t, y, f, h)
             en = float(np.sqrt(np.mean((err / tol) ** 2)))
@@ -345,9 +417,9 @@ class BounceModel:
                 first_step = h
             t_new = t + h
             y_new[6:10] /= np.linalg.norm(y_new[6:10])
-            g_new, _ = self.lowest_height(y_new[0:3], y_new[6:10])
+            g_new = lowest(y_new[0:3], y_new[6:10])
             if penetrated and g_new >= 0.0:
-                t_e, y_e, f_e = self._locate_end(rhs, t, y, f, t_new, y_new, f_new)
+                t_e, y_e, f_e = self._locate_end(rhs, t, y, f, t_new, y_new, f_new, lowest)
                 ts.append(t_e), ys.append(y_e), fs.append(f_e)
                 t, y, f = t_e, y_e, f_e
                 ended = True
@@ -370,7 +442,217 @@ class BounceModel:
         omega = _omega_from_qdot(y[6:10], f[6:10])
         phase.end = State(t, y[0:3].copy(), y[3:6].copy(), y[6:10].copy(), omega)
         phase.first_step = first_step or h
+        phase.t_needed = t_needed
         return phase
+
+    # ------------------------------------------------------------------ contact, many at once
+    def _rhs_batch_factory(self, params: list, dominant: int, clippers):
+        """Right-hand side of ``_rhs_factory`` for B states at once: Y (B,10) -> (B,10)."""
+        m = self.mass
+        kappa = np.array([p.kappa for p in params])
+        damp = np.array([p.damping for p in params])
+        cols = self.colliders
+        tilts = []
+        for c in cols:
+            if all(p.tilt == (0.0, 0.0) for p in params):
+                tilts.append(None)
+                continue
+            e1, e2 = tangent_basis(c.normal)
+            tilts.append(np.array([rot.to_matrix(rot.from_rotation_vector(p.tilt[0] * e1 + p.tilt[1] * e2))
+                                   for p in params]))
+        g = self.gravity
+        c_air = self.air_drag
+        floor = 1e-12 * self.size
+        normals = np.array([c.normal for c in cols])
+        points = np.array([c.point for c in cols])
+
+        single = len(cols) == 1
+        n0, p0 = normals[0], points[0]
+        cross0 = np.array([[0.0, -n0[2], n0[1]], [n0[2], 0.0, -n0[0]], [-n0[1], n0[0], 0.0]]).T
+
+        def rhs(Y, touching=None):
+            # The contact-only terms (damping, the rolling radius) switch for every member
+            # together, as member 0 does (or as ``touching`` says): a member switching on its
+            # own inside a step would make the members' differences jump, not vary smoothly.
+            B = len(Y)
+            X, V = Y[:, 0:3], Y[:, 3:6]
+            Q = Y[:, 6:10] / np.sqrt(np.einsum("ij,ij->i", Y[:, 6:10], Y[:, 6:10]))[:, None]
+            R = rot_matrices(Q)
+            if single:
+                vol_total, best_c = clippers[0].clip_batch(R, X)
+                arm = X - best_c
+                # Without volume best_c is the lowest vertex (never the centre): force 0.
+                dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", arm, arm)), floor)
+                force = (kappa * vol_total / dist)[:, None] * arm
+                if tilts[0] is not None:
+                    force = np.einsum("bij,bj->bi", tilts[0], force)
+                best_v = vol_total
+                n = n0
+                patch = best_c - ((best_c - p0) @ n)[:, None] * n
+                rho_h = np.maximum((X - p0) @ n, floor)
+            else:
+                force = np.zeros((B, 3))
+                vol_total = np.zeros(B)
+                best_v = np.full(B, -1.0)
+                best = np.full(B, dominant)
+                best_c = np.zeros((B, 3))
+                for i, lc in enumerate(clippers):
+                    vol, cen = lc.clip_batch(R, X)
+                    arm = X - cen
+                    dist = np.sqrt(np.einsum("ij,ij->i", arm, arm))
+                    ok = (vol > 0.0) & (dist > 0.0)
+                    push = np.where(ok, kappa * vol / np.where(ok, dist, 1.0), 0.0)[:, None] * arm
+                    if tilts[i] is not None:
+                        push = np.einsum("bij,bj->bi", tilts[i], push)
+                    force += push
+                    vol_total += vol
+                    better = (vol > 0.0) & (vol > best_v)
+                    best_v = np.where(better, vol, best_v)
+                    best = np.where(better, i, best)
+                    best_c = np.where(better[:, None], cen, best_c)
+                n, point = normals[best], points[best]                     # (B,3)
+                patch = best_c - np.einsum("ij,ij->i", best_c - point, n)[:, None] * n
+                rho_h = np.maximum(np.einsum("ij,ij->i", X - point, n), floor)
+            if touching is None:
+                touching = bool(vol_total[0] > 0.0)
+            if touching:
+                drag = (damp + c_air) / m
+                d = X - patch
+                rho = np.sqrt(np.einsum("ij,ij->i", d, d))
+                rho = np.where(rho > floor, rho, rho_h)
+            else:
+                drag = np.full(B, c_air / m)
+                rho = rho_h
+            # omega = n x v_t / rho = n x v / rho; dq/dt = [0, omega] q / 2 (both linear maps).
+            omega = (V @ cross0 if single else np.cross(n, V)) / rho[:, None]
+            qdot = (omega[:, :, None] * Q[:, None, :]).reshape(B, 12) @ _QDOT
+            return np.concatenate([V, g + force / m - drag[:, None] * V, qdot], axis=1)
+
+        return rhs
+
+    def contact_batch(self, y0: np.ndarray, t0: float, params: list, index: int, t_end: float,
+                      h0: float | None = None):
+        """Integrate contact ``index`` for B nearby members in lockstep (shared step sizes).
+
+        Member 0 (y0[0], params[0]) is the reference: it controls the steps and its end of
+        contact is located as in ``contact``. The others are perturbations of it (of the start
+        state or the constants); sharing the steps makes their differences from member 0
+        smooth in the perturbation (internal numerical differentiation), and each member's
+        own end of contact is placed to first order from member 0's. Returns
+        (list of end States, one per member, ended).
+        """
+        Y = np.array(y0, dtype=np.float64)
+        B = len(Y)
+        base = State(t0, Y[0, 0:3].copy(), Y[0, 3:6].copy(), Y[0, 6:10].copy(), np.zeros(3))
+        _, which = self.lowest_height(base.x, base.q)
+        r0 = rot.to_matrix(base.q / np.linalg.norm(base.q))
+        clippers = [self.mesh.local(r0, base.x, c, CLIP_BAND * self.size) for c in self.colliders]
+        rhs = self._rhs_batch_factory(params, which, clippers)
+        lowest = self._local_lowest(clippers)
+        t = t0
+        F = rhs(Y)
+        vscale = max(float(np.linalg.norm(base.v)), np.sqrt(np.linalg.norm(self.gravity) * self.size), 1e-6)
+        tol = self.rtol * np.concatenate([np.full(3, self.size), np.full(3, vscale), np.full(4, 1.0)])
+        h = h0 if h0 else 0.01 * self.size / vscale
+        h_max = max(0.05, 10 * h)
+        penetrated = False
+        ended = False
+        deadline = self._deadline()
+        for n_step in range(MAX_STEPS_PER_CONTACT):
+            if n_step % 64 == 63:
+                self._check_deadline(deadline, f"contact {index}")
+            if t >= t_end:
+                break
+            h = min(h, t_end - t, h_max)
+            Y_new, F_new, err = _dopri_batch(rhs, Y, F, h)
+            en = float(np.sqrt(np.mean((err[0] / tol) ** 2)))
+            if not np.isfinite(en):
+                h *= 0.1
+                continue
+            if en > 1.0:
+                h *= max(0.2, 0.9 * en ** -0.2)
+                continue
+            t_new = t + h
+            Y_new[:, 6:10] /= np.linalg.norm(Y_new[:, 6:10], axis=1)[:, None]
+            g_new = lowest(Y_new[0, 0:3], Y_new[0, 6:10])
+            if penetrated and g_new >= 0.0:
+                t, Y, F = self._locate_end_batch(rhs, lowest, t, Y, F, t_new, Y_new, F_new)
+                ended = True
+                break
+            if g_new < 0.0:
+                penetrated = True
+                self._check_not_sunk(Y_new[0, 0:3], t_new)
+            t, Y, F = t_new, Y_new, F_new
+            h *= min(5.0, 0.9 * max(en, 1e-10) ** -0.2)
+        else:
+            raise SimulationError(
+                f"contact {index} needed more than {MAX_STEPS_PER_CONTACT} steps; the contact is "
+                f"too stiff for the mass (lower kappa or raise the mass)")
+        times = np.full(B, t)
+        if ended and B > 1:
+            # Member b leaves where its lowest height returns to zero: one Newton step from
+            # member 0's end time (first order in the perturbation, like the states).
+            gs = np.array([lowest(Y[b, 0:3], Y[b, 6:10]) for b in range(B)])
+            rate = self.height_rate(Y[0, 0:3], Y[0, 3:6], Y[0, 6:10], _omega_from_qdot(Y[0, 6:10], F[0, 6:10]))
+            if rate > 0.0:
+                dt = -(gs - gs[0]) / rate
+                dt[0] = 0.0
+                # Back (or on) to each member's own exit with its in-contact derivative.
+                Y = Y + dt[:, None] * rhs(Y, True)
+                Y[:, 6:10] /= np.linalg.norm(Y[:, 6:10], axis=1)[:, None]
+                F = rhs(Y, False)
+                times = t + dt
+        ends = [State(float(times[b]), Y[b, 0:3].copy(), Y[b, 3:6].copy(), Y[b, 6:10].copy(),
+                      _omega_from_qdot(Y[b, 6:10], F[b, 6:10])) for b in range(B)]
+        return ends, ended
+
+    def height_rate(self, x, v, q, omega) -> float:
+        """d/dt of the lowest height (that vertex moving with v + omega x r)."""
+        r = _matrix(*(np.asarray(q) / np.linalg.norm(q)).tolist())
+        best, rate = np.inf, 0.0
+        for c in self.colliders:
+            heights = self.mesh.local_vertices @ (c.normal @ r)
+            i = int(np.argmin(heights))
+            h = float((x - c.point) @ c.normal) + float(heights[i])
+            if h < best:
+                arm = r @ self.mesh.local_vertices[i]
+                best, rate = h, float(c.normal @ (v + _cross(omega, arm)))
+        return rate
+
+    def _locate_end_batch(self, rhs, lowest, t0, Y0, F0, t1, Y1, F1):
+        """``_locate_end`` on member 0's dense output, then one exact lockstep step there."""
+        h = t1 - t0
+        y0, f0, y1, f1 = Y0[0], F0[0], Y1[0], F1[0]
+
+        def height(tt):
+            sfrac = np.array([(tt - t0) / h])
+            x, _ = hermite_quintic(y0[0:3], y0[3:6], f0[3:6], y1[0:3], y1[3:6], f1[3:6], h, sfrac)
+            q = hermite_cubic(y0[6:10], f0[6:10], y1[6:10], f1[6:10], h, sfrac)[0]
+            return lowest(x[0], q)
+
+        a, b = bracket_root(height, t0, height(t0), t1, height(t1), EVENT_TOL)
+        nudge = [EVENT_TOL]
+        for _ in range(60):
+            Y_e, F_e, _ = _dopri_batch(rhs, Y0, F0, b - t0)
+            Y_e[:, 6:10] /= np.linalg.norm(Y_e[:, 6:10], axis=1)[:, None]
+            g_e = lowest(Y_e[0, 0:3], Y_e[0, 6:10])
+            if g_e >= 0.0:
+                return b, Y_e, F_e
+            b = self._retry_end(b, t1, g_e, Y_e[0], F_e[0], nudge)
+            if b >= t1:
+                break
+        return t1, Y1, F1
+
+    def _retry_end(self, b, t1, g_e, y_e, f_e, nudge):
+        """Later end time after an exact step to ``b`` landed a hair inside (g_e < 0): a
+        Newton step on the lowest height (slightly long, so the next try lands outside),
+        at least a growing nudge; never past t1, where the height is known >= 0."""
+        rate = self.height_rate(y_e[0:3], y_e[3:6], y_e[6:10], _omega_from_qdot(y_e[6:10], f_e[6:10]))
+        step = nudge[0]
+        nudge[0] *= 2.0
+        if rate > 0.0:
+            step = max(step, -1.01 * g_e / rate + EVENT_TOL)
+        return min(b + step, t1)
 
     def _check_not_sunk(self, x: np.ndarray, t: float):
         for i, c in enumerate(self.colliders):
@@ -379,40 +661,129 @@ class BounceModel:
                     f"the body sank through collider {i} at t = {t:.4f} s: kappa is too low "
                     f"for this mass and speed; raise kappa or lower the drop height")
 
-    def _locate_end(self, rhs, t0, y0, f0, t1, y1, f1):
+    def _local_lowest(self, clippers):
+        """lowest_height(x, q)[0] through the contact's clippers (same value, cheaper)."""
+        if len(clippers) == 1:
+            lc = clippers[0]
+            return lambda x, q: lc.lowest_height(_matrix(*(q / np.linalg.norm(q)).tolist()), x)
+
+        def lowest(x, q):
+            r = _matrix(*(q / np.linalg.norm(q)).tolist())
+            return min(lc.lowest_height(r, x) for lc in clippers)
+
+        return lowest
+
+    def _locate_end(self, rhs, t0, y0, f0, t1, y1, f1, lowest=None):
         """End of contact inside the step [t0, t1]: height(t0) < 0 <= height(t1).
 
         Bisect on the dense output, then take one exact step to the bracket's late end;
         if that lands still inside (interpolation error), bisect with exact steps.
         """
         h = t1 - t0
+        if lowest is None:
+            lowest = lambda x, q: self.lowest_height(x, q / np.linalg.norm(q))[0]
 
         def height(tt):
             sfrac = np.array([(tt - t0) / h])
             x, _ = hermite_quintic(y0[0:3], y0[3:6], f0[3:6], y1[0:3], y1[3:6], f1[3:6], h, sfrac)
             q = hermite_cubic(y0[6:10], f0[6:10], y1[6:10], f1[6:10], h, sfrac)[0]
-            return self.lowest_height(x[0], q / np.linalg.norm(q))[0]
+            return lowest(x[0], q)
 
         a, b = bracket_root(height, t0, height(t0), t1, height(t1), EVENT_TOL)
-        # The exact step can land a hair inside where the interpolant said outside: nudge
-        # later by growing amounts (never past t1, where the height is known >= 0).
-        nudge = EVENT_TOL
+        # The exact step can land a hair inside where the interpolant said outside: move
+        # later (``_retry_end``), never past t1.
+        nudge = [EVENT_TOL]
         for _ in range(60):
             y_e, f_e, _ = dopri_step(rhs, t0, y0, f0, b - t0)
             y_e[6:10] /= np.linalg.norm(y_e[6:10])
-            if self.lowest_height(y_e[0:3], y_e[6:10])[0] >= 0.0:
+            g_e = lowest(y_e[0:3], y_e[6:10])
+            if g_e >= 0.0:
                 return b, y_e, f_e
-            b = min(b + nudge, t1)
-            nudge *= 2.0
+            b = self._retry_end(b, t1, g_e, y_e, f_e, nudge)
             if b >= t1:
                 break
         return t1, y1, f1
+
+
+def _dopri_batch(rhs, Y, F0, h):
+    """``dopri_step`` for B states (B,10) at once; rhs maps (B,10) -> (B,10)."""
+    shape = Y.shape
+    k = np.empty((7, Y.size))
+    k[0] = F0.reshape(-1)
+    y = Y.reshape(-1)
+    for i in range(1, 7):
+        k[i] = rhs((y + h * (_A_ROWS[i] @ k[:i])).reshape(shape)).reshape(-1)
+    Y_new = (y + h * (_A_ROWS[6] @ k[:6])).reshape(shape)
+    err = (h * (_E @ k)).reshape(shape)
+    return Y_new, k[6].reshape(shape).copy(), err
+
+
+def rot_matrices(Q: np.ndarray) -> np.ndarray:
+    """(B,4) unit quaternions -> (B,3,3) rotation matrices (``rot.to_matrix`` of each)."""
+    B = len(Q)
+    return ((Q[:, :, None] * Q[:, None, :]).reshape(B, 16) @ _QUAT_TO_MATRIX).reshape(B, 3, 3)
+
+
+def _quat_to_matrix_table() -> np.ndarray:
+    """(16, 9): entries of the rotation matrix as linear combinations of q_i q_j (|q| = 1)."""
+    table = np.zeros((4, 4, 3, 3))
+    w, x, y, z = 0, 1, 2, 3
+    terms = {
+        (0, 0): [(w, w, 1), (x, x, 1), (y, y, -1), (z, z, -1)],
+        (1, 1): [(w, w, 1), (x, x, -1), (y, y, 1), (z, z, -1)],
+        (2, 2): [(w, w, 1), (x, x, -1), (y, y, -1), (z, z, 1)],
+        (0, 1): [(x, y, 2), (w, z, -2)], (0, 2): [(x, z, 2), (w, y, 2)],
+        (1, 0): [(x, y, 2), (w, z, 2)], (1, 2): [(y, z, 2), (w, x, -2)],
+        (2, 0): [(x, z, 2), (w, y, -2)], (2, 1): [(y, z, 2), (w, x, 2)],
+    }
+    for (r, c), items in terms.items():
+        for i, j, k in items:
+            table[i, j, r, c] += k
+    return table.reshape(16, 9)
+
+
+_QUAT_TO_MATRIX = _quat_to_matrix_table()
+
+
+def _qdot_table() -> np.ndarray:
+    """(12, 4): dq/dt = 0.5 [0, omega] q as a linear map of the products omega_j q_k."""
+    table = np.zeros((3, 4, 4))
+    w, x, y, z = 0, 1, 2, 3
+    for out, items in {0: [(0, x, -1), (1, y, -1), (2, z, -1)], 1: [(0, w, 1), (1, z, 1), (2, y, -1)],
+                       2: [(1, w, 1), (2, x, 1), (0, z, -1)], 3: [(2, w, 1), (0, y, 1), (1, x, -1)]}.items():
+        for j, k, c in items:
+            table[j, k, out] += 0.5 * c
+    return table.reshape(12, 4)
+
+
+_QDOT = _qdot_table()
 
 
 def _omega_from_qdot(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
     """World angular velocity from dq/dt = 0.5 [0, omega] q: omega = 2 (dq/dt q*)_vec."""
     conj = q * np.array([1.0, -1.0, -1.0, -1.0])
     return 2.0 * rot.multiply(qdot, conj)[1:4]
+
+
+def _positive_roots(a: float, b: float, c: float) -> list:
+    """Real roots > 0 of a tau^2 + b tau + c (closed form, cancellation-free)."""
+    if a == 0.0:
+        return [-c / b] if b != 0.0 and -c / b > 0 else []
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return []
+    qq = -0.5 * (b + math.copysign(math.sqrt(disc), b))
+    roots = [qq / a] + ([c / qq] if qq != 0.0 else [])
+    return [r for r in roots if r > 0.0]
+
+
+def _matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """Rotation matrix of a unit quaternion given as Python floats (``rot.to_matrix``, cheaper)."""
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

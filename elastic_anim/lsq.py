@@ -11,7 +11,8 @@ import numpy as np
 
 
 def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
-                        min_relative_decrease: float = 1e-3, broyden: bool = False):
+                        min_relative_decrease: float = 1e-3, broyden: bool = False,
+                        norm_tolerance: float = 0.0, jac0=None, trust_updates: bool = False):
     """Minimise |fun(z)|^2 over the box lo <= z <= hi.
 
     Args:
@@ -21,6 +22,14 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         broyden: update the Jacobian by rank-one (Broyden) corrections after accepted steps
             instead of recomputing it; it is recomputed only when a step fails. For
             problems whose Jacobian costs many residual evaluations (the joint fit).
+        norm_tolerance: stop when a step lowers |fun| by less than this, and do not even try
+            a step whose predicted decrease (linear model) is smaller: on a plateau of
+            unreachable targets the last digits are not worth a simulation each.
+        jac0: a first Jacobian to start from (e.g. a similar problem's); with ``broyden`` it
+            is only recomputed when it misleads a step.
+        trust_updates: with ``broyden`` and ``norm_tolerance``, a Broyden-updated Jacobian
+            that just gave a successful step may also end the fit (predicted decrease too
+            small) without being recomputed first.
     Returns (z, residuals, iterations, residual evaluations).
     """
     z = np.clip(np.asarray(z0, dtype=float), lo, hi)
@@ -29,8 +38,9 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
     lam = 1e-3
     evals = 1
     it = 0
-    J = None
+    J = None if jac0 is None else np.array(jac0, dtype=float)
     fresh = False           # J was computed at z (not a Broyden update)
+    validated = False       # the last step with this (updated) J succeeded
     for it in range(1, max_iterations + 1):
         if done(r):
             break
@@ -46,12 +56,19 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         scale = np.diag(A).copy()
         scale[scale <= 0] = 1.0
         improved = False
+        converged = False
+        cost_before = cost
         for _ in range(12):
             dz = np.zeros_like(z)
             dz[free] = np.linalg.solve(A + lam * np.diag(scale), -g[free])
             zn = np.clip(z + dz, lo, hi)
             if np.array_equal(zn, z):
                 break
+            if norm_tolerance > 0.0:
+                predicted = r + J @ (zn - z)
+                if np.sqrt(cost) - np.sqrt(float(predicted @ predicted)) < norm_tolerance:
+                    converged = fresh or (trust_updates and validated)
+                    break
             rn = fun(zn)
             evals += 1
             cn = float(rn @ rn)
@@ -66,10 +83,15 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
                 improved = True
                 break
             lam *= 5.0
+        validated = improved
+        if converged:
+            break
         if not improved and broyden and not fresh:
             J, fresh = jac(z), True     # the updated Jacobian misled the step: recompute
             continue
         if not improved or decrease < min_relative_decrease:
+            break
+        if norm_tolerance > 0.0 and np.sqrt(cost_before) - np.sqrt(cost) < norm_tolerance:
             break
     return z, r, it, evals
 

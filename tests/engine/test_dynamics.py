@@ -170,3 +170,36 @@ def test_progress_and_cancel(ball):
     assert seen and seen[-1] == pytest.approx(1.0) and all(np.diff(seen) >= 0)
     with pytest.raises(CancelledError):
         drop(ball, 1.5, duration=2.0, progress=lambda f: True)
+
+
+def test_lockstep_members_give_the_derivatives_of_the_contact(ball):
+    """contact_batch: member 0 is the ordinary contact; the others' differences from it are
+    derivatives (w.r.t. kappa, R and tilt) that agree with central differences of whole runs."""
+    from elastic_anim.dynamics import State
+    model = BounceModel(ball, [PlaneCollider()], G)
+    first = drop(ball, 1.2, damping=0.3, duration=1.0, velocity=[1.0, 0, 0]).phases[1]
+    s = State(first.t[0], first.x[0].copy(), first.v[0].copy(), first.q[0].copy(), np.zeros(3))
+
+    def params(z):
+        return ContactParams(2.5e5 * np.exp(z[0]), 0.3 + z[1], (z[2], z[3]))
+
+    z = np.array([0.1, 0.05, 0.02, 0.03])
+    eps = 1e-6
+    members = [params(z)] + [params(z + eps * e) for e in np.eye(4)]
+    y = np.concatenate([s.x, s.v, s.q])
+    ends, ended = model.contact_batch(np.tile(y, (5, 1)), s.t, members, 1, 10.0)
+    assert ended
+    single = model.contact(s, members[0], 1, 10.0).end
+    assert abs(ends[0].t - single.t) < 1e-7
+    np.testing.assert_allclose(ends[0].x, single.x, atol=1e-7)
+
+    def out(e):
+        return np.concatenate([[e.t], e.x, e.v])
+
+    lockstep = np.array([(out(ends[i + 1]) - out(ends[0])) / eps for i in range(4)]).T
+    h = 1e-2          # smaller steps drown in the adaptive stepping's noise (~1e-6)
+    central = np.array([(out(model.contact(s, params(z + h * e), 1, 10.0).end)
+                         - out(model.contact(s, params(z - h * e), 1, 10.0).end)) / (2 * h)
+                        for e in np.eye(4)]).T
+    scale = np.abs(central).max(axis=0)
+    assert np.all(np.abs(lockstep - central) <= 0.02 * scale + 2e-4)

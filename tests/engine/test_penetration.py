@@ -90,3 +90,34 @@ def test_non_convex_two_boxes_and_limits():
     sunk = cm.clip(np.eye(3), b.center_of_mass - [0, 0, 10], plane)
     assert sunk.volume == pytest.approx(b.volume, rel=1e-12)
     np.testing.assert_allclose(sunk.centroid, b.center_of_mass - [0, 0, 10], atol=1e-9)
+
+
+def test_local_band_and_batch_clip_match_the_full_clip():
+    v, f = icosphere(0.5, 3)
+    b = ElasticBody(v, f, mass=1.0)
+    cm = ClippingMesh(b.local_vertices, b.faces)
+    plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])
+    rng = np.random.default_rng(11)
+    q0 = rot.normalize(rng.normal(size=4))
+    x0 = plane.point + plane.normal * 0.5
+    band = cm.local(rot.to_matrix(q0), x0, plane, 0.02)
+    poses = []
+    # sink 0.1 m while turning: the band must rebuild and stay exact
+    for k in range(40):
+        q = rot.normalize(q0 + 0.004 * k * np.array([0.0, 1.0, 0.5, 0.0]))
+        x = x0 - plane.normal * (0.0025 * k) + [0.001 * k, 0.0, 0.0]
+        poses.append((rot.to_matrix(q), x))
+        full = cm.clip(poses[-1][0], x, plane)
+        near = band.clip(poses[-1][0], x)
+        assert near.volume == pytest.approx(full.volume, rel=1e-12, abs=1e-18)
+        if full.volume > 0:
+            np.testing.assert_allclose(near.centroid, full.centroid, atol=1e-12)
+        assert band.lowest_height(poses[-1][0], x) == pytest.approx(cm.lowest_height(poses[-1][0], x, plane), abs=1e-15)
+    assert band.rebuilds > 1
+    r = np.array([p[0] for p in poses[-6:]])
+    xs = np.array([p[1] for p in poses[-6:]])
+    vol, cen = band.clip_batch(r, xs)
+    for i in range(6):
+        full = cm.clip(r[i], xs[i], plane)
+        assert vol[i] == pytest.approx(full.volume, rel=1e-12)
+        np.testing.assert_allclose(cen[i], full.centroid, atol=1e-12)

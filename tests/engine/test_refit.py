@@ -74,6 +74,8 @@ def test_refit_recovers_reachable_targets(setup, mode):
     assert max(errs) < 1e-3 * res.bounce_length, res.messages
     assert res.messages == []
     # the result is a solution of (1) with the fitted constants: re-simulating reproduces it
+    # (the refit's contact memo, which its own final run used, is gone again)
+    assert model.contact_memo is None
     again = run(model, start, BASE, res.segments, DURATION)
     np.testing.assert_allclose(again.marker_positions(), res.trajectory.marker_positions(), atol=1e-12)
     assert res.segments[0].kappa == pytest.approx(truth[0].kappa, rel=0.02)
