@@ -94,6 +94,6 @@ def run(model: BounceModel, start: State, contact: ContactParams, segments: list
             in_contact = False
         if progress is not None and progress(min(state.t / duration, 1.0)):
             raise CancelledError("simulation cancelled")
-    if progress is not None:
-        progress(1.0)
+    if progress is not None and progress(1.0):
+        raise CancelledError("simulation cancelled")       # asked during the last phase
     return Trajectory(model, phases, duration)

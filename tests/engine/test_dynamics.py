@@ -170,6 +170,8 @@ def test_progress_and_cancel(ball):
     assert seen and seen[-1] == pytest.approx(1.0) and all(np.diff(seen) >= 0)
     with pytest.raises(CancelledError):
         drop(ball, 1.5, duration=2.0, progress=lambda f: True)
+    with pytest.raises(CancelledError):        # a cancel asked at the very end is not lost
+        drop(ball, 1.5, duration=2.0, progress=lambda f: f >= 1.0)
 
 
 def test_lockstep_members_give_the_derivatives_of_the_contact(ball):
