@@ -50,7 +50,9 @@ def scene(ext):
     import bpy
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
-    for coll in (bpy.data.meshes, bpy.data.actions):
+    # collections and curves too: marker collections and paths left by an earlier test would
+    # be orphans here (their owner is gone) and the extension may take their names back
+    for coll in (bpy.data.meshes, bpy.data.actions, bpy.data.collections, bpy.data.curves):
         for item in list(coll):
             coll.remove(item)
     sc = bpy.context.scene
