@@ -18,7 +18,7 @@ from .refit_segments import EPS, _state_members, _state_vector
 
 #: A fit stops when a step would move the scaled residual norm by less than this fraction of
 #: the tolerance (a plateau of unreachable targets).
-NORM_TOLERANCE = 0.1
+NORM_TOLERANCE = 0.02
 
 
 def _reached(n_marker_residuals: int, tolerance: float):
