@@ -17,18 +17,18 @@ Where each term is computed (all in this file unless named):
   ``arm`` = centre of mass - centroid, summed over colliders, optionally tilted
   (``ContactParams.tilt``, ``tangent_basis``).
 * ``- R x'`` and ``- c_air x'``: ``drag`` in the same ``rhs``; R only while V > 0.
-* ``m g``: ``BounceModel.gravity``, in ``rhs`` and in the closed-form ``BounceModel.flight``
-  (V = 0: gravity plus linear drag only).
+* ``m g``: ``BounceModel.gravity``, in ``rhs`` and in the closed-form flight (V = 0).
 * Rolling ``omega = n x v_t / rho`` and dq/dt = [0, omega] q / 2: the end of the same ``rhs``.
-* Integration: ``BounceModel.contact`` (adaptive Dormand-Prince 5(4), ``integrator``);
-  contact start ``BounceModel.next_contact``; contact end ``BounceModel._locate_end``.
+* Contact phases: ``BounceModel.contact`` integrates them (adaptive Dormand-Prince 5(4),
+  ``integrator``); ``BounceModel._locate_end`` finds their end on the quintic dense output,
+  then hits it exactly with one more step.
+* Flight phases (gravity plus linear drag in closed form, ``BounceModel.flight``) and the
+  search for the next contact start on them (``BounceModel.next_contact``: conservative
+  advancement and bracketing): ``dynamics_flight``.
 * The same right-hand side for many perturbed members at once (the refit's derivatives):
   ``dynamics_batch`` (``BounceModel.contact_batch``).
 
-Flight phases are solved in closed form (gravity plus linear drag) and contact starts are
-located on them by conservative advancement and bracketing; contact phases are integrated
-with adaptive Dormand-Prince 5(4) and their ends located on the quintic dense output, then
-hit exactly with one more step. Event times are resolved to ``EVENT_TOL`` seconds.
+Event times are resolved to ``EVENT_TOL`` seconds (defined in ``dynamics_flight``).
 """
 
 from __future__ import annotations
@@ -39,12 +39,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import dynamics_flight as _flight
 from . import rotation as rot
 from .contact import ClippingMesh, PlaneCollider
+from .dynamics_flight import EVENT_TOL
 from .errors import ParameterError, SimulationError
 from .integrator import bracket_root, dopri_step, hermite_cubic, hermite_quintic
 
-EVENT_TOL = 1e-9           # s, width of the bracket an event time is located in
 MAX_STEPS_PER_CONTACT = 200_000
 MAX_PHASES = 20_000
 CLIP_BAND = 0.1            # contact clips start with the faces within this x size of the plane
@@ -182,119 +183,15 @@ class BounceModel:
                 best, which = h, i
         return best, which
 
-    # ------------------------------------------------------------------ flight (closed form)
-    def flight(self, s: State, t: np.ndarray | float):
-        """Closed-form flight from state ``s`` to times ``t`` (k,) -> x (k,3), v (k,3), q (k,4)."""
-        if self.drag_rate == 0.0 and np.ndim(t) == 0:
-            return self._flight_one(s, float(t))
-        tau = np.atleast_1d(np.asarray(t, dtype=np.float64)) - s.t
-        b = self.drag_rate
-        bt = b * tau
-        if b == 0.0:
-            phi1, phi2 = tau, 0.5 * tau * tau
-        else:
-            small = np.abs(bt) < 1e-4
-            phi1 = np.where(small, tau * (1 - bt / 2 + bt * bt / 6), -np.expm1(-bt) / max(b, 1e-300))
-            phi2 = np.where(small, tau * tau * (0.5 - bt / 6 + bt * bt / 24),
-                            (tau - phi1) / max(b, 1e-300))
-        decay = np.exp(-bt)
-        x = s.x + phi1[:, None] * s.v + phi2[:, None] * self.gravity
-        v = decay[:, None] * s.v + phi1[:, None] * self.gravity
-        q = rot.multiply(rot.from_rotation_vector(tau[:, None] * s.omega), s.q)
-        return x, v, q
-
-    def _flight_one(self, s: State, t: float):
-        """``flight`` at one time without drag, in scalar arithmetic (the contact search's hot path)."""
-        tau = t - s.t
-        x = s.x + tau * s.v + (0.5 * tau * tau) * self.gravity
-        v = s.v + tau * self.gravity
-        ax, ay, az = (tau * s.omega).tolist()
-        angle = math.sqrt(ax * ax + ay * ay + az * az)
-        half = 0.5 * angle
-        k = 0.5 - angle * angle / 48.0 if angle < 1e-8 else math.sin(half) / angle
-        aw, ax, ay, az = math.cos(half), ax * k, ay * k, az * k
-        bw, bx, by, bz = s.q.tolist()
-        q = np.array([[aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                       aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw]])
-        return x[None], v[None], q
-
-    def _flight_height(self, s: State, t: float) -> tuple[float, int]:
-        x, _, q = self.flight(s, t)
-        return self.lowest_height(x[0], q[0])
-
-    def next_contact(self, s: State, t_end: float) -> float | None:
-        """First time in (s.t, t_end] at which the body touches a collider, or None.
-
-        First a closed-form jump: the centre of mass must come within the bounding radius of
-        a plane before any vertex can touch it. Then conservative advancement: a step never
-        exceeds the lowest height divided by a bound on how fast that height can fall, so no
-        contact is stepped over; the crossing is then bracketed to ``EVENT_TOL``. The
-        returned time is the bracket's early end (V = 0 there).
-        """
-        t = max(s.t, self._safe_time(s, t_end))
-        spin = float(np.linalg.norm(s.omega)) * self.size
-        accel = float(np.linalg.norm(self.gravity))
-        normals = np.array([c.normal for c in self.colliders])
-        g, _ = self._flight_height(s, t)
-        # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
-        min_dt = 1e-4 * self.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * self.size) + 1e-12)
-        deadline = self._deadline()
-        jump = self.drag_rate == 0.0
-        for n_iter in range(1_000_000):
-            if n_iter % 64 == 63:
-                self._check_deadline(deadline, "the contact search")
-            if t >= t_end:
-                return None
-            _, v, _ = self.flight(s, t)
-            speed = float(np.linalg.norm(v[0]))
-            rate = float(np.abs(normals @ v[0]).max()) + spin + 1e-12
-            dt = max(g, 0.0) / rate
-            rate += (accel + self.drag_rate * speed) * dt          # the speed can grow over the step
-            dt = max(max(g, 0.0) / rate, min_dt)
-            t_next = min(t + dt, t_end)
-            g_next, _ = self._flight_height(s, t_next)
-            if g_next < 0.0:
-                return self._bracket_flight(s, t, t_next)
-            t, g = t_next, g_next
-            if jump:
-                # Risen clear of every plane (leaving a contact): jump to where it comes back.
-                t_safe = self._safe_time(s, t_end, t)
-                if t_safe > t:
-                    t = t_safe
-                    g, _ = self._flight_height(s, t)
-        raise SimulationError("contact search did not converge; check the initial state")
-
-    def _safe_time(self, s: State, t_end: float, t: float | None = None) -> float:
-        """Latest time before which no vertex can touch any collider (closed form, no drag).
-
-        The centre of mass height over plane c is h0 + vn tau + gn tau^2 / 2 (tau from ``t``,
-        default ``s.t``); no contact is possible while it exceeds the bounding radius.
-        """
-        t = s.t if t is None else t
-        if self.drag_rate != 0.0:
-            return t
-        if t != s.t:
-            x, v, _ = self.flight(s, t)
-            x, v = x[0], v[0]
-        else:
-            x, v = s.x, s.v
-        first = t_end
-        for c in self.colliders:
-            h0 = float((x - c.point) @ c.normal) - self.size
-            if h0 <= 0.0:
-                return t
-            vn, gn = float(v @ c.normal), float(self.gravity @ c.normal)
-            roots = _positive_roots(0.5 * gn, vn, h0)
-            if roots:
-                first = min(first, t + min(roots))
-        # Back off by a relative hair so rounding can never put the start past the contact.
-        return max(t, first - 1e-9 * max(1.0, first))
-
-    def _bracket_flight(self, s: State, a: float, b: float) -> float:
-        """Shrink [a, b] with height(a) >= 0 > height(b) to EVENT_TOL; return a (V = 0 there)."""
-        f = lambda tt: self._flight_height(s, tt)[0]
-        a, _ = bracket_root(f, a, f(a), b, f(b), EVENT_TOL)
-        return a
+    # ------------------------------------------------------------------ flight (``dynamics_flight``)
+    # Closed-form flight and the contact search, as methods: each is the function of
+    # ``dynamics_flight`` with the model as its first argument.
+    flight = _flight.flight                  # (s, t (k,)) -> x (k,3), v (k,3), q (k,4)
+    next_contact = _flight.next_contact      # (s, t_end) -> first contact time in (s.t, t_end] or None
+    _flight_one = _flight.flight_one
+    _flight_height = _flight.flight_height
+    _safe_time = _flight.safe_time
+    _bracket_flight = _flight.bracket_flight
 
     # ------------------------------------------------------------------ contact (integrated)
     def _rhs_factory(self, params: ContactParams, dominant: list, clippers=None):
@@ -549,18 +446,6 @@ def _omega_from_qdot(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
     """World angular velocity from dq/dt = 0.5 [0, omega] q: omega = 2 (dq/dt q*)_vec."""
     conj = q * np.array([1.0, -1.0, -1.0, -1.0])
     return 2.0 * rot.multiply(qdot, conj)[1:4]
-
-
-def _positive_roots(a: float, b: float, c: float) -> list:
-    """Real roots > 0 of a tau^2 + b tau + c (closed form, cancellation-free)."""
-    if a == 0.0:
-        return [-c / b] if b != 0.0 and -c / b > 0 else []
-    disc = b * b - 4.0 * a * c
-    if disc < 0.0:
-        return []
-    qq = -0.5 * (b + math.copysign(math.sqrt(disc), b))
-    roots = [qq / a] + ([c / qq] if qq != 0.0 else [])
-    return [r for r in roots if r > 0.0]
 
 
 def _matrix(w: float, x: float, y: float, z: float) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Adaptive Dormand-Prince 5(4) steps and quintic Hermite dense output.
 
-Used only for contact phases of equation (1); flight is in closed form (dynamics.py).
+Used only for contact phases of equation (1); flight is in closed form (dynamics_flight.py).
 """
 
 from __future__ import annotations

@@ -1,0 +1,167 @@
+"""Flight phases of ``BounceModel`` (V = 0 in equation (1)) and the search for the next contact.
+
+Without contact, equation (1) is  m x'' = m g - c_air x'  with b = c_air / m (1/s,
+``BounceModel.drag_rate``), solved in closed form from a start state at s.t (tau = t - s.t, s):
+
+    x(t) = x0 + phi1(tau) v0 + phi2(tau) g,    v(t) = exp(-b tau) v0 + phi1(tau) g,
+    phi1 = (1 - exp(-b tau)) / b,    phi2 = (tau - phi1) / b     (tau and tau^2 / 2 when b = 0),
+
+and the body keeps its angular velocity: q(t) = exp(tau omega / 2) q0. Units: x m, v m/s,
+g m/s^2, omega rad/s, q w,x,y,z; t s.
+
+* ``flight``: times (k,) -> x (k,3), v (k,3), q (k,4); a scalar time without drag takes the
+  scalar-arithmetic ``flight_one`` (same formulas; the contact search's hot path), (1,…) arrays.
+* ``next_contact``: the first time in (s.t, t_end] at which the lowest vertex of the rest
+  mesh reaches a collider, or None. ``safe_time`` first jumps in closed form (no drag) to
+  when the centre of mass can come within the bounding radius of a plane (``_positive_roots``
+  of its height quadratic); then conservative advancement steps by the lowest height (m)
+  over a bound on how fast it can fall (m/s), so no contact is stepped over; the crossing is
+  bracketed by ``bracket_flight`` to ``EVENT_TOL`` s and its early end returned (V = 0 there).
+
+``BounceModel.flight`` / ``next_contact`` (``dynamics``) delegate here. This module does not
+import ``dynamics``; it only uses the model's attributes and its ``lowest_height``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import rotation as rot
+from .errors import SimulationError
+from .integrator import bracket_root
+
+EVENT_TOL = 1e-9           # s, width of the bracket an event time is located in
+
+
+def flight(model, s, t):
+    """Closed-form flight from state ``s`` to times ``t`` (k,) -> x (k,3), v (k,3), q (k,4)."""
+    if model.drag_rate == 0.0 and np.ndim(t) == 0:
+        return flight_one(model, s, float(t))
+    tau = np.atleast_1d(np.asarray(t, dtype=np.float64)) - s.t
+    b = model.drag_rate
+    bt = b * tau
+    if b == 0.0:
+        phi1, phi2 = tau, 0.5 * tau * tau
+    else:
+        small = np.abs(bt) < 1e-4
+        phi1 = np.where(small, tau * (1 - bt / 2 + bt * bt / 6), -np.expm1(-bt) / max(b, 1e-300))
+        phi2 = np.where(small, tau * tau * (0.5 - bt / 6 + bt * bt / 24),
+                        (tau - phi1) / max(b, 1e-300))
+    decay = np.exp(-bt)
+    x = s.x + phi1[:, None] * s.v + phi2[:, None] * model.gravity
+    v = decay[:, None] * s.v + phi1[:, None] * model.gravity
+    q = rot.multiply(rot.from_rotation_vector(tau[:, None] * s.omega), s.q)
+    return x, v, q
+
+
+def flight_one(model, s, t: float):
+    """``flight`` at one time without drag, in scalar arithmetic (the contact search's hot path)."""
+    tau = t - s.t
+    x = s.x + tau * s.v + (0.5 * tau * tau) * model.gravity
+    v = s.v + tau * model.gravity
+    ax, ay, az = (tau * s.omega).tolist()
+    angle = math.sqrt(ax * ax + ay * ay + az * az)
+    half = 0.5 * angle
+    k = 0.5 - angle * angle / 48.0 if angle < 1e-8 else math.sin(half) / angle
+    aw, ax, ay, az = math.cos(half), ax * k, ay * k, az * k
+    bw, bx, by, bz = s.q.tolist()
+    q = np.array([[aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                   aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw]])
+    return x[None], v[None], q
+
+
+def flight_height(model, s, t: float) -> tuple[float, int]:
+    """Lowest height (m) above any collider at time ``t`` of the flight from ``s``, and that collider."""
+    x, _, q = flight(model, s, t)
+    return model.lowest_height(x[0], q[0])
+
+
+def next_contact(model, s, t_end: float) -> float | None:
+    """First time in (s.t, t_end] at which the body touches a collider, or None.
+
+    First a closed-form jump: the centre of mass must come within the bounding radius of
+    a plane before any vertex can touch it. Then conservative advancement: a step never
+    exceeds the lowest height divided by a bound on how fast that height can fall, so no
+    contact is stepped over; the crossing is then bracketed to ``EVENT_TOL``. The
+    returned time is the bracket's early end (V = 0 there).
+    """
+    t = max(s.t, safe_time(model, s, t_end))
+    spin = float(np.linalg.norm(s.omega)) * model.size
+    accel = float(np.linalg.norm(model.gravity))
+    normals = np.array([c.normal for c in model.colliders])
+    g, _ = flight_height(model, s, t)
+    # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
+    min_dt = 1e-4 * model.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * model.size) + 1e-12)
+    deadline = model._deadline()
+    jump = model.drag_rate == 0.0
+    for n_iter in range(1_000_000):
+        if n_iter % 64 == 63:
+            model._check_deadline(deadline, "the contact search")
+        if t >= t_end:
+            return None
+        _, v, _ = flight(model, s, t)
+        speed = float(np.linalg.norm(v[0]))
+        rate = float(np.abs(normals @ v[0]).max()) + spin + 1e-12
+        dt = max(g, 0.0) / rate
+        rate += (accel + model.drag_rate * speed) * dt          # the speed can grow over the step
+        dt = max(max(g, 0.0) / rate, min_dt)
+        t_next = min(t + dt, t_end)
+        g_next, _ = flight_height(model, s, t_next)
+        if g_next < 0.0:
+            return bracket_flight(model, s, t, t_next)
+        t, g = t_next, g_next
+        if jump:
+            # Risen clear of every plane (leaving a contact): jump to where it comes back.
+            t_safe = safe_time(model, s, t_end, t)
+            if t_safe > t:
+                t = t_safe
+                g, _ = flight_height(model, s, t)
+    raise SimulationError("contact search did not converge; check the initial state")
+
+
+def safe_time(model, s, t_end: float, t: float | None = None) -> float:
+    """Latest time before which no vertex can touch any collider (closed form, no drag).
+
+    The centre of mass height over plane c is h0 + vn tau + gn tau^2 / 2 (tau from ``t``,
+    default ``s.t``); no contact is possible while it exceeds the bounding radius.
+    """
+    t = s.t if t is None else t
+    if model.drag_rate != 0.0:
+        return t
+    if t != s.t:
+        x, v, _ = flight(model, s, t)
+        x, v = x[0], v[0]
+    else:
+        x, v = s.x, s.v
+    first = t_end
+    for c in model.colliders:
+        h0 = float((x - c.point) @ c.normal) - model.size
+        if h0 <= 0.0:
+            return t
+        vn, gn = float(v @ c.normal), float(model.gravity @ c.normal)
+        roots = _positive_roots(0.5 * gn, vn, h0)
+        if roots:
+            first = min(first, t + min(roots))
+    # Back off by a relative hair so rounding can never put the start past the contact.
+    return max(t, first - 1e-9 * max(1.0, first))
+
+
+def bracket_flight(model, s, a: float, b: float) -> float:
+    """Shrink [a, b] with height(a) >= 0 > height(b) to EVENT_TOL; return a (V = 0 there)."""
+    f = lambda tt: flight_height(model, s, tt)[0]
+    a, _ = bracket_root(f, a, f(a), b, f(b), EVENT_TOL)
+    return a
+
+
+def _positive_roots(a: float, b: float, c: float) -> list:
+    """Real roots > 0 of a tau^2 + b tau + c (closed form, cancellation-free)."""
+    if a == 0.0:
+        return [-c / b] if b != 0.0 and -c / b > 0 else []
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return []
+    qq = -0.5 * (b + math.copysign(math.sqrt(disc), b))
+    roots = [qq / a] + ([c / qq] if qq != 0.0 else [])
+    return [r for r in roots if r > 0.0]
