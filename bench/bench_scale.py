@@ -137,16 +137,17 @@ def squash_case(body, traj, times, budget: int, proxy=None, record=None,
     interpolation_matrix(sq.proxy_local + body.center_of_mass, sq.proxy_faces, body.vertices)
     rec["precompute_of_which_interpolation_matrix_s"] = round(time.perf_counter() - t0, 3)
     rec["proxy_nodes"] = sq.proxy_nodes
-    with Stage(rec, "frames"):
-        idx, disp = sq.frames(traj, times)
+    with Stage(rec, "frames"):      # float32, as operators/shape_keys.compute asks for
+        idx, disp = sq.frames(traj, times, dtype=np.float32)
     rec["frames"] = len(times)
     rec["contact_frames"] = int(len(idx))
     rec["frames_ms_per_contact_frame"] = round(1e3 * rec["frames_s"] / max(1, len(idx)), 3)
     if offsets:
-        with Stage(rec, "offsets"):
-            off = (disp @ np.eye(3).T).astype(np.float32)   # as shape_keys.compute does
-        rec["offsets_mb"] = round(off.nbytes / 2 ** 20, 1)
-        del off
+        with Stage(rec, "offsets"):     # to mesh-local in place, frame by frame, as the bake
+            to_local = np.eye(3)
+            for frame in disp:
+                frame[...] = frame.astype(np.float64) @ to_local
+        rec["offsets_mb"] = round(disp.nbytes / 2 ** 20, 1)
     rec["displacements_mb"] = round(disp.nbytes / 2 ** 20, 1)
     rec["max_displacement_m"] = round(float(np.abs(disp).max()) if len(disp) else 0.0, 4)
     del disp
