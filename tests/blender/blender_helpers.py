@@ -100,3 +100,34 @@ def volume_com(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
     a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     det = np.einsum("ij,ij->i", a, np.cross(b, c))
     return (det[:, None] * (a + b + c)).sum(0) / (4.0 * det.sum())
+
+
+class RecordingLayout:
+    """Stands in for a panel's ``layout`` and records what it draws (panels do not draw in
+    background mode): property names (checked to exist on the data), operator ids, UI lists."""
+
+    def __init__(self, log: list):
+        self.log = log
+        self.use_property_split = self.use_property_decorate = False
+        self.enabled = self.active = True
+        self.scale_y = 1.0
+
+    def prop(self, data, name, **kw):
+        assert name in data.bl_rna.properties, name
+        self.log.append(name)
+
+    def operator(self, idname, **kw):
+        self.log.append(idname)
+        return type("Op", (), {})()
+
+    def template_list(self, list_id, _id, data, prop, active_data, active_prop, **kw):
+        assert prop in data.bl_rna.properties and active_prop in active_data.bl_rna.properties
+        self.log.append(list_id)
+
+    def label(self, **kw):
+        pass
+
+    def row(self, **kw):
+        return self
+
+    column = row

@@ -6,8 +6,8 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_helpers import (add_icosphere, baked_world_vertices, expected_motion, triangles,
-                             volume_com)
+from blender_helpers import (RecordingLayout, add_icosphere, baked_world_vertices,
+                             expected_motion, triangles, volume_com)
 
 TOL = 1e-5  # m
 
@@ -297,31 +297,6 @@ def test_bake_survives_save_and_reload(ext, scene, tmp_path):
     assert _snapshot(obj) == before
 
 
-class _Layout:
-    """Records ``prop`` calls of a panel's draw (panels do not draw in background mode)."""
-
-    def __init__(self, log):
-        self.log = log
-        self.use_property_split = self.use_property_decorate = False
-        self.enabled = True
-        self.scale_y = 1.0
-
-    def prop(self, data, name, **kw):
-        assert name in data.bl_rna.properties, name
-        self.log.append(name)
-
-    def operator(self, idname, **kw):
-        self.log.append(idname)
-
-    def label(self, **kw):
-        pass
-
-    def row(self, **kw):
-        return self
-
-    column = row
-
-
 def test_panels_draw_every_setting(ext, scene):
     add_icosphere()
     log = []
@@ -329,7 +304,7 @@ def test_panels_draw_every_setting(ext, scene):
                  "VIEW3D_PT_elastic_anim_launch"):
         cls = getattr(bpy.types, name)
         assert cls.poll(bpy.context)
-        fake = type("P", (), {"layout": _Layout(log)})()
+        fake = type("P", (), {"layout": RecordingLayout(log)})()
         cls.draw(fake, bpy.context)
     assert {"elastic_anim.bake", "elastic_anim.clear_bake", "mass", "kappa", "damping",
             "air_drag", "collider", "initial_velocity", "initial_angular_velocity",

@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_helpers import EXT_MODULE, add_icosphere
+from blender_helpers import EXT_MODULE, RecordingLayout, add_icosphere
 
 TOL = 1e-3           # of the bounce length
 KINDS = ("launch", "start", "end")
@@ -407,41 +407,11 @@ def test_clear_removes_markers_and_curves_only(ext, scene):
     assert not obj.elastic_anim.pins and not obj.elastic_anim.bake.baked
 
 
-class _Layout:
-    """Records what a panel draws (panels do not draw in background mode)."""
-
-    def __init__(self, log):
-        self.log = log
-        self.use_property_split = self.use_property_decorate = False
-        self.enabled = self.active = True
-        self.scale_y = 1.0
-
-    def prop(self, data, name, **kw):
-        assert name in data.bl_rna.properties, name
-        self.log.append(name)
-
-    def operator(self, idname, **kw):
-        self.log.append(idname)
-        return type("Op", (), {})()
-
-    def template_list(self, list_id, _id, data, prop, active_data, active_prop, **kw):
-        assert prop in data.bl_rna.properties and active_prop in active_data.bl_rna.properties
-        self.log.append(list_id)
-
-    def label(self, **kw):
-        pass
-
-    def row(self, **kw):
-        return self
-
-    column = row
-
-
 def test_direct_panel_and_bounce_list_draw(ext, scene):
     obj = ball()
     bpy.ops.elastic_anim.bake()
     log = []
-    fake = type("P", (), {"layout": _Layout(log)})()
+    fake = type("P", (), {"layout": RecordingLayout(log)})()
     bpy.types.VIEW3D_PT_elastic_anim_direct.draw(fake, bpy.context)
     assert {"elastic_anim.refit", "elastic_anim.reset_markers", "elastic_anim.reset_parameters",
             "auto_refit", "refit_mode", "fit_launch_velocity", "use_deflection",
@@ -449,7 +419,7 @@ def test_direct_panel_and_bounce_list_draw(ext, scene):
     log.clear()
     ul = bpy.types.ELASTIC_ANIM_UL_segments
     s = obj.elastic_anim
-    ul.draw_item(None, bpy.context, _Layout(log), s, s.segments[0], 0, s, "active_segment", 0)
+    ul.draw_item(None, bpy.context, RecordingLayout(log), s, s.segments[0], 0, s, "active_segment", 0)
     assert log.count("kappa") == 1 and log.count("damping") == 1
     assert log.count("elastic_anim.toggle_pin") == 2
 
