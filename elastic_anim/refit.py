@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .dynamics import BounceModel, ContactParams, State
-from .errors import ParameterError
+from .errors import CancelledError, ParameterError
 from .lsq import levenberg_marquardt
 from .refit_fit import NORM_TOLERANCE, _fit_joint, _fit_launch, _launch_state, _reached
 from .refit_segments import EPS, FAST_RTOL, _Layout, _Segments, _segment_problem  # noqa: F401 (re-exports)
@@ -88,25 +88,33 @@ class RefitResult:
 
 
 def refit(model: BounceModel, start: State, contact: ContactParams, segments: list,
-          duration: float, original, targets: dict, options: RefitOptions | None = None) -> RefitResult:
+          duration: float, original, targets: dict, options: RefitOptions | None = None,
+          progress=None) -> RefitResult:
     """Fit per-bounce constants so the markers of ``original`` move to ``targets``.
 
     Args:
         model, start, contact, segments, duration: what produced ``original`` (a Trajectory).
         targets: {(kind, j): (3,) m} for kinds "start"/"end" (``markers.redistribute`` gives
             one for every marker).
+        progress: called with the done fraction in [0, 1] after each fitted segment and at
+            the end; returning True cancels with CancelledError (nothing is returned).
     """
     opt = options or RefitOptions()
     opt.validate()
+
+    def tick(fraction: float) -> None:
+        if progress is not None and progress(fraction):
+            raise CancelledError("refit cancelled")
+
     saved = model.contact_memo
     model.contact_memo = {}          # the final run finds the contacts the fit integrated
     try:
-        return _refit(model, start, contact, segments, duration, original, targets, opt)
+        return _refit(model, start, contact, segments, duration, original, targets, opt, tick)
     finally:
         model.contact_memo = saved
 
 
-def _refit(model, start, contact, segments, duration, original, targets, opt) -> RefitResult:
+def _refit(model, start, contact, segments, duration, original, targets, opt, tick) -> RefitResult:
     t0 = time.perf_counter()
     n = len(original.contacts)
     if n == 0:
@@ -172,6 +180,7 @@ def _refit(model, start, contact, segments, duration, original, targets, opt) ->
         h0 = cache.first_steps.get(z.tobytes())
         seq_parts.append(r_j)
         seq_derivs.append(cache.derivatives(z))
+        tick(0.5 * (j + 1) / n)         # the joint stage (if any) and the final run follow
 
     chosen, mode = z_seq, "sequential"
     seq_done = _reached(10**9, opt.tolerance)(np.concatenate(seq_parts)) if opt.mode == "auto" else False
@@ -184,10 +193,12 @@ def _refit(model, start, contact, segments, duration, original, targets, opt) ->
         elif e_joint < e_seq * (1 - 1e-9):
             chosen, mode = z_joint, "joint"
 
+    tick(0.9)
     fitted = [layout.params(j, z) for j, z in enumerate(chosen)]
     launch = State(start.t, start.x.copy(), v0.copy(), start.q.copy(), start.omega.copy())
     traj = run(model, launch, contact, fitted, duration)
     residuals, messages, total = _report(traj, tgt, length, opt)
+    tick(1.0)
     return RefitResult(segments=fitted, launch_velocity=v0, trajectory=traj, targets=tgt,
                        residuals=residuals, messages=messages, mode=mode, iterations=iterations,
                        seconds=time.perf_counter() - t0, total_error=total, bounce_length=length)

@@ -19,7 +19,7 @@ from bpy.props import IntProperty, StringProperty
 
 from ..elastic_anim.contact import PlaneCollider
 from ..elastic_anim.dynamics import BounceModel
-from ..elastic_anim.errors import ElasticAnimError
+from ..elastic_anim.errors import CancelledError, ElasticAnimError
 from ..elastic_anim.markers import extract_markers
 from ..elastic_anim.refit import RefitOptions, refit, targets_from_moves
 from ..elastic_anim.simulate import initial_state, run
@@ -27,6 +27,7 @@ from ..ui.segments import NO_RESIDUAL
 from . import handlers, markers, pipeline, state
 from .bake import owner_of, target_object
 from .collider import BakeInputError
+from .progress import Progress
 
 #: Engine integration tolerance of the bake (``simulate``'s default).
 RTOL = 1e-6
@@ -108,8 +109,11 @@ def rebake(obj) -> None:
     bpy.ops.elastic_anim.bake(object_name=obj.name)
 
 
-def refit_object(context, obj, reports: list) -> bool:
-    """The whole refit of ``obj``; appends (level, message) to ``reports``. True if refit."""
+def refit_object(context, obj, reports: list, progress=None) -> bool:
+    """The whole refit of ``obj``; appends (level, message) to ``reports``. True if refit.
+
+    ``progress`` (a :class:`Progress`) sees the fit's fraction; a cancel there raises
+    CancelledError before anything is written."""
     settings = obj.elastic_anim
     if not state.is_live(obj) or not markers.find_markers(obj):
         reports.append(('ERROR', f"'{obj.name}' has no bake with markers: bake it first"))
@@ -139,7 +143,7 @@ def refit_object(context, obj, reports: list) -> bool:
     targets = targets_from_moves(original, moved, pinned=(), redistribute=True,
                                  fit_launch_velocity=options.fit_launch_velocity)
     res = refit(model, start, inputs.contact, segments, inputs.duration, original, targets,
-                options)
+                options, progress=progress)
     LAST_RESULT[obj.name] = res
 
     snap = _snapshot(settings)
@@ -231,11 +235,17 @@ class ELASTIC_ANIM_OT_refit(_ObjectOperator, bpy.types.Operator):
         handlers._pending_refit.pop(obj.name, None)
         reports = []
         started = time.perf_counter()
+        progress = Progress(context, label="refit")
         try:
-            done = refit_object(context, obj, reports)
+            done = refit_object(context, obj, reports, progress)
+        except CancelledError:
+            self.report({'WARNING'}, f"Refit of '{obj.name}' cancelled; nothing changed")
+            return {'CANCELLED'}
         except (ElasticAnimError, BakeInputError) as err:
             self.report({'ERROR'}, f"{obj.name}: {err}")
             return {'CANCELLED'}
+        finally:
+            progress.end()
         result = _emit(self, reports)
         if done:
             print(f"elastic_anim: refit and rebake of '{obj.name}' in "

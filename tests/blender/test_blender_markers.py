@@ -484,3 +484,31 @@ def test_refit_with_a_marker_active_refits_its_object(ext, scene):
     bpy.context.view_layer.objects.active = marker
     assert bpy.ops.elastic_anim.refit() == {'FINISHED'}
     assert obj.elastic_anim.segments[key[1]].custom or obj.elastic_anim.segments[0].custom
+
+
+def test_refit_prints_progress_and_a_cancel_changes_nothing(ext, scene, capfd, monkeypatch):
+    obj = ball()
+    bpy.ops.elastic_anim.bake(object_name=obj.name)
+    keys = location_keys(obj)
+    constants = [(s.kappa, s.damping, s.custom) for s in obj.elastic_anim.segments]
+    drag_last_farther(obj, 1.1)
+    refit_mod = mod("operators.refit")
+    real = refit_mod.Progress
+
+    class CancelAtSecond(real):
+        def __call__(self, fraction):
+            super().__call__(fraction)
+            self.cancelled = self.calls >= 2
+            return self.cancelled
+
+    monkeypatch.setattr(refit_mod, "Progress", CancelAtSecond)
+    assert bpy.ops.elastic_anim.refit(object_name=obj.name) == {'CANCELLED'}
+    assert "Refit of 'Ball' cancelled; nothing changed" in capfd.readouterr().out
+    monkeypatch.setattr(refit_mod, "Progress", real)
+    for k, v in location_keys(obj).items():
+        assert np.array_equal(v, keys[k])
+    assert [(s.kappa, s.damping, s.custom) for s in obj.elastic_anim.segments] == constants
+    capfd.readouterr()
+    assert bpy.ops.elastic_anim.refit(object_name=obj.name) == {'FINISHED'}
+    out = capfd.readouterr().out
+    assert "elastic_anim: refit 100%" in out

@@ -113,6 +113,24 @@ def test_refit_is_deterministic(setup):
     assert [(p.kappa, p.damping) for p in a.segments] == [(p.kappa, p.damping) for p in b.segments]
 
 
+def test_refit_reports_progress_and_can_be_cancelled(setup):
+    from elastic_anim.errors import CancelledError
+    model, start, original = setup
+    last = original.contacts[-1]
+    targets = targets_from_moves(original, {("end", last.index): last.end_position + [0.05, 0, 0]})
+    seen = []
+    refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="joint"),
+          progress=lambda f: seen.append(f) or False)
+    assert len(seen) >= len(original.contacts) + 2 and seen[-1] == 1.0
+    assert all(np.diff(seen) >= 0)
+    calls = []
+    with pytest.raises(CancelledError):
+        refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="joint"),
+              progress=lambda f: calls.append(f) or len(calls) == 2)
+    assert len(calls) == 2                      # stops at the first cancel
+    assert model.contact_memo is None            # the memo is switched off again
+
+
 def test_cli_refit(tmp_path):
     scene = {"version": 1, "body": {"mesh": {"primitive": "icosphere", "radius": 0.5, "subdivisions": 2},
                                     "mass": 1.0},

@@ -1,0 +1,81 @@
+"""A 100k-vertex mesh baked for 1000 frames through the installed extension (issue "Hard to
+break", Scale): the whole operator (rigid bake, BEM squash on shape keys, markers), then a
+save of the .blend, with seconds per stage and the peak resident memory of the process.
+
+Prints one JSON object. Run: ``.venv/bin/python bench/bench_scale_blender.py`` (about 2-3
+minutes on two cores; ``--frames``, ``--segments`` to change the size). The engine-only
+scaling (how each stage grows with vertices, frames and proxy nodes) is bench/bench_scale.py.
+The mesh is Blender's UV sphere (``segments`` x ``segments // 2`` rings, 443 -> 98,049
+vertices) thrown onto the floor, proxy budget 800 (the default).
+"""
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bench_bake  # noqa: E402  (sets BLENDER_USER_RESOURCES before bpy is imported)
+import bpy  # noqa: E402
+
+
+def rss_mb() -> float:
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--segments", type=int, default=443)
+    args = ap.parse_args(argv)
+    started = time.perf_counter()
+    shape_keys, pipeline, engine = bench_bake.install()
+    timer = bench_bake.StageTimer()
+    timer.wrap(pipeline, "gather", "gather")
+    timer.wrap(pipeline, "simulate", "rigid_simulate")
+    timer.wrap(pipeline, "write", "rigid_write")
+    timer.wrap(shape_keys, "compute", "squash_compute")
+    timer.wrap(shape_keys, "write", "squash_write")
+    bench_bake.reset_scene(args.frames)
+    bench_bake.empty_caches(shape_keys, engine)
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=args.segments, ring_count=args.segments // 2,
+                                         radius=1.0, location=(0.0, 0.0, 2.0))
+    obj = bpy.context.active_object
+    obj.name = "Ball"
+    obj.elastic_anim.initial_velocity = (1.5, 0.0, 0.0)
+    out = {"benchmark": "scale_blender", "blender": bpy.app.version_string,
+           "cpus": os.cpu_count(), "vertices": len(obj.data.vertices), "frames": args.frames,
+           "bem_nodes": obj.elastic_anim.bem_nodes, "rss_before_mb": rss_mb(),
+           "load_average_start": [round(x, 2) for x in os.getloadavg()]}
+    seconds, stages, squash = bench_bake.timed_bake(obj, timer, shape_keys)
+    out.update(bake_s=round(seconds, 2), stages=stages, squash=squash,
+               contacts=int(obj.elastic_anim.bake.contacts),
+               shape_keys=len(obj.data.shape_keys.key_blocks) if obj.data.shape_keys else 0,
+               rss_after_bake_mb=rss_mb())
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "scale.blend")
+        t0 = time.perf_counter()
+        bpy.ops.wm.save_as_mainfile(filepath=path, compress=False)
+        out["save_s"] = round(time.perf_counter() - t0, 2)
+        out["blend_mb"] = round(os.path.getsize(path) / 2 ** 20, 1)
+    out["peak_rss_mb"] = rss_mb()
+    out["total_s"] = round(time.perf_counter() - started, 1)
+    return out
+
+
+if __name__ == "__main__":
+    # Blender and the bake print progress on fd 1: send it to stderr, keep stdout for the JSON
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        result = main()
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        shutil.rmtree(bench_bake.USER_DIR, ignore_errors=True)
+    print(json.dumps(result, indent=1), flush=True)
