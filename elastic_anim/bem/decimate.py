@@ -85,8 +85,22 @@ def _collapse_targets(v, q, edges, mean_area):
     return x, np.maximum(cost, 0.0) + LENGTH_WEIGHT * mean_area * length2
 
 
+def _group_min(group: np.ndarray, values: np.ndarray, m: int) -> np.ndarray:
+    """Minimum of ``values`` per group id (``group`` sorted ascending) -> (m,), inf if empty."""
+    out = np.full(m, np.inf)
+    if len(group):
+        starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
+        out[group[starts]] = np.minimum.reduceat(values, starts)
+    return out
+
+
 def _valid(v, f, edges, x, adj):
-    """Edges whose collapse keeps a closed 2-manifold without flipped or crushed triangles."""
+    """Edges whose collapse keeps a closed 2-manifold without flipped or crushed triangles.
+
+    Quality: the worst triangle of the new star must be at least MIN_QUALITY, or, where the
+    star already had a worse one (the slivers at the poles of a UV sphere), not worse than
+    that one: collapsing such a region improves it instead of being blocked forever.
+    """
     a, b = edges[:, 0], edges[:, 1]
     common = np.asarray(adj[a].multiply(adj[b]).sum(axis=1)).ravel()
     ok = common == 2
@@ -96,28 +110,35 @@ def _valid(v, f, edges, x, adj):
     order = np.argsort(f.ravel(), kind="stable")
     vf_face = corner_face[order]
     start = np.searchsorted(f.ravel()[order], np.arange(n + 1))
+    worst_old = np.full(m, np.inf)
+    worst_new = np.full(m, np.inf)
     for end, other in ((a, b), (b, a)):
         cnt = start[end + 1] - start[end]
         eid = np.repeat(np.arange(m), cnt)
         pos = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         face = vf_face[np.repeat(start[end], cnt) + pos]
         tri = f[face]
-        keep = ~np.any(tri == other[eid][:, None], axis=1)   # faces with both ends vanish
-        eid, tri = eid[keep], tri[keep]
         old = v[tri]
+        n_old = np.cross(old[:, 1] - old[:, 0], old[:, 2] - old[:, 0])
+        worst_old = np.minimum(worst_old, _group_min(eid, _quality(old, n_old), m))
+        keep = ~np.any(tri == other[eid][:, None], axis=1)   # faces with both ends vanish
+        eid, tri, old, n_old = eid[keep], tri[keep], old[keep], n_old[keep]
         new = old.copy()
         new[tri == end[eid][:, None]] = x[eid]
-        n_old = np.cross(old[:, 1] - old[:, 0], old[:, 2] - old[:, 0])
         n_new = np.cross(new[:, 1] - new[:, 0], new[:, 2] - new[:, 0])
         dot = np.einsum("ij,ij->i", n_old, n_new)
         good = dot > MIN_NORMAL_DOT * np.linalg.norm(n_old, axis=1) * np.linalg.norm(n_new, axis=1)
-        ln = ((new[:, 1] - new[:, 0]) ** 2).sum(1) + ((new[:, 2] - new[:, 1]) ** 2).sum(1) \
-            + ((new[:, 0] - new[:, 2]) ** 2).sum(1)
-        qual = 2.0 * np.sqrt(3.0) * np.linalg.norm(n_new, axis=1) / np.maximum(ln, 1e-300)
-        good &= qual > MIN_QUALITY
-        bad = np.bincount(eid[~good], minlength=m) > 0
-        ok &= ~bad
+        ok &= ~(np.bincount(eid[~good], minlength=m) > 0)
+        worst_new = np.minimum(worst_new, _group_min(eid, _quality(new, n_new), m))
+    ok &= worst_new > np.minimum(MIN_QUALITY, worst_old)
     return ok
+
+
+def _quality(tri: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """4 sqrt(3) area / sum of squared edges of triangles (k, 3, 3) with cross products (k, 3)."""
+    l2 = ((tri[:, 1] - tri[:, 0]) ** 2).sum(1) + ((tri[:, 2] - tri[:, 1]) ** 2).sum(1) \
+        + ((tri[:, 0] - tri[:, 2]) ** 2).sum(1)
+    return 2.0 * np.sqrt(3.0) * np.linalg.norm(normal, axis=1) / np.maximum(l2, 1e-300)
 
 
 def _incidence(edges, n):

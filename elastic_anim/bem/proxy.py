@@ -21,6 +21,8 @@ MAX_OWN_EDGE = 3.0
 #: coarser meshes are subdivided until they have at least budget / MIN_NODES_DIVISOR nodes
 MIN_NODES_DIVISOR = 4
 CANDIDATE_FACES = 12
+#: a decimated proxy may end this much over the budget, no more
+MAX_OVER_BUDGET = 1.25
 
 
 def _edge_index(f: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -126,6 +128,11 @@ def build_proxy(vertices, faces, node_budget: int = 800) -> tuple[np.ndarray, np
             break
         v, f = _split_edges(v, f, split)
     pv, pf = decimate(v, f, budget)
+    if len(pv) > MAX_OVER_BUDGET * budget:
+        # the dense BEM grows as nodes^2 in memory: never go on with a proxy far over budget
+        raise ParameterError(
+            "node_budget", f"the mesh could only be reduced to {len(pv)} BEM nodes, far over "
+            f"the budget of {budget}; apply a Remesh or Decimate modifier to a copy of it")
     return as_mesh(pv, pf)
 
 

@@ -142,3 +142,15 @@ def test_closest_point_is_closest():
         assert np.linalg.norm(q - p[0]) <= np.linalg.norm(samples - p[0], axis=1).min() + 1e-9
 
     check()
+
+
+def test_uv_sphere_with_pole_slivers_reaches_the_budget():
+    """A UV sphere: hundreds of needle triangles meet at each pole; collapses there improve
+    the slivers and must not be blocked (they once kept 3 % of the poles' vertices)."""
+    m = trimesh.creation.uv_sphere(radius=1.0, count=[60, 120])
+    assert triangle_quality(m.vertices, m.faces).min() < 0.05
+    pv, pf = build_proxy(m.vertices, m.faces, node_budget=400)
+    assert len(pv) <= 400 * 1.05
+    check_closed_manifold(pv, pf)
+    assert np.abs(np.linalg.norm(pv, axis=1) - 1.0).max() < 0.02
+    assert np.median(triangle_quality(pv, pf)) > 0.7
