@@ -256,17 +256,22 @@ def main(argv=None) -> dict:
     return out
 
 
-if __name__ == "__main__":
-    # Blender and the bake print progress on fd 1: send it to stderr, keep stdout for the JSON
+def print_json_of(main, user_dir) -> None:
+    """Run ``main()`` with fd 1 sent to stderr (Blender and the bake print progress there),
+    then print its result as the only thing on stdout; removes the throwaway user folder."""
     sys.stdout.flush()
-    stdout = os.dup(1)
+    saved = os.dup(1)
     os.dup2(2, 1)
     try:
         result = main()
     finally:
         sys.stdout.flush()
-        os.dup2(stdout, 1)
-        shutil.rmtree(USER_DIR, ignore_errors=True)
+        os.dup2(saved, 1)
+        shutil.rmtree(user_dir, ignore_errors=True)
     print(json.dumps(result, indent=1), flush=True)
     if bpy.app.version < (5, 0, 0):      # bpy 4.2 as a module may crash at exit (conftest)
         os._exit(0)
+
+
+if __name__ == "__main__":
+    print_json_of(main, USER_DIR)

@@ -10,10 +10,8 @@ vertices) thrown onto the floor, proxy budget 800 (the default).
 """
 
 import argparse
-import json
 import os
 import resource
-import shutil
 import sys
 import tempfile
 import time
@@ -68,14 +66,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    # Blender and the bake print progress on fd 1: send it to stderr, keep stdout for the JSON
-    sys.stdout.flush()
-    saved = os.dup(1)
-    os.dup2(2, 1)
-    try:
-        result = main()
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        shutil.rmtree(bench_bake.USER_DIR, ignore_errors=True)
-    print(json.dumps(result, indent=1), flush=True)
+    bench_bake.print_json_of(main, bench_bake.USER_DIR)

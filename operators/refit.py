@@ -220,6 +220,13 @@ class _ObjectOperator:
                         if self.object_name else "Select the baked mesh object")
         return obj if obj is not None and obj.type == 'MESH' else None
 
+    def _claim(self, context):
+        """The target object, its scheduled auto refit dropped (this operator does the work)."""
+        obj = self._object(context)
+        if obj is not None:
+            handlers._pending_refit.pop(obj.name, None)
+        return obj
+
 
 class ELASTIC_ANIM_OT_refit(_ObjectOperator, bpy.types.Operator):
     """Fit the constants of every bounce so the motion passes through the dragged markers, then rebake"""
@@ -229,10 +236,9 @@ class ELASTIC_ANIM_OT_refit(_ObjectOperator, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
-        obj = self._object(context)
+        obj = self._claim(context)
         if obj is None:
             return {'CANCELLED'}
-        handlers._pending_refit.pop(obj.name, None)
         reports = []
         started = time.perf_counter()
         progress = Progress(context, label="refit")
@@ -261,10 +267,9 @@ class ELASTIC_ANIM_OT_reset_markers(_ObjectOperator, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
-        obj = self._object(context)
+        obj = self._claim(context)
         if obj is None:
             return {'CANCELLED'}
-        handlers._pending_refit.pop(obj.name, None)
         moved = markers.reset_positions(obj)
         settings = obj.elastic_anim
         with handlers.writing():
@@ -292,12 +297,11 @@ class ELASTIC_ANIM_OT_reset_parameters(_ObjectOperator, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
-        obj = self._object(context)
+        obj = self._claim(context)
         if obj is None:
             return {'CANCELLED'}
         settings = obj.elastic_anim
         handlers._pending_bake.pop(obj.name, None)
-        handlers._pending_refit.pop(obj.name, None)
         with handlers.writing():
             for seg in settings.segments:
                 seg.custom = False
