@@ -8,6 +8,10 @@ The BEM caches live in that folder (``bpy.utils.extension_path_user``:
 ``<user>/extensions/.user/user_default/elastic_anim/cache``), so a fresh folder is a cold
 cache; the in-process memory caches are emptied too for the cold runs.
 
+"warm" is a rebake with every input of the motion unchanged (the motion is reused, the squash
+caches are warm: e.g. after changing Young's modulus or baking again); "warm_kappa_changed"
+changes the stiffness, so the motion is integrated again, with warm squash caches.
+
 Options: ``--frames N`` (default 250, at 24 fps), ``--softbody-frames N`` (default 250; fewer
 are extrapolated linearly to ``--frames`` and marked so), ``--subdivisions S`` (Blender's
 icosphere primitive; default 6 = 10242 vertices, 5 is 2562), ``--budgets 400,800,1600``.
@@ -202,6 +206,12 @@ def main(argv=None) -> dict:
     cold, cold_stages, cold_squash = min(colds, key=lambda run: run[0])
     warm, warm_stages, warm_squash = timed_bake(obj, timer, shape_keys)
     warm2, _, _ = timed_bake(obj, timer, shape_keys)
+    # warm caches but a changed contact constant: the motion is integrated again
+    kappa0 = settings.kappa
+    settings.kappa = kappa0 * 1.2
+    changed, changed_stages, _ = timed_bake(obj, timer, shape_keys)
+    settings.kappa = kappa0
+    timed_bake(obj, timer, shape_keys)
     forget_memory(shape_keys, engine)
     disk, disk_stages, disk_squash = timed_bake(obj, timer, shape_keys)
     record = obj.elastic_anim.bake
@@ -211,11 +221,13 @@ def main(argv=None) -> dict:
         "shape_keys": len(obj.data.shape_keys.key_blocks) - 1, "proxy_nodes": record.proxy_nodes,
         "cold_s": round(cold, 4), "cold_runs_s": [round(run[0], 4) for run in colds],
         "warm_s": round(min(warm, warm2), 4), "warm_runs_s": [round(warm, 4), round(warm2, 4)],
+        "warm_kappa_changed_s": round(changed, 4),
         "disk_cache_s": round(disk, 4),
         "warm_squash_s": round(warm_stages.get("squash_compute", 0.0)
                                + warm_stages.get("squash_write", 0.0), 4),
         "ms_per_contact_frame": round(1000.0 * warm_squash["frames"] / max(contact_frames, 1), 3),
-        "stages": {"cold": cold_stages, "warm": warm_stages, "disk_cache": disk_stages},
+        "stages": {"cold": cold_stages, "warm": warm_stages,
+                   "warm_kappa_changed": changed_stages, "disk_cache": disk_stages},
         "shape_keys_last_timings": {"cold": cold_squash, "warm": warm_squash,
                                     "disk_cache": disk_squash},
     })
@@ -248,6 +260,7 @@ def main(argv=None) -> dict:
     out["goals"] = {
         "cold_5x_faster_than_softbody": out["ratio_softbody_over_cold"] >= 5.0,
         "warm_under_0.5_s": out["warm_s"] < 0.5,
+        "warm_kappa_changed_under_0.5_s": out["warm_kappa_changed_s"] < 0.5,
         "precompute_800_under_2_s": next((p["total_s"] < 2.0 for p in out["precompute"]
                                           if p["budget"] == 800), None),
         "contact_frame_under_5_ms": out["ms_per_contact_frame"] < 5.0}

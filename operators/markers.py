@@ -288,8 +288,9 @@ def fingerprint(inputs) -> str:
 
 
 def last_trajectory(obj, inputs):
-    """The trajectory of the last bake of ``obj`` if it was baked from exactly ``inputs``."""
-    hit = _LAST_BAKE.get(obj.name)
+    """The trajectory of the last bake of ``obj`` (an object or its name) if it was baked
+    from exactly ``inputs`` (the engine is deterministic, so it is what a rerun gives)."""
+    hit = _LAST_BAKE.get(getattr(obj, "name", obj))
     return hit[1] if hit is not None and hit[0] == fingerprint(inputs) else None
 
 

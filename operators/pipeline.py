@@ -18,7 +18,7 @@ import numpy as np
 
 from ..elastic_anim.contact import PlaneCollider
 from ..elastic_anim.dynamics import ContactParams
-from ..elastic_anim.errors import MeshError
+from ..elastic_anim.errors import CancelledError, MeshError
 from ..elastic_anim.mesh import ElasticBody
 
 try:  # the documented home of simulate() ...
@@ -307,7 +307,15 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
 
 
 def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
-    """Run equation (1) over the frame range and sample it at every frame."""
+    """Run equation (1) over the frame range and sample it at every frame.
+
+    A rebake from bit-identical inputs (only squash settings changed, or nothing) reuses the
+    last bake's trajectory instead of integrating again."""
+    traj = markers.last_trajectory(inputs.object_name, inputs)
+    if traj is not None:
+        if progress is not None and progress(1.0):
+            raise CancelledError("bake cancelled")
+        return _sampled(traj, inputs)
     traj = engine_simulate(
         inputs.body,
         colliders=[PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)],
@@ -321,6 +329,10 @@ def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
         air_drag=inputs.air_drag,
         duration=inputs.duration,
         progress=progress)
+    return _sampled(traj, inputs)
+
+
+def _sampled(traj, inputs: BakeInputs) -> BakeResult:
     positions, orientations, in_contact = traj.sample(inputs.times)
     return BakeResult(trajectory=traj, positions=np.asarray(positions, dtype=np.float64),
                       orientations=np.asarray(orientations, dtype=np.float64),

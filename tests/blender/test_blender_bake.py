@@ -309,3 +309,25 @@ def test_panels_draw_every_setting(ext, scene):
     assert {"elastic_anim.bake", "elastic_anim.clear_bake", "mass", "kappa", "damping",
             "air_drag", "collider", "initial_velocity", "initial_angular_velocity",
             "use_scene_range", "frame_start", "frame_end"} <= set(log)
+
+
+def test_rebake_from_identical_inputs_reuses_the_trajectory(ext, scene, monkeypatch):
+    from importlib import import_module
+    pipeline = import_module(ext.__name__ + ".operators.pipeline")
+    obj = add_icosphere(location=(0.0, 0.0, 2.0))
+    obj.elastic_anim.deform = False
+    bpy.ops.elastic_anim.bake()
+    curves, bpy_io = fcurves_of(obj, ext)
+    keys = {k: bpy_io.fcurve_keys(fc).copy() for k, fc in curves.items()}
+    calls = []
+    real = pipeline.engine_simulate
+    monkeypatch.setattr(pipeline, "engine_simulate", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert calls == []                                   # nothing the engine reads changed
+    curves, _ = fcurves_of(obj, ext)
+    assert all(np.array_equal(bpy_io.fcurve_keys(fc), keys[k]) for k, fc in curves.items())
+    obj.elastic_anim.kappa *= 1.5
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert calls == [1]                                  # a changed constant simulates again
+    curves, _ = fcurves_of(obj, ext)
+    assert not np.array_equal(bpy_io.fcurve_keys(curves[("location", 2)]), keys[("location", 2)])
