@@ -245,7 +245,7 @@ class ELASTIC_ANIM_OT_refit(_ObjectOperator, bpy.types.Operator):
         try:
             done = refit_object(context, obj, reports, progress)
         except CancelledError:
-            self.report({'WARNING'}, f"Refit of '{obj.name}' cancelled; nothing changed")
+            self.report({'WARNING'}, f"Refit of '{obj.name}' cancelled; nothing was changed")
             return {'CANCELLED'}
         except (ElasticAnimError, BakeInputError) as err:
             self.report({'ERROR'}, f"{obj.name}: {err}")

@@ -503,7 +503,7 @@ def test_refit_prints_progress_and_a_cancel_changes_nothing(ext, scene, capfd, m
 
     monkeypatch.setattr(refit_mod, "Progress", CancelAtSecond)
     assert bpy.ops.elastic_anim.refit(object_name=obj.name) == {'CANCELLED'}
-    assert "Refit of 'Ball' cancelled; nothing changed" in capfd.readouterr().out
+    assert "Refit of 'Ball' cancelled; nothing was changed" in capfd.readouterr().out
     monkeypatch.setattr(refit_mod, "Progress", real)
     for k, v in location_keys(obj).items():
         assert np.array_equal(v, keys[k])
