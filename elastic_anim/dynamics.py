@@ -48,7 +48,8 @@ from .integrator import bracket_root, dopri_step, hermite_cubic, hermite_quintic
 
 MAX_STEPS_PER_CONTACT = 200_000
 MAX_PHASES = 20_000
-CLIP_BAND = 0.1            # contact clips start with the faces within this x size of the plane
+CLIP_BAND = 0.02            # contact clips start with the faces within this x size of the plane
+                            # (the band also grows with the depth; 0.1 cost a soft 10k-vertex drop 25 %)
 
 
 @dataclass(frozen=True)
