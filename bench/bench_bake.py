@@ -74,7 +74,6 @@ class StageTimer:
 
 def forget_memory(shape_keys, engine):
     """Empty the in-process caches (proxy, Squash objects, compliance); disk files stay."""
-    shape_keys._PROXY_MEMORY.clear()
     getattr(shape_keys, "_SQUASH_MEMORY", {}).clear()
     engine.bem.cache.clear_memory_cache()
 

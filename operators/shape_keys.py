@@ -21,12 +21,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import os
 import re
 import tempfile
 import time
-import zipfile
 from collections import OrderedDict
 
 import bpy
@@ -37,6 +35,7 @@ from ..elastic_anim.errors import CancelledError
 from ..elastic_anim.mesh import ElasticBody
 from ..elastic_anim.squash import Squash, check_material
 from ..elastic_anim.bem import build_proxy
+from ..elastic_anim.bem.cache import cached_proxy, proxy_key
 from . import bpy_io
 from .collider import BakeInputError
 
@@ -48,9 +47,6 @@ GROUP_NAME = "Elastic Squash"
 KEY_PATTERN = re.compile(r"^EA -?\d{4,}$")
 #: The on-disk cache is pruned to this many bytes (oldest files first).
 CACHE_BYTES = 1 << 30
-PROXY_FORMAT = 1
-_PROXY_MEMORY: "OrderedDict[str, tuple[np.ndarray, np.ndarray]]" = OrderedDict()
-_PROXY_MEMORY_ENTRIES = 8
 #: (proxy key, E, nu) -> Squash (its interpolation matrix and compliance), newest last.
 _SQUASH_MEMORY: "OrderedDict[tuple, Squash]" = OrderedDict()
 _SQUASH_MEMORY_ENTRIES = 2
@@ -107,57 +103,6 @@ def prune_cache(folder: str | None, budget: int = CACHE_BYTES) -> None:
                 os.remove(e.path)
     except OSError:
         pass
-
-
-# --------------------------------------------------------------------------- proxy cache
-
-def _proxy_key(vertices: np.ndarray, faces: np.ndarray, budget: int) -> str:
-    v = np.ascontiguousarray(vertices, dtype=np.float64)
-    f = np.ascontiguousarray(faces, dtype=np.int64)
-    h = hashlib.sha256(b"elastic_anim.proxy")
-    for part in (np.int64(PROXY_FORMAT), np.int64(budget), np.int64(len(v)), v,
-                 np.int64(len(f)), f):
-        h.update(part.tobytes())
-    return h.hexdigest()
-
-
-def cached_proxy(vertices: np.ndarray, faces: np.ndarray, budget: int,
-                 folder: str | None) -> tuple[np.ndarray, np.ndarray]:
-    """The engine's ``build_proxy`` of the mesh, remembered in memory and in ``folder``, keyed
-    by the exact bytes of the vertices, faces and budget (a rebake never decimates again)."""
-    key = _proxy_key(vertices, faces, budget)
-    if key in _PROXY_MEMORY:
-        _PROXY_MEMORY.move_to_end(key)
-        return _PROXY_MEMORY[key]
-    path = os.path.join(folder, f"proxy-{key}.npz") if folder else None
-    proxy = None
-    if path is not None and os.path.isfile(path):
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                ok = int(data["version"]) == PROXY_FORMAT and str(data["key"]) == key
-                pv, pf = np.asarray(data["vertices"], float), np.asarray(data["faces"], np.int64)
-            if (ok and pv.ndim == pf.ndim == 2 and pv.shape[1] == pf.shape[1] == 3 and pf.size
-                    and np.all(np.isfinite(pv)) and 0 <= pf.min() and pf.max() < len(pv)):
-                proxy = (pv, pf)
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-            proxy = None
-    if proxy is None:
-        pv, pf = build_proxy(vertices, faces, budget)
-        proxy = (np.asarray(pv, dtype=np.float64), np.asarray(pf, dtype=np.int64))
-        if path is not None:
-            try:
-                fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-                with os.fdopen(fd, "wb") as fh:
-                    np.savez(fh, version=np.int64(PROXY_FORMAT), key=np.str_(key),
-                             vertices=proxy[0], faces=proxy[1])
-                os.replace(tmp, path)
-            except OSError:
-                with contextlib.suppress(OSError, UnboundLocalError):
-                    os.remove(tmp)
-    _PROXY_MEMORY[key] = proxy
-    while len(_PROXY_MEMORY) > _PROXY_MEMORY_ENTRIES:
-        _PROXY_MEMORY.popitem(last=False)
-    return proxy
 
 
 # --------------------------------------------------------------------------- compute
@@ -233,10 +178,10 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     if progress is not None and progress(0.0):
         raise CancelledError("squash cancelled")
     t0 = time.perf_counter()
-    memo = (_proxy_key(body.vertices, body.faces, budget), youngs, nu)
+    memo = (proxy_key(body.vertices, body.faces, budget), youngs, nu)
     squash = _SQUASH_MEMORY.get(memo)
     if squash is None:
-        proxy = cached_proxy(body.vertices, body.faces, budget, folder)
+        proxy = cached_proxy(body.vertices, body.faces, budget, build_proxy, folder)
         t1 = time.perf_counter()
         squash = Squash(body, [], youngs_modulus=youngs, poisson_ratio=nu, node_budget=budget,
                         cache_dir=folder, proxy=proxy)
