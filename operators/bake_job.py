@@ -148,7 +148,7 @@ class BakeJob:
                 raise CancelledError("bake cancelled")
             with self.gate.open() as gate:
                 obj = bpy.data.objects.get(item.name)
-                stage = shape_keys.stage(progress, base + span * split, base + span)
+                stage = progress.stage(base + span * split, base + span, "squash")
 
                 def squash_progress(fraction, _stage=stage, _gate=gate):
                     _gate.leave()          # the squash reads Blender data before its first call

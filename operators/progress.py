@@ -21,6 +21,21 @@ def has_window(context) -> bool:
             and getattr(context, "window_manager", None) is not None)
 
 
+class ConsoleLines:
+    """Prints ``elastic_anim: <label> N%`` each time a fraction passes another ``step`` percent
+    (and once at 100 %)."""
+
+    def __init__(self, label: str, step: int = 10, last: int | None = None):
+        self.label, self.step = label, step
+        self._last = -step if last is None else last
+
+    def __call__(self, fraction: float) -> None:
+        percent = int(round(100 * min(max(float(fraction), 0.0), 1.0)))
+        if percent >= self._last + self.step or (percent == 100 and self._last < 100):
+            self._last = percent - percent % self.step if percent < 100 else 100
+            print(f"elastic_anim: {self.label} {self._last}%", flush=True)
+
+
 class Progress:
     """Reports a fraction in [0, 1]; usable as the engine's ``progress`` callback.
 
@@ -36,7 +51,7 @@ class Progress:
         self.fraction = 0.0
         self.calls = 0
         self.threaded = threaded
-        self._last = -1
+        self._console = ConsoleLines(label, step, last=-1)
         self._wm = None
         if has_window(context):
             self._wm = context.window_manager
@@ -51,16 +66,27 @@ class Progress:
 
     def show(self) -> None:
         """Display the current fraction (main thread only)."""
-        percent = int(round(100 * self.fraction))
         if self._wm is not None:
-            self._wm.progress_update(percent)
-        elif percent >= self._last + self.step or (percent == 100 and self._last < 100):
-            self._last = percent - percent % self.step if percent < 100 else 100
-            print(f"elastic_anim: {self.label} {self._last}%", flush=True)
+            self._wm.progress_update(int(round(100 * self.fraction)))
+        else:
+            self._console(self.fraction)
 
     def sub(self, start: float, end: float):
         """A callback mapping [0, 1] onto [start, end] of this progress."""
         return lambda f: self(start + (end - start) * float(f))
+
+    def stage(self, start: float, end: float, label: str, step: int = 10):
+        """Like :meth:`sub`, and without a window it also prints ``elastic_anim: <label> 40%``
+        lines of the stage's own fraction every ``step`` percent (e.g. the squash of a bake)."""
+        console = ConsoleLines(label, step) if self._wm is None else None
+
+        def callback(fraction: float) -> bool:
+            fraction = min(max(float(fraction), 0.0), 1.0)
+            if console is not None:
+                console(fraction)
+            return bool(self(start + (end - start) * fraction))
+
+        return callback
 
     def end(self) -> None:
         if self._wm is not None:

@@ -122,23 +122,6 @@ def progress_split(obj) -> float:
     return 0.6 if obj.elastic_anim.deform else 0.95
 
 
-def stage(progress, start: float, end: float, label: str = "squash", step: int = 10):
-    """A progress callback for one stage: drives ``progress`` over [start, end] and, without
-    a window, prints ``elastic_anim: squash 40%`` lines every ``step`` percent."""
-    console = bpy.app.background or getattr(bpy.context, "window", None) is None
-    last = [-step]
-
-    def callback(fraction: float) -> bool:
-        fraction = min(max(float(fraction), 0.0), 1.0)
-        percent = int(round(100 * fraction))
-        if console and (percent >= last[0] + step or (percent == 100 and last[0] < 100)):
-            last[0] = percent - percent % step if percent < 100 else 100
-            print(f"elastic_anim: {label} {last[0]}%", flush=True)
-        return bool(progress(start + (end - start) * fraction)) if progress else False
-
-    return callback
-
-
 def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     """Squash of every frame in contact (None with Deform off). Changes nothing in Blender.
 
