@@ -29,9 +29,9 @@ from elastic_anim.bem import ContactDeformer, build_proxy  # noqa: E402
 from elastic_anim.bem import cache as bem_cache  # noqa: E402
 from elastic_anim.bem.assembly import assemble  # noqa: E402
 from elastic_anim.bem.solver import ElastostaticBEM  # noqa: E402
-from elastic_anim.contact import PlaneCollider  # noqa: E402
+from elastic_anim.dynamics import PlaneCollider  # noqa: E402
 from elastic_anim.mesh import ElasticBody  # noqa: E402
-from elastic_anim.squash import Squash  # noqa: E402
+from elastic_anim.bem import Squash  # noqa: E402
 
 E = 2.0e6
 R = 0.5

@@ -21,11 +21,11 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from elastic_anim.contact import PlaneCollider  # noqa: E402
+from elastic_anim.dynamics import PlaneCollider  # noqa: E402
 from elastic_anim.dynamics import BounceModel, ContactParams  # noqa: E402
 from elastic_anim.mesh import ElasticBody, icosphere  # noqa: E402
 from elastic_anim.refit import RefitOptions, refit, targets_from_moves  # noqa: E402
-from elastic_anim.simulate import initial_state, run, simulate  # noqa: E402
+from elastic_anim.dynamics import initial_state, run, simulate  # noqa: E402
 
 BASE = ContactParams(2.5e5, 0.3)
 FPS = 24.0

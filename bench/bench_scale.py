@@ -6,7 +6,7 @@ repo root (``--quick``: only the main case, no scaling runs).
 The mesh is a bumpy, dented blob (non-convex, star-shaped): a cube subdivided 7 times (98306
 vertices, 196608 triangles) pushed onto a sphere of radius 1 m with radial bumps and a
 dent. The work mirrors the bake (``operators/pipeline.py`` + ``operators/shape_keys.py``)
-without Blender: the rigid simulation (``elastic_anim.simulate``) of 1000 frames at 24 fps
+without Blender: the rigid simulation (``elastic_anim.dynamics.simulate``) of 1000 frames at 24 fps
 with the add-on's defaults (1 kg, kappa 1e4, R 1, E 1e5 Pa, nu 0.45, 800 BEM nodes), the
 proxy (``build_proxy``), the precompute (``Squash``: compliance, cold, no disk cache, and the
 interpolation matrix), ``Squash.frames`` at every frame, and the float32 shape-key offsets.
@@ -41,11 +41,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from elastic_anim.bem import build_proxy, interpolation_matrix  # noqa: E402
 from elastic_anim.bem import cache as bem_cache  # noqa: E402
-from elastic_anim.contact import PlaneCollider  # noqa: E402
+from elastic_anim.dynamics import PlaneCollider  # noqa: E402
 from elastic_anim.dynamics import ContactParams  # noqa: E402
 from elastic_anim.mesh import ElasticBody  # noqa: E402
-from elastic_anim.simulate import simulate  # noqa: E402
-from elastic_anim.squash import Squash  # noqa: E402
+from elastic_anim.dynamics import simulate  # noqa: E402
+from elastic_anim.bem import Squash  # noqa: E402
 
 FPS = 24.0
 RADIUS = 1.0

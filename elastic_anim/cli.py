@@ -12,7 +12,7 @@ import time
 
 from .errors import ElasticAnimError
 from .scene import load_scene, trajectory_to_json, write_json
-from .simulate import simulate
+from .dynamics import simulate
 
 
 class _Parser(argparse.ArgumentParser):

@@ -22,7 +22,7 @@ from .dynamics import BounceModel
 from .errors import SceneError
 from .refit import MODES, RefitOptions, refit, targets_from_moves
 from .scene import _check_keys, _number, _obj, _vector, load_scene, trajectory_to_json, write_json
-from .simulate import initial_state, run
+from .dynamics import initial_state, run
 
 
 def parse_targets(data) -> tuple[dict, list, bool, RefitOptions]:

@@ -25,8 +25,13 @@ def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def to_matrix(q: np.ndarray) -> np.ndarray:
-    """(4,) unit quaternion -> (3, 3) rotation matrix (acts on column vectors)."""
+def to_matrix(q) -> np.ndarray:
+    """(4,) unit quaternion -> (3, 3) rotation matrix (acts on column vectors).
+
+    Takes a numpy array or a sequence of four Python floats (the fast path of the contact
+    right-hand side passes ``y.tolist()`` slices: scalar arithmetic on floats is cheaper than
+    on numpy scalars).
+    """
     w, x, y, z = q
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -47,9 +52,25 @@ def from_rotation_vector(rv: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cos(half), rv * k], axis=-1)
 
 
-def derivative(q: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """dq/dt (4,) for world angular velocity omega (3,) rad/s: 0.5 * [0, omega] * q."""
-    w, x, y, z = q
-    a, b, c = omega
-    return 0.5 * np.array([-a * x - b * y - c * z, a * w + b * z - c * y,
-                           b * w + c * x - a * z, c * w + a * y - b * x])
+def to_matrices(q: np.ndarray) -> np.ndarray:
+    """(B, 4) quaternions w, x, y, z (normalised here) -> (B, 3, 3) rotation matrices."""
+    q = normalize(np.asarray(q, dtype=np.float64).reshape(-1, 4))
+    w, x, y, z = q.T
+    m = np.empty((len(q), 3, 3))
+    m[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    m[:, 0, 1] = 2 * (x * y - w * z)
+    m[:, 0, 2] = 2 * (x * z + w * y)
+    m[:, 1, 0] = 2 * (x * y + w * z)
+    m[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    m[:, 1, 2] = 2 * (y * z - w * x)
+    m[:, 2, 0] = 2 * (x * z - w * y)
+    m[:, 2, 1] = 2 * (y * z + w * x)
+    m[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return m
+
+
+def omega_from_qdot(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+    """World angular velocity (..., 3) rad/s from dq/dt = 0.5 [0, omega] q:
+    omega = 2 (dq/dt q*)_vec, for (..., 4) q and dq/dt."""
+    conj = np.asarray(q, dtype=np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
+    return 2.0 * multiply(qdot, conj)[..., 1:4]

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .contact import PlaneCollider
+from .dynamics import PlaneCollider
 from .dynamics import ContactParams
 from .errors import ElasticAnimError, MeshError, SceneError
 from .mesh import ElasticBody, icosphere

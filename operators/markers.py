@@ -22,7 +22,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ..elastic_anim.markers import extract_markers
+from ..elastic_anim.refit import extract_markers
 from ..ui.segments import NO_RESIDUAL, find_pin
 from . import handlers
 

@@ -16,15 +16,12 @@ import dataclasses
 import bpy
 import numpy as np
 
-from ..elastic_anim.contact import PlaneCollider
+from ..elastic_anim.dynamics import PlaneCollider
 from ..elastic_anim.dynamics import ContactParams
 from ..elastic_anim.errors import CancelledError, MeshError
 from ..elastic_anim.mesh import ElasticBody
 
-try:  # the documented home of simulate() ...
-    from ..elastic_anim.dynamics import simulate as engine_simulate
-except ImportError:  # ... and where the engine currently defines it
-    from ..elastic_anim.simulate import simulate as engine_simulate
+from ..elastic_anim.dynamics import simulate as engine_simulate
 from . import bpy_io, collider, markers, segments, state, transform
 from .collider import BakeInputError
 

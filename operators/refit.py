@@ -17,12 +17,12 @@ import bpy
 import numpy as np
 from bpy.props import IntProperty, StringProperty
 
-from ..elastic_anim.contact import PlaneCollider
+from ..elastic_anim.dynamics import PlaneCollider
 from ..elastic_anim.dynamics import BounceModel
 from ..elastic_anim.errors import CancelledError, ElasticAnimError
-from ..elastic_anim.markers import extract_markers
+from ..elastic_anim.refit import extract_markers
 from ..elastic_anim.refit import RefitOptions, refit, targets_from_moves
-from ..elastic_anim.simulate import initial_state, run
+from ..elastic_anim.dynamics import initial_state, run
 from ..ui.segments import NO_RESIDUAL
 from . import handlers, markers, pipeline, state
 from .bake import owner_of, target_object

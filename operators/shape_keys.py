@@ -30,10 +30,10 @@ from collections import OrderedDict
 import bpy
 import numpy as np
 
-from ..elastic_anim.contact import PlaneCollider
+from ..elastic_anim.dynamics import PlaneCollider
 from ..elastic_anim.errors import CancelledError
 from ..elastic_anim.mesh import ElasticBody
-from ..elastic_anim.squash import Squash, check_material
+from ..elastic_anim.bem import Squash, check_material
 from ..elastic_anim.bem import build_proxy
 from ..elastic_anim.bem.cache import cached_proxy, proxy_key
 from . import bpy_io

@@ -15,5 +15,6 @@ Public API::
 from .contact import ContactDeformer
 from .proxy import build_proxy, interpolation_matrix
 from .solver import ElastostaticBEM
+from .squash import Squash, check_material
 
-__all__ = ["ElastostaticBEM", "ContactDeformer", "build_proxy", "interpolation_matrix"]
+__all__ = ["ElastostaticBEM", "ContactDeformer", "Squash", "build_proxy", "check_material", "interpolation_matrix"]

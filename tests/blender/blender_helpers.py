@@ -51,7 +51,7 @@ def simulate_fn():
     dyn = importlib.import_module(EXT_MODULE + ".elastic_anim.dynamics")
     if hasattr(dyn, "simulate"):
         return dyn.simulate
-    return importlib.import_module(EXT_MODULE + ".elastic_anim.simulate").simulate
+    return importlib.import_module(EXT_MODULE + ".elastic_anim.dynamics").simulate
 
 
 def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1))):
@@ -69,7 +69,7 @@ def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1))):
     fps = scene.render.fps / scene.render.fps_base
     times = (frames - first) / fps
     traj = simulate_fn()(
-        body, colliders=[eng.contact.PlaneCollider(point=plane[0], normal=plane[1])],
+        body, colliders=[eng.dynamics.PlaneCollider(point=plane[0], normal=plane[1])],
         gravity=tuple(scene.gravity) if scene.use_gravity else (0, 0, 0),
         position=body.center_of_mass, velocity=tuple(s.initial_velocity),
         orientation=(1, 0, 0, 0), angular_velocity=tuple(s.initial_angular_velocity),

@@ -61,7 +61,7 @@ def baked_trajectory(obj):
 
 
 def markers_of(traj):
-    return {m.key: m.position for m in mod("elastic_anim.markers").extract_markers(traj)}
+    return {m.key: m.position for m in mod("elastic_anim.refit").extract_markers(traj)}
 
 
 def last_key(keys):
@@ -190,7 +190,7 @@ def test_refit_reaches_reachable_targets(ext, scene):
     inputs, _ = baked_trajectory(obj)
     eng = mod("elastic_anim")
     model, start = mod("operators.refit").engine_setup(inputs)
-    other = eng.simulate.run(model, start, inputs.contact,
+    other = eng.dynamics.run(model, start, inputs.contact,
                              [eng.dynamics.ContactParams(7000.0, 1.6),
                               eng.dynamics.ContactParams(14000.0, 0.5)], inputs.duration)
     goal = markers_of(other)
@@ -347,7 +347,7 @@ def test_editing_a_bounce_rebakes_with_its_constants(ext, scene):
     inputs, traj = baked_trajectory(obj)
     assert [p.damping for p in inputs.segments] == [1.0, 4.0]
     model, start = mod("operators.refit").engine_setup(inputs)
-    expect = markers_of(eng.simulate.run(model, start, inputs.contact,
+    expect = markers_of(eng.dynamics.run(model, start, inputs.contact,
                                          [eng.dynamics.ContactParams(1e4, 1.0),
                                           eng.dynamics.ContactParams(1e4, 4.0)],
                                          inputs.duration))

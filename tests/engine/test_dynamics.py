@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from elastic_anim.contact import PlaneCollider
+from elastic_anim.dynamics import PlaneCollider
 from elastic_anim.dynamics import BounceModel, ContactParams
 from elastic_anim.errors import CancelledError, ParameterError, SimulationError
 from elastic_anim.mesh import ElasticBody, icosphere
-from elastic_anim.simulate import simulate
+from elastic_anim.dynamics import simulate
 
 G = np.array([0.0, 0.0, -9.81])
 

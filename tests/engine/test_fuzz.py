@@ -9,12 +9,12 @@ from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
 from elastic_anim import rotation as rot
-from elastic_anim.contact import ClippingMesh, PlaneCollider
+from elastic_anim.dynamics import ClippingMesh, PlaneCollider
 from elastic_anim.dynamics import BounceModel, ContactParams
 from elastic_anim.errors import ElasticAnimError
 from elastic_anim.mesh import ElasticBody, icosphere
 from elastic_anim.refit import RefitOptions, refit, targets_from_moves
-from elastic_anim.simulate import initial_state, run
+from elastic_anim.dynamics import initial_state, run
 
 SETTINGS = settings(max_examples=20, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow])

@@ -4,7 +4,7 @@ import trimesh
 from scipy.spatial import ConvexHull, Delaunay
 
 from elastic_anim import rotation as rot
-from elastic_anim.contact import ClippingMesh, PlaneCollider
+from elastic_anim.dynamics import ClippingMesh, PlaneCollider
 from elastic_anim.mesh import ElasticBody, icosphere
 
 

@@ -5,12 +5,12 @@ import sys
 import numpy as np
 import pytest
 
-from elastic_anim.contact import PlaneCollider
+from elastic_anim.dynamics import PlaneCollider
 from elastic_anim.dynamics import BounceModel, ContactParams
-from elastic_anim.markers import Marker, extract_markers, path_length_at, redistribute
+from elastic_anim.refit import Marker, extract_markers, path_length_at, redistribute
 from elastic_anim.mesh import ElasticBody, icosphere
 from elastic_anim.refit import RefitOptions, refit, targets_from_moves
-from elastic_anim.simulate import initial_state, run
+from elastic_anim.dynamics import initial_state, run
 
 BASE = ContactParams(2.5e5, 0.5)
 DURATION = 2.2

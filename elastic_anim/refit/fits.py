@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .dynamics import BounceModel, State
+from ..dynamics import BounceModel, State
 from .lsq import levenberg_marquardt
-from .refit_segments import EPS, _state_members, _state_vector
+from .segments import EPS, _state_members, _state_vector
 
 #: A fit stops when a step would move the scaled residual norm by less than this fraction of
 #: the tolerance (a plateau of unreachable targets).

@@ -34,12 +34,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import BounceModel, ContactParams, State
-from .errors import CancelledError, ParameterError
+from ..dynamics import BounceModel, ContactParams, State
+from ..errors import CancelledError, ParameterError
 from .lsq import levenberg_marquardt
-from .refit_fit import NORM_TOLERANCE, _fit_joint, _fit_launch, _launch_state, _reached
-from .refit_segments import EPS, FAST_RTOL, _Layout, _Segments, _segment_problem  # noqa: F401 (re-exports)
-from .simulate import params_for_contact, run
+from .fits import NORM_TOLERANCE, _fit_joint, _fit_launch, _launch_state, _reached
+from .segments import EPS, FAST_RTOL, _Layout, _Segments, _segment_problem  # noqa: F401 (re-exports)
+from ..dynamics import params_for_contact, run
 
 MODES = ("auto", "joint", "sequential")
 

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import rotation as rot
-from .bem import ContactDeformer, build_proxy, interpolation_matrix
-from .errors import CancelledError, ParameterError
+from .. import rotation as rot
+from .contact import ContactDeformer
+from .proxy import build_proxy, interpolation_matrix
+from ..errors import CancelledError, ParameterError
 
 
 class Squash:

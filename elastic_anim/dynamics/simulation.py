@@ -6,9 +6,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import rotation as rot
-from .dynamics import MAX_PHASES, BounceModel, ContactParams, FlightPhase, State
-from .errors import CancelledError, ParameterError, SimulationError
+from .. import rotation as rot
+from .model import MAX_PHASES, BounceModel, ContactParams, FlightPhase, State
+from ..errors import CancelledError, ParameterError, SimulationError
 from .trajectory import Trajectory
 
 

@@ -15,11 +15,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import rotation as rot
-from .dynamics import BounceModel, ContactParams, State
+from .. import rotation as rot
+from ..dynamics import BounceModel, ContactParams, State
 
 if TYPE_CHECKING:
-    from .refit import RefitOptions
+    from .driver import RefitOptions
 
 FAST_RTOL = 1e-5          # tolerance of ``_Segments.fast`` (rough answers only)
 EPS = 1e-6               # perturbation of the scaled constants for lockstep derivatives

@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import rotation as rot
-from .dynamics import CLIP_BAND, EVENT_TOL, MAX_STEPS_PER_CONTACT, State, _omega_from_qdot, tangent_basis
-from .errors import SimulationError
+from .. import rotation as rot
+from .model import CLIP_BAND, EVENT_TOL, MAX_STEPS_PER_CONTACT, State, _omega_from_qdot, tangent_basis
+from ..errors import SimulationError
 from .integrator import _A_ROWS, _E, bracket_root, hermite_cubic, hermite_quintic
 
 

@@ -28,8 +28,8 @@ import math
 
 import numpy as np
 
-from . import rotation as rot
-from .errors import SimulationError
+from .. import rotation as rot
+from ..errors import SimulationError
 from .integrator import bracket_root
 
 EVENT_TOL = 1e-9           # s, width of the bracket an event time is located in

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import rotation as rot
-from .dynamics import BounceModel, ContactPhase, FlightPhase
+from .. import rotation as rot
+from .model import BounceModel, ContactPhase, FlightPhase
 from .integrator import hermite_cubic, hermite_quintic
 
 

@@ -39,11 +39,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import dynamics_flight as _flight
-from . import rotation as rot
-from .contact import ClippingMesh, PlaneCollider
-from .dynamics_flight import EVENT_TOL
-from .errors import ParameterError, SimulationError
+from . import flight as _flight
+from .. import rotation as rot
+from .penetration import ClippingMesh, PlaneCollider
+from .flight import EVENT_TOL
+from ..errors import ParameterError, SimulationError
 from .integrator import bracket_root, dopri_step, hermite_cubic, hermite_quintic
 
 MAX_STEPS_PER_CONTACT = 200_000
@@ -364,7 +364,7 @@ class BounceModel:
                       h0: float | None = None):
         """Contact ``index`` for B nearby members in lockstep: y0 (B,10), params (B,) ->
         (B end States, ended). The refit's derivatives; see ``dynamics_batch.contact_batch``."""
-        from .dynamics_batch import contact_batch       # it builds on this module
+        from .batch import contact_batch       # it builds on this module
 
         return contact_batch(self, y0, t0, params, index, t_end, h0)
 
@@ -466,7 +466,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def __getattr__(name):
     # ``rot_matrices`` lives in ``dynamics_batch`` (which imports this module); still reachable here.
     if name == "rot_matrices":
-        from .dynamics_batch import rot_matrices
+        from .batch import rot_matrices
 
         return rot_matrices
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
