@@ -11,9 +11,12 @@ Public API (everything else in this package is internal to it):
 * ``Trajectory``, ``Contact``: a simulation sampled at frames.
 """
 
-from .model import CLIP_BAND, EVENT_TOL, MAX_PHASES, BounceModel, ContactParams, ContactPhase, FlightPhase, State, tangent_basis
+from .contact import CLIP_BAND, EVENT_TOL
+from .force import tangent_basis
+from .model import BounceModel
 from .penetration import ClippingMesh, Penetration, PlaneCollider
 from .simulation import initial_state, params_for_contact, run, simulate
+from .state import MAX_PHASES, ContactParams, ContactPhase, FlightPhase, State
 from .trajectory import Contact, Trajectory
 
 __all__ = [

@@ -13,13 +13,13 @@ g m/s^2, omega rad/s, q w,x,y,z; t s.
   scalar-arithmetic ``flight_one`` (same formulas; the contact search's hot path), (1,…) arrays.
 * ``next_contact``: the first time in (s.t, t_end] at which the lowest vertex of the rest
   mesh reaches a collider, or None. ``safe_time`` first jumps in closed form (no drag) to
-  when the centre of mass can come within the bounding radius of a plane (``_positive_roots``
+  when the centre of mass can come within the bounding radius of a plane (``positive_roots``
   of its height quadratic); then conservative advancement steps by the lowest height (m)
   over a bound on how fast it can fall (m/s), so no contact is stepped over; the crossing is
   bracketed by ``bracket_flight`` to ``EVENT_TOL`` s and its early end returned (V = 0 there).
 
-``BounceModel.flight`` / ``next_contact`` (``dynamics``) delegate here. This module does not
-import ``dynamics``; it only uses the model's attributes and its ``lowest_height``.
+``BounceModel.flight`` / ``next_contact`` delegate here. This module does not import the
+model; it only uses its attributes and its ``lowest_height``.
 """
 
 from __future__ import annotations
@@ -30,9 +30,19 @@ import numpy as np
 
 from .. import rotation as rot
 from ..errors import SimulationError
+from .contact import EVENT_TOL
 from .integrator import bracket_root
+from .state import Deadline
 
-EVENT_TOL = 1e-9           # s, width of the bracket an event time is located in
+#: The contact search gives up (with an error naming the initial state) after this many steps.
+MAX_SEARCH_STEPS = 1_000_000
+#: Leaving a contact the height starts at ~0: each search step advances at least this
+#: fraction of the body size at the body's speed scale, so the search never stalls there.
+MIN_ADVANCE = 1e-4
+#: A closed-form jump backs off by this relative hair so rounding never passes the contact.
+JUMP_BACKOFF = 1e-9
+#: Below this drag-rate x time the drag factors use their Taylor series (no cancellation).
+SERIES_LIMIT = 1e-4
 
 
 def flight(model, s, t):
@@ -45,7 +55,7 @@ def flight(model, s, t):
     if b == 0.0:
         phi1, phi2 = tau, 0.5 * tau * tau
     else:
-        small = np.abs(bt) < 1e-4
+        small = np.abs(bt) < SERIES_LIMIT
         phi1 = np.where(small, tau * (1 - bt / 2 + bt * bt / 6), -np.expm1(-bt) / max(b, 1e-300))
         phi2 = np.where(small, tau * tau * (0.5 - bt / 6 + bt * bt / 24),
                         (tau - phi1) / max(b, 1e-300))
@@ -93,12 +103,11 @@ def next_contact(model, s, t_end: float) -> float | None:
     normals = np.array([c.normal for c in model.colliders])
     g, _ = flight_height(model, s, t)
     # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
-    min_dt = 1e-4 * model.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * model.size) + 1e-12)
-    deadline = model._deadline()
+    min_dt = MIN_ADVANCE * model.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * model.size) + 1e-12)
+    deadline = Deadline(model.time_limit)
     jump = model.drag_rate == 0.0
-    for n_iter in range(1_000_000):
-        if n_iter % 64 == 63:
-            model._check_deadline(deadline, "the contact search")
+    for n_iter in range(MAX_SEARCH_STEPS):
+        deadline.check("the contact search", n_iter)
         if t >= t_end:
             return None
         _, v, _ = flight(model, s, t)
@@ -141,11 +150,11 @@ def safe_time(model, s, t_end: float, t: float | None = None) -> float:
         if h0 <= 0.0:
             return t
         vn, gn = float(v @ c.normal), float(model.gravity @ c.normal)
-        roots = _positive_roots(0.5 * gn, vn, h0)
+        roots = positive_roots(0.5 * gn, vn, h0)
         if roots:
             first = min(first, t + min(roots))
     # Back off by a relative hair so rounding can never put the start past the contact.
-    return max(t, first - 1e-9 * max(1.0, first))
+    return max(t, first - JUMP_BACKOFF * max(1.0, first))
 
 
 def bracket_flight(model, s, a: float, b: float) -> float:
@@ -155,7 +164,7 @@ def bracket_flight(model, s, a: float, b: float) -> float:
     return a
 
 
-def _positive_roots(a: float, b: float, c: float) -> list:
+def positive_roots(a: float, b: float, c: float) -> list:
     """Real roots > 0 of a tau^2 + b tau + c (closed form, cancellation-free)."""
     if a == 0.0:
         return [-c / b] if b != 0.0 and -c / b > 0 else []

@@ -1,14 +1,15 @@
-"""Adaptive Dormand-Prince 5(4) steps and quintic Hermite dense output.
+"""Adaptive Dormand-Prince 5(4) steps, step-size control and quintic Hermite dense output.
 
-Used only for contact phases of equation (1); flight is in closed form (dynamics_flight.py).
+Used only for contact phases of equation (1); flight is in closed form (``flight``). The step
+works on any state array: a single state (10,) or a batch (B,10) advanced with shared steps.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-# Dormand & Prince (1980) RK5(4)7M tableau.
-_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+# Dormand & Prince (1980) RK5(4)7M tableau. Row 7 of A equals the 5th-order weights B, so the
+# last stage is evaluated at the new state (first-same-as-last).
 _A = [
     [],
     [1 / 5],
@@ -18,27 +19,51 @@ _A = [
     [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
     [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
 ]
-_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
-_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+A_ROWS = tuple(np.array(row) for row in _A)
+ERROR_WEIGHTS = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+
+# Step-size control (Hairer, Norsett & Wanner, II.4): h_new = h * SAFETY * err^ERROR_EXPONENT,
+# clipped to [MIN_FACTOR, MAX_FACTOR]; a step whose error norm is not finite is retried at
+# NONFINITE_FACTOR of its size.
+SAFETY = 0.9
+MIN_FACTOR = 0.2
+MAX_FACTOR = 5.0
+ERROR_EXPONENT = -1.0 / 5.0          # the embedded error is of order 5 in h
+NONFINITE_FACTOR = 0.1
+ERROR_FLOOR = 1e-10                  # an error norm below this counts as this (bounded growth)
 
 
-_A_ROWS = [np.array(row) for row in _A]
+def dopri_step(rhs, y: np.ndarray, f0: np.ndarray, h: float):
+    """One Dormand-Prince step of size h (s) from y with f0 = rhs(y) (autonomous system).
 
-
-def dopri_step(rhs, t: float, y: np.ndarray, f0: np.ndarray, h: float):
-    """One Dormand-Prince step of size h from (t, y) with f0 = rhs(t, y).
-
-    Returns (y_new, f_new, err) where err (len(y),) is the embedded error estimate and
-    f_new = rhs(t + h, y_new) (first-same-as-last, so the next step reuses it).
+    ``y`` and ``f0`` have any shape (a state (10,) or a batch (B,10)); ``rhs`` maps that
+    shape to itself. Returns (y_new, f_new, err): err has y's shape (the embedded error
+    estimate) and f_new = rhs(y_new) (first-same-as-last, so the next step reuses it).
     """
-    k = np.empty((7, len(y)))
-    k[0] = f0
+    shape = y.shape
+    k = np.empty((7, y.size))
+    k[0] = f0.reshape(-1)
+    flat = y.reshape(-1)
     for i in range(1, 7):
-        k[i] = rhs(t + _C[i] * h, y + h * (_A_ROWS[i] @ k[:i]))
-    # Row 7 of the tableau equals the 5th-order weights, so stage 7 was evaluated at y_new.
-    y_new = y + h * (_A_ROWS[6] @ k[:6])
-    err = h * (_E @ k)
-    return y_new, k[6].copy(), err
+        k[i] = rhs((flat + h * (A_ROWS[i] @ k[:i])).reshape(shape)).reshape(-1)
+    y_new = (flat + h * (A_ROWS[6] @ k[:6])).reshape(shape)
+    err = (h * (ERROR_WEIGHTS @ k)).reshape(shape)
+    return y_new, k[6].reshape(shape).copy(), err
+
+
+def error_norm(err: np.ndarray, tol: np.ndarray) -> float:
+    """Root-mean-square of err / tol (both (10,)): a step is accepted when this is <= 1."""
+    return float(np.sqrt(np.mean((err / tol) ** 2)))
+
+
+def shrink_factor(en: float) -> float:
+    """Factor (< 1) for retrying a rejected step with error norm ``en`` > 1."""
+    return max(MIN_FACTOR, SAFETY * en ** ERROR_EXPONENT)
+
+
+def grow_factor(en: float) -> float:
+    """Factor for the step after an accepted step with error norm ``en`` <= 1."""
+    return min(MAX_FACTOR, SAFETY * max(en, ERROR_FLOOR) ** ERROR_EXPONENT)
 
 
 def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):

@@ -145,15 +145,18 @@ class _FaceSet:
         small = coef * tj * tl * d[..., None]                       # signed small triangles
         return np.stack([small, small * tj, small * tl], axis=-3), d * full
 
+    def subset(self, cand):
+        """Per-face arrays (f0, f1, f2, area, offset, terms, centre4) of faces ``cand``
+        (index array), or of all faces when ``cand`` is None."""
+        if cand is None:
+            return self.f0, self.f1, self.f2, self.area, self.offset, self.terms, self.centre4
+        return (self.f0[cand], self.f1[cand], self.f2[cand], self.area[cand], self.offset[cand],
+                self.terms[:, cand], self.centre4[cand])
+
     def clip(self, cand, s, height, nb, rotation, position, normal) -> Penetration:
         """The clip over faces ``cand`` (None: all; every other face entirely outside), with
         ``s`` the heights of the vertices."""
-        if cand is None:
-            f0, f1, f2, area, offset = self.f0, self.f1, self.f2, self.area, self.offset
-            terms, centre4 = self.terms, self.centre4
-        else:
-            f0, f1, f2, area, offset = self.f0[cand], self.f1[cand], self.f2[cand], self.area[cand], self.offset[cand]
-            terms, centre4 = self.terms[:, cand], self.centre4[cand]
+        f0, f1, f2, area, offset, terms, centre4 = self.subset(cand)
         small, whole = self._weights(s[f0], s[f1], s[f2], offset, height * (area @ nb))
         out = small.reshape(-1) @ terms.reshape(-1, 4) + whole @ centre4
         three_v = float(out[3])
@@ -180,7 +183,7 @@ class _FaceSet:
         moment = out[:, :3] + (three_v * height)[:, None] * nb
         inside = three_v > 0.0
         scale = np.where(inside, 0.75 / np.where(inside, three_v, 1.0), 0.0)
-        local = np.einsum("bij,bj->bi", rotation, moment * scale[:, None])
+        local = np.matmul(rotation, (moment * scale[:, None])[:, :, None])[:, :, 0]
         if inside.all():
             return three_v / 3.0, position - height[:, None] * normal + local
         low = _lowest_points(s, self.vertices, rotation, position)
@@ -237,13 +240,18 @@ class LocalClip:
         """``clip`` for B poses (rotation (B,3,3), position (B,3)) -> volumes (B,), centroids (B,3).
 
         The band is rebuilt around pose 0 (widened to cover the others) when any pose has
-        moved too far from where it was built.
+        moved too far from where it was built. One pose takes the single-pose ``clip`` (half
+        the cost); its "centroid" where nothing is inside is then the origin, unused by
+        anything (a member alone has no volume exactly when it is not touching).
         """
+        if len(position) == 1:
+            p = self.clip(rotation[0], position[0])
+            return np.array([p.volume]), p.centroid[None]
         plane = self.plane
         h = (position - plane.point) @ plane.normal
         nb = plane.normal @ rotation                                # (B,3)
         dn = nb - self.nb_ref
-        shift = np.abs(h - self.h_ref) + self.mesh.bounding_radius * np.sqrt(np.einsum("ij,ij->i", dn, dn))
+        shift = np.abs(h - self.h_ref) + self.mesh.bounding_radius * np.sqrt((dn * dn).sum(axis=1))
         if float(shift.max()) >= self.margin:
             spread = nb - nb[0]
             extra = float((np.abs(h - h[0]) + self.mesh.bounding_radius
@@ -271,16 +279,10 @@ class LocalClip:
         return self.mesh.lowest_height(rotation, position, plane)
 
 
-def penetration(local_vertices: np.ndarray, faces: np.ndarray, rotation: np.ndarray,
-                position: np.ndarray, plane: PlaneCollider) -> Penetration:
-    """One-off clip of a mesh at a pose; see ``ClippingMesh.clip`` (use that in loops)."""
-    return ClippingMesh(local_vertices, faces).clip(rotation, position, plane)
-
-
 def _lowest_points(s, vertices, rotation, position):
     """World positions (B,3) of each pose's lowest vertex (heights s (B,n) of ``vertices``)."""
     low = vertices[np.argmin(s, axis=1)]
-    return position + np.einsum("bij,bj->bi", rotation, low)
+    return position + np.matmul(rotation, low[:, :, None])[:, :, 0]
 
 
 #: A rebuilt band reaches this many times the current depth above the plane.

@@ -7,7 +7,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .. import rotation as rot
-from .model import MAX_PHASES, BounceModel, ContactParams, FlightPhase, State
+from .model import BounceModel
+from .state import MAX_PHASES, ContactParams, FlightPhase, State
 from ..errors import CancelledError, ParameterError, SimulationError
 from .trajectory import Trajectory
 

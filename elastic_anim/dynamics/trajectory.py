@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import rotation as rot
-from .model import BounceModel, ContactPhase, FlightPhase
+from .model import BounceModel
+from .state import ContactPhase, FlightPhase
 from .integrator import hermite_cubic, hermite_quintic
 
 

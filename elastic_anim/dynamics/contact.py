@@ -1,0 +1,220 @@
+"""Contact phases of equation (1): adaptive integration from touch-down to lift-off.
+
+One loop for every use: a single simulation integrates a batch of one; the refit's
+derivatives integrate a reference member (0) and its perturbations (1..B-1) in lockstep
+with member 0's step sizes (internal numerical differentiation: the members' differences
+then vary smoothly with the perturbation instead of carrying step-size noise).
+
+* ``integrate_contact``: Dormand-Prince 5(4) steps (``integrator``) on ``force.ContactForce``
+  until member 0's lowest vertex is back above every collider, the end located on the
+  quintic dense output and hit exactly by one more step (``locate_end``).
+* ``place_member_ends``: each perturbed member's own lift-off, to first order from member 0's.
+
+Shapes: Y (B,10) states [x (3) m, v (3) m/s, q (4)], F (B,10) their time derivatives; t s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import rotation as rot
+from ..errors import SimulationError
+from .force import ContactForce
+from .integrator import (NONFINITE_FACTOR, bracket_root, dopri_step, error_norm, grow_factor, hermite_cubic,
+                         hermite_quintic, shrink_factor)
+from .state import MAX_STEPS_PER_CONTACT, Deadline
+
+#: Event times are resolved to this width (s).
+EVENT_TOL = 1e-9
+#: Contact clips start with the faces within this fraction of the body size of the plane
+#: (the band also grows with the depth; 0.1 cost a soft 10k-vertex drop 25 %).
+CLIP_BAND = 0.02
+#: The first step of a contact without a hint moves the body this fraction of its size.
+FIRST_STEP_FRACTION = 0.01
+#: No step is longer than this (s), nor than ``MAX_STEP_GROWTH`` first steps.
+MAX_STEP = 0.05
+MAX_STEP_GROWTH = 10.0
+#: Retries of the exact step onto the located end before falling back to the bracket's end.
+END_RETRIES = 60
+#: Newton steps onto the end overshoot by this factor so the retry lands outside.
+END_OVERSHOOT = 1.01
+
+
+@dataclass
+class ContactRun:
+    """Result of ``integrate_contact``: the final time ``t`` (s), states Y (B,10) and
+    derivatives F (B,10) there, whether member 0's contact ``ended``, and member 0's
+    accepted step ends ``ts`` (k,), ``ys`` / ``fs`` (k,10) when recorded."""
+
+    t: float
+    Y: np.ndarray
+    F: np.ndarray
+    ended: bool
+    collider: int
+    peak_volume: float
+    first_step: float
+    t_needed: float
+    ts: list = field(default_factory=list)
+    ys: list = field(default_factory=list)
+    fs: list = field(default_factory=list)
+    rhs: ContactForce | None = None
+    lowest: object = None
+
+
+def lowest_through(clippers):
+    """lowest_height(x, q) (m) of the rest mesh over the contact's clippers (cheap, exact)."""
+    if len(clippers) == 1:
+        clipper = clippers[0]
+        return lambda x, q: clipper.lowest_height(rot.to_matrix((q / np.linalg.norm(q)).tolist()), x)
+
+    def lowest(x, q):
+        r = rot.to_matrix((q / np.linalg.norm(q)).tolist())
+        return min(c.lowest_height(r, x) for c in clippers)
+
+    return lowest
+
+
+def check_not_sunk(colliders, x: np.ndarray, t: float):
+    """Refuse a centre of mass (3,) m below any collider at time t (s): kappa too low."""
+    for i, c in enumerate(colliders):
+        if float((x - c.point) @ c.normal) <= 0.0:
+            raise SimulationError(
+                f"the body sank through collider {i} at t = {t:.4f} s: kappa is too low "
+                f"for this mass and speed; raise kappa or lower the drop height")
+
+
+def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_end: float,
+                      h0: float | None = None, record: bool = True) -> ContactRun:
+    """Integrate contact ``index`` from Y0 (B,10) at t0 (touching, V = 0) to its end.
+
+    ``params``: B ``ContactParams``. Member 0 controls the steps and the end; the run stops
+    at ``t_end`` if the contact lasts longer (``ended`` False). ``h0``: first step (s), e.g.
+    the previous contact's. ``record`` keeps member 0's step ends for dense output.
+    The loop is bounded by ``MAX_STEPS_PER_CONTACT`` and the model's wall-clock limit.
+    """
+    Y = np.array(Y0, dtype=np.float64)
+    x0, q0 = Y[0, 0:3], Y[0, 6:10] / np.linalg.norm(Y[0, 6:10])
+    _, dominant = model.lowest_height(x0, q0)
+    r0 = rot.to_matrix(q0)
+    # Only faces near each collider are clipped (rebuilt if the body goes deeper or turns).
+    clippers = [model.mesh.local(r0, x0, c, CLIP_BAND * model.size) for c in model.colliders]
+    rhs = ContactForce(model, params, dominant, clippers)
+    lowest = lowest_through(clippers)
+    t = t0
+    F = rhs(Y)
+    vscale = max(float(np.linalg.norm(Y[0, 3:6])), np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-6)
+    tol = model.rtol * np.concatenate([np.full(3, model.size), np.full(3, vscale), np.full(4, 1.0)])
+    h = h0 if h0 else FIRST_STEP_FRACTION * model.size / vscale
+    h_max = max(MAX_STEP, MAX_STEP_GROWTH * h)
+    run = ContactRun(t, Y, F, False, dominant, 0.0, 0.0, t)
+    if record:
+        run.ts.append(t), run.ys.append(Y[0]), run.fs.append(F[0])
+    penetrated = False
+    deadline = Deadline(model.time_limit)
+    for n_step in range(MAX_STEPS_PER_CONTACT):
+        deadline.check(f"contact {index}", n_step)
+        if t >= t_end:
+            break
+        run.t_needed = max(run.t_needed, t + min(h, h_max))
+        h = min(h, t_end - t, h_max)
+        Y_new, F_new, err = dopri_step(rhs, Y, F, h)
+        en = error_norm(err[0], tol)
+        if not np.isfinite(en):
+            h *= NONFINITE_FACTOR
+            continue
+        if en > 1.0:
+            h *= shrink_factor(en)
+            continue
+        if not run.first_step:
+            run.first_step = h
+        t_new = t + h
+        Y_new[:, 6:10] /= np.linalg.norm(Y_new[:, 6:10], axis=1)[:, None]
+        g_new = lowest(Y_new[0, 0:3], Y_new[0, 6:10])
+        if penetrated and g_new >= 0.0:
+            t, Y, F = locate_end(model, rhs, lowest, t, Y, F, t_new, Y_new, F_new)
+            run.ended = True
+            if record:
+                run.ts.append(t), run.ys.append(Y[0]), run.fs.append(F[0])
+            break
+        if g_new < 0.0:
+            penetrated = True
+            check_not_sunk(model.colliders, Y_new[0, 0:3], t_new)
+        run.peak_volume = max(run.peak_volume, float(rhs.volume[0]))
+        if record:
+            run.ts.append(t_new), run.ys.append(Y_new[0]), run.fs.append(F_new[0])
+        t, Y, F = t_new, Y_new, F_new
+        h *= grow_factor(en)
+    else:
+        raise SimulationError(
+            f"contact {index} needed more than {MAX_STEPS_PER_CONTACT} steps; the contact is "
+            f"too stiff for the mass (lower kappa or raise the mass)")
+    run.t, run.Y, run.F = t, Y, F
+    run.first_step = run.first_step or h
+    run.rhs, run.lowest = rhs, lowest
+    return run
+
+
+def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1):
+    """End of contact inside the step [t0, t1] (s) where member 0's lowest height goes
+    from < 0 to >= 0: bracket it on member 0's dense output to ``EVENT_TOL``, then take
+    one exact step of every member to the bracket's late end; if that lands still inside
+    (interpolation error), move later (``retry_end``), never past t1. -> (t, Y, F)."""
+    h = t1 - t0
+    y0, f0, y1, f1 = Y0[0], F0[0], Y1[0], F1[0]
+
+    def height(tt):
+        sfrac = np.array([(tt - t0) / h])
+        x, _ = hermite_quintic(y0[0:3], y0[3:6], f0[3:6], y1[0:3], y1[3:6], f1[3:6], h, sfrac)
+        q = hermite_cubic(y0[6:10], f0[6:10], y1[6:10], f1[6:10], h, sfrac)[0]
+        return lowest(x[0], q)
+
+    _, b = bracket_root(height, t0, height(t0), t1, height(t1), EVENT_TOL)
+    nudge = [EVENT_TOL]
+    for _ in range(END_RETRIES):
+        Y_e, F_e, _ = dopri_step(rhs, Y0, F0, b - t0)
+        Y_e[:, 6:10] /= np.linalg.norm(Y_e[:, 6:10], axis=1)[:, None]
+        g_e = lowest(Y_e[0, 0:3], Y_e[0, 6:10])
+        if g_e >= 0.0:
+            return b, Y_e, F_e
+        b = retry_end(model, b, t1, g_e, Y_e[0], F_e[0], nudge)
+        if b >= t1:
+            break
+    return t1, Y1, F1
+
+
+def retry_end(model, b: float, t1: float, g_e: float, y_e: np.ndarray, f_e: np.ndarray, nudge: list) -> float:
+    """Later end time after an exact step to ``b`` landed a hair inside (height g_e < 0 m):
+    a Newton step on the lowest height (slightly long, so the next try lands outside), at
+    least a growing nudge (``nudge[0]`` s, doubled here); never past t1."""
+    rate = model.height_rate(y_e[0:3], y_e[3:6], y_e[6:10], rot.omega_from_qdot(y_e[6:10], f_e[6:10]))
+    step = nudge[0]
+    nudge[0] *= 2.0
+    if rate > 0.0:
+        step = max(step, -END_OVERSHOOT * g_e / rate + EVENT_TOL)
+    return min(b + step, t1)
+
+
+def place_member_ends(model, run: ContactRun) -> np.ndarray:
+    """Move each perturbed member from member 0's end to its own lift-off (first order).
+
+    Member b leaves where its lowest height returns to zero: one Newton step in time from
+    member 0's end with its in-contact derivative. Updates ``run.Y`` / ``run.F`` in place
+    and returns the end times (B,) s.
+    """
+    Y, F, t = run.Y, run.F, run.t
+    B = len(Y)
+    times = np.full(B, t)
+    if not run.ended or B == 1:
+        return times
+    gs = np.array([run.lowest(Y[b, 0:3], Y[b, 6:10]) for b in range(B)])
+    rate = model.height_rate(Y[0, 0:3], Y[0, 3:6], Y[0, 6:10], rot.omega_from_qdot(Y[0, 6:10], F[0, 6:10]))
+    if rate <= 0.0:
+        return times
+    dt = -(gs - gs[0]) / rate
+    dt[0] = 0.0
+    Y = Y + dt[:, None] * run.rhs(Y, True)
+    Y[:, 6:10] /= np.linalg.norm(Y[:, 6:10], axis=1)[:, None]
+    run.Y, run.F = Y, run.rhs(Y, False)
+    return t + dt

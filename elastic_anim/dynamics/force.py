@@ -1,0 +1,175 @@
+"""Equation (1) of the paper: the force on the body in contact, for a batch of members.
+
+    m x'' = kappa * V * F_hat  -  R * x'  +  m g  -  c_air * x'              (1)
+
+* ``V`` (m^3): volume of the undeformed body (rest mesh at the current pose) inside the
+  collider, from exact clipping (``penetration.LocalClip.clip_batch``).
+* ``F_hat``: unit vector from the centroid of that volume to the centre of mass; with
+  ``arm`` = centre of mass - centroid the push is ``kappa V arm / |arm|``, summed over the
+  colliders, optionally tilted about two axes tangent to the collider
+  (``ContactParams.tilt``, a refit control).
+* ``kappa`` (N/m^3) and ``R`` (N s/m): the per-bounce constants the refit changes; R acts
+  only while V > 0. ``c_air`` (N s/m): a constant linear drag, never refit. ``g`` (m/s^2).
+* Rotation is kinematic (the paper's rolling): omega = n x v_t / rho, with n the normal of
+  the collider holding most of V and rho the distance from the centre of mass to the
+  contact patch (the centroid projected on the plane); dq/dt = [0, omega] q / 2.
+
+The state of one member is y = [x (3) m, v (3) m/s, q (4) w,x,y,z]; a batch is Y (B,10).
+A single simulation is a batch of one; the refit's derivatives integrate a reference member
+and its perturbations together (``contact.integrate_contact``). Flight (V = 0) is in closed
+form in ``flight``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .. import rotation as rot
+from .state import ContactParams
+
+#: Lengths below this fraction of the body size count as zero (a rolling radius, an arm).
+LENGTH_FLOOR = 1e-12
+
+
+def tangent_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (3,) spanning the plane perpendicular to ``normal`` (deterministic)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
+
+
+def _qdot_table() -> np.ndarray:
+    """(12, 4): dq/dt = 0.5 [0, omega] q as a linear map of the products omega_j q_k."""
+    table = np.zeros((3, 4, 4))
+    w, x, y, z = 0, 1, 2, 3
+    for out, items in {0: [(0, x, -1), (1, y, -1), (2, z, -1)], 1: [(0, w, 1), (1, z, 1), (2, y, -1)],
+                       2: [(1, w, 1), (2, x, 1), (0, z, -1)], 3: [(2, w, 1), (0, y, 1), (1, x, -1)]}.items():
+        for j, k, c in items:
+            table[j, k, out] += 0.5 * c
+    return table.reshape(12, 4)
+
+
+QDOT_TABLE = _qdot_table()
+
+
+def _dot(a: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Row-wise dot products (B,) of a (B,3) with n (3,) or (B,3)."""
+    return a @ n if n.ndim == 1 else (a * n).sum(axis=1)
+
+
+def _rows_cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (B,3) arrays -> (B,3) (np.cross costs more per call)."""
+    return a[:, _NEXT] * b[:, _PREV] - a[:, _PREV] * b[:, _NEXT]
+
+
+_NEXT, _PREV = [1, 2, 0], [2, 0, 1]
+
+
+class ContactForce:
+    """dY/dt of equation (1) plus kinematic rolling for B members in contact.
+
+    Args:
+        model: the ``BounceModel`` (mass, gravity, air drag, colliders, size).
+        params: B ``ContactParams``, one per member (kappa, R, tilt).
+        dominant: index of the collider whose normal turns the body while no collider
+            holds volume (the one the contact started on).
+        clippers: one ``LocalClip`` per collider (the faces near it).
+
+    ``self(Y)`` maps Y (B,10) to dY/dt (B,10); ``self.volume`` (B,) is the total V (m^3)
+    of the last evaluation.
+    """
+
+    def __init__(self, model, params: Sequence[ContactParams], dominant: int, clippers):
+        self.inv_mass = 1.0 / model.mass
+        self.kappa = np.array([p.kappa for p in params])
+        self.damping = np.array([p.damping for p in params])
+        self.gravity = model.gravity
+        self.air_drag = model.air_drag
+        self.floor = LENGTH_FLOOR * model.size
+        self.dominant = dominant
+        self.clippers = clippers
+        self.normals = np.array([c.normal for c in model.colliders])
+        self.points = np.array([c.point for c in model.colliders])
+        n0 = self.normals[0]
+        #: V @ cross_normal = n0 x V for rows V (B,3): the rolling axis on a single collider.
+        self.cross_normal = np.array([[0.0, -n0[2], n0[1]], [n0[2], 0.0, -n0[0]], [-n0[1], n0[0], 0.0]]).T
+        self.tilts = [self._tilt_matrices(c.normal, params) for c in model.colliders]
+        self.volume = np.zeros(len(params))
+
+    @staticmethod
+    def _tilt_matrices(normal: np.ndarray, params) -> np.ndarray | None:
+        """(B,3,3) rotations of F_hat by each member's tilt about ``normal``'s tangents, or None."""
+        if all(p.tilt == (0.0, 0.0) for p in params):
+            return None
+        e1, e2 = tangent_basis(normal)
+        return np.array([rot.to_matrix(rot.from_rotation_vector(p.tilt[0] * e1 + p.tilt[1] * e2))
+                         for p in params])
+
+    def __call__(self, Y: np.ndarray, touching: bool | None = None) -> np.ndarray:
+        """dY/dt (B,10) at states Y (B,10).
+
+        The contact-only terms (damping, the rolling radius) switch for every member
+        together, as member 0 does (or as ``touching`` says): a member switching on its own
+        inside a shared step would make the members' differences jump, not vary smoothly.
+        """
+        B = len(Y)
+        X, V, Q = Y[:, 0:3], Y[:, 3:6], Y[:, 6:10]
+        Q = Q / np.sqrt((Q * Q).sum(axis=1))[:, None]
+        # One member (a plain simulation) takes the scalar-float matrix: cheaper than arrays.
+        R = rot.to_matrix(Q[0].tolist())[None] if B == 1 else rot.to_matrices(Q)
+        force, volume, best, centroid = self._push(R, X)
+        self.volume = volume
+        if touching is None:
+            touching = bool(volume[0] > 0.0)
+        # One collider: its normal (3,) for every member; several: each member's (B,3).
+        n, point = (self.normals[0], self.points[0]) if best is None else (self.normals[best], self.points[best])
+        height = np.maximum(_dot(X - point, n), self.floor)
+        if touching:
+            drag = (self.damping + self.air_drag) * self.inv_mass
+            d = X - (centroid - _dot(centroid - point, n)[:, None] * n)      # to the contact patch
+            rho = np.sqrt((d * d).sum(axis=1))
+            rho = np.where(rho > self.floor, rho, height)
+        else:
+            drag = np.full(B, self.air_drag * self.inv_mass)
+            rho = height
+        # omega = n x v_t / rho = n x v / rho; dq/dt = [0, omega] q / 2 (both linear maps).
+        omega = (V @ self.cross_normal if best is None else _rows_cross(n, V)) / rho[:, None]
+        qdot = (omega[:, :, None] * Q[:, None, :]).reshape(B, 12) @ QDOT_TABLE
+        accel = self.gravity + force * self.inv_mass - drag[:, None] * V
+        return np.concatenate([V, accel, qdot], axis=1)
+
+    def _push(self, R: np.ndarray, X: np.ndarray):
+        """kappa V F_hat summed over colliders for poses R (B,3,3), X (B,3).
+
+        Returns force (B,3) N, total volume (B,) m^3, the index (B,) of the collider holding
+        the most volume per member (the dominant one where none holds any; None when there
+        is one collider) and the centroid (B,3) m of that collider's part (its lowest vertex
+        where it holds none).
+        """
+        B = len(X)
+        force = np.zeros((B, 3))
+        total = np.zeros(B)
+        best_v = np.full(B, -1.0)
+        best = np.full(B, self.dominant)
+        centroids = []
+        for i, clipper in enumerate(self.clippers):
+            vol, cen = clipper.clip_batch(R, X)
+            arm = X - cen
+            # Where V = 0 the centroid is the lowest vertex, never the centre: the push is 0.
+            dist = np.maximum(np.sqrt((arm * arm).sum(axis=1)), self.floor)
+            push = (self.kappa * vol / dist)[:, None] * arm
+            if self.tilts[i] is not None:
+                push = np.matmul(self.tilts[i], push[:, :, None])[:, :, 0]
+            force += push
+            total += vol
+            centroids.append(cen)
+            if len(self.clippers) > 1:
+                better = (vol > 0.0) & (vol > best_v)
+                best_v = np.where(better, vol, best_v)
+                best = np.where(better, i, best)
+        if len(centroids) == 1:
+            return force, total, None, centroids[0]
+        return force, total, best, np.stack(centroids)[best, np.arange(B)]
