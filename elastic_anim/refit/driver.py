@@ -22,69 +22,31 @@ re-simulation reuses the contacts the fit already integrated.
 * ``auto`` (default): sequential, then joint from there; keeps joint if it lowers the error.
 * ``fit_launch_velocity``: the launch velocity also moves, so ``start 0`` can be reached.
 
-This module is the public API and the sequential fit; the internals are ``refit_segments``
-(one segment: evaluation, lockstep derivatives, its LM problem) and ``refit_fit`` (launch
-velocity, joint fit).
+This module is the entry point; the pieces are ``segments`` (one segment: evaluation,
+lockstep derivatives, its LM problem), ``fits`` (launch velocity, sequential fit), ``joint``
+(joint fit) and ``reports`` (residuals and messages).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..dynamics import BounceModel, ContactParams, State
+from ..dynamics import BounceModel, ContactParams, State, params_for_contact, run
 from ..errors import CancelledError, ParameterError
-from .lsq import levenberg_marquardt
-from .fits import NORM_TOLERANCE, _fit_joint, _fit_launch, _launch_state, _reached
-from .segments import EPS, FAST_RTOL, _Layout, _Segments, _segment_problem  # noqa: F401 (re-exports)
-from ..dynamics import params_for_contact, run
+from .fits import fit_launch, fit_sequential, launch_state, reached
+from .joint import fit_joint
+from .options import RefitOptions, RefitResult
+from .reports import report
+from .segments import SegmentLayout, SegmentRunner, SegmentTargets, refit_horizon
 
-MODES = ("auto", "joint", "sequential")
+#: Progress reported once the fits are done (the final re-simulation follows).
+FINAL_RUN_AT = 0.9
 
-
-@dataclass
-class RefitOptions:
-    """Controls of the refit. ``kappa_range``: kappa stays within [k0/f, k0*f];
-    ``damping_range``: R stays within [0, f * m / T_c] (T_c the contact's original duration);
-    ``regularization``: weight of the pull towards the starting values; ``tolerance``: a
-    marker is reached when its error is below this fraction of the mean bounce length."""
-
-    mode: str = "auto"
-    fit_launch_velocity: bool = False
-    max_deflection_deg: float = 0.0
-    kappa_range: float = 20.0
-    damping_range: float = 40.0
-    regularization: float = 1e-6
-    tolerance: float = 1e-3
-    max_iterations: int = 15
-
-    def validate(self):
-        if self.mode not in MODES:
-            raise ParameterError("mode", f"must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if not 0.0 <= self.max_deflection_deg <= 45.0:
-            raise ParameterError("max_deflection_deg", f"must be within 0..45, got {self.max_deflection_deg}")
-        if self.kappa_range < 1.0 or self.damping_range <= 0.0:
-            raise ParameterError("kappa_range", "ranges must be >= 1 (kappa) and > 0 (damping)")
-
-
-@dataclass
-class RefitResult:
-    """Fitted constants, the new trajectory and how close each marker came to its target."""
-
-    segments: list
-    launch_velocity: np.ndarray
-    trajectory: object
-    targets: dict                     # {(kind, j): (3,)}
-    residuals: list                   # [{"contact", "kind", "error"}] error in m
-    messages: list                    # one plain sentence per unreachable marker
-    mode: str
-    iterations: int
-    seconds: float
-    total_error: float = 0.0
-    bounce_length: float = 0.0
-    extra: dict = field(default_factory=dict)
+#: ``auto`` keeps the joint fit only if it lowers the squared error by more than this
+#: fraction (not for a change in the last digits).
+JOINT_MIN_GAIN = 1e-9
 
 
 def refit(model: BounceModel, start: State, contact: ContactParams, segments: list,
@@ -93,8 +55,9 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
     """Fit per-bounce constants so the markers of ``original`` move to ``targets``.
 
     Args:
-        model, start, contact, segments, duration: what produced ``original`` (a Trajectory).
-        targets: {(kind, j): (3,) m} for kinds "start"/"end" (``markers.redistribute`` gives
+        model, start, contact, segments, duration: what produced ``original`` (a Trajectory);
+            ``duration`` in s.
+        targets: {(kind, j): (3,) m} for kinds "start"/"end" (``targets_from_moves`` gives
             one for every marker).
         progress: called with the done fraction in [0, 1] after each fitted segment and at
             the end; returning True cancels with CancelledError (nothing is returned).
@@ -114,147 +77,52 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
         model.contact_memo = saved
 
 
+def _bounce_length(model: BounceModel, original, n: int) -> float:
+    """Mean distance (m) between consecutive landings of ``original``, at least the body's
+    size: the scale of the residuals and of the tolerance."""
+    markers = original.marker_positions()
+    length = float(np.mean(np.linalg.norm(np.diff(markers[::2], axis=0), axis=1))) if n > 1 else model.size
+    return max(length, model.size)
+
+
 def _refit(model, start, contact, segments, duration, original, targets, opt, tick) -> RefitResult:
+    """``refit`` with the options checked and the contact memo on."""
     t0 = time.perf_counter()
     n = len(original.contacts)
     if n == 0:
         raise ParameterError("targets", "the trajectory has no contact: nothing to refit")
     base = [params_for_contact(j, contact, segments) for j in range(n)]
     durations = [(c.end_time or duration) - c.start_time for c in original.contacts]
-    layout = _Layout(base, durations, model.mass, opt)
-    seg = _Segments(model, duration + 5.0 * max(1.0, duration))
-    markers = original.marker_positions()
-    length = float(np.mean(np.linalg.norm(np.diff(markers[::2], axis=0), axis=1))) if n > 1 else model.size
-    length = max(length, model.size)
+    layout = SegmentLayout(base, durations, model.mass, opt)
+    seg = SegmentRunner(model, refit_horizon(duration))
+    length = _bounce_length(model, original, n)
     tgt = {k: np.asarray(v, float) for k, v in targets.items() if k[0] in ("start", "end")}
-
-    def seg_residual(j, end, nxt_pos):
-        out = []
-        if ("end", j) in tgt:
-            out.append((end - tgt[("end", j)]) / length)
-        if ("start", j + 1) in tgt and j + 1 < n:
-            out.append((nxt_pos - tgt[("start", j + 1)]) / length)
-        return np.concatenate(out) if out else np.zeros(0)
+    seg_targets = SegmentTargets(tgt, length, n)
 
     v0 = start.v.copy()
     iterations = 0
     reg = np.sqrt(opt.regularization)
     if opt.fit_launch_velocity and ("start", 0) in tgt:
-        v0, it = _fit_launch(model, start, tgt[("start", 0)], length, duration, reg)
+        v0, it = fit_launch(model, start, tgt[("start", 0)], length, duration, reg)
         iterations += it
-    first = _launch_state(model, start, v0, duration)
+    first = launch_state(model, start, v0, duration)
 
-    # ---- sequential: each segment from the state the fitted previous one ends in
-    z_seq = []
-    seq_parts, seq_states, seq_derivs = [], [], []
-    prev_jac, prev_kinds = None, []
-    h0 = None
-    state = first
-    for j in range(n):
-        nres = len(seg_residual(j, np.zeros(3), np.zeros(3)))
-        seq_states.append(state)
-        if state is None:
-            z_seq.append(layout.z0(j))
-            seq_parts.append(np.full(nres, 1e3))
-            seq_derivs.append(None)
-            continue
-        z_init = layout.z0(j)
-        lo, hi = layout.bounds(j)
-        fun, jac, cache = _segment_problem(seg, layout, state, j, z_init, hi, seg_residual, reg, h0)
-        # Bounces are alike: start from the previous bounce's Jacobian, updated by Broyden
-        # steps and recomputed (lockstep) only when it misleads a step.
-        kinds = [k for k in ("end", "start") if (k, j + (k == "start")) in tgt and (k == "end" or j + 1 < n)]
-        guess = None
-        if prev_jac is not None and set(kinds) <= set(prev_kinds):
-            rows = [prev_kinds.index(k) * 3 + i for k in kinds for i in range(3)]
-            guess = np.vstack([prev_jac[rows], prev_jac[len(prev_kinds) * 3:]])
-        z, _, it, _ = levenberg_marquardt(fun, jac, z_init, lo, hi,
-                                          _reached(nres, opt.tolerance), opt.max_iterations,
-                                          norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                          broyden=True, jac0=guess, trust_updates=True)
-        if cache.last_jacobian is not None:
-            prev_jac, prev_kinds = cache.last_jacobian, kinds
-        iterations += it
-        z_seq.append(z)
-        r_j, state = cache.end(z)
-        h0 = cache.first_steps.get(z.tobytes())
-        seq_parts.append(r_j)
-        seq_derivs.append(cache.derivatives(z))
-        tick(0.5 * (j + 1) / n)         # the joint stage (if any) and the final run follow
-
-    chosen, mode = z_seq, "sequential"
-    seq_done = _reached(10**9, opt.tolerance)(np.concatenate(seq_parts)) if opt.mode == "auto" else False
+    seq = fit_sequential(seg, layout, first, seg_targets, reg, opt, tick)
+    iterations += seq.iterations
+    chosen, mode = seq.z, "sequential"
+    seq_done = reached(None, opt.tolerance)(np.concatenate(seq.parts)) if opt.mode == "auto" else False
     if opt.mode == "joint" or (opt.mode == "auto" and not seq_done):
-        z_joint, it, e_seq, e_joint = _fit_joint(seg, layout, first, n, z_seq, seg_residual, reg, opt,
-                                                 (seq_states, seq_parts, seq_derivs))
+        z_joint, it, e_seq, e_joint = fit_joint(seg, layout, first, seg_targets, reg, opt, seq)
         iterations += it
-        if opt.mode == "joint":
-            chosen, mode = z_joint, "joint"
-        elif e_joint < e_seq * (1 - 1e-9):
+        if opt.mode == "joint" or e_joint < e_seq * (1 - JOINT_MIN_GAIN):
             chosen, mode = z_joint, "joint"
 
-    tick(0.9)
+    tick(FINAL_RUN_AT)
     fitted = [layout.params(j, z) for j, z in enumerate(chosen)]
     launch = State(start.t, start.x.copy(), v0.copy(), start.q.copy(), start.omega.copy())
     traj = run(model, launch, contact, fitted, duration)
-    residuals, messages, total = _report(traj, tgt, length, opt)
+    residuals, messages, total = report(traj, tgt, length, opt)
     tick(1.0)
     return RefitResult(segments=fitted, launch_velocity=v0, trajectory=traj, targets=tgt,
                        residuals=residuals, messages=messages, mode=mode, iterations=iterations,
                        seconds=time.perf_counter() - t0, total_error=total, bounce_length=length)
-
-
-def _report(traj, tgt, length, opt):
-    """Per-marker residuals and a plain-words message for every marker out of tolerance."""
-    got = {}
-    for c in traj.contacts:
-        got[("start", c.index)] = c.start_position
-        if c.end_time is not None:
-            got[("end", c.index)] = c.end_position
-    residuals, messages, total = [], [], 0.0
-    limit = opt.tolerance * length
-    for key in sorted(tgt, key=lambda k: (k[1], k[0] == "end")):
-        kind, j = key
-        if key not in got:
-            residuals.append({"contact": j, "kind": kind, "error": None})
-            messages.append(f"{kind} {j}: the refit motion has no such contact within the frame "
-                            f"range; move the marker closer or extend the range")
-            continue
-        err = float(np.linalg.norm(got[key] - tgt[key]))
-        total += err * err
-        residuals.append({"contact": j, "kind": kind, "error": err})
-        if err > limit:
-            messages.append(_why(kind, j, err, length, opt))
-    return residuals, messages, float(np.sqrt(total))
-
-
-def _why(kind, j, err, length, opt) -> str:
-    share = 100.0 * err / length
-    head = f"{kind} {j}: {err:.3g} m from its target ({share:.1f}% of a bounce)"
-    if kind == "start" and j == 0 and not opt.fit_launch_velocity:
-        return head + "; only the launch velocity moves the first landing: enable 'Fit launch velocity'"
-    if opt.max_deflection_deg == 0.0:
-        return head + "; kappa and R cannot reach it (a sideways or too far move): allow a floor tilt (max deflection) or move it less"
-    return head + "; out of reach within the kappa, R and tilt limits: move it less or widen the limits"
-
-
-def targets_from_moves(original, moved: dict, pinned=(), redistribute: bool = True,
-                       fit_launch_velocity: bool = False) -> dict:
-    """Targets for every marker after the artist moved some (see ``markers.redistribute``).
-
-    Without launch-velocity fitting nothing can move ``start 0``, so it is pinned (it stays
-    where it is) unless it was moved itself. With ``redistribute`` False only the moved
-    markers get targets.
-    """
-    from .markers import extract_markers, path_length_at, redistribute as spread
-
-    moved = {tuple(k): np.asarray(v, float) for k, v in moved.items()}
-    if not redistribute:
-        return {k: v for k, v in moved.items() if k[0] != "launch"}
-    marks = extract_markers(original)
-    pins = set(tuple(p) for p in pinned)
-    if not fit_launch_velocity:
-        pins.add(("start", 0))
-    arc = path_length_at(original, np.array([m.time for m in marks]))
-    pos = spread(marks, arc, moved, pins)
-    return {m.key: pos[i] for i, m in enumerate(marks) if m.kind != "launch"}

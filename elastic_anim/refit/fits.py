@@ -1,66 +1,95 @@
-"""The refit's fits beyond one segment: the launch velocity and all segments jointly.
+"""The refit's fits: the launch velocity, and the segments one after the other (the paper).
 
-``_fit_launch`` moves the launch velocity so the first landing (``start 0``) reaches its
-target (closed-form Jacobian without drag). ``_chain`` runs the segments one after the
-other from a start state; ``_fit_joint`` fits all segments' constants at once, its
-Jacobian from one lockstep integration per segment (constants and start state perturbed)
-carried through the later segments by the chain rule. ``_reached`` is the LM stop test
-shared with the sequential fit in ``refit``.
+``fit_launch`` moves the launch velocity so the first landing (``start 0``) reaches its
+target (closed-form Jacobian without drag); ``launch_state`` is where a launch velocity
+lands. ``fit_sequential`` fits each segment from the state the fitted previous one ends in.
+``reached`` is the LM stop test shared with the joint fit (``joint``).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..dynamics import BounceModel, State
 from .lsq import levenberg_marquardt
-from .segments import EPS, _state_members, _state_vector
+from .options import RefitOptions
+from .segments import (EPS, MISSING_RESIDUAL, SegmentLayout, SegmentRunner, SegmentTargets,
+                       refit_horizon, segment_problem)
 
 #: A fit stops when a step would move the scaled residual norm by less than this fraction of
 #: the tolerance (a plateau of unreachable targets).
 NORM_TOLERANCE = 0.02
 
+#: A fit is done when every marker is within this fraction of the tolerance: the final
+#: re-simulation then lands well inside it.
+STOP_FRACTION = 0.1
 
-def _reached(n_marker_residuals: int, tolerance: float):
-    """Stop test: every marker (3 scaled residuals each) within a tenth of the tolerance."""
+#: Share of the progress the sequential stage reports (the joint stage and the final run
+#: follow).
+SEQUENTIAL_SHARE = 0.5
+
+#: Launch fit: each velocity component may move by this many velocity scales.
+LAUNCH_RANGE = 10.0
+#: Launch fit: weight of the pull towards the original launch velocity, in units of the
+#: refit's regularization (the launch moves every marker after it).
+LAUNCH_PULL = 10
+#: Launch fit: tolerance on ``start 0`` (a fraction of a bounce), tighter than a marker's
+#: since every later marker starts from it.
+LAUNCH_TOLERANCE = 1e-4
+#: Launch fit: iterations of its (cheap, closed-form) LM.
+LAUNCH_ITERATIONS = 30
+#: Launch fit: smallest velocity scale (m/s), for a body dropped at rest without gravity.
+MIN_LAUNCH_SCALE = 1e-3
+
+
+def reached(n_marker_residuals: int | None, tolerance: float):
+    """Stop test: every marker (3 scaled residuals each, the first ``n_marker_residuals``
+    of the residual vector; None: all of it) within ``STOP_FRACTION`` of the tolerance."""
 
     def done(r):
         m = r[:n_marker_residuals].reshape(-1, 3)
-        return len(m) == 0 or float(np.linalg.norm(m, axis=1).max()) < 0.1 * tolerance
+        return len(m) == 0 or float(np.linalg.norm(m, axis=1).max()) < STOP_FRACTION * tolerance
 
     return done
 
 
-def _launch_state(model: BounceModel, start: State, v0: np.ndarray, duration: float):
+def launch_state(model: BounceModel, start: State, v0: np.ndarray, duration: float):
+    """The state where contact 0 starts when launched from ``start`` with velocity ``v0``
+    (3,) m/s (``start`` itself if it already touches), or None if it never lands."""
     s = State(start.t, start.x.copy(), v0.copy(), start.q.copy(), start.omega.copy())
     if model.lowest_height(s.x, s.q)[0] < 0.0:
         return s
-    t_hit = model.next_contact(s, duration + 5.0 * max(1.0, duration))
+    t_hit = model.next_contact(s, refit_horizon(duration))
     if t_hit is None:
         return None
     x, v, q = model.flight(s, t_hit)
     return State(t_hit, x[0], v[0], q[0], s.omega.copy())
 
 
-def _fit_launch(model, start, target, length, duration, reg):
-    """Launch velocity whose flight lands (starts contact 0) at ``target``; least change."""
+def fit_launch(model: BounceModel, start: State, target: np.ndarray, length: float,
+               duration: float, reg: float):
+    """Launch velocity (3,) m/s whose flight lands (starts contact 0) at ``target`` (3,) m,
+    with the least change; and the LM's iterations. ``length`` m scales the residual."""
     v_init = start.v.copy()
-    scale = max(float(np.linalg.norm(v_init)), np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-3)
+    scale = max(float(np.linalg.norm(v_init)), np.sqrt(np.linalg.norm(model.gravity) * model.size),
+                MIN_LAUNCH_SCALE)
 
     landings = {}
 
     def landing(z):
         key = z.tobytes()
         if key not in landings:
-            landings[key] = _launch_state(model, start, v_init + z * scale, duration)
+            landings[key] = launch_state(model, start, v_init + z * scale, duration)
         return landings[key]
 
     def fun(z):
         s = landing(z)
-        pos = s.x if s is not None else start.x + 1e3 * length
-        return np.concatenate([(pos - target) / length, 10 * reg * z])
+        pos = s.x if s is not None else start.x + MISSING_RESIDUAL * length
+        return np.concatenate([(pos - target) / length, LAUNCH_PULL * reg * z])
 
-    def jac_fd(z, step=1e-6):
+    def jac_fd(z, step=EPS):
         f0 = fun(z)
         return np.stack([(fun(z + step * e) - f0) / step for e in np.eye(3)], axis=1)
 
@@ -77,126 +106,65 @@ def _fit_launch(model, start, target, length, duration, reg):
             return jac_fd(z)
         dtau = -tau * model.colliders[which].normal / rate
         J = (tau * np.eye(3) + np.outer(s.v, dtau)) * (scale / length)
-        return np.vstack([J, 10 * reg * np.eye(3)])
+        return np.vstack([J, LAUNCH_PULL * reg * np.eye(3)])
 
-    big = np.full(3, 10.0)
-    z, _, it, _ = levenberg_marquardt(fun, jac, np.zeros(3), -big, big, _reached(3, 1e-4), 30)
+    big = np.full(3, LAUNCH_RANGE)
+    z, _, it, _ = levenberg_marquardt(fun, jac, np.zeros(3), -big, big,
+                                      reached(3, LAUNCH_TOLERANCE), LAUNCH_ITERATIONS)
     return v_init + z * scale, it
 
 
-def _chain(seg, layout, first, n, zs, seg_residual, start_at=0, states=None, fast=False):
-    """Residuals of all segments from segment ``start_at`` on; fills ``states`` (contact starts)."""
-    out = []
-    state = first if start_at == 0 else states[start_at]
-    h0 = None
-    for j in range(start_at, n):
-        if states is not None:
-            states[j] = state
-        if state is None:
-            out.append(np.full(len(seg_residual(j, np.zeros(3), np.zeros(3))), 1e3))
-            continue
-        end, state, nxt = seg.run(state, layout.params(j, zs[j]), j, fast, h0 if start_at == 0 else None)
-        h0 = seg.first_step
-        out.append(seg_residual(j, end, nxt))
-    return out
+@dataclass
+class SequentialFit:
+    """Per segment j: fitted z (per,), start state (or None: never reached), residuals
+    (3k,), (d residual / dz, d next start / dz) or None; and the LM iterations in all."""
+
+    z: list = field(default_factory=list)
+    states: list = field(default_factory=list)
+    parts: list = field(default_factory=list)
+    derivatives: list = field(default_factory=list)
+    iterations: int = 0
 
 
-def _fit_joint(seg, layout, first, n, z_start, seg_residual, reg, opt, known=None):
-    """All segments at once. The Jacobian is exact to first order and costs one lockstep
-    integration per segment: each contact is run with its constants and its start state
-    perturbed, and the chain rule carries a change of segment j through the later ones.
+def fit_sequential(seg: SegmentRunner, layout: SegmentLayout, first: State | None,
+                   targets: SegmentTargets, reg: float, opt: RefitOptions, tick) -> SequentialFit:
+    """Fit segment by segment, each from the state the fitted previous one ends in.
 
-    ``known``: (start states, residual parts, per-segment (dr/dz, dS/dz)) of the sequential
-    fit at ``z_start``, reused for the first evaluation and Jacobian there.
+    ``first``: where contact 0 starts (None: never); ``tick(fraction)`` after each segment.
+    Bounces are alike: a segment starts from the previous one's Jacobian, updated by Broyden
+    steps and recomputed (lockstep) only when it misleads a step.
     """
-    per = layout.per
-    z_ref = np.concatenate([layout.z0(j) for j in range(n)])
-    bounds = [layout.bounds(j) for j in range(n)]
-    lo = np.concatenate([b[0] for b in bounds])
-    hi = np.concatenate([b[1] for b in bounds])
-    cache = {}
-    model = seg.model
-    vscale = max(np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-6)
-
-    def split(z):
-        return [z[j * per:(j + 1) * per] for j in range(n)]
-
-    def fun(z):
-        if "z" in cache and np.array_equal(cache["z"], z):
-            return np.concatenate(cache["parts"] + [reg * (z - z_ref)])
-        states = [None] * n
-        parts = _chain(seg, layout, first, n, split(z), seg_residual, 0, states)
-        cache["z"], cache["states"], cache["parts"] = z.copy(), states, parts
-        return np.concatenate(parts + [reg * (z - z_ref)])
-
-    def jac(z):
-        if "z" not in cache or not np.array_equal(cache["z"], z):
-            fun(z)
-        states, parts = cache["states"], cache["parts"]
-        reuse = known is not None and np.array_equal(z, z_known)
-        zs = split(z)
-        sizes = [len(p) for p in parts]
-        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
-        J = np.zeros((offsets[-1] + len(z), len(z)))
-        A, C, D, P = [None] * n, [None] * n, [None] * n, [None] * n
-        for j in range(n):
-            state = states[j]
-            if state is None:
-                continue
-            steps = np.where(zs[j] + EPS > hi[j * per:(j + 1) * per], -EPS, EPS)
-            own = 0 if reuse and known[2][j] is not None else per
-            params = [layout.params(j, zs[j])] + [
-                layout.params(j, zs[j] + steps[i] * np.eye(per)[i]) for i in range(own)]
-            y = np.concatenate([state.x, state.v, state.q])
-            starts = [np.tile(y, (own + 1, 1))]
-            chain_on = j > 0          # how its start moves the later segments (none move 0's)
-            if chain_on:
-                rows, s_steps = _state_members(state, model.size, max(vscale, float(np.linalg.norm(state.v))))
-                starts.append(rows)
-                params += [params[0]] * len(rows)
-            if len(params) == 1:
-                A[j], D[j] = known[2][j]
-                continue
-            end_x, nxt, pos = seg.run_batch(state, params, j, np.vstack(starts))
-            r0 = seg_residual(j, end_x[0], pos[0])
-            res = [seg_residual(j, end_x[b], pos[b]) - r0 for b in range(1, len(params))]
-            if own:
-                A[j] = np.array(res[:per]).T.reshape(len(r0), per) / steps
-            else:
-                A[j] = known[2][j][0]
-            if nxt[0] is not None and all(x is not None for x in nxt):
-                dS = np.array([_state_vector(nxt[b], nxt[0]) for b in range(1, len(params))]).T
-                D[j] = dS[:, :own] / steps if own else known[2][j][1]
-                if chain_on:
-                    P[j] = dS[:, own:] / s_steps
-            elif not own:
-                D[j] = known[2][j][1]
-            if chain_on:
-                C[j] = np.array(res[own:]).T.reshape(len(r0), 9) / s_steps
-        for j in range(n):
-            if A[j] is None:
-                continue
-            J[offsets[j]:offsets[j + 1], j * per:(j + 1) * per] = A[j]
-            T = D[j]
-            for k in range(j + 1, n):
-                if T is None or C[k] is None:
-                    break
-                J[offsets[k]:offsets[k + 1], j * per:(j + 1) * per] = C[k] @ T
-                T = P[k] @ T if P[k] is not None else None
-        J[offsets[-1]:, :] = reg * np.eye(len(z))
-        return J
-
-    z0 = np.clip(np.concatenate(z_start), lo, hi)
-    z_known = z0.copy()
-    if known is not None and np.array_equal(z0, np.concatenate(z_start)):
-        cache["z"], cache["states"], cache["parts"] = z0.copy(), list(known[0]), list(known[1])
-    else:
-        known = None
-    r_start = fun(z0)
-    nres = len(np.concatenate(cache["parts"]))
-    e_start = float(r_start[:nres] @ r_start[:nres])
-    z, r, it, _ = levenberg_marquardt(fun, jac, z0, lo, hi, _reached(nres, opt.tolerance),
-                                      opt.max_iterations, broyden=True,
-                                      norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                      trust_updates=True)
-    return split(z), it, e_start, float(r[:nres] @ r[:nres])
+    n = targets.n
+    fit = SequentialFit()
+    prev_jac, prev_kinds = None, []
+    h0 = None
+    state = first
+    for j in range(n):
+        fit.states.append(state)
+        if state is None:
+            fit.z.append(layout.z0(j))
+            fit.parts.append(targets.missing(j))
+            fit.derivatives.append(None)
+            continue
+        z_init = layout.z0(j)
+        lo, hi = layout.bounds(j)
+        fun, jac, cache = segment_problem(seg, layout, state, j, z_init, hi, targets, reg, h0)
+        kinds = targets.kinds(j)
+        guess = None
+        if prev_jac is not None and set(kinds) <= set(prev_kinds):
+            rows = [prev_kinds.index(k) * 3 + i for k in kinds for i in range(3)]
+            guess = np.vstack([prev_jac[rows], prev_jac[len(prev_kinds) * 3:]])
+        z, _, it, _ = levenberg_marquardt(fun, jac, z_init, lo, hi,
+                                          reached(targets.size(j), opt.tolerance), opt.max_iterations,
+                                          norm_tolerance=NORM_TOLERANCE * opt.tolerance,
+                                          broyden=True, jac0=guess, trust_updates=True)
+        if cache.last_jacobian is not None:
+            prev_jac, prev_kinds = cache.last_jacobian, kinds
+        fit.iterations += it
+        fit.z.append(z)
+        r_j, state = cache.end(z)
+        h0 = cache.first_steps.get(z.tobytes())
+        fit.parts.append(r_j)
+        fit.derivatives.append(cache.derivatives(z))
+        tick(SEQUENTIAL_SHARE * (j + 1) / n)
+    return fit

@@ -9,6 +9,17 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Damping (lambda) of the first step, relative to the diagonal of J^T J.
+LAMBDA_START = 1e-3
+#: lambda is divided by this after an accepted step and multiplied after a rejected one.
+LAMBDA_FACTOR = 5.0
+#: Smallest lambda: keeps the damped normal equations well posed on a flat direction.
+LAMBDA_MIN = 1e-9
+#: Trial steps (each with a larger lambda) before an iteration gives up.
+MAX_TRIALS = 12
+#: Floor of the cost when the relative decrease is computed (a zero cost is a perfect fit).
+TINY_COST = 1e-300
+
 
 def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
                         min_relative_decrease: float = 1e-3, broyden: bool = False,
@@ -16,8 +27,9 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
     """Minimise |fun(z)|^2 over the box lo <= z <= hi.
 
     Args:
-        fun: z (p,) -> residuals (m,).
+        fun: z (p,) -> residuals (m,) (dimensionless: the refit scales them).
         jac: z (p,) -> (m, p) Jacobian (may be approximate).
+        z0, lo, hi: start and bounds (p,).
         done: residuals -> bool, stop when True (e.g. every marker within tolerance).
         broyden: update the Jacobian by rank-one (Broyden) corrections after accepted steps
             instead of recomputing it; it is recomputed only when a step fails. For
@@ -31,11 +43,15 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
             that just gave a successful step may also end the fit (predicted decrease too
             small) without being recomputed first.
     Returns (z, residuals, iterations, residual evaluations).
+
+    One loop on purpose (longer than our usual function): lambda, the Broyden state
+    (``fresh``/``validated``) and the three stop tests are shared by the trial steps of an
+    iteration and the next iteration; split up they would have to travel as a state object.
     """
     z = np.clip(np.asarray(z0, dtype=float), lo, hi)
     r = fun(z)
     cost = float(r @ r)
-    lam = 1e-3
+    lam = LAMBDA_START
     evals = 1
     it = 0
     J = None if jac0 is None else np.array(jac0, dtype=float)
@@ -58,7 +74,7 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         improved = False
         converged = False
         cost_before = cost
-        for _ in range(12):
+        for _ in range(MAX_TRIALS):
             dz = np.zeros_like(z)
             dz[free] = np.linalg.solve(A + lam * np.diag(scale), -g[free])
             zn = np.clip(z + dz, lo, hi)
@@ -73,16 +89,16 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
             evals += 1
             cn = float(rn @ rn)
             if cn < cost:
-                decrease = (cost - cn) / max(cost, 1e-300)
+                decrease = (cost - cn) / max(cost, TINY_COST)
                 if broyden:
                     step = zn - z
                     J = J + np.outer(rn - r - J @ step, step) / float(step @ step)
                     fresh = False
                 z, r, cost = zn, rn, cn
-                lam = max(lam / 5.0, 1e-9)
+                lam = max(lam / LAMBDA_FACTOR, LAMBDA_MIN)
                 improved = True
                 break
-            lam *= 5.0
+            lam *= LAMBDA_FACTOR
         validated = improved
         if converged:
             break

@@ -29,7 +29,13 @@ class Marker:
 
     @property
     def key(self) -> tuple:
+        """(kind, contact): how targets, moves and pins name this marker."""
         return (self.kind, self.contact)
+
+
+def marker_order(key: tuple) -> tuple:
+    """Sort key of a marker key (kind, j): path order (start j before end j before start j+1)."""
+    return (key[1], key[0] == "end")
 
 
 def extract_markers(traj) -> list:
@@ -93,3 +99,33 @@ def redistribute(markers: list, arc: np.ndarray, moved: dict, pinned: set) -> np
         w = (arc[i] - arc[a]) / span if span > 0 else 0.0
         disp[i] = disp[a] + w * (disp[b] - disp[a])
     return base + disp
+
+
+# ``targets_from_moves`` has a keyword named ``redistribute`` (part of its signature).
+_spread = redistribute
+
+
+def targets_from_moves(original, moved: dict, pinned=(), redistribute: bool = True,
+                       fit_launch_velocity: bool = False) -> dict:
+    """Targets {(kind, j): (3,) m} for every marker after the artist moved some.
+
+    Args:
+        original: the ``Trajectory`` whose markers were moved.
+        moved: {(kind, j): (3,) m} new positions of the moved markers (a "launch" move is
+            not a target: it moves the initial position).
+        pinned: keys of markers that stay where they are.
+        redistribute: relocate the unmoved markers (``redistribute``); False: only the moved
+            markers get targets.
+        fit_launch_velocity: without it nothing can move ``start 0``, so it is pinned unless
+            it was moved itself.
+    """
+    moved = {tuple(k): np.asarray(v, float) for k, v in moved.items()}
+    if not redistribute:
+        return {k: v for k, v in moved.items() if k[0] != "launch"}
+    marks = extract_markers(original)
+    pins = set(tuple(p) for p in pinned)
+    if not fit_launch_velocity:
+        pins.add(("start", 0))
+    arc = path_length_at(original, np.array([m.time for m in marks]))
+    pos = _spread(marks, arc, moved, pins)
+    return {m.key: pos[i] for i, m in enumerate(marks) if m.kind != "launch"}

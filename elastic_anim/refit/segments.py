@@ -1,55 +1,108 @@
 """The refit's segment problem: evaluate one segment and its lockstep derivatives.
 
 Segment j is contact j from its start state, then the closed-form flight to contact j+1
-(``_Segments.run``); its markers are ``end j`` and ``start j+1``. ``_Layout`` maps the
-segment's constants (kappa, R, optional tilt) to a scaled, bounded vector z, and
-``_segment_problem`` gives the LM its residual and Jacobian in z, the Jacobian from one
-lockstep integration of the constants perturbed by ``EPS`` (``_Segments.run_batch``,
-``BounceModel.contact_batch``). ``_state_members``/``_state_vector`` perturb and compare
-start states for the joint fit's chain rule (``refit_fit``).
+(``SegmentRunner.run``); its markers are ``end j`` and ``start j+1`` and ``SegmentTargets``
+turns where they land into scaled residuals. ``SegmentLayout`` maps the segment's constants
+(kappa, R, optional tilt) to a scaled, bounded vector z, and ``segment_problem`` gives the LM
+its residual and Jacobian in z, the Jacobian from one lockstep integration of the constants
+perturbed by ``EPS`` (``SegmentRunner.run_batch``, ``BounceModel.contact_batch``).
+``state_members``/``state_vector`` perturb and compare start states for the joint fit's
+chain rule (``joint``).
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .. import rotation as rot
 from ..dynamics import BounceModel, ContactParams, State
+from .options import RefitOptions
 
-if TYPE_CHECKING:
-    from .driver import RefitOptions
+#: Perturbation of the scaled constants z (and, times the size / a speed, of a start state)
+#: for lockstep derivatives: small against the fit's steps, large against rtol's noise.
+EPS = 1e-6
 
-FAST_RTOL = 1e-5          # tolerance of ``_Segments.fast`` (rough answers only)
-EPS = 1e-6               # perturbation of the scaled constants for lockstep derivatives
+#: The refit looks for contacts up to ``duration + HORIZON_FACTOR * max(1 s, duration)``: a
+#: target may ask for a contact later than the frame range had it.
+HORIZON_FACTOR = 5.0
+
+#: Scaled residual (bounce lengths) of a marker whose contact never happens: far worse than
+#: any reachable answer, finite so the LM can still compare costs.
+MISSING_RESIDUAL = 1e3
+
+#: Shortest contact duration (s) used to scale R (guards a contact that ended at once).
+MIN_CONTACT_SECONDS = 1e-6
+
+#: R's upper bound is at least this multiple of its starting value (z units).
+DAMPING_HEADROOM = 2
+
+_CONJUGATE = np.array([1.0, -1.0, -1.0, -1.0])      # q -> q* (w, x, y, z)
 
 
-class _Segments:
+def refit_horizon(duration: float) -> float:
+    """Latest time (s) the refit integrates to, for a frame range of ``duration`` s."""
+    return duration + HORIZON_FACTOR * max(1.0, duration)
+
+
+class SegmentTargets:
+    """The scaled residuals of each segment's markers against their targets.
+
+    ``targets`` {(kind, j): (3,) m}; ``length`` m (residuals are in bounce lengths);
+    ``n`` the number of contacts (segment n-1 has no ``start n``).
+    """
+
+    def __init__(self, targets: dict, length: float, n: int):
+        self.targets = targets
+        self.length = length
+        self.n = n
+
+    def __call__(self, j: int, end: np.ndarray, next_pos: np.ndarray) -> np.ndarray:
+        """(3k,) residuals of segment j's targeted markers from ``end`` (3,) m, the end of
+        contact j, and ``next_pos`` (3,) m, the start of contact j+1 (``kinds`` order)."""
+        out = []
+        if ("end", j) in self.targets:
+            out.append((end - self.targets[("end", j)]) / self.length)
+        if ("start", j + 1) in self.targets and j + 1 < self.n:
+            out.append((next_pos - self.targets[("start", j + 1)]) / self.length)
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def kinds(self, j: int) -> list:
+        """The kinds of segment j's targeted markers, in residual order ("end", "start")."""
+        return [k for k in ("end", "start")
+                if (k, j + (k == "start")) in self.targets and (k == "end" or j + 1 < self.n)]
+
+    def size(self, j: int) -> int:
+        """Number of residuals of segment j (3 per targeted marker)."""
+        return 3 * len(self.kinds(j))
+
+    def missing(self, j: int) -> np.ndarray:
+        """Residuals of segment j when its contact never happens."""
+        return np.full(self.size(j), MISSING_RESIDUAL)
+
+
+class SegmentRunner:
     """Evaluates segments: contact j from a state, then the flight to contact j+1.
 
-    Residuals and their lockstep derivatives come from ``model`` itself: a looser
-    tolerance drifts by millimetres over a few bounces (the polyhedron's rolling), more than
-    a marker tolerance. ``fast`` (``FAST_RTOL``, same prepared mesh) is kept for callers
-    that only need a rough answer.
+    Residuals and their lockstep derivatives come from ``model`` itself: a looser tolerance
+    drifts by millimetres over a few bounces (the polyhedron's rolling), more than a marker
+    tolerance. ``horizon`` (s) bounds every contact and flight (``refit_horizon``).
     """
 
     def __init__(self, model: BounceModel, horizon: float):
         self.model = model
-        self.fast = BounceModel(model.body, model.colliders, model.gravity, model.air_drag,
-                                rtol=max(model.rtol, FAST_RTOL), time_limit=model.time_limit)
-        self.fast.mesh = model.mesh
         self.horizon = horizon
+        #: First step size (s) of the last contact ``run`` integrated.
+        self.first_step = None
 
-    def run(self, state: State, params: ContactParams, j: int, fast: bool = False, h0=None):
-        """-> (end position (3,), next start state or None, next start position (3,)).
+    def run(self, state: State, params: ContactParams, j: int, h0=None):
+        """-> (end position (3,) m, next start state or None, next start position (3,) m).
 
-        ``h0`` is the first step size, as ``simulate.run`` passes it (the previous contact's
-        first step): with the model's contact memo on, the refit's final ``run`` then finds
-        the phases it already integrated. The phase's own first step is left in
+        ``h0`` is the first step size (s), as ``simulate.run`` passes it (the previous
+        contact's first step): with the model's contact memo on, the refit's final ``run``
+        then finds the phases it already integrated. The phase's own first step is left in
         ``self.first_step``.
         """
-        model = self.fast if fast else self.model
+        model = self.model
         phase = model.contact(state, params, j, self.horizon, h0)
         self.first_step = phase.first_step
         end = phase.end
@@ -63,14 +116,14 @@ class _Segments:
         nxt = State(t_hit, x[0], v[0], q[0], end.omega.copy())
         return end.x.copy(), nxt, x[0]
 
-
     def run_batch(self, state: State, params: list, j: int, starts: np.ndarray | None = None):
         """Segment j for members in lockstep (``BounceModel.contact_batch``); member 0 is the
-        reference run, the others nearby perturbations of its constants (``params``) or its
-        start (``starts`` (B,10) x, v, q; default: all at ``state``).
+        reference run, the others nearby perturbations of its constants (``params``, B
+        ``ContactParams``) or its start (``starts`` (B,10) x m, v m/s, q; default: all at
+        ``state``).
 
-        Returns (ends (B,3), next start States or None (B,), next start positions (B,3)); the
-        members' contact ends and landings are placed to first order from member 0's.
+        Returns (ends (B,3) m, next start States or None (B,), next start positions (B,3) m);
+        the members' contact ends and landings are placed to first order from member 0's.
         """
         model = self.model
         B = len(params)
@@ -99,18 +152,24 @@ class _Segments:
         return end_x, nxt, np.array(pos)
 
 
-class _Layout:
-    """Maps each segment's constants to a scaled, bounded parameter vector z."""
+class SegmentLayout:
+    """Maps each segment's constants to a scaled, bounded parameter vector z.
+
+    z = (log(kappa / kappa_0), R / (m / T_c)[, tilt_x / tilt_max, tilt_y / tilt_max]):
+    ``per`` = 2, or 4 with a tilt. ``base``: each contact's starting ``ContactParams``;
+    ``durations``: each contact's original duration T_c (s); ``mass`` kg.
+    """
 
     def __init__(self, base: list, durations: list, mass: float, opt: RefitOptions):
         self.base = base
         self.tilt_max = np.radians(opt.max_deflection_deg)
         self.per = 2 + (2 if self.tilt_max > 0 else 0)
-        self.r_scale = [mass / max(d, 1e-6) for d in durations]
+        self.r_scale = [mass / max(d, MIN_CONTACT_SECONDS) for d in durations]
         self.k_log = np.log(opt.kappa_range)
         self.r_max = opt.damping_range
 
     def z0(self, j: int) -> np.ndarray:
+        """(per,) z of segment j's starting constants."""
         p = self.base[j]
         z = [0.0, p.damping / self.r_scale[j]]
         if self.per == 4:
@@ -118,18 +177,24 @@ class _Layout:
         return np.array(z)
 
     def bounds(self, j: int):
+        """(lo (per,), hi (per,)) of segment j's z."""
         lo = [-self.k_log, 0.0] + ([-1.0, -1.0] if self.per == 4 else [])
-        hi = [self.k_log, max(self.r_max, self.z0(j)[1] * 2)] + ([1.0, 1.0] if self.per == 4 else [])
+        hi = [self.k_log, max(self.r_max, self.z0(j)[1] * DAMPING_HEADROOM)] + ([1.0, 1.0] if self.per == 4 else [])
         return np.array(lo), np.array(hi)
 
     def params(self, j: int, z: np.ndarray) -> ContactParams:
+        """Segment j's ``ContactParams`` (kappa N/m^3, R N s/m, tilt rad) at z (per,)."""
         tilt = (float(z[2] * self.tilt_max), float(z[3] * self.tilt_max)) if self.per == 4 else (0.0, 0.0)
         return ContactParams(float(self.base[j].kappa * np.exp(z[0])),
                              float(max(z[1], 0.0) * self.r_scale[j]), tilt)
 
 
-class _SegmentCache:
-    """Evaluations of one segment's problem: z bytes -> (residual, Jacobian, next start)."""
+class SegmentCache:
+    """Evaluations of one segment's problem: z bytes -> (residual, Jacobian, next start, dS/dz).
+
+    ``first_steps``: z bytes -> first step (s) of that contact; ``last_jacobian``: the last
+    Jacobian computed, with its regularization rows ((m + per, per)).
+    """
 
     def __init__(self):
         self.items = {}
@@ -137,24 +202,28 @@ class _SegmentCache:
         self.last_jacobian = None
 
     def end(self, z):
+        """(residual (m,), next start State or None) at z."""
         r, _, nxt, _ = self.items[z.tobytes()]
         return r, nxt
 
     def derivatives(self, z):
-        """(d residual / dz, d next start (9) / dz or None) at z, if they were computed there."""
+        """(d residual / dz (m, per), d next start (9,) / dz (9, per) or None) at z, or None if
+        they were not computed there."""
         _, J, _, D = self.items[z.tobytes()]
         return None if J is None else (J, D)
 
 
-def _segment_problem(seg, layout, state, j, z_init, hi, seg_residual, reg, h0=None):
-    """fun, jac (and their cache) of segment j from ``state`` for the LM.
+def segment_problem(seg: SegmentRunner, layout: SegmentLayout, state: State, j: int,
+                    z_init: np.ndarray, hi: np.ndarray, seg_residual: SegmentTargets, reg: float,
+                    h0=None):
+    """fun, jac (and their ``SegmentCache``) of segment j from ``state`` for the LM.
 
     ``jac`` integrates the contact once for the constants and once more for each constant
-    perturbed by EPS, in lockstep (``_Segments.run_batch``): the Jacobian and the residual
+    perturbed by EPS, in lockstep (``SegmentRunner.run_batch``): the Jacobian and the residual
     there at about 2.5 times the cost of one contact, not one contact per column. ``fun``
-    alone is one contact (the LM's trial steps).
+    alone is one contact (the LM's trial steps). ``reg`` weighs the pull towards ``z_init``.
     """
-    cache = _SegmentCache()
+    cache = SegmentCache()
     per = layout.per
 
     def evaluate(z, derivatives):
@@ -176,7 +245,7 @@ def _segment_problem(seg, layout, state, j, z_init, hi, seg_residual, reg, h0=No
             J[:, i] = (seg_residual(j, end_x[i + 1], pos[i + 1]) - r0) / steps[i]
         D = None
         if nxt[0] is not None and all(x is not None for x in nxt):
-            D = np.array([_state_vector(nxt[i + 1], nxt[0]) for i in range(per)]).T / steps
+            D = np.array([state_vector(nxt[i + 1], nxt[0]) for i in range(per)]).T / steps
         if hit is not None:           # keep the residual the LM already saw at this z
             r0, nxt0 = hit[0], hit[2]
             nxt = [nxt0] + list(nxt[1:])
@@ -194,13 +263,14 @@ def _segment_problem(seg, layout, state, j, z_init, hi, seg_residual, reg, h0=No
 
 
 def _rotation_delta(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
-    """Small world rotation vector taking q0 to q (2 vec(q q0*), sign-safe)."""
-    d = rot.multiply(q, q0 * np.array([1.0, -1.0, -1.0, -1.0]))
+    """(3,) small world rotation vector (rad) taking q0 to q (2 vec(q q0*), sign-safe)."""
+    d = rot.multiply(q, q0 * _CONJUGATE)
     return 2.0 * d[1:4] * (1.0 if d[0] >= 0 else -1.0)
 
 
-def _state_members(state: State, size: float, vscale: float):
-    """Start rows (9,10) perturbing x, v and the orientation of ``state``, and their steps."""
+def state_members(state: State, size: float, vscale: float):
+    """Start rows (9,10) perturbing x (by EPS * ``size`` m), v (by EPS * ``vscale`` m/s) and
+    the orientation (by EPS rad) of ``state``, and their steps (9,)."""
     y = np.concatenate([state.x, state.v, state.q])
     rows, steps = [], []
     for k in range(3):
@@ -218,6 +288,6 @@ def _state_members(state: State, size: float, vscale: float):
     return np.array(rows), np.array(steps)
 
 
-def _state_vector(s: State, ref: State) -> np.ndarray:
-    """(9,) x, v and rotation of ``s`` relative to ``ref``."""
+def state_vector(s: State, ref: State) -> np.ndarray:
+    """(9,) x (m), v (m/s) and rotation (rad) of ``s`` relative to ``ref``."""
     return np.concatenate([s.x - ref.x, s.v - ref.v, _rotation_delta(s.q, ref.q)])
