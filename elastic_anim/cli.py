@@ -1,4 +1,5 @@
-"""Command line: ``python -m elastic_anim simulate SCENE.json -o OUT.json``.
+"""Command line: ``python -m elastic_anim simulate SCENE.json -o OUT.json`` and
+``python -m elastic_anim refit SCENE.json --targets TARGETS.json -o OUT.json`` (refit_cli.py).
 
 Exit code 0 on success, 2 with one line ``elastic_anim: error: <field>: <problem>`` on bad
 input; never a traceback for an error the engine raises on purpose.
@@ -10,17 +11,24 @@ import argparse
 import sys
 import time
 
-from .errors import ElasticAnimError
-from .scene import load_scene, trajectory_to_json, write_json
 from .dynamics import simulate
+from .errors import ElasticAnimError
+from .refit_cli import register as register_refit
+from .scene import load_scene, trajectory_to_json, write_json
+
+#: Exit code on bad input (argparse's own code for a usage error).
+EXIT_BAD_INPUT = 2
 
 
 class _Parser(argparse.ArgumentParser):
+    """argparse with our one-line error format."""
+
     def error(self, message):
-        self.exit(2, f"elastic_anim: error: {message}\n")
+        self.exit(EXIT_BAD_INPUT, f"elastic_anim: error: {message}\n")
 
 
 def _cmd_simulate(args) -> int:
+    """``simulate``: SCENE.json -> OUT.json (``scene.trajectory_to_json``)."""
     t0 = time.perf_counter()
     scene = load_scene(args.scene)
     traj = simulate(scene.body, **scene.simulate_kwargs())
@@ -41,26 +49,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", required=True, help="OUT.json to write")
     s.add_argument("-q", "--quiet", action="store_true", help="no summary line")
     s.set_defaults(func=_cmd_simulate)
-    _register_refit(sub)
+    register_refit(sub)
     return p
 
 
-def _register_refit(sub):
-    """The refit subcommand lives in refit_cli.py once the refit engine exists."""
-    try:
-        from .refit_cli import register
-    except ImportError:
-        return
-    register(sub)
-
-
 def main(argv=None) -> int:
+    """Run the command line ``argv`` (default: sys.argv[1:]); returns the exit code."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ElasticAnimError as exc:
         print(f"elastic_anim: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except OSError as exc:
         print(f"elastic_anim: error: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT

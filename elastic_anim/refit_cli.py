@@ -13,22 +13,21 @@ after redistribution), ``residuals`` and ``fit`` (mode, iterations, seconds, mes
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
 
-from .dynamics import BounceModel
+from .dynamics import BounceModel, initial_state, run
 from .errors import SceneError
-from .refit import MODES, RefitOptions, refit, targets_from_moves
-from .scene import _check_keys, _number, _obj, _vector, load_scene, trajectory_to_json, write_json
-from .dynamics import initial_state, run
+from .refit import MAX_DEFLECTION_DEG, MODES, RefitOptions, marker_order, refit, targets_from_moves
+from .scene import (check_keys, json_number, json_object, json_vector, load_scene, read_json,
+                    trajectory_to_json, write_json)
 
 
 def parse_targets(data) -> tuple[dict, list, bool, RefitOptions]:
     """(moved {(kind, j): (3,)}, pinned [(kind, j)], redistribute, options) from TARGETS.json."""
-    d = _obj(data, "targets")
-    _check_keys(d, "", {"markers", "pinned", "redistribute", "mode", "fit_launch_velocity",
+    d = json_object(data, "targets")
+    check_keys(d, "", {"markers", "pinned", "redistribute", "mode", "fit_launch_velocity",
                         "max_deflection_deg"})
     moved = {}
     markers = d.get("markers", [])
@@ -36,11 +35,11 @@ def parse_targets(data) -> tuple[dict, list, bool, RefitOptions]:
         raise SceneError("markers", "must be a non-empty list of {contact, kind, position}")
     for i, m in enumerate(markers):
         path = f"markers[{i}]"
-        m = _obj(m, path)
-        _check_keys(m, path, {"contact", "kind", "position"})
+        m = json_object(m, path)
+        check_keys(m, path, {"contact", "kind", "position"})
         key = _key(m, path)
-        moved[key] = _vector(m.get("position"), f"{path}.position")
-    pinned = [_key(_obj(p, f"pinned[{i}]"), f"pinned[{i}]") for i, p in enumerate(d.get("pinned", []))]
+        moved[key] = json_vector(m.get("position"), f"{path}.position")
+    pinned = [_key(json_object(p, f"pinned[{i}]"), f"pinned[{i}]") for i, p in enumerate(d.get("pinned", []))]
     mode = d.get("mode", "auto")
     if mode not in MODES:
         raise SceneError("mode", f"must be one of {', '.join(MODES)}, got {mode!r}")
@@ -49,13 +48,14 @@ def parse_targets(data) -> tuple[dict, list, bool, RefitOptions]:
     for name, val in (("fit_launch_velocity", flv), ("redistribute", red)):
         if not isinstance(val, bool):
             raise SceneError(name, f"must be true or false, got {val!r}")
-    dev = _number(d.get("max_deflection_deg", 0.0), "max_deflection_deg", non_negative=True)
-    if dev > 45:
-        raise SceneError("max_deflection_deg", f"must be at most 45, got {dev}")
+    dev = json_number(d.get("max_deflection_deg", 0.0), "max_deflection_deg", non_negative=True)
+    if dev > MAX_DEFLECTION_DEG:
+        raise SceneError("max_deflection_deg", f"must be at most {MAX_DEFLECTION_DEG:g}, got {dev}")
     return moved, pinned, red, RefitOptions(mode=mode, fit_launch_velocity=flv, max_deflection_deg=dev)
 
 
 def _key(m: dict, path: str) -> tuple:
+    """The marker key (kind, j) of a TARGETS.json marker or pin at ``path`` (launch: j = -1)."""
     kind = m.get("kind")
     if kind not in ("start", "end", "launch"):
         raise SceneError(f"{path}.kind", f"must be 'start', 'end' or 'launch', got {kind!r}")
@@ -66,16 +66,10 @@ def _key(m: dict, path: str) -> tuple:
 
 
 def cmd_refit(args) -> int:
+    """``refit``: SCENE.json + TARGETS.json -> OUT.json (module docstring); exit code 0."""
     t0 = time.perf_counter()
     scene = load_scene(args.scene)
-    try:
-        with open(args.targets, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except FileNotFoundError:
-        raise SceneError("targets", f"file not found: {args.targets}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SceneError("targets", f"not valid JSON: {exc}") from None
-    moved, pinned, red, options = parse_targets(data)
+    moved, pinned, red, options = parse_targets(read_json(args.targets, "targets"))
     if ("launch", -1) in moved:
         # A moved launch point moves the initial position itself.
         scene.position = moved.pop(("launch", -1)) + 0.0
@@ -84,16 +78,7 @@ def cmd_refit(args) -> int:
     original = run(model, start, scene.contact, scene.segments, scene.duration)
     targets = targets_from_moves(original, moved, pinned, red, options.fit_launch_velocity)
     result = refit(model, start, scene.contact, scene.segments, scene.duration, original, targets, options)
-    out = trajectory_to_json(scene, result.trajectory)
-    out["segments"] = [{"kappa": p.kappa, "damping": p.damping, "tilt_deg": list(np.degrees(p.tilt))}
-                       for p in result.segments]
-    out["launch_velocity"] = [float(v) for v in result.launch_velocity]
-    out["targets"] = [{"contact": j, "kind": k, "position": [float(v) for v in pos]}
-                      for (k, j), pos in sorted(result.targets.items(), key=lambda kv: (kv[0][1], kv[0][0] == "end"))]
-    out["residuals"] = result.residuals
-    out["fit"] = {"mode": result.mode, "iterations": result.iterations, "seconds": result.seconds,
-                  "bounce_length": result.bounce_length, "messages": result.messages}
-    write_json(out, args.output)
+    write_json(refit_to_json(scene, result), args.output)
     if not args.quiet:
         worst = max((r["error"] or 0.0) for r in result.residuals) if result.residuals else 0.0
         print(f"elastic_anim: refit {len(result.segments)} bounces ({result.mode}) in "
@@ -102,7 +87,24 @@ def cmd_refit(args) -> int:
     return 0
 
 
+def refit_to_json(scene, result) -> dict:
+    """OUT.json of a refit: ``trajectory_to_json`` of the refit motion plus the fitted
+    ``segments`` (tilt in degrees), ``launch_velocity`` m/s, ``targets``, ``residuals`` and
+    ``fit``."""
+    out = trajectory_to_json(scene, result.trajectory)
+    out["segments"] = [{"kappa": p.kappa, "damping": p.damping, "tilt_deg": list(np.degrees(p.tilt))}
+                       for p in result.segments]
+    out["launch_velocity"] = [float(v) for v in result.launch_velocity]
+    out["targets"] = [{"contact": j, "kind": k, "position": [float(v) for v in pos]}
+                      for (k, j), pos in sorted(result.targets.items(), key=lambda kv: marker_order(kv[0]))]
+    out["residuals"] = result.residuals
+    out["fit"] = {"mode": result.mode, "iterations": result.iterations, "seconds": result.seconds,
+                  "bounce_length": result.bounce_length, "messages": result.messages}
+    return out
+
+
 def register(sub):
+    """Add the ``refit`` subcommand to ``sub`` (the CLI's argparse subparsers)."""
     r = sub.add_parser("refit", help="refit per-bounce constants so markers reach targets")
     r.add_argument("scene", help="SCENE.json (version 1)")
     r.add_argument("--targets", required=True, help="TARGETS.json")

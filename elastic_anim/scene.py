@@ -13,12 +13,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import PlaneCollider
-from .dynamics import ContactParams
-from .errors import ElasticAnimError, MeshError, SceneError
+from .dynamics import ContactParams, PlaneCollider
+from .errors import MeshError, SceneError
 from .mesh import ElasticBody, icosphere
 
 SCENE_VERSION = 1
+
+#: Schema defaults of SCENE.json (and of ``Scene``): duration s, frames per second, the
+#: integrator's relative tolerance.
+DEFAULT_DURATION = 3.0
+DEFAULT_FPS = 24.0
+DEFAULT_RTOL = 1e-6
+
+#: Largest icosphere subdivision a scene may ask for (level 7: 163842 vertices).
+MAX_SUBDIVISIONS = 7
+
+#: A collider normal or an orientation quaternion shorter than this is "zero" (no direction).
+ZERO_LENGTH = 1e-12
+
+#: Slack (frames) when counting the frames in a duration: 2.0 s at 24 fps has frame 48 even if
+#: duration * fps rounds to 47.999999.
+FRAME_SLACK = 1e-9
 
 
 @dataclass
@@ -35,11 +50,12 @@ class Scene:
     contact: ContactParams
     segments: list = field(default_factory=list)
     air_drag: float = 0.0
-    duration: float = 3.0
-    fps: float = 24.0
-    rtol: float = 1e-6
+    duration: float = DEFAULT_DURATION
+    fps: float = DEFAULT_FPS
+    rtol: float = DEFAULT_RTOL
 
     def simulate_kwargs(self) -> dict:
+        """Keyword arguments of ``dynamics.simulate`` (after the body) for this scene."""
         return dict(colliders=self.colliders, gravity=self.gravity, position=self.position,
                     velocity=self.velocity, orientation=self.orientation,
                     angular_velocity=self.angular_velocity, contact=self.contact,
@@ -48,25 +64,31 @@ class Scene:
 
     def frame_times(self) -> np.ndarray:
         """Times (k,) s of frames 0..floor(duration*fps)."""
-        n = int(math.floor(self.duration * self.fps + 1e-9))
+        n = int(math.floor(self.duration * self.fps + FRAME_SLACK))
         return np.arange(n + 1) / self.fps
 
 
 # ---------------------------------------------------------------- typed readers
-def _obj(value, path: str) -> dict:
+# Shared with refit_cli.py (TARGETS.json): each checks one decoded JSON value and raises
+# ``SceneError(path, ...)`` naming its JSON path when it is not what is expected.
+def json_object(value, path: str) -> dict:
+    """``value`` if it is a JSON object (dict), else SceneError."""
     if not isinstance(value, dict):
         raise SceneError(path, f"must be an object, got {type(value).__name__}")
     return value
 
 
-def _check_keys(d: dict, path: str, allowed: set):
+def check_keys(d: dict, path: str, allowed: set):
+    """SceneError naming the first key of the object ``d`` (at ``path``) not in ``allowed``."""
     unknown = sorted(set(d) - allowed)
     if unknown:
         where = f"{path}.{unknown[0]}" if path else unknown[0]
         raise SceneError(where, f"unknown field (allowed: {', '.join(sorted(allowed))})")
 
 
-def _number(value, path: str, positive=False, non_negative=False) -> float:
+def json_number(value, path: str, positive=False, non_negative=False) -> float:
+    """``value`` as a float if it is a finite JSON number (not a bool), > 0 with ``positive``,
+    >= 0 with ``non_negative``; else SceneError."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise SceneError(path, f"must be a finite number, got {value!r}")
     if positive and value <= 0:
@@ -76,22 +98,30 @@ def _number(value, path: str, positive=False, non_negative=False) -> float:
     return float(value)
 
 
-def _vector(value, path: str, size: int = 3) -> np.ndarray:
+def json_vector(value, path: str, size: int = 3) -> np.ndarray:
+    """``value`` as a (size,) float array if it is a list of ``size`` finite numbers."""
     if not isinstance(value, (list, tuple)) or len(value) != size:
         raise SceneError(path, f"must be a list of {size} numbers, got {value!r}")
-    return np.array([_number(v, f"{path}[{i}]") for i, v in enumerate(value)])
+    return np.array([json_number(v, f"{path}[{i}]") for i, v in enumerate(value)])
 
 
 def _params(value, path: str) -> ContactParams:
-    d = _obj(value, path)
-    _check_keys(d, path, {"kappa", "damping"})
+    """``{"kappa": N/m^3, "damping": N s/m}`` at ``path``."""
+    d = json_object(value, path)
+    check_keys(d, path, {"kappa", "damping"})
     if "kappa" not in d:
         raise SceneError(f"{path}.kappa", "is required (contact stiffness, N/m^3)")
-    return ContactParams(_number(d["kappa"], f"{path}.kappa", positive=True),
-                         _number(d.get("damping", 0.0), f"{path}.damping", non_negative=True))
+    return ContactParams(json_number(d["kappa"], f"{path}.kappa", positive=True),
+                         json_number(d.get("damping", 0.0), f"{path}.damping", non_negative=True))
 
 
 def _mesh(value, path: str, base_dir: str):
+    """(vertices (V,3) m, faces (F,3) int64) from ``body.mesh``: a file path (relative to
+    ``base_dir``), {"vertices", "faces"} or {"primitive": "icosphere" | "box", ...}.
+
+    trimesh is imported here, not at the top: it is slow to import and only file meshes and
+    boxes need it.
+    """
     if isinstance(value, str):
         full = value if os.path.isabs(value) else os.path.join(base_dir, value)
         if not os.path.isfile(full):
@@ -106,24 +136,24 @@ def _mesh(value, path: str, base_dir: str):
         # Merge duplicated vertices (OBJ/STL seams) so the surface is closed by index.
         m.merge_vertices()
         return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
-    d = _obj(value, path)
+    d = json_object(value, path)
     if "vertices" in d or "faces" in d:
-        _check_keys(d, path, {"vertices", "faces"})
+        check_keys(d, path, {"vertices", "faces"})
         try:
             return np.asarray(d.get("vertices"), float), np.asarray(d.get("faces"), np.int64)
         except (TypeError, ValueError):
             raise SceneError(path, "vertices must be [[x,y,z],...] and faces [[i,j,k],...]") from None
-    _check_keys(d, path, {"primitive", "radius", "subdivisions", "extents"})
+    check_keys(d, path, {"primitive", "radius", "subdivisions", "extents"})
     kind = d.get("primitive")
     if kind == "icosphere":
-        r = _number(d.get("radius", 0.5), f"{path}.radius", positive=True)
+        r = json_number(d.get("radius", 0.5), f"{path}.radius", positive=True)
         sub = d.get("subdivisions", 3)
-        if isinstance(sub, bool) or not isinstance(sub, int) or not 0 <= sub <= 7:
-            raise SceneError(f"{path}.subdivisions", f"must be an integer 0..7, got {sub!r}")
+        if isinstance(sub, bool) or not isinstance(sub, int) or not 0 <= sub <= MAX_SUBDIVISIONS:
+            raise SceneError(f"{path}.subdivisions", f"must be an integer 0..{MAX_SUBDIVISIONS}, got {sub!r}")
         return icosphere(r, sub)
     if kind == "box":
         import trimesh
-        ext = _vector(d.get("extents", [1, 1, 1]), f"{path}.extents")
+        ext = json_vector(d.get("extents", [1, 1, 1]), f"{path}.extents")
         if (ext <= 0).any():
             raise SceneError(f"{path}.extents", "must be positive")
         m = trimesh.creation.box(extents=ext)
@@ -131,19 +161,14 @@ def _mesh(value, path: str, base_dir: str):
     raise SceneError(f"{path}.primitive", f"must be 'icosphere' or 'box', got {kind!r}")
 
 
-def parse_scene(data, base_dir: str = ".") -> Scene:
-    """Build a ``Scene`` from the decoded SCENE.json ``data``; mesh paths relative to base_dir."""
-    d = _obj(data, "scene")
-    _check_keys(d, "", {"version", "body", "colliders", "gravity", "initial", "contact",
-                        "segments", "air_drag", "time", "tolerance"})
-    if d.get("version") != SCENE_VERSION:
-        raise SceneError("version", f"must be {SCENE_VERSION}, got {d.get('version')!r}")
-    body_d = _obj(d.get("body"), "body")
-    _check_keys(body_d, "body", {"mesh", "mass", "density"})
+def _body(d: dict, base_dir: str) -> ElasticBody:
+    """The scene's ``body`` (mesh and mass or density)."""
+    body_d = json_object(d.get("body"), "body")
+    check_keys(body_d, "body", {"mesh", "mass", "density"})
     if ("mass" in body_d) == ("density" in body_d):
         raise SceneError("body.mass", "give exactly one of body.mass (kg) or body.density (kg/m^3)")
-    mass = _number(body_d["mass"], "body.mass", positive=True) if "mass" in body_d else None
-    density = _number(body_d["density"], "body.density", positive=True) if "density" in body_d else None
+    mass = json_number(body_d["mass"], "body.mass", positive=True) if "mass" in body_d else None
+    density = json_number(body_d["density"], "body.density", positive=True) if "density" in body_d else None
     if "mesh" not in body_d:
         raise SceneError("body.mesh", "is required (a file path or {\"primitive\": ...})")
     verts, faces = _mesh(body_d["mesh"], "body.mesh", base_dir)
@@ -151,66 +176,88 @@ def parse_scene(data, base_dir: str = ".") -> Scene:
         body = ElasticBody(verts, faces, mass=mass, density=density)
     except MeshError as exc:
         raise SceneError("body.mesh", str(exc)) from None
+    return body
 
+
+def _colliders(d: dict) -> list:
+    """The scene's ``colliders`` (planes; default: the floor z = 0)."""
     colliders = []
     for i, c in enumerate(d.get("colliders", [{"type": "plane"}])):
         path = f"colliders[{i}]"
-        c = _obj(c, path)
-        _check_keys(c, path, {"type", "point", "normal"})
+        c = json_object(c, path)
+        check_keys(c, path, {"type", "point", "normal"})
         if c.get("type", "plane") != "plane":
             raise SceneError(f"{path}.type", f"only 'plane' is supported, got {c.get('type')!r}")
-        normal = _vector(c.get("normal", [0, 0, 1]), f"{path}.normal")
-        if np.linalg.norm(normal) < 1e-12:
+        normal = json_vector(c.get("normal", [0, 0, 1]), f"{path}.normal")
+        if np.linalg.norm(normal) < ZERO_LENGTH:
             raise SceneError(f"{path}.normal", "must not be the zero vector")
-        colliders.append(PlaneCollider(_vector(c.get("point", [0, 0, 0]), f"{path}.point"), normal))
+        colliders.append(PlaneCollider(json_vector(c.get("point", [0, 0, 0]), f"{path}.point"), normal))
     if not isinstance(d.get("colliders", []), list) or not colliders:
         raise SceneError("colliders", "must be a non-empty list")
+    return colliders
 
-    init = _obj(d.get("initial", {}), "initial")
-    _check_keys(init, "initial", {"position", "velocity", "orientation", "angular_velocity"})
-    q = _vector(init.get("orientation", [1, 0, 0, 0]), "initial.orientation", 4)
-    if np.linalg.norm(q) < 1e-12:
+
+def parse_scene(data, base_dir: str = ".") -> Scene:
+    """Build a ``Scene`` from the decoded SCENE.json ``data``; mesh paths relative to base_dir."""
+    d = json_object(data, "scene")
+    check_keys(d, "", {"version", "body", "colliders", "gravity", "initial", "contact",
+                        "segments", "air_drag", "time", "tolerance"})
+    if d.get("version") != SCENE_VERSION:
+        raise SceneError("version", f"must be {SCENE_VERSION}, got {d.get('version')!r}")
+    body = _body(d, base_dir)
+    colliders = _colliders(d)
+    init = json_object(d.get("initial", {}), "initial")
+    check_keys(init, "initial", {"position", "velocity", "orientation", "angular_velocity"})
+    q = json_vector(init.get("orientation", [1, 0, 0, 0]), "initial.orientation", 4)
+    if np.linalg.norm(q) < ZERO_LENGTH:
         raise SceneError("initial.orientation", "quaternion must not be zero")
 
     segments_d = d.get("segments", [])
     if not isinstance(segments_d, list):
         raise SceneError("segments", "must be a list of {\"kappa\", \"damping\"}")
-    time_d = _obj(d.get("time", {}), "time")
-    _check_keys(time_d, "time", {"duration", "fps"})
+    time_d = json_object(d.get("time", {}), "time")
+    check_keys(time_d, "time", {"duration", "fps"})
     return Scene(
         body=body, colliders=colliders,
-        gravity=_vector(d.get("gravity", [0, 0, -9.81]), "gravity"),
-        position=_vector(init.get("position", [0, 0, 1.5]), "initial.position"),
-        velocity=_vector(init.get("velocity", [0, 0, 0]), "initial.velocity"),
+        gravity=json_vector(d.get("gravity", [0, 0, -9.81]), "gravity"),
+        position=json_vector(init.get("position", [0, 0, 1.5]), "initial.position"),
+        velocity=json_vector(init.get("velocity", [0, 0, 0]), "initial.velocity"),
         orientation=q / np.linalg.norm(q),
-        angular_velocity=_vector(init.get("angular_velocity", [0, 0, 0]), "initial.angular_velocity"),
+        angular_velocity=json_vector(init.get("angular_velocity", [0, 0, 0]), "initial.angular_velocity"),
         contact=_params(d.get("contact", {"kappa": 2.5e5}), "contact"),
         segments=[_params(s, f"segments[{j}]") for j, s in enumerate(segments_d)],
-        air_drag=_number(d.get("air_drag", 0.0), "air_drag", non_negative=True),
-        duration=_number(time_d.get("duration", 3.0), "time.duration", positive=True),
-        fps=_number(time_d.get("fps", 24), "time.fps", positive=True),
-        rtol=_number(d.get("tolerance", 1e-6), "tolerance", positive=True),
+        air_drag=json_number(d.get("air_drag", 0.0), "air_drag", non_negative=True),
+        duration=json_number(time_d.get("duration", DEFAULT_DURATION), "time.duration", positive=True),
+        fps=json_number(time_d.get("fps", DEFAULT_FPS), "time.fps", positive=True),
+        rtol=json_number(d.get("tolerance", DEFAULT_RTOL), "tolerance", positive=True),
     )
+
+
+def read_json(path: str, what: str):
+    """The decoded JSON file at ``path``; SceneError(``what``, ...) if it is missing or not JSON."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except FileNotFoundError:
+        raise SceneError(what, f"file not found: {path}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise SceneError(what, f"not valid JSON: {exc}") from None
 
 
 def load_scene(path: str) -> Scene:
     """Read and parse SCENE.json at ``path``."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except FileNotFoundError:
-        raise SceneError("scene", f"file not found: {path}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SceneError("scene", f"not valid JSON: {exc}") from None
+    data = read_json(path, "scene")
     return parse_scene(data, os.path.dirname(os.path.abspath(path)))
 
 
 def _list(a) -> list:
+    """Any array as a flat list of Python floats (for JSON)."""
     return [float(v) for v in np.asarray(a, dtype=float).reshape(-1)]
 
 
 def trajectory_to_json(scene: Scene, traj) -> dict:
-    """OUT.json (version 1) for a simulated scene."""
+    """OUT.json (version 1) for a simulated scene: body, contacts, segments and every frame
+    (positions m, orientations as (w, x, y, z) quaternions, times s)."""
     times = scene.frame_times()
     pos, ori, contact = traj.sample(times)
     b = scene.body
@@ -238,5 +285,5 @@ def write_json(data: dict, path: str):
     os.replace(tmp, path)
 
 
-__all__ = ["Scene", "parse_scene", "load_scene", "trajectory_to_json", "write_json",
-           "ElasticAnimError"]
+__all__ = ["SCENE_VERSION", "Scene", "check_keys", "json_number", "json_object", "json_vector",
+           "load_scene", "parse_scene", "read_json", "trajectory_to_json", "write_json"]
