@@ -1,17 +1,18 @@
 import json
+import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from elastic_anim.dynamics import PlaneCollider
-from elastic_anim.dynamics import BounceModel, ContactParams
-from elastic_anim.refit import Marker, extract_markers, path_length_at, redistribute
+from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run
+from elastic_anim.errors import CancelledError
 from elastic_anim.mesh import ElasticBody, icosphere
-from elastic_anim.refit import RefitOptions, refit, targets_from_moves
-from elastic_anim.dynamics import initial_state, run
+from elastic_anim.refit import (Marker, RefitOptions, extract_markers, path_length_at, redistribute, refit,
+                                targets_from_moves)
 
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 BASE = ContactParams(2.5e5, 0.5)
 DURATION = 2.2
 
@@ -114,7 +115,6 @@ def test_refit_is_deterministic(setup):
 
 
 def test_refit_reports_progress_and_can_be_cancelled(setup):
-    from elastic_anim.errors import CancelledError
     model, start, original = setup
     last = original.contacts[-1]
     targets = targets_from_moves(original, {("end", last.index): last.end_position + [0.05, 0, 0]})
@@ -141,7 +141,7 @@ def test_cli_refit(tmp_path):
         {"markers": [{"contact": 1, "kind": "start", "position": [1.9, 0.0, 0.5]}], "mode": "sequential"}))
     cmd = [sys.executable, "-m", "elastic_anim", "refit", str(tmp_path / "scene.json"),
            "--targets", str(tmp_path / "t.json"), "-o", str(tmp_path / "out.json")]
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=setup_root())
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     out = json.loads((tmp_path / "out.json").read_text())
     assert {"segments", "targets", "residuals", "fit", "frames", "contacts"} <= set(out)
@@ -149,11 +149,6 @@ def test_cli_refit(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({"markers": [{"contact": 1, "kind": "middle",
                                                                 "position": [0, 0, 0]}]}))
     cmd[cmd.index(str(tmp_path / "t.json"))] = str(tmp_path / "bad.json")
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=setup_root())
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2 and "markers[0].kind" in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
-
-
-def setup_root():
-    import os
-    return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
