@@ -21,15 +21,16 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from elastic_anim.dynamics import PlaneCollider  # noqa: E402
-from elastic_anim.dynamics import BounceModel, ContactParams  # noqa: E402
+import bench_simulate  # noqa: E402  (bench/ is on sys.path above)
+from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run, simulate  # noqa: E402
 from elastic_anim.mesh import ElasticBody, icosphere  # noqa: E402
 from elastic_anim.refit import RefitOptions, refit, targets_from_moves  # noqa: E402
-from elastic_anim.dynamics import initial_state, run, simulate  # noqa: E402
 
 BASE = ContactParams(2.5e5, 0.3)
 FPS = 24.0
-SUBDIVISIONS = {642: 3, 2562: 4}
+SUBDIVISIONS = {642: 3, 2562: 4}        # icosphere vertices -> subdivision level
+DRAG_FARTHER = 1.3                      # the dragged last marker goes 30 % farther
+DRAG_TILT_DEG = 10.0                    # tilt allowed for the drag
 
 
 def scenario(n_bounces: int, vertices: int = 642):
@@ -81,9 +82,9 @@ def measure(n_bounces: int, mode: str, vertices: int, repeats: int) -> dict:
 
     last = original.contacts[-1]
     farther = last.end_position.copy()
-    farther[0] = start.x[0] + 1.3 * (farther[0] - start.x[0])      # 30 % farther from the launch
+    farther[0] = start.x[0] + DRAG_FARTHER * (farther[0] - start.x[0])
     moved = {("end", last.index): farther}
-    opts = RefitOptions(mode=mode, fit_launch_velocity=True, max_deflection_deg=10.0)
+    opts = RefitOptions(mode=mode, fit_launch_velocity=True, max_deflection_deg=DRAG_TILT_DEG)
     drag_targets = targets_from_moves(original, moved, fit_launch_velocity=True)
     drag_s, res2 = _timed(lambda: refit(model, start, BASE, [], duration, original, drag_targets, opts),
                           repeats)
@@ -115,7 +116,6 @@ def main():
     vertices, bounces = (args.vertices, args.bounces) if not args.quick else ([642], [6])
     out = [measure(n, m, nv, args.repeats) for nv in vertices for n in bounces
            for m in ("sequential", "joint")]
-    import bench_simulate
     sim = [bench_simulate.run(SUBDIVISIONS[nv], args.repeats) for nv in vertices]
     print(json.dumps({"benchmark": "refit", "machine": platform.machine(), "cpus": os.cpu_count(),
                       "repeats": args.repeats, "fps": FPS, "results": out,
