@@ -25,13 +25,10 @@ import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from elastic_anim.bem import ContactDeformer, build_proxy  # noqa: E402
-from elastic_anim.bem import cache as bem_cache  # noqa: E402
-from elastic_anim.bem.assembly import assemble  # noqa: E402
-from elastic_anim.bem.solver import ElastostaticBEM  # noqa: E402
+from elastic_anim.bem import (ContactDeformer, ElastostaticBEM, Squash, assemble,  # noqa: E402
+                              build_proxy, clear_memory_cache)
 from elastic_anim.dynamics import PlaneCollider  # noqa: E402
 from elastic_anim.mesh import ElasticBody  # noqa: E402
-from elastic_anim.bem import Squash  # noqa: E402
 
 E = 2.0e6
 R = 0.5
@@ -153,14 +150,14 @@ def hertz(levels, depths=(0.02, 0.04, 0.06, 0.08), nu: float = 0.3) -> dict:
     out = {}
     for k in levels:
         m = sphere(k)
-        bem_cache.clear_memory_cache()
+        clear_memory_cache()
         t0 = time.perf_counter()
         cd = ContactDeformer(m.vertices, m.faces, 1.0e6, nu)
         pre = time.perf_counter() - t0
         out[str(len(m.vertices))] = {"precompute_s": round(pre, 3),
                                      "presses": [hertz_measure(cd, d, nu, 1.0e6) for d in depths]}
         del cd
-        bem_cache.clear_memory_cache()
+        clear_memory_cache()
     return out
 
 
@@ -172,7 +169,7 @@ def bench(budget: int, fine: trimesh.Trimesh, frames: int = 20, repeats: int = 3
         t0 = time.perf_counter()
         assemble(pv, pf, 0.45)
         t_assembly.append(time.perf_counter() - t0)
-        bem_cache.clear_memory_cache()
+        clear_memory_cache()
         t0 = time.perf_counter()
         cd = ContactDeformer(pv, pf, 1.0e6, 0.45)
         t_pre.append(time.perf_counter() - t0)

@@ -39,13 +39,10 @@ import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from elastic_anim.bem import build_proxy, interpolation_matrix  # noqa: E402
-from elastic_anim.bem import cache as bem_cache  # noqa: E402
-from elastic_anim.dynamics import PlaneCollider  # noqa: E402
-from elastic_anim.dynamics import ContactParams  # noqa: E402
+from elastic_anim.bem import (Squash, build_proxy, clear_memory_cache,  # noqa: E402
+                              interpolation_matrix)
+from elastic_anim.dynamics import ContactParams, PlaneCollider, simulate  # noqa: E402
 from elastic_anim.mesh import ElasticBody  # noqa: E402
-from elastic_anim.dynamics import simulate  # noqa: E402
-from elastic_anim.bem import Squash  # noqa: E402
 
 FPS = 24.0
 RADIUS = 1.0
@@ -129,7 +126,7 @@ def squash_case(body, traj, times, budget: int, proxy=None, record=None,
     if proxy is None:
         with Stage(rec, "proxy"):
             proxy = build_proxy(body.vertices, body.faces, budget)
-    bem_cache.clear_memory_cache()
+    clear_memory_cache()
     with Stage(rec, "precompute"):
         sq = Squash(body, [FLOOR], youngs_modulus=YOUNGS, poisson_ratio=NU,
                     node_budget=budget, cache_dir=None, proxy=proxy)

@@ -1,7 +1,10 @@
-"""Closed triangle meshes as rigid solids: validation and mass properties.
+"""Closed triangle meshes as rigid solids: edges, validation and mass properties.
 
 ``ElasticBody`` is what every other part of the engine takes: a validated, consistently and
-outward wound closed mesh with its volume, centre of mass and inertia.
+outward wound closed mesh with its volume, centre of mass and inertia. ``validate_mesh`` is
+the one mesh check of the engine (the BEM calls it too, stricter: ``orient="reject"``,
+``allow_loose=False``); ``mass_properties`` the one volume integral; ``edges_of`` /
+``edge_index`` the one undirected-edge table.
 """
 
 from __future__ import annotations
@@ -10,29 +13,83 @@ import numpy as np
 
 from .errors import MeshError, ParameterError
 
+#: fewest vertices and faces of a closed solid (a tetrahedron)
+MIN_ELEMENTS = 4
+#: a face is degenerate when |cross product| (twice its area) <= this * extent^2
+DEGENERATE_AREA = 1e-12
+#: a mesh encloses no volume when |volume| <= this * extent^3
+ZERO_VOLUME = 1e-9
+#: edges listed in an error message before "and k more"
+REPORTED_EDGES = 3
+#: ``validate_mesh(orient=...)``: flip an inward-wound mesh, or raise on it
+ORIENTS = ("fix", "reject")
 
-def _edge_report(edges: np.ndarray, limit: int = 3) -> str:
+
+def face_edges(faces: np.ndarray) -> np.ndarray:
+    """Directed edges (3F, 2) of (F, 3) triangles: all edges 01, then all 12, then all 20
+    (row k F + i is edge k of face i)."""
+    f = np.asarray(faces)
+    return np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+
+
+def edge_keys(edges: np.ndarray, n: int) -> np.ndarray:
+    """Integer keys (k,) ``min * n + max`` of (k, 2) vertex pairs, ``n`` > every index:
+    the same key for both directions of an edge."""
+    return np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1])
+
+
+def edges_of(faces: np.ndarray, n: int | None = None) -> np.ndarray:
+    """Unique undirected edges (E, 2) of (F, 3) triangles, a < b, sorted by (a, b).
+
+    ``n``: vertex count (default: largest index + 1)."""
+    n = int(np.max(faces)) + 1 if n is None else int(n)
+    key = np.unique(edge_keys(face_edges(faces), n))
+    return np.stack([key // n, key % n], axis=1)
+
+
+def edge_index(faces: np.ndarray, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`edges_of` (E, 2) and, per face, the ids (F, 3) of its edges 01, 12, 20."""
+    n = int(np.max(faces)) + 1 if n is None else int(n)
+    key, inverse = np.unique(edge_keys(face_edges(faces), n), return_inverse=True)
+    return np.stack([key // n, key % n], axis=1), inverse.reshape(3, len(faces)).T
+
+
+def edge_problems(faces: np.ndarray, n: int) -> dict[str, np.ndarray]:
+    """The edges that keep (F, 3) triangles over ``n`` vertices from being a closed,
+    consistently wound 2-manifold, as sorted vertex pairs (k, 2) in key order:
+    ``boundary`` (one face), ``non_manifold`` (more than two faces) and ``flipped`` (two faces
+    running it the same way: opposite winding)."""
+    directed = face_edges(faces)
+    undirected = np.sort(directed, axis=1)
+    _, first, counts = np.unique(edge_keys(directed, n), return_index=True, return_counts=True)
+    _, d_first, d_counts = np.unique(directed[:, 0] * n + directed[:, 1], return_index=True,
+                                     return_counts=True)
+    return {"boundary": undirected[first[counts == 1]],
+            "non_manifold": undirected[first[counts > 2]],
+            "flipped": undirected[d_first[d_counts > 1]]}
+
+
+def _edge_report(edges: np.ndarray, limit: int = REPORTED_EDGES) -> str:
     shown = ", ".join(f"({a},{b})" for a, b in edges[:limit])
     more = f" and {len(edges) - limit} more" if len(edges) > limit else ""
     return shown + more
 
 
-def validate_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
-    """Check that (vertices, faces) bound a solid; return float64 (n,3) and int64 (m,3) arrays.
-
-    Faces come back wound so that normals point outwards (an inverted mesh is flipped
-    silently). Raises ``MeshError`` naming the problem and where it is.
-    """
-    v = np.asarray(vertices, dtype=np.float64)
+def _arrays(vertices, faces, allow_loose: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Shapes, integer and in-range indices, finite coordinates (see :func:`validate_mesh`)."""
+    v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64))
     f = np.asarray(faces)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
-        raise MeshError("empty", f"mesh needs at least 4 vertices of 3 coordinates, got shape {v.shape}")
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) < 4:
-        raise MeshError("empty", f"mesh needs at least 4 triangles (m,3), got shape {f.shape}")
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ParameterError("vertices", f"expected an (n, 3) array, got shape {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ParameterError("faces", f"expected an (F, 3) integer array, got shape {f.shape}")
+    if len(v) < MIN_ELEMENTS or len(f) < MIN_ELEMENTS:
+        raise MeshError("empty", f"mesh needs at least {MIN_ELEMENTS} vertices and "
+                        f"{MIN_ELEMENTS} triangles, got {len(v)} and {len(f)}")
     if not np.issubdtype(f.dtype, np.integer):
         if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
             raise MeshError("bad_indices", "face indices must be integers")
-    f = f.astype(np.int64)
+    f = np.ascontiguousarray(f.astype(np.int64))
     bad_v = np.flatnonzero(~np.isfinite(v).all(axis=1))
     if len(bad_v):
         raise MeshError("non_finite", f"{len(bad_v)} vertices have NaN or infinite coordinates "
@@ -42,51 +99,83 @@ def validate_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
         bad = np.flatnonzero((f < 0).any(axis=1) | (f >= n).any(axis=1))
         raise MeshError("bad_indices", f"{len(bad)} faces index vertices outside 0..{n - 1} "
                         f"(first: face {bad[0]})", count=len(bad), faces=bad)
+    if not allow_loose:
+        unused = np.setdiff1d(np.arange(n), f.ravel())
+        if len(unused):
+            raise MeshError("non_manifold", f"{len(unused)} vertices are not used by any face "
+                            "(delete loose vertices)", count=len(unused))
+    return v, f
 
+
+def _check_edges(f: np.ndarray, n: int) -> None:
+    """Raise MeshError on the first of: boundary, non-manifold, flipped edges."""
+    found = edge_problems(f, n)
+    boundary, nonmanifold, flipped = found["boundary"], found["non_manifold"], found["flipped"]
+    if len(boundary):
+        raise MeshError("open", f"mesh is open: {len(boundary)} boundary edges, e.g. "
+                        f"{_edge_report(boundary)}; fill the holes so the mesh is closed",
+                        count=len(boundary), edges=boundary)
+    if len(nonmanifold):
+        raise MeshError("non_manifold", f"mesh is non-manifold: {len(nonmanifold)} edges shared by "
+                        f"more than two faces, e.g. {_edge_report(nonmanifold)}",
+                        count=len(nonmanifold), edges=nonmanifold)
+    if len(flipped):
+        raise MeshError("inconsistent_winding", f"{len(flipped)} edges join faces of opposite "
+                        f"winding, e.g. {_edge_report(flipped)}; recalculate normals",
+                        count=len(flipped), edges=flipped)
+
+
+def validate_mesh(vertices, faces, orient: str = "fix",
+                  allow_loose: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Check that (vertices, faces) bound a solid; return C-contiguous float64 (n, 3) [m] and
+    int64 (F, 3) arrays, the faces wound so that their normals point outwards.
+
+    Args:
+        vertices: (n, 3) coordinates [m]; faces: (F, 3) vertex indices.
+        orient: ``"fix"`` flips an inward-wound (clockwise seen from outside) mesh silently
+            (``ElasticBody``: a user's mesh); ``"reject"`` raises MeshError
+            ``"inconsistent_winding"`` on it (the BEM: its callers pass outward surfaces).
+        allow_loose: accept vertices used by no face (a render mesh may have them); the BEM
+            passes False, since every node there carries unknowns.
+
+    Raises ``ParameterError`` on arrays of the wrong shape and ``MeshError`` naming the
+    problem and where it is.
+    """
+    if orient not in ORIENTS:
+        raise ValueError(f"orient must be one of {ORIENTS}, got {orient!r}")
+    v, f = _arrays(vertices, faces, allow_loose)
     size = float(np.ptp(v, axis=0).max())
     if size <= 0.0:
         raise MeshError("zero_volume", "all vertices coincide: the mesh has no extent")
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-    degenerate = np.flatnonzero(repeated | (area2 <= 1e-12 * size * size))
+    degenerate = np.flatnonzero(repeated | (area2 <= DEGENERATE_AREA * size * size))
     if len(degenerate):
         raise MeshError("degenerate_faces", f"{len(degenerate)} faces have zero area "
                         f"(first: face {degenerate[0]}); merge by distance or dissolve degenerate",
                         count=len(degenerate), faces=degenerate)
-
-    directed = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
-    undirected = np.sort(directed, axis=1)
-    ukey = undirected[:, 0] * n + undirected[:, 1]
-    uniq, first, counts = np.unique(ukey, return_index=True, return_counts=True)
-    boundary = undirected[first[counts == 1]]
-    if len(boundary):
-        raise MeshError("open", f"mesh is open: {len(boundary)} boundary edges, e.g. "
-                        f"{_edge_report(boundary)}; fill the holes so the mesh is closed",
-                        count=len(boundary), edges=boundary)
-    nonmanifold = undirected[first[counts > 2]]
-    if len(nonmanifold):
-        raise MeshError("non_manifold", f"mesh is non-manifold: {len(nonmanifold)} edges shared by "
-                        f"more than two faces, e.g. {_edge_report(nonmanifold)}",
-                        count=len(nonmanifold), edges=nonmanifold)
-    dkey = directed[:, 0] * n + directed[:, 1]
-    d_uniq, d_first, d_counts = np.unique(dkey, return_index=True, return_counts=True)
-    flipped = np.sort(directed[d_first[d_counts > 1]], axis=1)
-    if len(flipped):
-        raise MeshError("inconsistent_winding", f"{len(flipped)} edges join faces of opposite "
-                        f"winding, e.g. {_edge_report(flipped)}; recalculate normals",
-                        count=len(flipped), edges=flipped)
-
+    _check_edges(f, len(v))
     signed = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
-    if abs(signed) <= 1e-9 * size ** 3:
+    if abs(signed) <= ZERO_VOLUME * size ** 3:
         raise MeshError("zero_volume", f"mesh encloses no volume ({signed:.3g} m^3)")
     if signed < 0:
+        if orient == "reject":
+            raise MeshError("inconsistent_winding",
+                            "faces are wound clockwise (normals point inwards); flip the normals")
         f = f[:, [0, 2, 1]].copy()
     return v, f
+def mass_properties(vertices: np.ndarray, faces: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Volume integrals of a closed, outward-wound mesh: the one implementation in the engine.
 
+    Args:
+        vertices: (n, 3) [m]; faces: (F, 3) outward triangles.
 
-def mass_properties(vertices: np.ndarray, faces: np.ndarray):
-    """Volume (m^3), centre of volume (3,) and second moment about it (3,3) m^5 of a closed mesh."""
+    Returns:
+        (volume [m^3], centre of volume (3,) [m], central second moment
+        ``integral of (x - c)(x - c)^T dV`` (3, 3) [m^5]), summed over signed tetrahedra
+        (origin, a, b, c): exact for a closed polyhedron.
+    """
     a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
     # Shift to a point near the body so the sums stay well conditioned far from the origin.
     origin = vertices.mean(axis=0)

@@ -1,20 +1,36 @@
 """Boundary-element elasticity: Kelvin-kernel collocation BEM, free-body compliance,
-one-sided contact squash, surface proxy and vertex interpolation.
+one-sided contact squash, surface proxy and vertex interpolation, their caches, the
+material check and the squash driver.
 
-Public API::
+Public API (outside code imports these names from ``elastic_anim.bem``, nothing else)::
 
     bem = ElastostaticBEM(vertices, faces, youngs_modulus=E, poisson_ratio=nu)
     t = bem.tractions_from_displacements(u)      # (n, 3) m -> (n, 3) Pa
     u = bem.displacements_from_tractions(t)      # (n, 3) Pa -> (n, 3) m, rigid modes removed
+    H, G = assemble(vertices, faces, nu)         # (3n, 3n) BEM matrices (E = 1 Pa)
     deformer = ContactDeformer(proxy_v, proxy_f, E, nu, cache_dir=None)
     du = deformer.deform(world_vertices, plane_point, plane_normal)   # (n, 3) m, world frame
     pv, pf = build_proxy(vertices, faces, node_budget=800)
+    pv, pf = cached_proxy(vertices, faces, budget, build_proxy, cache_dir)  # key: proxy_key
     W = interpolation_matrix(pv, pf, render_vertices)  # csr (n_render, n_proxy)
+    squash = Squash(body, colliders, youngs_modulus, poisson_ratio, node_budget, cache_dir)
+    E, nu = check_material(E, nu)                # ParameterError outside E > 0, 0 <= nu <= NU_MAX
+    clear_memory_cache()                         # forget cached compliances and proxies
+    compliance_key(v, f, nu)                     # name of a compliance cache entry
+    triangle_quality(v, f); closest_point_barycentric(p, a, b, c)   # mesh measures
 """
 
+from .assembly import assemble
+from .cache import cached_proxy, clear_memory_cache, compliance_key, proxy_key
 from .contact import ContactDeformer
+from .decimate import triangle_quality
+from .geometry import closest_point_barycentric
+from .material import NU_MAX, check_material
 from .proxy import build_proxy, interpolation_matrix
 from .solver import ElastostaticBEM
-from .squash import Squash, check_material
+from .squash import Squash
 
-__all__ = ["ElastostaticBEM", "ContactDeformer", "Squash", "build_proxy", "check_material", "interpolation_matrix"]
+__all__ = ["ElastostaticBEM", "ContactDeformer", "Squash", "NU_MAX", "assemble",
+           "build_proxy", "cached_proxy", "check_material", "clear_memory_cache",
+           "closest_point_barycentric", "compliance_key", "interpolation_matrix", "proxy_key",
+           "triangle_quality"]

@@ -33,7 +33,7 @@ PROXY_MEMORY_ENTRIES = 8
 _proxy_memory: "OrderedDict[str, tuple[np.ndarray, np.ndarray]]" = OrderedDict()
 
 
-def cache_key(vertices: np.ndarray, faces: np.ndarray, poisson_ratio: float) -> str:
+def compliance_key(vertices: np.ndarray, faces: np.ndarray, poisson_ratio: float) -> str:
     """Hex SHA-256 of (format version, nu, quadrature settings, vertices (n, 3) float64,
     faces (F, 3) int64)."""
     h = hashlib.sha256()

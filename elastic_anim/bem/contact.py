@@ -20,10 +20,11 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..errors import ParameterError, SimulationError
-from .cache import cache_key, cached_compliance
+from .cache import cached_compliance, compliance_key
 from .geometry import as_mesh
 from .rigid import RigidBody
-from .solver import ElastostaticBEM, check_material
+from .material import check_material
+from .solver import ElastostaticBEM
 
 MAX_ACTIVE_SET_ITERATIONS = 100
 #: deepest penetration accepted, as a fraction of the body's extent along the plane normal
@@ -52,7 +53,7 @@ class ContactDeformer:
         vertices: (n, 3) proxy vertices in the body frame [m] (relative to the centre of mass).
         faces: (F, 3) outward triangles of the closed proxy.
         youngs_modulus: E [Pa] (only scales the pressures).
-        poisson_ratio: nu in [0, 0.4999].
+        poisson_ratio: nu in [0, NU_MAX] (see :mod:`.material`).
         cache_dir: folder for the .npz compliance cache, or None for memory-only caching.
 
     Attributes after :meth:`deform`: ``peak_pressure`` [Pa], ``pressures`` (n,) nodal contact
@@ -66,7 +67,7 @@ class ContactDeformer:
         self.n = len(self.vertices)
         self.body = RigidBody(self.vertices, self.faces)
         self.size = float(np.linalg.norm(np.ptp(self.vertices, axis=0)))
-        key = cache_key(self.vertices, self.faces, self.poisson_ratio)
+        key = compliance_key(self.vertices, self.faces, self.poisson_ratio)
         self.compliance_t, self.cache_source = cached_compliance(
             key, 3 * self.n, self._compute, cache_dir)
         self.peak_pressure = 0.0

@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ..mesh import edges_of
+
 LENGTH_WEIGHT = 0.05     # weight of |edge|^2 * mean face area in the collapse cost
 MIN_QUALITY = 0.08       # reject collapses creating triangles worse than this (4 sqrt3 A / sum l^2)
 #: independent-set passes per round (more: fewer rounds, each collapse still locally cheapest)
@@ -28,13 +30,6 @@ def triangle_quality(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     l2 = ((b - a) ** 2).sum(1) + ((c - b) ** 2).sum(1) + ((a - c) ** 2).sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.nan_to_num(2.0 * np.sqrt(3.0) * area2 / l2)
-
-
-def _edges(f: np.ndarray, n: int) -> np.ndarray:
-    """Unique undirected edges (m, 2), a < b, sorted."""
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    key = np.unique(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
-    return np.stack([key // n, key % n], axis=1)
 
 
 def _quadrics(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -227,7 +222,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target: int,
         n = len(v)
         if n <= target:
             break
-        edges = _edges(f, n)
+        edges = edges_of(f, n)
         x, cost = _collapse_targets(v, q, edges, mean_area)
         key = ids[edges[:, 0]] * n0 + ids[edges[:, 1]]
         key = np.where(ids[edges[:, 0]] < ids[edges[:, 1]], key,

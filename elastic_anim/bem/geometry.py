@@ -1,4 +1,4 @@
-"""Surface-mesh geometry used by the BEM: checks, face data, volume moments, closest points.
+"""Surface-mesh geometry used by the BEM: the surface check, face data, closest points.
 
 All lengths are in metres (or whatever unit the caller uses consistently); arrays are float64.
 """
@@ -7,74 +7,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import MeshError, ParameterError
+from ..mesh import validate_mesh
 
 
 def as_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a closed, manifold, outward-wound triangle surface.
+    """A BEM surface: :func:`elastic_anim.mesh.validate_mesh` with ``orient="reject"`` and
+    ``allow_loose=False`` (every node carries unknowns; callers pass outward surfaces).
 
-    Args:
-        vertices: (n, 3) float coordinates.
-        faces: (F, 3) int vertex indices, counter-clockwise seen from outside.
-
-    Returns:
-        (vertices float64 C-contiguous (n, 3), faces int64 (F, 3)).
-
-    Raises:
-        ParameterError if the arrays have the wrong shape; MeshError if the surface is not a
-        closed, consistently wound, outward-facing 2-manifold or has loose vertices.
+    Args: vertices (n, 3) [m]; faces (F, 3) int, counter-clockwise seen from outside.
+    Returns (vertices float64 C-contiguous (n, 3), faces int64 (F, 3)).
     """
-    v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64))
-    f = np.asarray(faces)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
-        raise ParameterError("vertices",
-                             f"expected an (n, 3) array with n >= 4, got shape {v.shape}")
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) < 4:
-        raise ParameterError("faces", f"expected an (F, 3) integer array, got shape {f.shape}")
-    if not np.issubdtype(f.dtype, np.integer):
-        if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
-            raise ParameterError("faces", "face indices must be integers")
-    f = np.ascontiguousarray(f.astype(np.int64))
-    if not np.all(np.isfinite(v)):
-        bad = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
-        raise MeshError("non_finite", f"{len(bad)} vertices have non-finite coordinates",
-                        count=len(bad))
-    if f.min() < 0 or f.max() >= len(v):
-        raise MeshError("bad_indices", "face indices out of range of the vertex array",
-                        count=int(np.sum((f < 0) | (f >= len(v)))))
-    unused = np.setdiff1d(np.arange(len(v)), f.ravel())
-    if len(unused):
-        raise MeshError("non_manifold", f"{len(unused)} vertices are not used by any face "
-                        "(delete loose vertices)", count=len(unused))
-    normals, areas = face_normals_areas(v, f)
-    scale = float(np.ptp(v, axis=0).max())
-    degenerate = np.flatnonzero(areas <= 1e-14 * scale * scale)
-    if len(degenerate):
-        raise MeshError("degenerate_faces", f"{len(degenerate)} faces have zero area",
-                        count=len(degenerate), faces=degenerate)
-    n = len(v)
-    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    key = directed[:, 0] * n + directed[:, 1]
-    uniq, counts = np.unique(key, return_counts=True)
-    if np.any(counts > 1):
-        dup = uniq[counts > 1]
-        edges = np.stack([dup // n, dup % n], axis=1)
-        raise MeshError("inconsistent_winding",
-                        f"{len(dup)} edges are used twice in the same direction "
-                        "(inconsistent winding or non-manifold)", count=len(dup), edges=edges)
-    rev = directed[:, 1] * n + directed[:, 0]
-    missing = ~np.isin(rev, uniq)
-    if np.any(missing):
-        edges = directed[missing]
-        raise MeshError("open", f"{int(missing.sum())} boundary edges: the surface is not closed",
-                        count=int(missing.sum()), edges=edges)
-    vol = volume_moments(v, f)[0]
-    if abs(vol) <= 1e-12 * scale ** 3:
-        raise MeshError("zero_volume", "the surface encloses no volume")
-    if vol < 0:
-        raise MeshError("inconsistent_winding",
-                        "faces are wound clockwise (normals point inwards); flip the normals")
-    return v, f
+    return validate_mesh(vertices, faces, orient="reject", allow_loose=False)
 
 
 def face_normals_areas(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -93,27 +36,6 @@ def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     for k in range(3):
         acc[:, k] = np.bincount(f.ravel(), weights=np.repeat(cr[:, k], 3), minlength=len(v))
     return acc / np.linalg.norm(acc, axis=1, keepdims=True)
-
-
-def lumped_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Nodal areas (n,): a third of the area of every incident face [length^2]."""
-    _, areas = face_normals_areas(v, f)
-    return np.bincount(f.ravel(), weights=np.repeat(areas / 3.0, 3), minlength=len(v))
-
-
-def volume_moments(v: np.ndarray, f: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Volume [L^3], centroid (3,) [L] and second moment ∫ x x^T dV (3, 3) [L^5] about the origin.
-
-    Sums signed tetrahedra (origin, a, b, c); exact for a closed polyhedron.
-    """
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    vol6 = np.einsum("ij,ij->i", a, np.cross(b, c))
-    vol = vol6.sum() / 6.0
-    s = a + b + c
-    centroid = (vol6[:, None] * s).sum(axis=0) / 24.0 / vol
-    outer = (np.einsum("i,ij,ik->jk", vol6, a, a) + np.einsum("i,ij,ik->jk", vol6, b, b)
-             + np.einsum("i,ij,ik->jk", vol6, c, c) + np.einsum("i,ij,ik->jk", vol6, s, s))
-    return float(vol), centroid, outer / 120.0
 
 
 def closest_point_barycentric(p: np.ndarray, a: np.ndarray, b: np.ndarray,

@@ -11,6 +11,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ..errors import ParameterError
+from ..mesh import edge_index, edges_of
 from .decimate import decimate, triangle_quality
 from .geometry import as_mesh, closest_point_barycentric
 
@@ -25,26 +26,18 @@ CANDIDATE_FACES = 12
 MAX_OVER_BUDGET = 1.25
 
 
-def _edge_index(f: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unique undirected edge keys a*n+b (m,) and, per face, the ids of edges 01, 12, 20 (F, 3)."""
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
-    uniq, inv = np.unique(key, return_inverse=True)
-    return uniq, inv.reshape(3, len(f)).T
-
-
 def _split_edges(v: np.ndarray, f: np.ndarray, split: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split the marked edges at their midpoints (conforming red-green refinement).
 
     Args:
-        v: (n, 3); f: (F, 3); split: (m,) bool over the edges of :func:`_edge_index`.
+        v: (n, 3); f: (F, 3); split: (m,) bool over the edges of :func:`mesh.edge_index`.
     Returns (vertices, faces), same surface and winding; all-True is 1-to-4 subdivision.
     """
     n = len(v)
-    uniq, fe = _edge_index(f, n)
-    mid_id = np.full(len(uniq), -1)
+    edges, fe = edge_index(f, n)
+    mid_id = np.full(len(edges), -1)
     mid_id[split] = n + np.arange(split.sum())
-    mids = 0.5 * (v[uniq[split] // n] + v[uniq[split] % n])
+    mids = 0.5 * (v[edges[split, 0]] + v[edges[split, 1]])
     marked = split[fe]                                             # (F, 3) edges 01, 12, 20
     count = marked.sum(axis=1)
     # rotate faces: one marked edge -> it is 01; two -> the unmarked one is 20
@@ -70,10 +63,9 @@ def _split_edges(v: np.ndarray, f: np.ndarray, split: np.ndarray) -> tuple[np.nd
 
 
 def _edge_lengths(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Lengths (m,) of the unique edges, in :func:`_edge_index` order [m]."""
-    n = len(v)
-    uniq, _ = _edge_index(f, n)
-    return np.linalg.norm(v[uniq // n] - v[uniq % n], axis=1)
+    """Lengths (m,) of the unique edges, in :func:`mesh.edges_of` order [m]."""
+    edges = edges_of(f, len(v))
+    return np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
 
 
 def target_edge_length(v: np.ndarray, f: np.ndarray, nodes: int) -> float:

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import face_normals_areas, vertex_normals, volume_moments
+from ..mesh import mass_properties
+from .geometry import face_normals_areas, vertex_normals
 
 
 def _cross_matrix(w: np.ndarray) -> np.ndarray:
@@ -44,15 +45,19 @@ class RigidBody:
     """Volume properties and rigid-mode operators of a closed surface.
 
     Args: v (n, 3) vertices [m], f (F, 3) outward triangles (validated by ``as_mesh``).
+
+    Attributes: volume [m^3], centre (3,) [m], inertia (3, 3) [m^5] per unit density,
+    x (n, 3) [m] vertices relative to the centre, vertex_normals (n, 3), first_moment (n, 3)
+    [m^3], functionals (6, 3n) [m^2] (the rigid-mode functionals of the module doc), modes
+    (3n, 6), mode_functionals (6, 6) = functionals @ modes, nodal_area (n,) [m^2].
     """
 
     def __init__(self, v: np.ndarray, f: np.ndarray):
         n = len(v)
         self.n = n
-        vol, c, second = volume_moments(v, f)
+        vol, c, s2 = mass_properties(v, f)
         self.volume = vol                                   # [m^3]
         self.centre = c                                     # (3,) [m]
-        s2 = second - vol * np.outer(c, c)
         self.inertia = np.trace(s2) * np.eye(3) - s2        # (3, 3) [m^5], per unit density
         x = v - c
         self.x = x                                          # (n, 3) relative to the centroid
@@ -69,13 +74,13 @@ class RigidBody:
         self.functionals = np.concatenate([lt.transpose(1, 0, 2).reshape(3, 3 * n),
                                            lr.transpose(1, 0, 2).reshape(3, 3 * n)])  # (6, 3n)
         self.modes = rigid_modes(x)                         # (3n, 6)
-        self._lr = self.functionals @ self.modes            # (6, 6)
+        self.mode_functionals = self.functionals @ self.modes   # (6, 6)
         self.nodal_area = _to_nodes(f, n, np.broadcast_to(
             (areas / 3.0)[:, None, None], (len(f), 3, 1)))[:, 0]    # (n,) [m^2]
 
     def remove_rigid(self, u: np.ndarray) -> np.ndarray:
         """Remove the rigid component of nodal fields u (3n,) or (3n, k) (see module doc)."""
-        coef = np.linalg.solve(self._lr, self.functionals @ u)
+        coef = np.linalg.solve(self.mode_functionals, self.functionals @ u)
         return u - self.modes @ coef
 
     def load_operator(self) -> np.ndarray:

@@ -2,34 +2,14 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import scipy.linalg as sla
 
 from ..errors import ParameterError
 from .assembly import assemble
 from .geometry import as_mesh
+from .material import check_material
 from .rigid import RigidBody
-
-NU_MAX = 0.4999
-
-
-def check_material(youngs_modulus, poisson_ratio) -> tuple[float, float]:
-    """Validate E [Pa] > 0 and nu in [0, 0.4999]; returns them as floats."""
-    try:
-        e = float(youngs_modulus)
-    except (TypeError, ValueError):
-        raise ParameterError("youngs_modulus", "must be a number") from None
-    if not math.isfinite(e) or e <= 0.0:
-        raise ParameterError("youngs_modulus", f"must be a finite number > 0 Pa, got {e}")
-    try:
-        nu = float(poisson_ratio)
-    except (TypeError, ValueError):
-        raise ParameterError("poisson_ratio", "must be a number") from None
-    if not math.isfinite(nu) or nu < 0.0 or nu > NU_MAX:
-        raise ParameterError("poisson_ratio", f"must be in [0, {NU_MAX}], got {nu}")
-    return e, nu
 
 
 def check_field(values, n: int, name: str) -> np.ndarray:
@@ -49,7 +29,7 @@ class ElastostaticBEM:
         vertices: (n, 3) node positions [m]; the nodes carry the unknowns.
         faces: (F, 3) outward (counter-clockwise) triangles, closed and manifold.
         youngs_modulus: E [Pa] > 0.
-        poisson_ratio: nu in [0, 0.4999].
+        poisson_ratio: nu in [0, NU_MAX] (see :mod:`.material`).
 
     Attributes:
         H: (3n, 3n) double-layer matrix [-]; G1: (3n, 3n) single-layer matrix for E = 1 Pa
@@ -131,7 +111,7 @@ class ElastostaticBEM:
         d = up - c @ tp
         lc = body.functionals @ c + (body.functionals @ d) @ q
         left = np.concatenate([d, -body.modes], axis=1)                     # (3n, 12)
-        right = np.concatenate([q, np.linalg.solve(body._lr, lc)], axis=0)  # (12, 3n)
+        right = np.concatenate([q, np.linalg.solve(body.mode_functionals, lc)], axis=0)  # (12, 3n)
         at = right.T @ left.T                                               # (3n, 3n)
         at += c.T
         return at

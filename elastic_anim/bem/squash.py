@@ -16,7 +16,7 @@ import numpy as np
 from .. import rotation as rot
 from .contact import ContactDeformer
 from .proxy import build_proxy, interpolation_matrix
-from ..errors import CancelledError, ParameterError
+from ..errors import CancelledError
 
 
 class Squash:
@@ -26,7 +26,7 @@ class Squash:
         body: ``ElasticBody`` (its vertices are the render vertices).
         colliders: list of ``PlaneCollider``.
         youngs_modulus: Pa (only scales reported pressures: displacements are prescribed).
-        poisson_ratio: 0 .. 0.4999; near 0.5 the volume is kept (the bulge).
+        poisson_ratio: 0 .. NU_MAX (0.4999); near 0.5 the volume is kept (the bulge).
         node_budget: proxy size when the mesh is larger (or badly shaped).
         cache_dir: folder for the compliance cache (None: memory only).
         proxy: optional (vertices (p,3), faces (q,3)) in the frame of ``body.vertices``.
@@ -118,10 +118,3 @@ class Squash:
             out = out[keep]
         return idx[keep].astype(np.int64), out
 
-
-def check_material(youngs_modulus: float, poisson_ratio: float):
-    """Typed errors for the material settings, named as the user sees them."""
-    if not np.isfinite(youngs_modulus) or youngs_modulus <= 0:
-        raise ParameterError("youngs_modulus", f"must be a positive number of Pa, got {youngs_modulus}")
-    if not np.isfinite(poisson_ratio) or not 0.0 <= poisson_ratio <= 0.4999:
-        raise ParameterError("poisson_ratio", f"must be within 0 .. 0.4999, got {poisson_ratio}")

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from elastic_anim.bem import ContactDeformer
-from elastic_anim.bem import cache as bem_cache
+from elastic_anim.bem import ContactDeformer, clear_memory_cache, compliance_key
 from elastic_anim.errors import ParameterError
 
 E = 1.0e6
@@ -173,14 +172,14 @@ def test_deform_validation():
 def test_disk_cache_roundtrip(tmp_path):
     m = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
-    bem_cache.clear_memory_cache()
+    clear_memory_cache()
     t0 = time.perf_counter()
     a = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
     t_compute = time.perf_counter() - t0
     assert a.cache_source == "computed"
     files = [p for p in os.listdir(tmp_path) if p.endswith(".npz")]
     assert len(files) == 1
-    bem_cache.clear_memory_cache()
+    clear_memory_cache()
     t0 = time.perf_counter()
     b = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
     t_load = time.perf_counter() - t0
@@ -191,7 +190,7 @@ def test_disk_cache_roundtrip(tmp_path):
     assert np.array_equal(a.deform(world, plane, [0, 0, 1]), b.deform(world, plane, [0, 0, 1]))
     assert ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path).cache_source == "memory"
     # another nu is another entry
-    bem_cache.clear_memory_cache()
+    clear_memory_cache()
     assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "computed"
     assert len([p for p in os.listdir(tmp_path) if p.endswith(".npz")]) == 2
 
@@ -199,20 +198,20 @@ def test_disk_cache_roundtrip(tmp_path):
 def test_corrupt_cache_file_is_rewritten(tmp_path):
     m = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
-    bem_cache.clear_memory_cache()
+    clear_memory_cache()
     ref = ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path)
     path = tmp_path / os.listdir(tmp_path)[0]
     path.write_bytes(b"not a zip file")
-    bem_cache.clear_memory_cache()
+    clear_memory_cache()
     again = ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path)
     assert again.cache_source == "computed"
     assert np.array_equal(again.compliance_t, ref.compliance_t)
-    bem_cache.clear_memory_cache()
+    clear_memory_cache()
     assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "disk"
     # a valid file under the wrong key is ignored
     other = ContactDeformer(v * 1.01, f, 2e5, 0.3, cache_dir=tmp_path)
-    os.replace(tmp_path / f"{bem_cache.cache_key(other.vertices, f, 0.3)}.npz", path)
-    bem_cache.clear_memory_cache()
+    os.replace(tmp_path / f"{compliance_key(other.vertices, f, 0.3)}.npz", path)
+    clear_memory_cache()
     assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "computed"
 
 
@@ -228,14 +227,12 @@ def test_contact_frames_reuse_the_precompute(monkeypatch):
     """After construction no assembly or dense factorisation happens per frame."""
     import scipy.linalg
 
-    from elastic_anim.bem import solver
-
     cd = deformer(0.3)
 
     def forbidden(*args, **kwargs):
         raise AssertionError("dense work in a contact frame")
 
-    monkeypatch.setattr(solver, "assemble", forbidden)
+    monkeypatch.setattr("elastic_anim.bem.solver.assemble", forbidden)
     monkeypatch.setattr(scipy.linalg, "solve", forbidden)
     monkeypatch.setattr(np.linalg, "solve", forbidden)
     world, u, floor = press(cd, 0.05)
@@ -246,6 +243,6 @@ def test_unwritable_cache_dir_is_not_fatal(tmp_path):
     m = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    bem_cache.clear_memory_cache()
+    clear_memory_cache()
     cd = ContactDeformer(m.vertices, m.faces, 2e5, 0.3, cache_dir=blocker / "sub")
     assert cd.cache_source == "computed"

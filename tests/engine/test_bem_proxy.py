@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from elastic_anim.bem import build_proxy, interpolation_matrix
-from elastic_anim.bem.decimate import triangle_quality
+from elastic_anim.bem import (build_proxy, closest_point_barycentric, interpolation_matrix,
+                              triangle_quality)
 from elastic_anim.errors import MeshError, ParameterError
 
 
@@ -120,8 +120,6 @@ def test_loose_vertices_are_dropped_from_the_proxy():
 def test_closest_point_is_closest():
     from hypothesis import given, settings
     from hypothesis import strategies as st
-
-    from elastic_anim.bem.geometry import closest_point_barycentric
 
     coords = st.floats(-2.0, 2.0, allow_nan=False)
     point = st.tuples(coords, coords, coords)

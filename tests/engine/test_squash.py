@@ -2,12 +2,10 @@ import numpy as np
 import pytest
 
 from elastic_anim import rotation as rot
-from elastic_anim.dynamics import PlaneCollider
-from elastic_anim.dynamics import ContactParams
+from elastic_anim.bem import Squash, check_material
+from elastic_anim.dynamics import ContactParams, PlaneCollider, simulate
 from elastic_anim.errors import ParameterError
 from elastic_anim.mesh import ElasticBody, icosphere, mass_properties
-from elastic_anim.dynamics import simulate
-from elastic_anim.bem import Squash, check_material
 
 FLOOR = PlaneCollider()
 
