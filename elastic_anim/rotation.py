@@ -1,8 +1,16 @@
-"""Quaternion helpers (w, x, y, z order, unit quaternions, rotations of world vectors)."""
+"""Quaternion helpers (w, x, y, z order, unit quaternions, rotations of world vectors).
+
+The one quaternion module of the engine: every quaternion -> matrix conversion goes
+through :func:`to_matrix` (one, (4,) -> (3, 3)) or :func:`to_matrices` ((B, 4) -> (B, 3, 3)).
+Angles are in radians, angular velocities in rad/s.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+
+#: below this rotation angle [rad] sin(angle / 2) / angle is taken from its series
+SMALL_ANGLE = 1e-8
 
 
 def normalize(q: np.ndarray) -> np.ndarray:
@@ -12,7 +20,8 @@ def normalize(q: np.ndarray) -> np.ndarray:
 
 
 def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a*b of (..., 4) arrays (rotation b first, then a)."""
+    """Hamilton product a*b of (..., 4) arrays, broadcast -> (..., 4) (rotation b first,
+    then a)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
@@ -46,7 +55,7 @@ def from_rotation_vector(rv: np.ndarray) -> np.ndarray:
     angle = np.linalg.norm(rv, axis=-1, keepdims=True)
     half = 0.5 * angle
     # sin(half)/angle, with its limit 1/2 at angle -> 0 (series keeps it smooth)
-    small = angle < 1e-8
+    small = angle < SMALL_ANGLE
     safe = np.where(small, 1.0, angle)
     k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(half) / safe)
     return np.concatenate([np.cos(half), rv * k], axis=-1)

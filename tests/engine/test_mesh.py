@@ -3,7 +3,8 @@ import pytest
 import trimesh
 
 from elastic_anim.errors import MeshError, ParameterError
-from elastic_anim.mesh import ElasticBody, icosphere
+from elastic_anim.mesh import (ElasticBody, edge_index, edge_keys, edge_problems, edges_of, icosphere,
+                               mass_properties, validate_mesh)
 
 
 def box(ext=(2.0, 1.0, 3.0), centre=(0.0, 0.0, 0.0)):
@@ -100,3 +101,70 @@ def test_zero_volume_nan_and_degenerate():
     assert e.value.problem == "bad_indices"
     with pytest.raises(MeshError):
         ElasticBody(np.zeros((0, 3)), np.zeros((0, 3), int), mass=1.0)
+
+
+def trimesh_reference(v, f):
+    m = trimesh.Trimesh(v, f, process=False)
+    props = m.mass_properties            # density 1: inertia per unit density [m^5]
+    return m.volume, np.asarray(m.center_mass), np.asarray(props["inertia"])
+
+
+def random_hull(seed=0, count=60):
+    pts = np.random.default_rng(seed).normal(size=(count, 3)) * [1.0, 0.5, 2.0] + [3, -1, 2]
+    hull = trimesh.convex.convex_hull(pts)
+    return np.asarray(hull.vertices), np.asarray(hull.faces)
+
+
+@pytest.mark.parametrize("shape", ["box", "icosphere", "hull"])
+def test_mass_properties_match_trimesh(shape):
+    if shape == "box":
+        v, f = box(centre=(1.0, -2.0, 5.0))
+    elif shape == "icosphere":
+        v, f = icosphere(0.7, 3)
+        v = v + [10.0, 0.0, -4.0]
+    else:
+        v, f = random_hull()
+    vol, centre, inertia = trimesh_reference(v, f)
+    volume, com, second = mass_properties(v, f)
+    assert volume == pytest.approx(vol, rel=1e-12)
+    np.testing.assert_allclose(com, centre, rtol=0, atol=1e-12 * np.abs(v).max())
+    scale = np.abs(inertia).max()
+    np.testing.assert_allclose(np.trace(second) * np.eye(3) - second, inertia, rtol=0,
+                               atol=1e-10 * scale)
+    body = ElasticBody(v, f, density=1.0)
+    np.testing.assert_allclose(body.inertia, inertia, rtol=0, atol=1e-10 * scale)
+
+
+def test_orient_reject_and_loose_vertices():
+    v, f = box()
+    np.testing.assert_array_equal(validate_mesh(v, f[:, ::-1])[1], f[:, ::-1][:, [0, 2, 1]])
+    with pytest.raises(MeshError) as e:
+        validate_mesh(v, f[:, ::-1], orient="reject")
+    assert e.value.problem == "inconsistent_winding"
+    loose = np.vstack([v, [[9.0, 9.0, 9.0]]])
+    assert len(validate_mesh(loose, f)[0]) == len(loose)
+    with pytest.raises(MeshError) as e:
+        validate_mesh(loose, f, allow_loose=False)
+    assert e.value.problem == "non_manifold" and e.value.count == 1
+    with pytest.raises(ParameterError):
+        validate_mesh(v[:, :2], f)
+    with pytest.raises(ValueError):
+        validate_mesh(v, f, orient="flip")
+
+
+def test_edge_tables():
+    v, f = icosphere(1.0, 2)
+    edges = edges_of(f)
+    assert len(edges) == 3 * len(f) // 2 and np.all(edges[:, 0] < edges[:, 1])
+    expect = np.unique(np.sort(np.asarray(trimesh.Trimesh(v, f, process=False).edges), axis=1),
+                       axis=0)
+    np.testing.assert_array_equal(edges, expect)
+    same, ids = edge_index(f, len(v))
+    np.testing.assert_array_equal(same, edges)
+    for k, (a, b) in enumerate(((0, 1), (1, 2), (2, 0))):
+        np.testing.assert_array_equal(np.sort(edges[ids[:, k]], axis=1),
+                                      np.sort(f[:, [a, b]], axis=1))
+    assert all(len(p) == 0 for p in edge_problems(f, len(v)).values())
+    found = edge_problems(f[1:], len(v))
+    assert len(found["boundary"]) == 3 and len(found["flipped"]) == 0
+    np.testing.assert_array_equal(edge_keys(np.array([[3, 1], [1, 3]]), 10), [13, 13])
