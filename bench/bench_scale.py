@@ -154,13 +154,10 @@ def squash_case(body, traj, times, budget: int, proxy=None, record=None,
     return rec, proxy
 
 
-def main() -> None:
-    quick = "--quick" in sys.argv[1:]
-    t_all = time.perf_counter()
-    load_before = os.getloadavg()[0]
-    out = {}
-
-    # -- the main case: 98306 vertices, 1000 frames, budget 800 ---------------------------
+def main_case(out: dict) -> tuple:
+    """The main case: 98306 vertices, 1000 frames, budget 800 (into ``out["main"]``, and
+    its tracemalloc peaks into ``out["main_traced_memory"]``). Returns (body, traj, times,
+    proxy, record)."""
     main_rec = {}
     with Stage(main_rec, "mesh"):
         v, f = blob(7)
@@ -183,61 +180,77 @@ def main() -> None:
     main_rec["total_engine_s"] = round(sum(main_rec[k] for k in (
         "body_s", "simulate_s", "proxy_s", "precompute_s", "frames_s", "offsets_s")), 3)
     out["main"] = main_rec
+    return body, traj, times, main_proxy, main_rec
 
+
+def scaling_frames(body, traj, times, main_proxy, main_rec) -> list:
+    """Frames 250, 500 (prefixes of the same trajectory, same proxy), 1000 (main)."""
+    by_frames = []
+    for k in (250, 500):
+        rec = {"frames": k}
+        sq = Squash(body, [FLOOR], youngs_modulus=YOUNGS, poisson_ratio=NU, proxy=main_proxy)
+        with Stage(rec, "frames"):
+            idx, disp = sq.frames(traj, times[:k])
+        rec["contact_frames"] = int(len(idx))
+        rec["displacements_mb"] = round(disp.nbytes / 2 ** 20, 1)
+        del disp, sq
+        gc.collect()
+        by_frames.append(rec)
+    by_frames.append({k: main_rec[k] for k in ("frames", "frames_s", "contact_frames",
+                                               "displacements_mb")})
+    log("frames scaling done")
+    return by_frames
+
+
+def scaling_nodes(body, traj, times, main_rec) -> list:
+    """Proxy nodes 400, 800 (the main case), 1600."""
+    by_nodes = []
+    for budget in (400, 1600):
+        rec = {"node_budget": budget}
+        squash_case(body, traj, times, budget, record=rec, offsets=False)
+        by_nodes.append(rec)
+        log(f"proxy budget {budget} done")
+        gc.collect()
+    by_nodes.insert(1, {"node_budget": 800, **{k: main_rec[k] for k in main_rec if k in (
+        "proxy_s", "precompute_s", "proxy_nodes", "frames_s",
+        "contact_frames", "frames_ms_per_contact_frame", "ms_per_contact_frame_best_of_5")}})
+    return by_nodes
+
+
+def scaling_vertices(main_rec) -> list:
+    """Render vertices 6146, 24578 (own simulation each), 98306 (the main case)."""
+    by_verts = []
+    for sub in (5, 6):
+        rec = {}
+        v, f = blob(sub)
+        body_k = ElasticBody(v, f, mass=1.0)
+        rec["render_vertices"] = len(v)
+        with Stage(rec, "simulate"):
+            traj_k, times_k = run_simulation(body_k, 1000)
+        squash_case(body_k, traj_k, times_k, 800, record=rec)
+        log(f"{len(v)} vertices done")
+        by_verts.append({k: rec[k] for k in (
+            "render_vertices", "simulate_s", "proxy_s", "precompute_s", "frames_s",
+            "contact_frames", "frames_ms_per_contact_frame",
+            "ms_per_contact_frame_best_of_5", "offsets_s", "displacements_mb")})
+        del traj_k, body_k
+        gc.collect()
+    by_verts.append({k: main_rec[k] for k in by_verts[0]})
+    return by_verts
+
+
+def main() -> None:
+    quick = "--quick" in sys.argv[1:]
+    t_all = time.perf_counter()
+    load_before = os.getloadavg()[0]
+    out = {}
+    body, traj, times, main_proxy, main_rec = main_case(out)
     if not quick:
-        # -- frames: 250, 500 (prefixes of the same trajectory, same proxy), 1000 (main) ----
-        by_frames = []
-        for k in (250, 500):
-            rec = {"frames": k}
-            sq = Squash(body, [FLOOR], youngs_modulus=YOUNGS, poisson_ratio=NU,
-                        proxy=main_proxy)
-            with Stage(rec, "frames"):
-                idx, disp = sq.frames(traj, times[:k])
-            rec["contact_frames"] = int(len(idx))
-            rec["displacements_mb"] = round(disp.nbytes / 2 ** 20, 1)
-            del disp, sq
-            gc.collect()
-            by_frames.append(rec)
-        by_frames.append({k: main_rec[k] for k in ("frames", "frames_s", "contact_frames",
-                                                   "displacements_mb")})
-        out["scaling_frames"] = by_frames
-        log("frames scaling done")
-
-        # -- proxy nodes: 400, 800 (the main case), 1600 -----------------------------------
-        by_nodes = []
-        for budget in (400, 1600):
-            rec = {"node_budget": budget}
-            squash_case(body, traj, times, budget, record=rec, offsets=False)
-            by_nodes.append(rec)
-            log(f"proxy budget {budget} done")
-            gc.collect()
-        by_nodes.insert(1, {"node_budget": 800, **{k: main_rec[k] for k in main_rec if k in (
-            "proxy_s", "precompute_s", "proxy_nodes", "frames_s",
-            "contact_frames", "frames_ms_per_contact_frame", "ms_per_contact_frame_best_of_5")}})
-        out["scaling_proxy_nodes"] = by_nodes
+        out["scaling_frames"] = scaling_frames(body, traj, times, main_proxy, main_rec)
+        out["scaling_proxy_nodes"] = scaling_nodes(body, traj, times, main_rec)
         del traj, body
         gc.collect()
-
-        # -- render vertices: 6146, 24578 (own simulation each), 98306 (the main case) -----
-        by_verts = []
-        for sub in (5, 6):
-            rec = {}
-            v, f = blob(sub)
-            body_k = ElasticBody(v, f, mass=1.0)
-            rec["render_vertices"] = len(v)
-            with Stage(rec, "simulate"):
-                traj_k, times_k = run_simulation(body_k, 1000)
-            squash_case(body_k, traj_k, times_k, 800, record=rec)
-            log(f"{len(v)} vertices done")
-            by_verts.append({k: rec[k] for k in (
-                "render_vertices", "simulate_s", "proxy_s", "precompute_s", "frames_s",
-                "contact_frames", "frames_ms_per_contact_frame",
-                "ms_per_contact_frame_best_of_5", "offsets_s", "displacements_mb")})
-            del traj_k, body_k
-            gc.collect()
-        by_verts.append({k: main_rec[k] for k in by_verts[0]})
-        out["scaling_render_vertices"] = by_verts
-
+        out["scaling_render_vertices"] = scaling_vertices(main_rec)
     out["peak_ru_maxrss_mb"] = rss_mb()
     out["machine"] = {"python": platform.python_version(), "numpy": np.__version__,
                       "cpus": os.cpu_count(),

@@ -42,6 +42,8 @@ FAR_DEGREE = 2
 DUFFY_ORDER = 7
 _CHUNK_POINTS = 32_000  # (source, quadrature point) pairs per kernel block: stays in cache
 WORKERS = min(2, os.cpu_count() or 1)
+#: near-pair search: faces bucketed by size at these quantiles of the face size
+SIZE_QUANTILES = (0.5, 0.9, 0.99)
 
 
 def settings() -> tuple:
@@ -55,7 +57,7 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float) -> tuple[np.nda
     Both are returned Fortran-ordered (row 3i+k: collocation node i, component k).
 
     Args:
-        vertices: (n, 3) node coordinates [m], validated by :func:`geometry.as_mesh`.
+        vertices: (n, 3) node coordinates [m], validated by :func:`.geometry.as_mesh`.
         faces: (F, 3) int64 outward counter-clockwise triangles.
         nu: Poisson's ratio.
     """
@@ -144,7 +146,7 @@ def near_pairs(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     cent = v[f].mean(axis=1)
     # candidates by centroid distance, faces bucketed by size so that a few large faces
     # do not widen the search for all (closest distance >= centroid distance - size)
-    edges_q = np.quantile(size, [0.5, 0.9, 0.99])
+    edges_q = np.quantile(size, list(SIZE_QUANTILES))
     bucket = np.searchsorted(edges_q, size)
     node_tree = cKDTree(v)
     nodes_l, faces_l = [], []

@@ -29,6 +29,14 @@ from .solver import ElastostaticBEM
 MAX_ACTIVE_SET_ITERATIONS = 100
 #: deepest penetration accepted, as a fraction of the body's extent along the plane normal
 MAX_DEPTH_FRACTION = 0.5
+#: a node is through its plane when its gap exceeds this times the body size [m/m]
+GAP_TOL = 1e-10
+#: world vertices are a rigid motion of the proxy when they fit one within this * size
+RIGID_MISFIT_TOL = 1e-5
+#: a plane normal shorter than this is no direction
+MIN_NORMAL_LENGTH = 1e-12
+#: the gap is first checked on pairs within this times the deepest penetration of a plane
+CANDIDATE_MARGIN = 2.0
 
 
 def _planes(plane_point, plane_normal) -> tuple[np.ndarray, np.ndarray]:
@@ -41,7 +49,7 @@ def _planes(plane_point, plane_normal) -> tuple[np.ndarray, np.ndarray]:
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(nrm))):
         raise ParameterError("plane_normal", "contains non-finite values")
     length = np.linalg.norm(nrm, axis=1)
-    if np.any(length < 1e-12):
+    if np.any(length < MIN_NORMAL_LENGTH):
         raise ParameterError("plane_normal", "must be a non-zero vector")
     return p, nrm / length[:, None]
 
@@ -93,7 +101,7 @@ class ContactDeformer:
         rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
         c = cw - cb @ rot.T
         misfit = np.abs(self.vertices @ rot.T + c - w).max()
-        if misfit > 1e-5 * self.size:
+        if misfit > RIGID_MISFIT_TOL * self.size:
             raise ParameterError("world_vertices", "is not a rigid motion of the proxy vertices "
                                  f"(misfit {misfit:.3g} m)")
         return rot, c
@@ -128,13 +136,13 @@ class ContactDeformer:
     def _solve(self, depth: np.ndarray, nb: np.ndarray):
         """Active-set solve of the contact LCP; depth (n, k) [m], nb (k, 3) body normals.
 
-        Gaps are checked on the pairs within ``2 * max depth`` of their plane (only those can
+        Gaps are checked on the pairs within ``CANDIDATE_MARGIN * max depth`` of their plane (only those can
         be pushed through it); the full field is checked once at the end and the candidate
         margin widened if anything else went through.
         """
         n, k = depth.shape
         flat_depth = depth.ravel()
-        tol = 1e-10 * self.size
+        tol = GAP_TOL * self.size
         active = np.flatnonzero(flat_depth > 0.0)
         if len(active) == 0:
             return np.zeros(3 * n), np.zeros(0), active, 0
@@ -143,7 +151,7 @@ class ContactDeformer:
             self._response.fill(0.0)                        # fault the pages in once, now
         response = self._response
         have = np.zeros(n * k, dtype=bool)
-        margin = 2.0 * flat_depth.max()
+        margin = CANDIDATE_MARGIN * flat_depth.max()
         cand = np.flatnonzero(flat_depth > -margin)
         p = np.zeros(0)
         its = 0

@@ -21,22 +21,23 @@ MIN_QUALITY = 0.08       # reject collapses creating triangles worse than this (
 SELECT_PASSES = 4
 SELECT_FRACTION = 0.25
 MIN_NORMAL_DOT = 0.2     # reject collapses rotating a triangle normal by more than ~78 degrees
+#: Tikhonov weight (times the mean face area) pulling a collapse target to the edge midpoint
+TARGET_REGULARIZATION = 1e-6
+TINY = 1e-300            # floor of divisors that may be zero
 
 
 def triangle_quality(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """4 sqrt(3) area / sum of squared edge lengths per face (F,): 1 equilateral, 0 degenerate."""
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    l2 = ((b - a) ** 2).sum(1) + ((c - b) ** 2).sum(1) + ((a - c) ** 2).sum(1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.nan_to_num(2.0 * np.sqrt(3.0) * area2 / l2)
+    """4 sqrt(3) area / sum of squared edge lengths per face (F,) of vertices v (n, 3) and
+    faces f (F, 3): 1 equilateral, 0 degenerate."""
+    tri = v[f]
+    return _quality(tri, np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
 
 
 def _quadrics(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Area-weighted plane quadrics summed per vertex: (n, 4, 4)."""
     cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     area = 0.5 * np.linalg.norm(cr, axis=1)
-    nrm = cr / np.maximum(2.0 * area, 1e-300)[:, None]
+    nrm = cr / np.maximum(2.0 * area, TINY)[:, None]
     plane = np.concatenate([nrm, -np.einsum("ij,ij->i", nrm, v[f[:, 0]])[:, None]], axis=1)
     kf = area[:, None, None] * plane[:, :, None] * plane[:, None, :]        # (F, 4, 4)
     flat = np.repeat(kf.reshape(len(f), 16), 3, axis=0)
@@ -51,7 +52,7 @@ def _collapse_targets(v, q, edges, mean_area):
     qe = q[a] + q[b]
     mid = 0.5 * (v[a] + v[b])
     length2 = ((v[a] - v[b]) ** 2).sum(1)
-    reg = 1e-6 * mean_area                                   # keeps flat regions well posed
+    reg = TARGET_REGULARIZATION * mean_area                  # keeps flat regions well posed
     mat = qe[:, :3, :3] + reg * np.eye(3)
     rhs = -qe[:, :3, 3] + reg * mid
     # symmetric 3x3 solves by cofactors (batched LAPACK calls on 3x3 blocks are slow)
@@ -64,7 +65,7 @@ def _collapse_targets(v, q, edges, mean_area):
     c12 = m01 * m02 - m00 * m12
     c22 = m00 * m11 - m01 * m01
     det = m00 * c00 + m01 * c01 + m02 * c02
-    ok = np.abs(det) > 1e-300
+    ok = np.abs(det) > TINY
     x = mid.copy()
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_det = 1.0 / det
@@ -133,7 +134,7 @@ def _quality(tri: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """4 sqrt(3) area / sum of squared edges of triangles (k, 3, 3) with cross products (k, 3)."""
     l2 = ((tri[:, 1] - tri[:, 0]) ** 2).sum(1) + ((tri[:, 2] - tri[:, 1]) ** 2).sum(1) \
         + ((tri[:, 0] - tri[:, 2]) ** 2).sum(1)
-    return 2.0 * np.sqrt(3.0) * np.linalg.norm(normal, axis=1) / np.maximum(l2, 1e-300)
+    return 2.0 * np.sqrt(3.0) * np.linalg.norm(normal, axis=1) / np.maximum(l2, TINY)
 
 
 def _incidence(edges, n):
@@ -245,15 +246,25 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target: int,
                 continue                      # the neighbourhoods changed: retry them once
             break
         just_cleared = False
-        keep_v, drop_v = edges[sel, 0], edges[sel, 1]
-        v[keep_v] = x[sel]
-        q[keep_v] = q[keep_v] + q[drop_v]
-        remap = np.arange(n)
-        remap[drop_v] = keep_v
-        f = remap[f]
-        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
-        alive = np.ones(n, dtype=bool)
-        alive[drop_v] = False
-        new_index = np.cumsum(alive) - 1
-        v, f, q, ids = v[alive], new_index[f], q[alive], ids[alive]
+        v, f, q, ids = _collapse(v, f, q, ids, edges[sel], x[sel])
     return v, f
+
+
+def _collapse(v, f, q, ids, edges, x):
+    """Collapse edges (k, 2) with disjoint stars: edges[:, 0] moves to x (k, 3) [m] and
+    takes over the quadric of edges[:, 1], which is removed with its two faces.
+
+    Returns the new (vertices (n - k, 3), faces, quadrics (n - k, 4, 4), original ids).
+    """
+    n = len(v)
+    keep_v, drop_v = edges[:, 0], edges[:, 1]
+    v[keep_v] = x
+    q[keep_v] = q[keep_v] + q[drop_v]
+    remap = np.arange(n)
+    remap[drop_v] = keep_v
+    f = remap[f]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    alive = np.ones(n, dtype=bool)
+    alive[drop_v] = False
+    new_index = np.cumsum(alive) - 1
+    return v[alive], new_index[f], q[alive], ids[alive]

@@ -24,6 +24,12 @@ MIN_NODES_DIVISOR = 4
 CANDIDATE_FACES = 12
 #: a decimated proxy may end this much over the budget, no more
 MAX_OVER_BUDGET = 1.25
+#: smallest node budget accepted
+MIN_BUDGET = 20
+#: before decimation, edges longer than this many target lengths are split ...
+SPLIT_LENGTH = 4.0 / 3.0
+#: ... in at most this many rounds
+SPLIT_ROUNDS = 16
 
 
 def _split_edges(v: np.ndarray, f: np.ndarray, split: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -95,8 +101,8 @@ def build_proxy(vertices, faces, node_budget: int = 800) -> tuple[np.ndarray, np
         budget = int(node_budget)
     except (TypeError, ValueError):
         raise ParameterError("node_budget", "must be an integer") from None
-    if budget < 20:
-        raise ParameterError("node_budget", f"must be at least 20, got {node_budget}")
+    if budget < MIN_BUDGET:
+        raise ParameterError("node_budget", f"must be at least {MIN_BUDGET}, got {node_budget}")
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     if f.ndim == 2 and f.size and np.issubdtype(f.dtype, np.integer) and v.ndim == 2 \
@@ -114,8 +120,8 @@ def build_proxy(vertices, faces, node_budget: int = 800) -> tuple[np.ndarray, np
         return v.copy(), f.copy()
     while len(v) < budget // MIN_NODES_DIVISOR:
         v, f = _split_edges(v, f, np.ones(len(_edge_lengths(v, f)), dtype=bool))
-    for _ in range(16):
-        split = _edge_lengths(v, f) > (4.0 / 3.0) * length
+    for _ in range(SPLIT_ROUNDS):
+        split = _edge_lengths(v, f) > SPLIT_LENGTH * length
         if not np.any(split):
             break
         v, f = _split_edges(v, f, split)

@@ -18,6 +18,10 @@ from .contact import ContactDeformer
 from .proxy import build_proxy, interpolation_matrix
 from ..errors import CancelledError
 
+#: clamp candidates: render vertices within this times the largest proxy displacement
+#: along the normal (a hair over 1, so rounding cannot leave one out)
+CLAMP_REACH = 1.0000001
+
 
 class Squash:
     """Contact deformation of one body.
@@ -83,7 +87,7 @@ class Squash:
         # those already clamped onto another collider) can end below
         clamped = np.zeros(0, dtype=np.int64)
         for _, nb, h0 in touching:
-            reach = 1.0000001 * float(np.abs(du_body @ nb).max())
+            reach = CLAMP_REACH * float(np.abs(du_body @ nb).max())
             cand = np.union1d(np.flatnonzero(h0 < reach), clamped)
             h = h0[cand] + d[cand] @ nb
             low = h < 0.0
