@@ -70,6 +70,7 @@ def edge_problems(faces: np.ndarray, n: int) -> dict[str, np.ndarray]:
 
 
 def _edge_report(edges: np.ndarray, limit: int = REPORTED_EDGES) -> str:
+    """The first ``limit`` of (k, 2) vertex pairs as "(a,b), ... and k more"."""
     shown = ", ".join(f"({a},{b})" for a, b in edges[:limit])
     more = f" and {len(edges) - limit} more" if len(edges) > limit else ""
     return shown + more

@@ -99,6 +99,7 @@ def _far_pass(v, f, normals, areas, nu, ht, gt) -> None:
     symmetric = q == 3 and np.allclose(bary, np.where(np.eye(3, dtype=bool), 2 / 3, 1 / 6))
 
     def block(s: int) -> None:
+        """Columns of source nodes s .. s + step into ``gt`` and ``ht``."""
         e = min(n, s + step)
         m = e - s
         dx = y - v[s:e].T[:, :, None]                                   # (3, m, Q)
@@ -188,6 +189,8 @@ def _pair_terms(v, f, normals, areas, nu, node, face, bary, w):
 
 
 def _pair_block(v, f, normals, areas, nu, node, face, bary, w):
+    """One block of :func:`_pair_terms`: P pairs (node (P,), face (P,)) -> rows, cols, G, H
+    values, each (9 P 3,) (G [m/Pa for E = 1 Pa], H [-])."""
     tri = v[f[face]]                                                    # (P, 3, 3)
     y = np.matmul(bary, tri)                                           # (P, q, 3)
     dx = (y - v[node][:, None, :]).transpose(2, 0, 1)                  # (3, P, q)

@@ -40,6 +40,7 @@ CANDIDATE_MARGIN = 2.0
 
 
 def _planes(plane_point, plane_normal) -> tuple[np.ndarray, np.ndarray]:
+    """Plane points (k, 3) [m] and unit normals (k, 3) from (3,) or (k, 3) inputs."""
     p = np.asarray(plane_point, dtype=np.float64)
     nrm = np.asarray(plane_normal, dtype=np.float64)
     p = p.reshape(1, 3) if p.shape == (3,) else p
@@ -85,6 +86,7 @@ class ContactDeformer:
         self._response = None
 
     def _compute(self) -> np.ndarray:
+        """The transposed free-body compliance (3n, 3n) [m/Pa, E = 1 Pa] of the proxy."""
         bem = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
         return bem.compliance_transposed()
 

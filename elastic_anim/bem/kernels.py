@@ -18,8 +18,7 @@ import numpy as np
 U_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 
 
-def kelvin_stack(dx: np.ndarray, n: np.ndarray, wj: np.ndarray, nu: float,
-                 out: np.ndarray | None = None) -> np.ndarray:
+def kelvin_stack(dx: np.ndarray, n: np.ndarray, wj: np.ndarray, nu: float) -> np.ndarray:
     """Weighted kernel values for many (source, quadrature point) pairs.
 
     Args:
@@ -27,15 +26,13 @@ def kelvin_stack(dx: np.ndarray, n: np.ndarray, wj: np.ndarray, nu: float,
         n: (3, ...) unit normal at y, broadcastable against dx[0].
         wj: (...) quadrature weight times element area [m^2], broadcastable.
         nu: Poisson's ratio.
-        out: optional (15, ...) array (any strides) to write into.
 
     Returns:
         (15, ...) array: rows 0-5 are wj * U*_kl for E = 1 in :data:`U_PAIRS` order [m^3/N],
         rows 6-14 are wj * T*_kl row-major (k, l) [dimensionless].
     """
     shape = dx.shape[1:]
-    if out is None:
-        out = np.empty((15,) + shape)
+    out = np.empty((15,) + shape)
     wj = np.asarray(wj)
     a = 3.0 - 4.0 * nu
     b = 1.0 - 2.0 * nu

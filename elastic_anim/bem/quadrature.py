@@ -13,6 +13,7 @@ import numpy as np
 
 
 def _orbit(a: float, b: float) -> list[list[float]]:
+    """The three barycentric points (3, 3) of the symmetric orbit (a, b, b)."""
     return [[a, b, b], [b, a, b], [b, b, a]]
 
 

@@ -51,6 +51,7 @@ class Squash:
 
     @property
     def proxy_nodes(self) -> int:
+        """Number of BEM nodes of the proxy."""
         return len(self.proxy_local)
 
     def displacement(self, x: np.ndarray, q: np.ndarray, out: np.ndarray | None = None
