@@ -20,17 +20,27 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..errors import ParameterError, SimulationError
-from .cache import cache_key, cached_compliance
+from .cache import cached_compliance, compliance_key
 from .geometry import as_mesh
 from .rigid import RigidBody
-from .solver import ElastostaticBEM, check_material
+from .material import check_material
+from .solver import ElastostaticBEM
 
 MAX_ACTIVE_SET_ITERATIONS = 100
 #: deepest penetration accepted, as a fraction of the body's extent along the plane normal
 MAX_DEPTH_FRACTION = 0.5
+#: a node is through its plane when its gap exceeds this times the body size [m/m]
+GAP_TOL = 1e-10
+#: world vertices are a rigid motion of the proxy when they fit one within this * size
+RIGID_MISFIT_TOL = 1e-5
+#: a plane normal shorter than this is no direction
+MIN_NORMAL_LENGTH = 1e-12
+#: the gap is first checked on pairs within this times the deepest penetration of a plane
+CANDIDATE_MARGIN = 2.0
 
 
 def _planes(plane_point, plane_normal) -> tuple[np.ndarray, np.ndarray]:
+    """Plane points (k, 3) [m] and unit normals (k, 3) from (3,) or (k, 3) inputs."""
     p = np.asarray(plane_point, dtype=np.float64)
     nrm = np.asarray(plane_normal, dtype=np.float64)
     p = p.reshape(1, 3) if p.shape == (3,) else p
@@ -40,7 +50,7 @@ def _planes(plane_point, plane_normal) -> tuple[np.ndarray, np.ndarray]:
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(nrm))):
         raise ParameterError("plane_normal", "contains non-finite values")
     length = np.linalg.norm(nrm, axis=1)
-    if np.any(length < 1e-12):
+    if np.any(length < MIN_NORMAL_LENGTH):
         raise ParameterError("plane_normal", "must be a non-zero vector")
     return p, nrm / length[:, None]
 
@@ -52,7 +62,7 @@ class ContactDeformer:
         vertices: (n, 3) proxy vertices in the body frame [m] (relative to the centre of mass).
         faces: (F, 3) outward triangles of the closed proxy.
         youngs_modulus: E [Pa] (only scales the pressures).
-        poisson_ratio: nu in [0, 0.4999].
+        poisson_ratio: nu in [0, NU_MAX] (see :mod:`.material`).
         cache_dir: folder for the .npz compliance cache, or None for memory-only caching.
 
     Attributes after :meth:`deform`: ``peak_pressure`` [Pa], ``pressures`` (n,) nodal contact
@@ -66,7 +76,7 @@ class ContactDeformer:
         self.n = len(self.vertices)
         self.body = RigidBody(self.vertices, self.faces)
         self.size = float(np.linalg.norm(np.ptp(self.vertices, axis=0)))
-        key = cache_key(self.vertices, self.faces, self.poisson_ratio)
+        key = compliance_key(self.vertices, self.faces, self.poisson_ratio)
         self.compliance_t, self.cache_source = cached_compliance(
             key, 3 * self.n, self._compute, cache_dir)
         self.peak_pressure = 0.0
@@ -76,6 +86,7 @@ class ContactDeformer:
         self._response = None
 
     def _compute(self) -> np.ndarray:
+        """The transposed free-body compliance (3n, 3n) [m/Pa, E = 1 Pa] of the proxy."""
         bem = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
         return bem.compliance_transposed()
 
@@ -92,7 +103,7 @@ class ContactDeformer:
         rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
         c = cw - cb @ rot.T
         misfit = np.abs(self.vertices @ rot.T + c - w).max()
-        if misfit > 1e-5 * self.size:
+        if misfit > RIGID_MISFIT_TOL * self.size:
             raise ParameterError("world_vertices", "is not a rigid motion of the proxy vertices "
                                  f"(misfit {misfit:.3g} m)")
         return rot, c
@@ -127,13 +138,13 @@ class ContactDeformer:
     def _solve(self, depth: np.ndarray, nb: np.ndarray):
         """Active-set solve of the contact LCP; depth (n, k) [m], nb (k, 3) body normals.
 
-        Gaps are checked on the pairs within ``2 * max depth`` of their plane (only those can
+        Gaps are checked on the pairs within ``CANDIDATE_MARGIN * max depth`` of their plane (only those can
         be pushed through it); the full field is checked once at the end and the candidate
         margin widened if anything else went through.
         """
         n, k = depth.shape
         flat_depth = depth.ravel()
-        tol = 1e-10 * self.size
+        tol = GAP_TOL * self.size
         active = np.flatnonzero(flat_depth > 0.0)
         if len(active) == 0:
             return np.zeros(3 * n), np.zeros(0), active, 0
@@ -142,7 +153,7 @@ class ContactDeformer:
             self._response.fill(0.0)                        # fault the pages in once, now
         response = self._response
         have = np.zeros(n * k, dtype=bool)
-        margin = 2.0 * flat_depth.max()
+        margin = CANDIDATE_MARGIN * flat_depth.max()
         cand = np.flatnonzero(flat_depth > -margin)
         p = np.zeros(0)
         its = 0

@@ -16,7 +16,11 @@ import numpy as np
 from .. import rotation as rot
 from .contact import ContactDeformer
 from .proxy import build_proxy, interpolation_matrix
-from ..errors import CancelledError, ParameterError
+from ..errors import CancelledError
+
+#: clamp candidates: render vertices within this times the largest proxy displacement
+#: along the normal (a hair over 1, so rounding cannot leave one out)
+CLAMP_REACH = 1.0000001
 
 
 class Squash:
@@ -26,7 +30,7 @@ class Squash:
         body: ``ElasticBody`` (its vertices are the render vertices).
         colliders: list of ``PlaneCollider``.
         youngs_modulus: Pa (only scales reported pressures: displacements are prescribed).
-        poisson_ratio: 0 .. 0.4999; near 0.5 the volume is kept (the bulge).
+        poisson_ratio: 0 .. NU_MAX (0.4999); near 0.5 the volume is kept (the bulge).
         node_budget: proxy size when the mesh is larger (or badly shaped).
         cache_dir: folder for the compliance cache (None: memory only).
         proxy: optional (vertices (p,3), faces (q,3)) in the frame of ``body.vertices``.
@@ -47,6 +51,7 @@ class Squash:
 
     @property
     def proxy_nodes(self) -> int:
+        """Number of BEM nodes of the proxy."""
         return len(self.proxy_local)
 
     def displacement(self, x: np.ndarray, q: np.ndarray, out: np.ndarray | None = None
@@ -83,7 +88,7 @@ class Squash:
         # those already clamped onto another collider) can end below
         clamped = np.zeros(0, dtype=np.int64)
         for _, nb, h0 in touching:
-            reach = 1.0000001 * float(np.abs(du_body @ nb).max())
+            reach = CLAMP_REACH * float(np.abs(du_body @ nb).max())
             cand = np.union1d(np.flatnonzero(h0 < reach), clamped)
             h = h0[cand] + d[cand] @ nb
             low = h < 0.0
@@ -118,10 +123,3 @@ class Squash:
             out = out[keep]
         return idx[keep].astype(np.int64), out
 
-
-def check_material(youngs_modulus: float, poisson_ratio: float):
-    """Typed errors for the material settings, named as the user sees them."""
-    if not np.isfinite(youngs_modulus) or youngs_modulus <= 0:
-        raise ParameterError("youngs_modulus", f"must be a positive number of Pa, got {youngs_modulus}")
-    if not np.isfinite(poisson_ratio) or not 0.0 <= poisson_ratio <= 0.4999:
-        raise ParameterError("poisson_ratio", f"must be within 0 .. 0.4999, got {poisson_ratio}")
