@@ -27,6 +27,7 @@ import shutil
 import sys
 import tempfile
 import time
+import types
 
 USER_DIR = tempfile.mkdtemp(prefix="elastic_anim_bench_user_")
 os.environ["BLENDER_USER_RESOURCES"] = USER_DIR      # before bpy is imported
@@ -41,11 +42,27 @@ EXT = "bl_ext.user_default.elastic_anim"
 FPS = 24
 
 
+#: Modules of the installed extension the benchmarks time or read, by short name.
+MODULES = {"inputs": "operators.gather.inputs", "pipeline": "operators.pipeline",
+           "squash": "operators.squash.compute", "keys": "operators.squash.keys",
+           "disk_cache": "operators.squash.disk_cache", "bpy_io": "operators.bpy_io"}
+
+
 def install():
+    """Install the zip; returns (namespace of the ``MODULES``, the bundled engine package)."""
     extension_zip.install(extension_zip.ensure_built(stdout=sys.stderr))
-    return (importlib.import_module(EXT + ".operators.shape_keys"),
-            importlib.import_module(EXT + ".operators.pipeline"),
-            importlib.import_module(EXT + ".elastic_anim"))
+    ext = types.SimpleNamespace(**{k: importlib.import_module(f"{EXT}.{v}")
+                                   for k, v in MODULES.items()})
+    return ext, importlib.import_module(EXT + ".elastic_anim")
+
+
+def wrap_stages(timer, ext) -> None:
+    """Time the stages of a bake: gather, rigid simulate/write, squash compute/write."""
+    timer.wrap(ext.inputs, "gather", "gather")
+    timer.wrap(ext.pipeline, "simulate", "rigid_simulate")
+    timer.wrap(ext.pipeline, "write", "rigid_write")
+    timer.wrap(ext.squash, "compute", "squash_compute")
+    timer.wrap(ext.keys, "write", "squash_write")
 
 
 class StageTimer:
@@ -72,19 +89,19 @@ class StageTimer:
         return {k: round(v, 4) for k, v in out.items()}
 
 
-def forget_memory(shape_keys, engine):
+def forget_memory(ext, engine):
     """Empty the in-process caches (proxy, Squash objects, compliance); disk files stay."""
-    getattr(shape_keys, "_SQUASH_MEMORY", {}).clear()
+    ext.squash.clear_memory()
     engine.bem.cache.clear_memory_cache()
 
 
-def empty_caches(shape_keys, engine):
+def empty_caches(ext, engine):
     """Cold: no cache file, nothing in memory."""
-    forget_memory(shape_keys, engine)
-    folder = shape_keys.cache_folder()
+    forget_memory(ext, engine)
+    folder = ext.disk_cache.cache_folder()
     if folder and os.path.isdir(folder):
         shutil.rmtree(folder)
-    return shape_keys.cache_folder()
+    return ext.disk_cache.cache_folder()
 
 
 def reset_scene(frames):
@@ -109,14 +126,14 @@ def add_ball(subdivisions, name):
     return obj
 
 
-def timed_bake(obj, timer, shape_keys):
+def timed_bake(obj, timer, ext):
     t0 = time.perf_counter()
     result = bpy.ops.elastic_anim.bake(object_name=obj.name)
     seconds = time.perf_counter() - t0
     assert result == {'FINISHED'}, result
     stages = timer.take()
     squash = {k: (round(v, 4) if isinstance(v, float) else v)
-              for k, v in shape_keys.LAST_TIMINGS.items()}
+              for k, v in ext.squash.LAST_TIMINGS.items()}
     return seconds, stages, squash
 
 
@@ -149,11 +166,11 @@ def softbody_bake(subdivisions, frames):
     return seconds, low
 
 
-def proxy_precompute(engine, shape_keys, vertices, faces, budget, nu, youngs):
+def proxy_precompute(engine, ext, vertices, faces, budget, nu, youngs):
     """Engine proxy + ContactDeformer (compliance) + Squash interpolation, empty caches."""
     folder = tempfile.mkdtemp(prefix="elastic_anim_bench_cache_")
     try:
-        forget_memory(shape_keys, engine)
+        forget_memory(ext, engine)
         body = engine.mesh.ElasticBody(vertices, faces, mass=1.0)
         t0 = time.perf_counter()
         pv, pf = engine.bem.build_proxy(body.vertices, body.faces, budget)
@@ -178,13 +195,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--budgets", default="400,800,1600")
     args = ap.parse_args(argv)
     started = time.perf_counter()
-    shape_keys, pipeline, engine = install()
+    ext, engine = install()
     timer = StageTimer()
-    timer.wrap(pipeline, "gather", "gather")
-    timer.wrap(pipeline, "simulate", "rigid_simulate")
-    timer.wrap(pipeline, "write", "rigid_write")
-    timer.wrap(shape_keys, "compute", "squash_compute")
-    timer.wrap(shape_keys, "write", "squash_write")
+    wrap_stages(timer, ext)
 
     reset_scene(args.frames)
     obj = add_ball(args.subdivisions, "Ball")
@@ -195,24 +208,24 @@ def main(argv=None) -> dict:
            "blender": bpy.app.version_string, "vertices": n_vertices, "frames": args.frames,
            "fps": FPS, "throw": {"height_m": 2.0, "velocity_m_s": [1.5, 0.0, 0.0]},
            "poisson_ratio": round(settings.poisson_ratio, 4), "bem_nodes": settings.bem_nodes,
-           "cache_folder": "<tmp user>/" + os.path.relpath(shape_keys.cache_folder(), USER_DIR),
+           "cache_folder": "<tmp user>/" + os.path.relpath(ext.disk_cache.cache_folder(), USER_DIR),
            "load_average_start": [round(x, 2) for x in os.getloadavg()]}
 
     colds = []                  # cold twice (caches emptied before each), the faster one kept
     for _ in range(2):
-        empty_caches(shape_keys, engine)
-        colds.append(timed_bake(obj, timer, shape_keys))
+        empty_caches(ext, engine)
+        colds.append(timed_bake(obj, timer, ext))
     cold, cold_stages, cold_squash = min(colds, key=lambda run: run[0])
-    warm, warm_stages, warm_squash = timed_bake(obj, timer, shape_keys)
-    warm2, _, _ = timed_bake(obj, timer, shape_keys)
+    warm, warm_stages, warm_squash = timed_bake(obj, timer, ext)
+    warm2, _, _ = timed_bake(obj, timer, ext)
     # warm caches but a changed contact constant: the motion is integrated again
     kappa0 = settings.kappa
     settings.kappa = kappa0 * 1.2
-    changed, changed_stages, _ = timed_bake(obj, timer, shape_keys)
+    changed, changed_stages, _ = timed_bake(obj, timer, ext)
     settings.kappa = kappa0
-    timed_bake(obj, timer, shape_keys)
-    forget_memory(shape_keys, engine)
-    disk, disk_stages, disk_squash = timed_bake(obj, timer, shape_keys)
+    timed_bake(obj, timer, ext)
+    forget_memory(ext, engine)
+    disk, disk_stages, disk_squash = timed_bake(obj, timer, ext)
     record = obj.elastic_anim.bake
     contact_frames = int(cold_squash.get("contact_frames", 0))
     out.update({
@@ -232,12 +245,12 @@ def main(argv=None) -> dict:
     })
     # the engine's precompute per node budget, empty caches (rest pose of the bake, world)
     bpy.context.scene.frame_set(1)
-    vertices = pipeline.bpy_io.transform_points(
-        np.array([list(r) for r in obj.matrix_world]), pipeline.bpy_io.mesh_vertices(obj.data))
-    faces = pipeline.bpy_io.mesh_triangles(obj.data)
+    vertices = ext.bpy_io.transform_points(
+        np.array([list(r) for r in obj.matrix_world]), ext.bpy_io.mesh_vertices(obj.data))
+    faces = ext.bpy_io.mesh_triangles(obj.data)
     out["precompute"] = []
     for budget in map(int, args.budgets.split(",")):   # best of 2 up to 800 nodes, else 1
-        runs = [proxy_precompute(engine, shape_keys, vertices, faces, budget,
+        runs = [proxy_precompute(engine, ext, vertices, faces, budget,
                                  settings.poisson_ratio, settings.youngs_modulus)
                 for _ in range(2 if budget <= 800 else 1)]
         out["precompute"].append(min(runs, key=lambda r: r["total_s"]))

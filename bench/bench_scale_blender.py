@@ -1,5 +1,5 @@
-"""A 100k-vertex mesh baked for 1000 frames through the installed extension (issue "Hard to
-break", Scale): the whole operator (rigid bake, BEM squash on shape keys, markers), then a
+"""A 100k-vertex mesh baked for 1000 frames through the installed extension (the scale
+requirement): the whole operator (rigid bake, BEM squash on shape keys, markers), then a
 save of the .blend, with seconds per stage and the peak resident memory of the process.
 
 Prints one JSON object. Run: ``.venv/bin/python bench/bench_scale_blender.py`` (about 2-3
@@ -31,15 +31,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--segments", type=int, default=443)
     args = ap.parse_args(argv)
     started = time.perf_counter()
-    shape_keys, pipeline, engine = bench_bake.install()
+    ext, engine = bench_bake.install()
     timer = bench_bake.StageTimer()
-    timer.wrap(pipeline, "gather", "gather")
-    timer.wrap(pipeline, "simulate", "rigid_simulate")
-    timer.wrap(pipeline, "write", "rigid_write")
-    timer.wrap(shape_keys, "compute", "squash_compute")
-    timer.wrap(shape_keys, "write", "squash_write")
+    bench_bake.wrap_stages(timer, ext)
     bench_bake.reset_scene(args.frames)
-    bench_bake.empty_caches(shape_keys, engine)
+    bench_bake.empty_caches(ext, engine)
     bpy.ops.mesh.primitive_uv_sphere_add(segments=args.segments, ring_count=args.segments // 2,
                                          radius=1.0, location=(0.0, 0.0, 2.0))
     obj = bpy.context.active_object
@@ -49,7 +45,7 @@ def main(argv=None) -> dict:
            "cpus": os.cpu_count(), "vertices": len(obj.data.vertices), "frames": args.frames,
            "bem_nodes": obj.elastic_anim.bem_nodes, "rss_before_mb": rss_mb(),
            "load_average_start": [round(x, 2) for x in os.getloadavg()]}
-    seconds, stages, squash = bench_bake.timed_bake(obj, timer, shape_keys)
+    seconds, stages, squash = bench_bake.timed_bake(obj, timer, ext)
     out.update(bake_s=round(seconds, 2), stages=stages, squash=squash,
                contacts=int(obj.elastic_anim.bake.contacts),
                shape_keys=len(obj.data.shape_keys.key_blocks) if obj.data.shape_keys else 0,

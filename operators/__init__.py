@@ -1,22 +1,28 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Operators and everything that reads or writes Blender data (no physics here).
 
-Modules: ``bake`` (the operators), ``pipeline`` (gather -> simulate -> write), ``bpy_io``
-(bulk mesh/action I/O across Blender versions), ``transform`` (trajectory -> channels, numpy),
-``collider`` (floor plane), ``state`` (undo record), ``progress``; issue 4: ``markers``
-(marker Empties and path curves), ``segments`` (per-bounce constants), ``refit`` (refit and
-reset operators), ``handlers`` (the depsgraph handler noticing dragged markers, timers);
-``problems`` (select the edges that keep a mesh from being closed).
+One object's bake reads top-down: ``gather/`` (inputs and checks) -> ``pipeline`` (simulate,
+write the keys) -> ``squash/`` (shape keys) -> ``markers/`` (marker Empties, path); the
+``bake/`` job runs them for every target, ``refit/`` fits the bounces to dragged markers and
+rebakes through the bake operator. Shared: ``bpy_io`` (bulk mesh/action I/O across Blender
+versions), ``transform`` (trajectory -> channels, numpy), ``progress``, ``selection`` (which
+objects an operator works on).
 """
 
-from . import bake, handlers, problems, refit
+from .bake import clear, operator
+from .gather import problem_edges
+from .markers import handler
+from .refit import operator as refit_operator
+from .refit import pin, reset
 
-CLASSES = bake.CLASSES + refit.CLASSES + problems.CLASSES
+CLASSES = (operator.CLASSES + clear.CLASSES + refit_operator.CLASSES + reset.CLASSES
+           + pin.CLASSES + problem_edges.CLASSES)
 
 
 def register_handlers() -> None:
-    handlers.register()
+    """The depsgraph/undo/load handlers and the ui hooks (after the classes)."""
+    handler.register()
 
 
 def unregister_handlers() -> None:
-    handlers.unregister()
+    handler.unregister()

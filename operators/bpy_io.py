@@ -21,12 +21,6 @@ def matrix_to_numpy(matrix) -> np.ndarray:
     return np.array([list(row) for row in matrix], dtype=np.float64)
 
 
-def numpy_to_matrix(array: np.ndarray):
-    """(4, 4) array -> mathutils Matrix."""
-    from mathutils import Matrix
-    return Matrix([list(map(float, row)) for row in np.asarray(array)])
-
-
 def mesh_vertices(mesh: bpy.types.Mesh) -> np.ndarray:
     """(n, 3) float64 rest coordinates of a mesh (object space)."""
     co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)

@@ -19,23 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(k, 4) unit quaternions w, x, y, z -> (k, 3, 3) rotation matrices."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    m = np.empty((len(q), 3, 3))
-    m[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    m[:, 0, 1] = 2 * (x * y - w * z)
-    m[:, 0, 2] = 2 * (x * z + w * y)
-    m[:, 1, 0] = 2 * (x * y + w * z)
-    m[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    m[:, 1, 2] = 2 * (y * z - w * x)
-    m[:, 2, 0] = 2 * (x * z - w * y)
-    m[:, 2, 1] = 2 * (y * z + w * x)
-    m[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return m
+from ..elastic_anim import rotation
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
@@ -117,7 +101,7 @@ def basis_channels(m0: np.ndarray, parent: np.ndarray, scale: np.ndarray, com0: 
     positions = np.asarray(positions, dtype=np.float64)
     k = len(positions)
     world = np.zeros((k, 4, 4))
-    rot = quat_to_matrix(orientations)
+    rot = rotation.to_matrices(orientations)
     world[:, :3, :3] = rot
     # T(x) R T(-c0): translation x - R c0.
     world[:, :3, 3] = positions - np.einsum("kij,j->ki", rot, np.asarray(com0, dtype=np.float64))

@@ -134,11 +134,12 @@ def main(argv=None) -> int:
         bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
                                                  enable_on_install=True)
         pipeline = importlib.import_module(EXT_MODULE + ".operators.pipeline")
+        gather = importlib.import_module(EXT_MODULE + ".operators.gather.inputs").gather
 
         ball, floor = build_scene(bpy)
         scene = bpy.context.scene
         # The same inputs the operator reads, simulated once more for a dense curve.
-        inputs = pipeline.gather(bpy.context, ball)
+        inputs = gather(bpy.context, ball)
         result = pipeline.simulate(inputs)
         traj = result.trajectory
         dense_t = np.linspace(0.0, inputs.duration, 2000)

@@ -27,8 +27,8 @@ def _curve_points(bpy, name):
 def run(bpy, ball, out: str, log) -> dict:
     """Drag, refit, rebake; write ``demo_refit.png``. Returns numbers for the log."""
     import numpy as np
-    markers = importlib.import_module(EXT_MODULE + ".operators.markers")
-    refit_mod = importlib.import_module(EXT_MODULE + ".operators.refit")
+    markers = importlib.import_module(EXT_MODULE + ".operators.markers.objects")
+    refit_mod = importlib.import_module(EXT_MODULE + ".operators.refit.run")
 
     s = ball.elastic_anim
     s.auto_refit = False             # the script path: refit explicitly

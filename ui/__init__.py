@@ -1,9 +1,15 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Settings (PropertyGroups) and the sidebar panels."""
+"""Settings (PropertyGroups) and the sidebar panels; never imports ``operators``.
 
-from . import panels, properties, segments
+Modules: ``properties`` (``Object.elastic_anim``), ``segments`` (per-bounce constants and
+pins), ``fields`` (property definitions shared by both), ``panels`` (Bake, Physics, Launch,
+Squash), ``direct`` (the bounce list and the Direct panel), ``idnames`` (every operator and
+panel idname), ``hooks`` (property updates that call into the operators).
+"""
+
+from . import direct, panels, properties
 
 #: Registered before ``Object.elastic_anim`` is created.
 PROPERTY_CLASSES = properties.CLASSES
 #: Registered after the operators.
-UI_CLASSES = panels.CLASSES + segments.UI_CLASSES
+UI_CLASSES = panels.CLASSES + direct.CLASSES

@@ -3,8 +3,12 @@
 
 import bpy
 
+from . import idnames
 
-class _ElasticPanel:
+
+class ElasticPanel:
+    """Where every panel of ours lives (3D View sidebar, tab "Elastic"); shown for meshes."""
+
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "Elastic"
@@ -15,9 +19,17 @@ class _ElasticPanel:
         return obj is not None and obj.type == 'MESH'
 
 
-class VIEW3D_PT_elastic_anim(_ElasticPanel, bpy.types.Panel):
+def settings_column(layout, context):
+    """(``Object.elastic_anim`` of the active object, a property-split column to draw it in)."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return context.object.elastic_anim, layout.column()
+
+
+class VIEW3D_PT_elastic_anim(ElasticPanel, bpy.types.Panel):
     """Bake / Clear and the state of the bake of the active object."""
 
+    bl_idname = idnames.MAIN_PANEL
     bl_label = "Elastic Anim"
 
     def draw_header(self, context):
@@ -28,10 +40,10 @@ class VIEW3D_PT_elastic_anim(_ElasticPanel, bpy.types.Panel):
         settings = context.object.elastic_anim
         row = layout.row(align=True)
         row.scale_y = 1.3
-        row.operator("elastic_anim.bake", text="Rebake" if settings.bake.baked else "Bake",
+        row.operator(idnames.BAKE, text="Rebake" if settings.bake.baked else "Bake",
                      icon='PHYSICS')
-        row.operator("elastic_anim.clear_bake", text="Clear", icon='X')
-        layout.operator("elastic_anim.select_problem_edges", icon='EDGESEL')
+        row.operator(idnames.CLEAR_BAKE, text="Clear", icon='X')
+        layout.operator(idnames.SELECT_PROBLEM_EDGES, icon='EDGESEL')
         state = settings.bake
         if state.baked:
             layout.label(text=f"Baked frames {state.frame_start}-{state.frame_end}, "
@@ -40,18 +52,14 @@ class VIEW3D_PT_elastic_anim(_ElasticPanel, bpy.types.Panel):
             layout.label(text="Not baked", icon='INFO')
 
 
-class VIEW3D_PT_elastic_anim_physics(_ElasticPanel, bpy.types.Panel):
+class VIEW3D_PT_elastic_anim_physics(ElasticPanel, bpy.types.Panel):
     """Mass, contact constants and the floor."""
 
     bl_label = "Physics"
-    bl_parent_id = "VIEW3D_PT_elastic_anim"
+    bl_parent_id = idnames.MAIN_PANEL
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        settings = context.object.elastic_anim
-        col = layout.column()
+        settings, col = settings_column(self.layout, context)
         col.prop(settings, "mass")
         col.prop(settings, "kappa")
         col.prop(settings, "damping")
@@ -65,18 +73,14 @@ class VIEW3D_PT_elastic_anim_physics(_ElasticPanel, bpy.types.Panel):
             col.label(text="Gravity off in the scene settings", icon='ERROR')
 
 
-class VIEW3D_PT_elastic_anim_launch(_ElasticPanel, bpy.types.Panel):
+class VIEW3D_PT_elastic_anim_launch(ElasticPanel, bpy.types.Panel):
     """Initial velocity, spin and the frame range."""
 
     bl_label = "Launch"
-    bl_parent_id = "VIEW3D_PT_elastic_anim"
+    bl_parent_id = idnames.MAIN_PANEL
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        settings = context.object.elastic_anim
-        col = layout.column()
+        settings, col = settings_column(self.layout, context)
         col.prop(settings, "initial_velocity")
         col.prop(settings, "initial_angular_velocity")
         col.prop(settings, "use_scene_range")
@@ -86,21 +90,17 @@ class VIEW3D_PT_elastic_anim_launch(_ElasticPanel, bpy.types.Panel):
         sub.prop(settings, "frame_end")
 
 
-class VIEW3D_PT_elastic_anim_squash(_ElasticPanel, bpy.types.Panel):
+class VIEW3D_PT_elastic_anim_squash(ElasticPanel, bpy.types.Panel):
     """The squash at every contact (shape keys): material and BEM resolution."""
 
     bl_label = "Squash"
-    bl_parent_id = "VIEW3D_PT_elastic_anim"
+    bl_parent_id = idnames.MAIN_PANEL
 
     def draw_header(self, context):
         self.layout.prop(context.object.elastic_anim, "deform", text="")
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        settings = context.object.elastic_anim
-        col = layout.column()
+        settings, col = settings_column(self.layout, context)
         col.enabled = settings.deform
         col.prop(settings, "poisson_ratio")
         col.prop(settings, "youngs_modulus")

@@ -11,7 +11,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
-from . import segments as _segments
+from . import fields, segments
 
 
 class ElasticAnimBakeState(bpy.types.PropertyGroup):
@@ -41,7 +41,7 @@ class ElasticAnimBakeState(bpy.types.PropertyGroup):
     frame_end: IntProperty(options={'HIDDEN'})
     contacts: IntProperty(options={'HIDDEN'})
     seconds: FloatProperty(options={'HIDDEN'})
-    # The squash (issue 3, operators/shape_keys.py): what the shape-key bake created.
+    # The squash (operators/squash/): what the shape-key bake created.
     basis_created: BoolProperty(options={'HIDDEN'},
                                 description="The bake added the 'Basis' shape key")
     shape_action_name: StringProperty(options={'HIDDEN'},
@@ -70,15 +70,12 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
     mass: FloatProperty(
         name="Mass", default=1.0, min=1e-6, soft_min=1e-3, soft_max=1e3, unit='MASS',
         description="Mass of the body (kg)")
-    kappa: FloatProperty(
-        name="Stiffness", default=1.0e4, min=1e-3, soft_min=1e2, soft_max=1e9, precision=1,
-        step=1000,
-        description="Contact stiffness kappa of equation (1), N/m^3: force per penetrating "
-                    "volume. Lower is softer and sinks deeper")
-    damping: FloatProperty(
-        name="Damping", default=1.0, min=0.0, soft_max=100.0,
-        description="Contact damping R (N s/m), acts only while in contact; higher loses "
-                    "more height per bounce")
+    kappa: fields.kappa_property(
+        "Contact stiffness kappa of equation (1), N/m^3: force per penetrating volume. Lower "
+        "is softer and sinks deeper")
+    damping: fields.damping_property(
+        "Contact damping R (N s/m), acts only while in contact; higher loses more height per "
+        "bounce")
     air_drag: FloatProperty(
         name="Air Drag", default=0.0, min=0.0, soft_max=10.0,
         description="Linear air drag in flight (N s/m)")
@@ -98,10 +95,10 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
                              description="First baked frame (the initial pose, t = 0)")
     frame_end: IntProperty(name="End", default=250, min=0, description="Last baked frame")
     bake: PointerProperty(type=ElasticAnimBakeState, options={'HIDDEN'})
-    # Directing the bounce (issue 4): per-bounce constants, pins and refit options.
-    segments: CollectionProperty(type=_segments.ElasticAnimSegment, name="Bounces")
+    # Directing the bounce: per-bounce constants, pins and refit options.
+    segments: CollectionProperty(type=segments.ElasticAnimSegment, name="Bounces")
     active_segment: IntProperty(name="Active Bounce", default=0, options={'HIDDEN'})
-    pins: CollectionProperty(type=_segments.ElasticAnimPin, name="Pinned Markers")
+    pins: CollectionProperty(type=segments.ElasticAnimPin, name="Pinned Markers")
     auto_refit: BoolProperty(
         name="Auto Refit", default=True,
         description="Refit and rebake as soon as a dragged marker is released")
@@ -120,7 +117,7 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         description="Let the refit tilt the contact force of each bounce (a bumpy floor), "
                     "needed for sideways moves")
     max_deflection_deg: FloatProperty(
-        name="Max Tilt", default=10.0, min=0.0, max=45.0, subtype='NONE',
+        name="Max Tilt", default=10.0, min=0.0, max=fields.MAX_TILT_DEG, subtype='NONE',
         description="Largest tilt of the contact force per bounce, degrees (with Floor Tilt)")
     launch_fitted: BoolProperty(options={'HIDDEN'},
                                 description="initial_velocity was set by a refit")
@@ -128,7 +125,7 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
                                        description="initial_velocity before the first refit")
     refit_report: StringProperty(options={'HIDDEN'},
                                  description="Summary of the last refit ('!' lines: warnings)")
-    # The squash at every contact (issue 3).
+    # The squash at every contact.
     deform: BoolProperty(
         name="Deform", default=True,
         description="Squash the mesh at every frame in contact (BEM elasticity), baked onto "
@@ -155,4 +152,4 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
 
 
 #: Registration order matters: nested groups first.
-CLASSES = _segments.PROPERTY_CLASSES + (ElasticAnimBakeState, ElasticAnimSettings)
+CLASSES = segments.PROPERTY_CLASSES + (ElasticAnimBakeState, ElasticAnimSettings)

@@ -46,14 +46,6 @@ def triangles(obj) -> np.ndarray:
     return tris.reshape(-1, 3)
 
 
-def simulate_fn():
-    """The engine's ``simulate`` (from ``dynamics`` or ``simulate``)."""
-    dyn = importlib.import_module(EXT_MODULE + ".elastic_anim.dynamics")
-    if hasattr(dyn, "simulate"):
-        return dyn.simulate
-    return importlib.import_module(EXT_MODULE + ".elastic_anim.dynamics").simulate
-
-
 def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1))):
     """Independent engine run from the object's current world geometry and settings.
 
@@ -68,7 +60,7 @@ def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1))):
     frames = np.arange(first, last + 1)
     fps = scene.render.fps / scene.render.fps_base
     times = (frames - first) / fps
-    traj = simulate_fn()(
+    traj = eng.dynamics.simulate(
         body, colliders=[eng.dynamics.PlaneCollider(point=plane[0], normal=plane[1])],
         gravity=tuple(scene.gravity) if scene.use_gravity else (0, 0, 0),
         position=body.center_of_mass, velocity=tuple(s.initial_velocity),
@@ -76,11 +68,7 @@ def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1))):
         contact=eng.dynamics.ContactParams(kappa=s.kappa, damping=s.damping),
         air_drag=s.air_drag, duration=float(times[-1]))
     pos, quat, _ = traj.sample(times)
-    w, x, y, z = np.asarray(quat).T
-    rot = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+    rot = importlib.import_module(EXT_MODULE + ".elastic_anim.rotation").to_matrices(quat)
     verts = np.asarray(pos)[:, None, :] + np.einsum("kij,nj->kni", rot, rest - body.center_of_mass)
     return frames, np.asarray(pos), verts, traj, rest
 

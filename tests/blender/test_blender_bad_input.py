@@ -6,7 +6,7 @@ import bmesh  # noqa: E402  (after bpy)
 import numpy as np
 import pytest
 
-from blender_helpers import add_icosphere
+from blender_helpers import RecordingLayout, add_icosphere
 from robust_helpers import (mod, scene_state, assert_same, select_only, ball, open_icosphere, boundary_edges, two_tetrahedra, NAN)
 
 
@@ -53,7 +53,7 @@ def _flat():
 
 
 def _huge(monkeypatch):
-    monkeypatch.setattr(mod("operators.pipeline"), "MAX_VERTICES", 40)
+    monkeypatch.setattr(mod("operators.gather.checks"), "MAX_VERTICES", 40)
     obj = add_icosphere(name="Big")
     assert len(obj.data.vertices) == 42
     return obj, r"'Big' has 42 vertices, more than the 40 .*lower-resolution"
@@ -260,26 +260,6 @@ def test_select_problem_edges_non_manifold_and_closed(ext, scene, capfd):
 def test_panel_has_the_problem_edges_button(ext, scene):
     add_icosphere()
     log = []
-
-    class Layout:
-        use_property_split = use_property_decorate = False
-        enabled = True
-        scale_y = 1.0
-
-        def prop(self, *a, **k):
-            pass
-
-        def operator(self, idname, **k):
-            log.append(idname)
-
-        def label(self, **k):
-            pass
-
-        def row(self, **k):
-            return self
-
-        column = row
-
-    fake = type("P", (), {"layout": Layout()})()
+    fake = type("P", (), {"layout": RecordingLayout(log)})()
     bpy.types.VIEW3D_PT_elastic_anim.draw(fake, bpy.context)
     assert "elastic_anim.select_problem_edges" in log

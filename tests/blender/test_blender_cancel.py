@@ -46,7 +46,7 @@ def test_cancelled_bake_changes_nothing(ext, scene, monkeypatch, rebake, where, 
         assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
         a.elastic_anim.kappa = 2.0e4
     before = scene_state()
-    bake_mod = mod("operators.bake")
+    bake_mod = mod("operators.bake.operator")
     stop = _StopAt(bake_mod.Progress, where)
     monkeypatch.setattr(bake_mod, "Progress", stop)
     capfd.readouterr()
@@ -64,7 +64,7 @@ def test_keyboard_interrupt_leaves_scene_and_file_untouched(ext, scene, monkeypa
     bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
     size = os.path.getsize(path)
     before = scene_state()
-    bake_mod = mod("operators.bake")
+    bake_mod = mod("operators.bake.operator")
     stop = _StopAt(bake_mod.Progress, where, raise_interrupt=True)
     monkeypatch.setattr(bake_mod, "Progress", stop)
     with pytest.raises(RuntimeError, match="KeyboardInterrupt"):     # the script stops
@@ -86,7 +86,7 @@ def test_failed_write_is_taken_back(ext, scene, monkeypatch, error):
     assert smile is not None
     select_only(a, b, active=a)
     before = scene_state()
-    sk = mod("operators.shape_keys")
+    sk = mod("operators.squash.keys")
     real = sk.write
 
     def failing(obj, inputs, squash):
@@ -119,15 +119,14 @@ def test_sigint_during_write_is_held_back(ext, scene, monkeypatch):
 def test_worker_thread_path_of_the_modal_bake(ext, scene):
     """What the modal bake does (``invoke``/``modal``), without a window: the engine in a
     worker thread, Blender reads served by the main thread's timer, Esc = cancelled."""
-    bake_mod = mod("operators.bake")
     a = ball("A", (0.0, 0.0, 2.0), deform=True)
     b = ball("B", (4.0, 0.0, 2.0))
 
     def run(cancel_at=None):
-        job = bake_mod.BakeJob(["A", "B"])
+        job = mod("operators.bake.job").BakeJob(["A", "B"])
         job.prepare(bpy.context)
-        job.gate = bake_mod._Gate(threaded=True)
-        progress = bake_mod.Progress(bpy.context, threaded=True)
+        job.gate = mod("operators.bake.threads").Gate(threaded=True)
+        progress = mod("operators.progress").Progress(bpy.context, threaded=True)
         error = []
 
         def work():
@@ -196,7 +195,7 @@ def _fake_context(wm):
 @pytest.mark.parametrize("esc", [False, True], ids=["runs", "esc"])
 def test_modal_bake_with_a_window(ext, scene, monkeypatch, esc):
     import types
-    bake_mod = mod("operators.bake")
+    bake_mod = mod("operators.bake.operator")
     a = ball("A", (0.0, 0.0, 2.0), deform=True)
     b = ball("B", (4.0, 0.0, 2.0))
     select_only(a, b, active=a)

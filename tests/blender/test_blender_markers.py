@@ -27,9 +27,9 @@ def clean(ext, scene):
         bpy.data.collections.remove(coll)
     for cu in list(bpy.data.curves):
         bpy.data.curves.remove(cu)
-    mod("operators.handlers").clear_pending()
+    mod("operators.markers.scheduler").clear_pending()
     yield
-    mod("operators.handlers").clear_pending()
+    mod("operators.markers.scheduler").clear_pending()
 
 
 def ball(subdivisions=2, velocity=(1.5, 0.0, 0.0), name="Ball"):
@@ -55,9 +55,8 @@ def empties(obj):
 
 
 def baked_trajectory(obj):
-    pipeline = mod("operators.pipeline")
-    inputs = pipeline.gather(bpy.context, obj)
-    return inputs, pipeline.simulate(inputs).trajectory
+    inputs = mod("operators.gather.inputs").gather(bpy.context, obj)
+    return inputs, mod("operators.pipeline").simulate(inputs).trajectory
 
 
 def markers_of(traj):
@@ -159,25 +158,25 @@ def test_rebake_updates_in_place_and_survives_a_deleted_collection(ext, scene):
 # --------------------------------------------------------------------------- drag
 
 def test_dragging_a_marker_pins_it_and_schedules_the_auto_refit(ext, scene):
-    handlers = mod("operators.handlers")
+    scheduler = mod("operators.markers.scheduler")
     obj = ball()
     bpy.ops.elastic_anim.bake()
     bpy.context.view_layer.update()
-    assert not obj.elastic_anim.pins and handlers.pending()["refit"] == []  # own writes ignored
+    assert not obj.elastic_anim.pins and scheduler.pending()["refit"] == []  # own writes ignored
     assert obj.elastic_anim.auto_refit                                      # default on
     key, where = drag_last_farther(obj)
     pins = obj.elastic_anim.pins
     assert [(p.kind, p.contact) for p in pins] == [key]
     np.testing.assert_allclose(pins[0].position, where, atol=1e-7)
-    assert handlers.pending()["refit"] == ["Ball"]
+    assert scheduler.pending()["refit"] == ["Ball"]
     # Dragging on (more depsgraph updates) moves the same pin; nothing else is pinned.
     drag(empties(obj)[key], dx=0.1)
     assert len(pins) == 1 and abs(pins[0].position[0] - (where[0] + 0.1)) < 1e-6
     # Without Auto Refit the marker is pinned but nothing is scheduled.
-    handlers.clear_pending()
+    scheduler.clear_pending()
     obj.elastic_anim.auto_refit = False
     drag(empties(obj)[("end", 0)], dx=0.2)
-    assert len(pins) == 2 and handlers.pending()["refit"] == []
+    assert len(pins) == 2 and scheduler.pending()["refit"] == []
     # The launch is locked and never pinned.
     drag(empties(obj)[("launch", -1)], dx=0.5)
     assert len(pins) == 2
@@ -189,7 +188,7 @@ def test_refit_reaches_reachable_targets(ext, scene):
     bpy.ops.elastic_anim.bake()
     inputs, _ = baked_trajectory(obj)
     eng = mod("elastic_anim")
-    model, start = mod("operators.refit").engine_setup(inputs)
+    model, start = mod("operators.refit.run").engine_setup(inputs)
     other = eng.dynamics.run(model, start, inputs.contact,
                              [eng.dynamics.ContactParams(7000.0, 1.6),
                               eng.dynamics.ContactParams(14000.0, 0.5)], inputs.duration)
@@ -202,7 +201,7 @@ def test_refit_reaches_reachable_targets(ext, scene):
     bpy.context.view_layer.update()
     obj.elastic_anim.refit_mode = 'SEQUENTIAL'
     assert bpy.ops.elastic_anim.refit() == {'FINISHED'}
-    res = mod("operators.refit").last_result("Ball")
+    res = mod("operators.refit.run").last_result("Ball")
     length = res.bounce_length
     got = markers_of(res.trajectory)
     m = empties(obj)
@@ -217,7 +216,7 @@ def test_refit_reaches_reachable_targets(ext, scene):
 
 
 def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, capfd):
-    handlers = mod("operators.handlers")
+    scheduler = mod("operators.markers.scheduler")
     obj = ball(subdivisions=3)
     s = obj.elastic_anim
     s.fit_launch_velocity = True
@@ -231,12 +230,12 @@ def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, cap
     key, where = drag_last_farther(obj)
     bpy.ops.ed.undo_push(message="Move")          # what the Move tool pushes when it ends
     # The timer's work, run explicitly (background mode has no event loop).
-    assert handlers.pending()["refit"] == ["Ball"]
-    done = handlers.run_pending()
+    assert scheduler.pending()["refit"] == ["Ball"]
+    done = scheduler.run_pending()
     assert done == [("refit", "Ball", {'FINISHED'})]
     out = capfd.readouterr().out
     assert "Refit 2 bounces of 'Ball'" in out
-    res = mod("operators.refit").last_result("Ball")
+    res = mod("operators.refit.run").last_result("Ball")
     obj = bpy.data.objects["Ball"]
     s = obj.elastic_anim
     length = res.bounce_length
@@ -271,10 +270,10 @@ def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, cap
         {k: v for k, v in sim_before.items() if k != key}
     assert "Ball.path.original" not in bpy.data.objects
     bpy.context.view_layer.update()
-    assert handlers.pending()["refit"] == []       # undo does not re-trigger the refit
-    handlers.schedule_refit("Ball")
+    assert scheduler.pending()["refit"] == []       # undo does not re-trigger the refit
+    scheduler.schedule_refit("Ball")
     bpy.ops.ed.redo()                              # undo/redo drop what was scheduled
-    assert handlers.pending()["refit"] == []
+    assert scheduler.pending()["refit"] == []
     assert bpy.data.objects["Ball"].elastic_anim.segments[0].custom   # the refit is back
 
 
@@ -335,18 +334,18 @@ def test_reset_markers_and_reset_parameters(ext, scene):
 
 
 def test_editing_a_bounce_rebakes_with_its_constants(ext, scene):
-    handlers = mod("operators.handlers")
+    scheduler = mod("operators.markers.scheduler")
     obj = ball()
     bpy.ops.elastic_anim.bake()
     seg = obj.elastic_anim.segments[1]
     seg.damping = 4.0                                       # as in the list of the panel
     assert seg.custom and not obj.elastic_anim.segments[0].custom
-    assert handlers.pending()["rebake"] == ["Ball"]
-    assert handlers.run_pending() == [("rebake", "Ball", {'FINISHED'})]
+    assert scheduler.pending()["rebake"] == ["Ball"]
+    assert scheduler.run_pending() == [("rebake", "Ball", {'FINISHED'})]
     eng = mod("elastic_anim")
     inputs, traj = baked_trajectory(obj)
     assert [p.damping for p in inputs.segments] == [1.0, 4.0]
-    model, start = mod("operators.refit").engine_setup(inputs)
+    model, start = mod("operators.refit.run").engine_setup(inputs)
     expect = markers_of(eng.dynamics.run(model, start, inputs.contact,
                                          [eng.dynamics.ContactParams(1e4, 1.0),
                                           eng.dynamics.ContactParams(1e4, 4.0)],
@@ -361,7 +360,7 @@ def test_editing_a_bounce_rebakes_with_its_constants(ext, scene):
 
 
 def test_save_reload_keeps_markers_pins_bounces_and_the_handler(ext, scene, tmp_path):
-    handlers = mod("operators.handlers")
+    scheduler = mod("operators.markers.scheduler")
     obj = ball()
     s = obj.elastic_anim
     s.auto_refit = False
@@ -388,7 +387,7 @@ def test_save_reload_keeps_markers_pins_bounces_and_the_handler(ext, scene, tmp_
     assert len(s.pins) == 1                              # loading is not a drag
     s.auto_refit = True
     drag(empties(obj)[("end", 0)], dx=0.25)             # the handler still works
-    assert len(s.pins) == 2 and handlers.pending()["refit"] == ["Ball"]
+    assert len(s.pins) == 2 and scheduler.pending()["refit"] == ["Ball"]
 
 
 def test_clear_removes_markers_and_curves_only(ext, scene):
@@ -444,18 +443,18 @@ def test_handler_is_removed_on_disable_and_added_once_on_enable(ext, scene):
 def test_timer_callback_waits_for_the_debounce_then_runs(ext, scene):
     """The ``bpy.app.timers`` callback itself (background mode never calls it on its own)."""
     import time
-    handlers = mod("operators.handlers")
+    scheduler = mod("operators.markers.scheduler")
     obj = ball()
     bpy.ops.elastic_anim.bake()
-    assert not handlers.transform_running()
+    assert not scheduler.transform_running()
     before = tuple(empties(obj)[("end", 0)].location)
     obj.elastic_anim.segments[0].kappa = 2.0e4
-    wait = handlers._timer()
-    assert wait is not None and 0.0 < wait <= handlers.DEBOUNCE    # too early: nothing ran
-    assert handlers.pending()["rebake"] == ["Ball"]
-    time.sleep(handlers.DEBOUNCE + 0.05)
-    assert handlers._timer() is None                               # ran, timer ends
-    assert handlers.pending() == {"refit": [], "rebake": []}
+    wait = scheduler.on_timer()
+    assert wait is not None and 0.0 < wait <= scheduler.DEBOUNCE    # too early: nothing ran
+    assert scheduler.pending()["rebake"] == ["Ball"]
+    time.sleep(scheduler.DEBOUNCE + 0.05)
+    assert scheduler.on_timer() is None                               # ran, timer ends
+    assert scheduler.pending() == {"refit": [], "rebake": []}
     assert tuple(empties(obj)[("end", 0)].location) != before     # rebaked: a harder bounce
 
 
@@ -492,7 +491,7 @@ def test_refit_prints_progress_and_a_cancel_changes_nothing(ext, scene, capfd, m
     keys = location_keys(obj)
     constants = [(s.kappa, s.damping, s.custom) for s in obj.elastic_anim.segments]
     drag_last_farther(obj, 1.1)
-    refit_mod = mod("operators.refit")
+    refit_mod = mod("operators.refit.operator")
     real = refit_mod.Progress
 
     class CancelAtSecond(real):

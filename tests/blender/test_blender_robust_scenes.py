@@ -211,7 +211,7 @@ def test_real_scene_user_data_survives_bake_rebake_clear(ext, scene, tmp_path):
 def test_marker_collection_renamed_or_deleted(ext, scene):
     obj = ball("Ball", (0.0, 0.0, 2.0))
     bpy.ops.elastic_anim.bake()
-    markers = mod("operators.markers")
+    markers = mod("operators.markers.objects")
     coll = markers.find_collection(obj)
     n_markers = len(coll.objects)
     n_collections = len(bpy.data.collections)

@@ -1,4 +1,4 @@
-"""The BEM squash baked onto shape keys, through the installed extension (issue 3).
+"""The BEM squash baked onto shape keys, through the installed extension.
 
 A Blender icosphere dropped on the floor at Poisson's ratio 0.49: one relative ``EA ####``
 key per frame in contact, keyed 1 on its own frame; the evaluated mesh never sinks into the
@@ -436,18 +436,18 @@ def rigid_residual(rest, moved):
     return float(np.linalg.norm(a @ rot.T - b, axis=1).max())
 
 
-def shape_keys_module(ext):
+def squash_module(ext):
     from importlib import import_module
-    return import_module(ext.__name__ + ".operators.shape_keys")
+    return import_module(ext.__name__ + ".operators.squash.compute")
 
 
 def test_rebake_is_bit_identical_and_moving_keeps_the_caches(ext, scene):
-    sk = shape_keys_module(ext)
+    sk = squash_module(ext)
     obj = drop_ball(subdivisions=3)
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     names = ea_names(obj)
     first = key_offsets(obj, names)
-    squash = next(reversed(sk._SQUASH_MEMORY.values()))
+    squash = sk.last_squash()
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     assert ea_names(obj) == names and np.array_equal(key_offsets(obj, names), first)
     # the same ball somewhere else: same squash, nothing recomputed
@@ -455,7 +455,7 @@ def test_rebake_is_bit_identical_and_moving_keeps_the_caches(ext, scene):
     obj.location.x += 3.7
     obj.location.y -= 2.1
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-    assert next(reversed(sk._SQUASH_MEMORY.values())) is squash
+    assert sk.last_squash() is squash
     assert ea_names(obj) == names
     assert np.abs(key_offsets(obj, names) - first).max() < 1e-5
 

@@ -22,9 +22,8 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ..elastic_anim.refit import extract_markers
-from ..ui.segments import NO_RESIDUAL, find_pin
-from . import handlers
+from ...elastic_anim.refit import extract_markers
+from . import guard, segments
 
 MARKER_PROP = "elastic_anim_marker"
 CONTACT_PROP = "elastic_anim_contact"
@@ -38,6 +37,13 @@ KINDS = ("launch", "start", "end")
 MARKER_SIZE = 0.12
 #: Path samples per second of simulated time (plus every marker).
 PATH_RATE = 240.0
+#: A marker counts as moved when it is farther than this from where the bake put it (m).
+MOVE_TOLERANCE = 1e-6
+
+
+def differs(a, b, tol: float = MOVE_TOLERANCE) -> bool:
+    """True when two positions (sequences of floats, m) differ by more than ``tol`` on an axis."""
+    return any(abs(float(x) - float(y)) > tol for x, y in zip(a, b))
 
 
 def collection_name(obj) -> str:
@@ -209,7 +215,7 @@ def path_points(trajectory, duration: float, marker_times=()) -> np.ndarray:
 
 def write_ghost(obj, trajectory, duration: float) -> None:
     """The path before the edits, as ``<object>.path.original`` (kept until reset/clear)."""
-    with handlers.writing():
+    with guard.writing():
         coll = ensure_collection(obj)
         times = [m.time for m in extract_markers(trajectory)]
         _write_curve(obj, "ghost", path_points(trajectory, duration, times), coll)
@@ -229,83 +235,21 @@ def _remove_object(o) -> None:
 def remove_ghost(obj) -> None:
     o = find_curve(obj, "ghost")
     if o is not None:
-        with handlers.writing():
+        with guard.writing():
             _remove_object(o)
-
-
-# --------------------------------------------------------------------------- after a bake
-
-def sync_segments(obj, trajectory) -> None:
-    """Make ``segments`` one entry per contact of the bake, with the constants each used."""
-    settings = obj.elastic_anim
-    segs = settings.segments
-    contacts = trajectory.contacts
-    with handlers.writing():
-        while len(segs) < len(contacts):
-            prev = segs[len(segs) - 1] if len(segs) else None
-            new = segs.add()
-            if prev is not None and prev.custom:       # the engine applies the last entry on
-                new.custom = True
-                new.kappa, new.damping, new.tilt = prev.kappa, prev.damping, prev.tilt
-        while len(segs) > len(contacts):
-            segs.remove(len(segs) - 1)
-        for seg in segs:
-            if not seg.custom:
-                if seg.kappa != settings.kappa:
-                    seg.kappa = settings.kappa
-                if seg.damping != settings.damping:
-                    seg.damping = settings.damping
-                if tuple(seg.tilt) != (0.0, 0.0):
-                    seg.tilt = (0.0, 0.0)
-        settings.active_segment = min(max(settings.active_segment, 0), max(len(segs) - 1, 0))
-
-
-def _residuals(obj, trajectory) -> None:
-    segs = obj.elastic_anim.segments
-    for c, seg in zip(trajectory.contacts, segs):
-        seg.start_residual = (float(np.linalg.norm(c.start_position - np.array(seg.start_target)))
-                              if seg.has_start_target else NO_RESIDUAL)
-        seg.end_residual = (float(np.linalg.norm(c.end_position - np.array(seg.end_target)))
-                            if seg.has_end_target and c.end_time is not None else NO_RESIDUAL)
-
-
-#: {object name: (inputs fingerprint, trajectory)} of the last bake (not saved; a refit
-#: reuses the trajectory only when every input is bit-identical).
-_LAST_BAKE: dict = {}
-
-
-def fingerprint(inputs) -> str:
-    """Digest of everything the engine reads from ``BakeInputs`` (exact bytes)."""
-    import hashlib
-    h = hashlib.sha1()
-    for arr in (inputs.body.vertices, inputs.body.faces, inputs.plane_point, inputs.plane_normal,
-                inputs.gravity, inputs.velocity, inputs.angular_velocity, inputs.times):
-        h.update(np.ascontiguousarray(arr).tobytes())
-    params = [inputs.contact] + list(inputs.segments)
-    h.update(repr([(p.kappa, p.damping, tuple(p.tilt)) for p in params]).encode())
-    h.update(repr((inputs.body.mass, inputs.air_drag, len(inputs.segments))).encode())
-    return h.hexdigest()
-
-
-def last_trajectory(obj, inputs):
-    """The trajectory of the last bake of ``obj`` (an object or its name) if it was baked
-    from exactly ``inputs`` (the engine is deterministic, so it is what a rerun gives)."""
-    hit = _LAST_BAKE.get(getattr(obj, "name", obj))
-    return hit[1] if hit is not None and hit[0] == fingerprint(inputs) else None
 
 
 def write(obj, inputs, result) -> None:
     """Markers, path and per-bounce data of a fresh bake (called by ``pipeline.write``)."""
     traj = result.trajectory
-    _LAST_BAKE[obj.name] = (fingerprint(inputs), traj)
-    sync_segments(obj, traj)
+    segments.sync_segments(obj, traj)
     settings = obj.elastic_anim
     segs = settings.segments
     fps = float(inputs.fps)
     first = float(inputs.frames[0])
-    with handlers.writing():
+    with guard.writing():
         free_names(obj)
-        _residuals(obj, traj)
+        segments.write_residuals(obj, traj)
         for c, seg in zip(traj.contacts, segs):
             seg.frame = first + c.start_time * fps
         coll = ensure_collection(obj)
@@ -321,7 +265,7 @@ def write(obj, inputs, result) -> None:
             o.empty_display_size = size
             o.show_in_front = True
             old = o.get(SIM_PROP)
-            if not (old is not None and handlers._differs(o.location, old)):
+            if not (old is not None and differs(o.location, old)):
                 o.location = tuple(map(float, m.position))
             # else: dragged and not refit yet (auto refit off): it stays where the artist put it
             o.rotation_euler = (0.0, 0.0, 0.0)
@@ -338,7 +282,7 @@ def write(obj, inputs, result) -> None:
 def reset_positions(obj) -> int:
     """Put every marker back where the bake put it; returns how many moved."""
     moved = 0
-    with handlers.writing():
+    with guard.writing():
         for o in find_markers(obj).values():
             sim = o.get(SIM_PROP)
             if sim is not None and tuple(o.location) != tuple(sim):
@@ -350,7 +294,7 @@ def reset_positions(obj) -> int:
 def set_relocated_display(obj) -> None:
     """Cone/sphere of every marker from the relocated flags on ``segments``."""
     segs = obj.elastic_anim.segments
-    with handlers.writing():
+    with guard.writing():
         for (kind, j), o in find_markers(obj).items():
             rel = kind != "launch" and j < len(segs) and getattr(segs[j], f"{kind}_relocated")
             o.empty_display_type = 'CONE' if rel else 'SPHERE'
@@ -360,7 +304,7 @@ def set_relocated_display(obj) -> None:
 def remove_all(obj) -> int:
     """Remove the markers, curves and collection of ``obj`` (only ours); returns the count."""
     n = 0
-    with handlers.writing():
+    with guard.writing():
         for o in list(bpy.data.objects):
             if (o.get(MARKER_PROP) in KINDS or o.get(CURVE_PROP) in ("path", "ghost")) \
                     and _owned_by(o, obj):
@@ -372,39 +316,3 @@ def remove_all(obj) -> int:
     return n
 
 
-def pins_of(obj) -> dict:
-    """{(kind, contact): (3,) pinned position}."""
-    return {(p.kind, int(p.contact)): np.array(p.position, dtype=np.float64)
-            for p in obj.elastic_anim.pins}
-
-
-def pin(obj, kind: str, contact: int, position) -> None:
-    settings = obj.elastic_anim
-    with handlers.writing():
-        p = find_pin(settings, kind, contact)
-        if p is None:
-            p = settings.pins.add()
-            p.kind, p.contact = kind, int(contact)
-        p.position = tuple(map(float, position))
-
-
-def unpin(obj, kind: str, contact: int) -> bool:
-    settings = obj.elastic_anim
-    with handlers.writing():
-        for i, p in enumerate(settings.pins):
-            if p.kind == kind and p.contact == contact:
-                settings.pins.remove(i)
-                return True
-    return False
-
-
-def forget(obj) -> None:
-    """Drop the pins and marker targets of ``obj`` (after Clear; the bounce constants stay)."""
-    settings = obj.elastic_anim
-    with handlers.writing():
-        settings.pins.clear()
-        settings.refit_report = ""
-        for seg in settings.segments:
-            seg.has_start_target = seg.has_end_target = False
-            seg.start_relocated = seg.end_relocated = False
-            seg.start_residual = seg.end_residual = NO_RESIDUAL

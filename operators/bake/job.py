@@ -1,93 +1,37 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The bake of several objects as one job, in three phases (see ``operators/bake.py``).
+"""The bake of several objects as one job, in three phases (see ``bake.operator``).
 
 ``BakeJob.prepare`` reads and checks every object, ``compute`` runs the engine for all of them
 under one progress (in a worker thread for the modal bake, reading Blender data only while the
-main thread waits at the ``_Gate``), ``commit`` writes them all with Ctrl-C held back and takes
-back what was written if a write fails.
+main thread waits at the ``threads.Gate``), ``commit`` writes them all with Ctrl-C held back
+and takes back what was written if a write fails (``rollback``).
 """
 
 from __future__ import annotations
 
 import contextlib
-import signal
-import threading
 import time
 
 import bpy
 
-from ..elastic_anim.errors import CancelledError, ElasticAnimError
-from . import markers, pipeline, shape_keys, state
-from .collider import BakeInputError
+from ...elastic_anim.errors import CancelledError, ElasticAnimError
+from .. import pipeline
+from ..gather import inputs as gather_inputs
+from ..gather.errors import BakeInputError, MeshInputError
+from ..markers import objects as markers
+from ..markers import segments as marker_segments
+from ..squash import compute as squash
+from ..squash import keys as shape_keys
+from . import record
+from .rollback import ObjectSnapshot
+from .threads import Gate, sigint_deferred
 
 #: Share of the progress for reading the inputs / writing the results.
 GATHER_SHARE = 0.02
 WRITE_SHARE = 0.03
 
 
-# --------------------------------------------------------------------------- Ctrl-C
-
-@contextlib.contextmanager
-def sigint_deferred():
-    """Hold back Ctrl-C (SIGINT) while the results are written, so a write is never half
-    done; a Ctrl-C that came in is raised as KeyboardInterrupt afterwards. Does nothing off
-    the main thread or when Python does not own the SIGINT handler."""
-    received = []
-    old = None
-    if threading.current_thread() is threading.main_thread():
-        try:
-            current = signal.getsignal(signal.SIGINT)
-            if current is not None:
-                old = signal.signal(signal.SIGINT, lambda *_: received.append(True))
-        except (ValueError, OSError, TypeError):
-            old = None
-    try:
-        yield received
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
-    if received:
-        raise KeyboardInterrupt
-
-
 # --------------------------------------------------------------------------- the job
-
-class _Gate:
-    """Lets the worker thread read Blender data only while the main thread waits for it."""
-
-    def __init__(self, threaded: bool):
-        self.threaded = threaded
-        self._request = threading.Event()
-        self._granted = threading.Event()
-        self._released = threading.Event()
-        self._inside = False
-
-    @contextlib.contextmanager
-    def open(self):
-        """Worker side: wait for the main thread, read Blender data, ``leave`` (or exit)."""
-        if self.threaded:
-            self._released.clear()
-            self._granted.clear()
-            self._request.set()
-            self._granted.wait()
-            self._inside = True
-        try:
-            yield self
-        finally:
-            self.leave()
-
-    def leave(self) -> None:
-        if self._inside:
-            self._inside = False
-            self._request.clear()
-            self._released.set()
-
-    def serve(self) -> None:
-        """Main-thread side: if the worker asks, let it in and wait until it leaves."""
-        if self._request.is_set():
-            self._granted.set()
-            self._released.wait()
-
 
 def _named(name: str, err: Exception) -> BakeInputError:
     """The error as a BakeInputError whose message names the object."""
@@ -111,7 +55,7 @@ class BakeJob:
         self.names = list(names)
         self.items: list[_Item] = []
         self.warnings: list[str] = []
-        self.gate = _Gate(threaded=False)
+        self.gate = Gate(threaded=False)
         self.seconds = 0.0
         self._started = time.perf_counter()
 
@@ -120,8 +64,8 @@ class BakeJob:
         for name in self.names:
             obj = bpy.data.objects.get(name)
             try:
-                inputs = pipeline.gather(context, obj, self.warnings)
-            except pipeline.MeshInputError:
+                inputs = gather_inputs.gather(context, obj, self.warnings)
+            except MeshInputError:
                 raise
             except (ElasticAnimError, BakeInputError) as err:
                 raise _named(name, err) from None
@@ -136,7 +80,7 @@ class BakeJob:
             base = GATHER_SHARE + i * span
             with self.gate.open():
                 obj = bpy.data.objects.get(item.name)
-                split = shape_keys.progress_split(obj)
+                split = squash.progress_split(obj)
             try:
                 item.result = pipeline.simulate(item.inputs,
                                                 progress.sub(base, base + span * split))
@@ -154,7 +98,7 @@ class BakeJob:
                     _gate.leave()          # the squash reads Blender data before its first call
                     return _stage(fraction)
                 try:
-                    item.squash = shape_keys.compute(obj, item.inputs, item.result,
+                    item.squash = squash.compute(obj, item.inputs, item.result,
                                                      squash_progress)
                 except (ElasticAnimError, BakeInputError) as err:
                     if isinstance(err, CancelledError):
@@ -172,7 +116,7 @@ class BakeJob:
                                      "being baked; bake again")
         before = {kind: {idb.as_pointer() for idb in getattr(bpy.data, kind)}
                   for kind in ("actions", "objects", "curves", "collections")}
-        snapshots = {item.name: state.ObjectSnapshot(bpy.data.objects[item.name])
+        snapshots = {item.name: ObjectSnapshot(bpy.data.objects[item.name])
                      for item in self.items}
         written = []
         interrupted = False
@@ -230,8 +174,8 @@ class BakeJob:
 def clear_object(obj) -> bool:
     """Remove the bake of ``obj`` (markers, shape keys, action); True if there was one."""
     removed = markers.remove_all(obj)      # marker Empties, path curves (ours only)
-    markers.forget(obj)
+    marker_segments.forget(obj)
     removed = shape_keys.clear(obj) or removed   # EA shape keys, their action (ours only)
-    live = state.restore(obj)
-    state.reset_record(obj)
+    live = record.restore(obj)
+    record.reset_record(obj)
     return bool(live or removed)

@@ -6,15 +6,12 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from . import bpy_io
+from .. import bpy_io
+from .errors import BakeInputError
 
 #: A collider counts as flat when no vertex is farther than this fraction of its size from
 #: the fitted plane.
 FLATNESS_TOLERANCE = 1e-4
-
-
-class BakeInputError(Exception):
-    """A setting or object cannot be baked; the message says what to change."""
 
 
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:

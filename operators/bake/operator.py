@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""``elastic_anim.bake`` and ``elastic_anim.clear_bake``.
+"""``elastic_anim.bake``: simulate, squash and write, as one undo step (Esc cancels).
 
 A bake works on every target at once, in three phases (``BakeJob``):
 
@@ -28,64 +28,13 @@ import threading
 import bpy
 from bpy.props import StringProperty
 
-from ..elastic_anim.errors import CancelledError, ElasticAnimError
-from . import markers
-from .collider import BakeInputError
-from .bake_job import BakeJob, _Gate, clear_object
-from .progress import Progress, has_window
-
-
-
-def target_object(context, name: str):
-    """The object named ``name``, else the active object (None if neither)."""
-    if name:
-        return bpy.data.objects.get(name)
-    return getattr(context, "active_object", None) or context.view_layer.objects.active
-
-
-def owner_of(obj):
-    """A marker Empty or path curve of ours stands for the object it belongs to."""
-    if obj is None:
-        return None
-    info = markers.marker_info(obj)
-    if info is not None:
-        return info[0]
-    owner = obj.get(markers.OWNER_PROP) if obj.get(markers.CURVE_PROP) else None
-    return owner if isinstance(owner, bpy.types.Object) else obj
-
-
-def _selected(context) -> list:
-    view_layer = context.view_layer
-    out = []
-    for o in view_layer.objects:
-        try:
-            if o.select_get(view_layer=view_layer):
-                out.append(o)
-        except RuntimeError:
-            continue
-    return out
-
-
-def targets(context, name: str, want) -> list:
-    """Objects an operator works on: the one named ``name``; else the active object and the
-    selected objects for which ``want(obj)`` is true (markers stand for their owner), the
-    active one first, the others by name."""
-    if name:
-        obj = bpy.data.objects.get(name)
-        if obj is None:
-            raise BakeInputError(f"No object named '{name}': check the name "
-                                 "(bpy.data.objects) or leave it empty for the selection")
-        return [obj]
-    active = owner_of(target_object(context, ""))
-    others = []
-    for o in _selected(context):
-        o = owner_of(o)
-        if o is not None and o != active and o not in others and want(o):
-            others.append(o)
-    others.sort(key=lambda o: o.name)
-    if active is not None and others and active.type != 'MESH' and not want(active):
-        active = None                  # e.g. a camera left active: bake the selection
-    return ([active] if active is not None else []) + others
+from ...elastic_anim.errors import CancelledError, ElasticAnimError
+from ...ui import idnames
+from ..gather.errors import BakeInputError
+from ..progress import Progress, has_window
+from ..selection import targets
+from .job import BakeJob
+from .threads import Gate
 
 
 def _bakeable(obj) -> bool:
@@ -95,7 +44,7 @@ def _bakeable(obj) -> bool:
 class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
     """Simulate the bounce of the active object and of every selected enabled object, and bake it onto keyframes (Esc cancels)"""
 
-    bl_idname = "elastic_anim.bake"
+    bl_idname = idnames.BAKE
     bl_label = "Bake Elastic Bounce"
     bl_options = {'REGISTER', 'UNDO'}
 
@@ -152,7 +101,7 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         self._job_ = job
-        job.gate = _Gate(threaded=True)
+        job.gate = Gate(threaded=True)
         self._progress = Progress(context, threaded=True)
         self._error = None
         self._thread = threading.Thread(target=self._work, name="elastic_anim bake",
@@ -227,49 +176,4 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
         self._stop(context)
 
 
-def _clearable(obj) -> bool:
-    record = obj.elastic_anim.bake
-    return bool(record.baked or record.action_name or record.shape_action_name)
-
-
-class ELASTIC_ANIM_OT_clear_bake(bpy.types.Operator):
-    """Remove the bake of the active object and of every selected baked object, and give them back their previous action, rotation mode and transform"""
-
-    bl_idname = "elastic_anim.clear_bake"
-    bl_label = "Clear Elastic Bake"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    object_name: StringProperty(
-        name="Object", default="", options={'SKIP_SAVE'},
-        description="Object to clear (empty: the active object and the selected baked "
-                    "objects)")
-
-    def execute(self, context):
-        try:
-            objs = targets(context, self.object_name, _clearable)
-        except BakeInputError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        if not objs:
-            self.report({'ERROR'}, "Nothing to clear: select the baked object")
-            return {'CANCELLED'}
-        linked = [o.name for o in objs if o.library is not None]
-        if linked:
-            self.report({'ERROR'}, f"'{linked[0]}' is linked from a library and cannot be "
-                                   "changed here: make it local first (Object > Relations > "
-                                   "Make Local)")
-            return {'CANCELLED'}
-        cleared = [o.name for o in objs if clear_object(o)]
-        if len(objs) == 1:
-            name = objs[0].name
-            self.report({'INFO'}, f"Cleared the bake of '{name}'" if cleared
-                        else f"'{name}' has no bake to clear")
-        elif cleared:
-            self.report({'INFO'}, f"Cleared the bake of {len(cleared)} objects: "
-                                  + ", ".join(f"'{n}'" for n in cleared))
-        else:
-            self.report({'INFO'}, "None of the selected objects has a bake to clear")
-        return {'FINISHED'}
-
-
-CLASSES = (ELASTIC_ANIM_OT_bake, ELASTIC_ANIM_OT_clear_bake)
+CLASSES = (ELASTIC_ANIM_OT_bake,)

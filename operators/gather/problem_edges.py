@@ -16,9 +16,13 @@ deselected); in Edit Mode the edit mesh is changed the same way through ``bmesh`
 
 from __future__ import annotations
 
+import bmesh
 import bpy
 import numpy as np
 from bpy.props import StringProperty
+
+from ...ui import idnames
+from ..selection import target_object
 
 
 def problem_edges(mesh: bpy.types.Mesh) -> dict:
@@ -65,7 +69,6 @@ def select_edges(obj: bpy.types.Object, edges: np.ndarray) -> None:
     """Select exactly ``edges`` (and their vertices) of the object's mesh."""
     mesh = obj.data
     if obj.mode == 'EDIT':
-        import bmesh
         bm = bmesh.from_edit_mesh(mesh)
         bm.edges.ensure_lookup_table()
         for f in bm.faces:
@@ -98,7 +101,7 @@ def select_edges(obj: bpy.types.Object, edges: np.ndarray) -> None:
 class ELASTIC_ANIM_OT_select_problem_edges(bpy.types.Operator):
     """Select the edges that keep the mesh from being closed (holes, edges with more than two faces, flipped faces); Tab into Edit Mode to see them"""
 
-    bl_idname = "elastic_anim.select_problem_edges"
+    bl_idname = idnames.SELECT_PROBLEM_EDGES
     bl_label = "Select Problem Edges"
     bl_options = {'REGISTER', 'UNDO'}
 
@@ -107,7 +110,6 @@ class ELASTIC_ANIM_OT_select_problem_edges(bpy.types.Operator):
         description="Mesh object to check (empty: the active object)")
 
     def execute(self, context):
-        from .bake import target_object
         obj = target_object(context, self.object_name)
         if obj is None or obj.type != 'MESH':
             what = f"'{self.object_name}'" if self.object_name else "the active object"

@@ -1,0 +1,155 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The pending-refit scheduler: refits and rebakes deferred until a drag or an edit is over.
+
+Scheduled work runs from a ``bpy.app.timers`` callback (``on_timer``), debounced (``DEBOUNCE``
+s after the last change) and never while a transform (the Move tool) is still running, so a
+drag gives one refit when it ends. Each one runs through its operator (by idname) and is one
+undo step. In background mode (``blender -b``, the ``bpy`` module) timers do not run by
+themselves: scripts call ``bpy.ops.elastic_anim.refit()`` themselves, or ``run_pending()``.
+
+Only object *names* are kept between calls (undo and reload invalidate Python references).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import bpy
+
+from ...ui import idnames
+
+#: Seconds of calm after the last change before the scheduled refit/rebake runs.
+DEBOUNCE = 0.3
+#: Seconds between looks while a transform is still running, and the shortest timer wait.
+TRANSFORM_POLL = 0.1
+MIN_WAIT = 0.05
+
+_pending_refit: dict = {}  # object name -> monotonic deadline
+_pending_bake: dict = {}   # object name -> monotonic deadline
+
+
+def pending() -> dict:
+    """{"refit": [names], "rebake": [names]} scheduled and not yet run (for scripts/tests)."""
+    return {"refit": sorted(_pending_refit), "rebake": sorted(_pending_bake)}
+
+
+def _ensure_timer() -> None:
+    if bpy.app.background:
+        return                  # no event loop: run_pending() is the explicit path
+    if not bpy.app.timers.is_registered(on_timer):
+        bpy.app.timers.register(on_timer, first_interval=DEBOUNCE)
+
+
+def schedule_refit(name: str) -> None:
+    """Refit and rebake object ``name`` once things are calm (drag ended + ``DEBOUNCE``)."""
+    _pending_refit[name] = time.monotonic() + DEBOUNCE
+    _pending_bake.pop(name, None)
+    _ensure_timer()
+
+
+def schedule_rebake(name: str) -> None:
+    """Rebake object ``name`` soon (after an edit of a bounce's constants)."""
+    if name in _pending_refit:
+        return                  # the refit rebakes anyway
+    _pending_bake[name] = time.monotonic() + DEBOUNCE
+    _ensure_timer()
+
+
+def drop_refit(name: str) -> None:
+    """Forget the scheduled refit of ``name`` (an operator is doing the work now)."""
+    _pending_refit.pop(name, None)
+
+
+def drop_rebake(name: str) -> None:
+    """Forget the scheduled rebake of ``name``."""
+    _pending_bake.pop(name, None)
+
+
+def transform_running() -> bool:
+    """True while a modal transform (Move/Rotate/Scale tool, G/R/S) runs in some window."""
+    wm = getattr(bpy.context, "window_manager", None)
+    if wm is None:
+        return False
+    for window in wm.windows:
+        for op in getattr(window, "modal_operators", ()):
+            if op.bl_idname.startswith("TRANSFORM_OT"):
+                return True
+    return False
+
+
+def on_timer():
+    """The ``bpy.app.timers`` callback: run what is due; returns seconds to the next call, or
+    None when nothing is left (the timer ends)."""
+    if transform_running():
+        return TRANSFORM_POLL
+    now = time.monotonic()
+    waiting = [t for t in list(_pending_refit.values()) + list(_pending_bake.values()) if t > now]
+    run_pending(now)
+    if _pending_refit or _pending_bake:
+        return max(MIN_WAIT, min(waiting, default=now + DEBOUNCE) - now)
+    return None
+
+
+def _window_override():
+    wm = bpy.context.window_manager
+    window = wm.windows[0] if wm is not None and len(wm.windows) else None
+    if window is None:
+        return contextlib.nullcontext()
+    return bpy.context.temp_override(window=window, screen=window.screen)
+
+
+def _undo_push(message: str) -> None:
+    """One undo step for the work a timer did (no undo stack in some background setups)."""
+    try:
+        bpy.ops.ed.undo_push(message=message)
+    except (RuntimeError, AttributeError):
+        pass
+
+
+#: kind -> (operator idname, undo step name).
+_WORK = {"refit": (idnames.REFIT, "Elastic Refit"), "rebake": (idnames.BAKE, "Elastic Rebake")}
+
+
+def _run_one(kind: str, name: str) -> set:
+    idname, undo_name = _WORK[kind]
+    with _window_override():
+        try:
+            result = idnames.operator(idname)(object_name=name)
+        except RuntimeError as err:       # reported as an error by the operator
+            print(f"elastic_anim: {kind} of '{name}' failed: {err}")
+            result = {'CANCELLED'}
+        if 'FINISHED' in result:
+            _undo_push(undo_name)
+    return result
+
+
+def run_pending(now: float | None = None) -> list:
+    """Run the scheduled refits/rebakes that are due (all of them when ``now`` is None).
+
+    Each one runs through its operator and is pushed as one undo step. Returns
+    [(kind, object name, operator result)].
+    """
+    done = []
+    for queue, kind in ((_pending_refit, "refit"), (_pending_bake, "rebake")):
+        for name in sorted(queue):
+            if now is not None and queue[name] > now:
+                continue
+            del queue[name]
+            obj = bpy.data.objects.get(name)
+            if obj is None or not obj.elastic_anim.bake.baked:
+                continue
+            done.append((kind, name, _run_one(kind, name)))
+    return done
+
+
+def clear_pending() -> None:
+    _pending_refit.clear()
+    _pending_bake.clear()
+
+
+def stop() -> None:
+    """Unregister the timer and forget everything scheduled (extension unregistered)."""
+    if bpy.app.timers.is_registered(on_timer):
+        bpy.app.timers.unregister(on_timer)
+    clear_pending()

@@ -1,0 +1,33 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""What the refit-side operators share: the object they work on."""
+
+from __future__ import annotations
+
+from bpy.props import StringProperty
+
+from ..markers import scheduler
+from ..selection import owner_of, target_object
+
+
+class ObjectOperator:
+    """The ``object_name`` property and the target lookup of the refit-side operators."""
+
+
+    object_name: StringProperty(
+        name="Object", default="", options={'SKIP_SAVE'},
+        description="Baked object (empty: the active object)")
+
+    def target(self, context):
+        """The named (or active) mesh object; a marker stands for its object. Reports if none."""
+        obj = owner_of(target_object(context, self.object_name))   # a marker: its object
+        if obj is None or obj.type != 'MESH':
+            self.report({'ERROR'}, f"No mesh object named '{self.object_name}'"
+                        if self.object_name else "Select the baked mesh object")
+        return obj if obj is not None and obj.type == 'MESH' else None
+
+    def claim(self, context):
+        """The target object, its scheduled auto refit dropped (this operator does the work)."""
+        obj = self.target(context)
+        if obj is not None:
+            scheduler.drop_refit(obj.name)
+        return obj

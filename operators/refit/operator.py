@@ -1,0 +1,58 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""``elastic_anim.refit``: fit every bounce to the dragged markers, then rebake (``refit.run``)."""
+
+from __future__ import annotations
+
+import time
+
+import bpy
+
+from ...elastic_anim.errors import CancelledError, ElasticAnimError
+from ...ui import idnames
+from ..gather.errors import BakeInputError
+from ..progress import Progress
+from .base import ObjectOperator
+from .run import refit_object
+
+
+def emit(op, reports: list) -> set:
+    """Report (level, message) pairs on ``op``; CANCELLED when one is an error."""
+    for level, msg in reports:
+        op.report({level}, msg)
+    if any(level == 'ERROR' for level, _ in reports):
+        return {'CANCELLED'}
+    return {'FINISHED'}
+
+
+class ELASTIC_ANIM_OT_refit(ObjectOperator, bpy.types.Operator):
+    """Fit the constants of every bounce so the motion passes through the dragged markers, then rebake"""
+
+    bl_idname = idnames.REFIT
+    bl_label = "Refit Bounces"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        obj = self.claim(context)
+        if obj is None:
+            return {'CANCELLED'}
+        reports = []
+        started = time.perf_counter()
+        progress = Progress(context, label="refit")
+        try:
+            done = refit_object(context, obj, reports, progress)
+        except CancelledError:
+            self.report({'WARNING'}, f"Refit of '{obj.name}' cancelled; nothing was changed")
+            return {'CANCELLED'}
+        except (ElasticAnimError, BakeInputError) as err:
+            self.report({'ERROR'}, f"{obj.name}: {err}")
+            return {'CANCELLED'}
+        finally:
+            progress.end()
+        result = emit(self, reports)
+        if done:
+            print(f"elastic_anim: refit and rebake of '{obj.name}' in "
+                  f"{time.perf_counter() - started:.2f} s", flush=True)
+        return result if done or 'CANCELLED' in result else {'CANCELLED'}
+
+
+CLASSES = (ELASTIC_ANIM_OT_refit,)

@@ -1,0 +1,158 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The squash at every contact frame, computed (written onto shape keys by ``squash.keys``).
+
+``compute`` reads the settings, then (touching no Blender data any more: it may run in the
+bake's worker thread once it has called ``progress``) runs the engine's ``Squash`` on the
+bake's inputs and trajectory. It changes nothing, so a failure or a cancel leaves the object
+as it was. The result is one mesh-local offset per contact frame.
+
+Offsets: the engine's displacements ``d`` are in the body frame (world orientation at the
+first frame); the object's world matrix is ``T(x) R T(-com0) M0``, so the mesh-local offset is
+``inverse(M0 linear) d``. Cached: the proxy (memory, disk), the compliance (engine) and the
+last ``Squash`` objects (here), so a rebake from the same pose and material only solves the
+frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import OrderedDict
+
+import bpy
+import numpy as np
+
+from ...elastic_anim.bem import Squash, build_proxy, check_material
+from ...elastic_anim.bem.cache import cached_proxy, proxy_key
+from ...elastic_anim.dynamics import PlaneCollider
+from ...elastic_anim.errors import CancelledError
+from ...elastic_anim.mesh import ElasticBody
+from .. import bpy_io
+from ..gather.errors import BakeInputError
+from . import disk_cache
+
+#: Share of a bake's progress given to the rigid simulation, with and without the squash.
+RIGID_SHARE_WITH_SQUASH = 0.6
+RIGID_SHARE_WITHOUT = 0.95
+#: The start translation is dropped when it reproduces the body to this fraction of its size.
+SHIFT_TOLERANCE = 1e-9
+#: (proxy key, E, nu) -> Squash (its interpolation matrix and compliance), newest last.
+_SQUASH_MEMORY: "OrderedDict[tuple, Squash]" = OrderedDict()
+SQUASH_MEMORY_ENTRIES = 2
+#: Seconds of each stage of the last ``compute``/``write`` (for bench/bench_bake.py).
+LAST_TIMINGS: dict = {}
+
+
+@dataclasses.dataclass
+class SquashBake:
+    """What ``write`` puts on the mesh (plain arrays; nothing refers to Blender data)."""
+
+    frames: np.ndarray           # (k,) int frame numbers in contact
+    offsets: np.ndarray          # (k, n, 3) float32 mesh-local offsets from the basis
+    peak_pressure: float         # Pa
+    proxy_nodes: int
+
+
+def progress_split(obj) -> float:
+    """Fraction of the bake's progress given to the rigid simulation (the rest: squash)."""
+    return RIGID_SHARE_WITH_SQUASH if obj.elastic_anim.deform else RIGID_SHARE_WITHOUT
+
+
+def last_squash():
+    """The engine ``Squash`` used most recently (None before the first squash)."""
+    return next(reversed(_SQUASH_MEMORY.values()), None)
+
+
+def clear_memory() -> None:
+    """Forget the ``Squash`` objects held in memory (the disk cache stays)."""
+    _SQUASH_MEMORY.clear()
+
+
+def check_mesh(obj) -> None:
+    """The mesh can carry our shape keys: single user, relative keys."""
+    mesh = obj.data
+    users = sum(1 for o in bpy.data.objects if o.data == mesh)
+    if users > 1:
+        raise BakeInputError(f"The mesh '{mesh.name}' is shared by {users} objects and the "
+                             "squash would deform all of them: make it single user (Object > "
+                             "Relations > Make Single User) or turn Deform off")
+    key = mesh.shape_keys
+    if key is not None and not key.use_relative:
+        raise BakeInputError(f"'{obj.name}' uses absolute shape keys; the squash needs "
+                             "relative shape keys (or turn Deform off)")
+
+
+def unshifted_body(obj, inputs) -> ElasticBody:
+    """The body without the start translation (exact bytes whatever the object's location),
+    so moving the object keeps the proxy and compliance caches."""
+    body = inputs.body
+    m0 = np.asarray(inputs.matrix_world, dtype=np.float64)
+    shifted = bpy_io.mesh_vertices(obj.data) @ m0[:3, :3].T
+    if np.abs(shifted + m0[:3, 3] - body.vertices).max() <= SHIFT_TOLERANCE * (
+            body.bounding_radius + 1):
+        body = ElasticBody(shifted, body.faces, mass=body.mass)
+    return body
+
+
+def _squash(body, youngs: float, nu: float, budget: int, folder) -> tuple[Squash, float]:
+    """The engine ``Squash`` of this body and material (from memory when there), and the
+    ``perf_counter`` time when its proxy was ready."""
+    memo = (proxy_key(body.vertices, body.faces, budget), youngs, nu)
+    squash = _SQUASH_MEMORY.get(memo)
+    if squash is not None:
+        _SQUASH_MEMORY.move_to_end(memo)
+        return squash, time.perf_counter()
+    proxy = cached_proxy(body.vertices, body.faces, budget, build_proxy, folder)
+    proxy_ready = time.perf_counter()
+    squash = Squash(body, [], youngs_modulus=youngs, poisson_ratio=nu, node_budget=budget,
+                    cache_dir=folder, proxy=proxy)
+    _SQUASH_MEMORY[memo] = squash
+    while len(_SQUASH_MEMORY) > 1 and (len(_SQUASH_MEMORY) > SQUASH_MEMORY_ENTRIES or sum(
+            q.deformer.compliance_t.nbytes for q in _SQUASH_MEMORY.values())
+            > disk_cache.CACHE_BYTES):
+        _SQUASH_MEMORY.popitem(last=False)    # the newest stays, however large
+    return squash, proxy_ready
+
+
+def compute(obj, inputs, result, progress=None) -> SquashBake | None:
+    """Squash of every frame in contact (None with Deform off). Changes nothing in Blender.
+
+    Raises:
+        BakeInputError: the mesh cannot carry our shape keys (shared, absolute keys).
+        ParameterError: Young's modulus or Poisson's ratio out of range.
+        CancelledError: ``progress`` returned True.
+    """
+    settings = obj.elastic_anim
+    LAST_TIMINGS.clear()
+    if not settings.deform:
+        return None
+    check_mesh(obj)
+    youngs, nu = float(settings.youngs_modulus), float(settings.poisson_ratio)
+    check_material(youngs, nu)
+    if len(inputs.body.vertices) != len(obj.data.vertices):
+        raise BakeInputError(f"'{obj.name}': the mesh changed during the bake; bake again")
+    body = unshifted_body(obj, inputs)
+    folder = disk_cache.cache_folder()
+    budget = int(settings.bem_nodes)
+    # Blender data read: from here on only the engine (the modal bake's worker thread).
+    if progress is not None and progress(0.0):
+        raise CancelledError("squash cancelled")
+    t0 = time.perf_counter()
+    squash, t1 = _squash(body, youngs, nu, budget, folder)
+    squash.colliders = [PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)]
+    squash.peak_pressure = 0.0
+    t2 = time.perf_counter()
+    # float32 from the start and mapped to mesh-local in place, frame by frame: a 100k-vertex,
+    # 1000-frame bake holds ~1 GB of offsets instead of float64 copies of several GB
+    indices, offsets = squash.frames(result.trajectory, inputs.times, progress, dtype=np.float32)
+    t3 = time.perf_counter()
+    m0 = np.asarray(inputs.matrix_world, dtype=np.float64)
+    to_local = np.linalg.inv(m0[:3, :3]).T
+    for frame_offsets in offsets:
+        frame_offsets[...] = frame_offsets.astype(np.float64) @ to_local
+    disk_cache.prune_cache(folder)
+    LAST_TIMINGS.update(proxy=t1 - t0, precompute=t2 - t1, frames=t3 - t2,
+                        contact_frames=len(indices), offsets=time.perf_counter() - t3)
+    return SquashBake(frames=np.asarray(inputs.frames)[indices].astype(np.int64), offsets=offsets,
+                      peak_pressure=float(squash.peak_pressure),
+                      proxy_nodes=int(squash.proxy_nodes))
