@@ -7,6 +7,7 @@ A marker Empty or path curve of ours stands for the object it belongs to.
 from __future__ import annotations
 
 import bpy
+from bpy.props import StringProperty
 
 from .gather.errors import BakeInputError
 from .markers import objects as markers
@@ -62,3 +63,9 @@ def targets(context, name: str, want) -> list:
     if active is not None and others and active.type != 'MESH' and not want(active):
         active = None                  # e.g. a camera left active: bake the selection
     return ([active] if active is not None else []) + others
+
+
+def object_name_property(description: str):
+    """The ``object_name`` property of our operators (empty: the active object/selection)."""
+    return StringProperty(name="Object", default="", options={'SKIP_SAVE'},
+                          description=description)

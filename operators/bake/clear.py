@@ -5,11 +5,10 @@ objects, and give them back their previous action, rotation mode and transform."
 from __future__ import annotations
 
 import bpy
-from bpy.props import StringProperty
 
 from ...ui import idnames
 from ..gather.errors import BakeInputError
-from ..selection import targets
+from ..selection import object_name_property, targets
 from .job import clear_object
 
 
@@ -25,10 +24,9 @@ class ELASTIC_ANIM_OT_clear_bake(bpy.types.Operator):
     bl_label = "Clear Elastic Bake"
     bl_options = {'REGISTER', 'UNDO'}
 
-    object_name: StringProperty(
-        name="Object", default="", options={'SKIP_SAVE'},
-        description="Object to clear (empty: the active object and the selected baked "
-                    "objects)")
+    object_name: object_name_property(
+        "Object to clear (empty: the active object and the selected baked "
+        "objects)")
 
     def execute(self, context):
         try:

@@ -26,13 +26,12 @@ import contextlib
 import threading
 
 import bpy
-from bpy.props import StringProperty
 
 from ...elastic_anim.errors import CancelledError, ElasticAnimError
 from ...ui import idnames
 from ..gather.errors import BakeInputError
 from ..progress import Progress, has_window
-from ..selection import targets
+from ..selection import object_name_property, targets
 from .job import BakeJob
 from .threads import Gate
 
@@ -48,10 +47,9 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
     bl_label = "Bake Elastic Bounce"
     bl_options = {'REGISTER', 'UNDO'}
 
-    object_name: StringProperty(
-        name="Object", default="", options={'SKIP_SAVE'},
-        description="Object to bake (empty: the active object and the selected objects with "
-                    "Elastic Anim enabled)")
+    object_name: object_name_property(
+        "Object to bake (empty: the active object and the selected objects with "
+        "Elastic Anim enabled)")
 
     # No poll: a script may name an object with no active one; execute checks and reports.
 
@@ -104,13 +102,13 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
         job.gate = Gate(threaded=True)
         self._progress = Progress(context, threaded=True)
         self._error = None
-        self._thread = threading.Thread(target=self._work, name="elastic_anim bake",
+        self.worker = threading.Thread(target=self._work, name="elastic_anim bake",
                                         daemon=True)
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.1, window=context.window)
         wm.modal_handler_add(self)
         self._status(context, "Elastic bake: 0% (Esc to cancel)")
-        self._thread.start()
+        self.worker.start()
         return {'RUNNING_MODAL'}
 
     def _work(self):
@@ -126,9 +124,9 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
 
     def _stop(self, context):
         """Wait for the worker (serving its reads of Blender data) and tidy up."""
-        while self._thread.is_alive():
+        while self.worker.is_alive():
             self._job_.gate.serve()
-            self._thread.join(0.02)
+            self.worker.join(0.02)
         with contextlib.suppress(Exception):
             context.window_manager.event_timer_remove(self._timer)
         self._progress.end()
@@ -144,7 +142,7 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
             if not self._progress.cancelled:
                 self._status(context, f"Elastic bake: {int(100 * self._progress.fraction)}% "
                                       "(Esc to cancel)")
-            if not self._thread.is_alive():
+            if not self.worker.is_alive():
                 return self._finish(context)
         return {'RUNNING_MODAL'}                # nothing else runs while the bake does
 

@@ -19,10 +19,9 @@ from __future__ import annotations
 import bmesh
 import bpy
 import numpy as np
-from bpy.props import StringProperty
 
 from ...ui import idnames
-from ..selection import target_object
+from ..selection import object_name_property, target_object
 
 
 def problem_edges(mesh: bpy.types.Mesh) -> dict:
@@ -105,9 +104,8 @@ class ELASTIC_ANIM_OT_select_problem_edges(bpy.types.Operator):
     bl_label = "Select Problem Edges"
     bl_options = {'REGISTER', 'UNDO'}
 
-    object_name: StringProperty(
-        name="Object", default="", options={'SKIP_SAVE'},
-        description="Mesh object to check (empty: the active object)")
+    object_name: object_name_property(
+        "Mesh object to check (empty: the active object)")
 
     def execute(self, context):
         obj = target_object(context, self.object_name)

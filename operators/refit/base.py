@@ -3,19 +3,17 @@
 
 from __future__ import annotations
 
-from bpy.props import StringProperty
 
 from ..markers import scheduler
-from ..selection import owner_of, target_object
+from ..selection import object_name_property, owner_of, target_object
 
 
 class ObjectOperator:
     """The ``object_name`` property and the target lookup of the refit-side operators."""
 
 
-    object_name: StringProperty(
-        name="Object", default="", options={'SKIP_SAVE'},
-        description="Baked object (empty: the active object)")
+    object_name: object_name_property(
+        "Baked object (empty: the active object)")
 
     def target(self, context):
         """The named (or active) mesh object; a marker stands for its object. Reports if none."""

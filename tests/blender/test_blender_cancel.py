@@ -218,8 +218,8 @@ def test_modal_bake_with_a_window(ext, scene, monkeypatch, esc):
         result = op.modal(context, timer)
         if result != {'RUNNING_MODAL'}:
             break
-        op._thread.join(0.01)
-    assert not op._thread.is_alive()
+        op.worker.join(0.01)
+    assert not op.worker.is_alive()
     assert "event_timer_remove" in wm.calls and "progress_end" in wm.calls
     if esc:
         assert result == {'CANCELLED'}
