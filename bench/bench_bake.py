@@ -92,7 +92,7 @@ class StageTimer:
 def forget_memory(ext, engine):
     """Empty the in-process caches (proxy, Squash objects, compliance); disk files stay."""
     ext.squash.clear_memory()
-    engine.bem.cache.clear_memory_cache()
+    engine.bem.clear_memory_cache()
 
 
 def empty_caches(ext, engine):

@@ -11,6 +11,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
+from ..elastic_anim.bem import NU_MAX
 from . import fields, segments
 
 
@@ -131,7 +132,7 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         description="Squash the mesh at every frame in contact (BEM elasticity), baked onto "
                     "shape keys 'EA <frame>'")
     poisson_ratio: FloatProperty(
-        name="Poisson's Ratio", default=0.45, min=0.0, max=0.4999, precision=3, step=1,
+        name="Poisson's Ratio", default=0.45, min=0.0, max=NU_MAX, precision=3, step=1,
         description="How much the body bulges sideways when squashed; near 0.5 it keeps its "
                     "volume")
     youngs_modulus: FloatProperty(

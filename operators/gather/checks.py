@@ -10,6 +10,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from ...elastic_anim.bem import NU_MAX
 from .errors import BakeInputError, MeshInputError
 
 #: Meshes with more vertices than this are refused (the squash and the proxy would take hours
@@ -101,8 +102,8 @@ def check_settings(obj) -> None:
     if s.deform:
         if not finite([s.youngs_modulus]) or s.youngs_modulus <= 0.0:
             bad("Young's Modulus", s.youngs_modulus, "greater than 0", "Elastic > Squash")
-        if not finite([s.poisson_ratio]) or not 0.0 <= s.poisson_ratio < 0.5:
-            bad("Poisson's Ratio", s.poisson_ratio, "within 0 .. 0.4999", "Elastic > Squash")
+        if not finite([s.poisson_ratio]) or not 0.0 <= s.poisson_ratio <= NU_MAX:
+            bad("Poisson's Ratio", s.poisson_ratio, f"within 0 .. {NU_MAX}", "Elastic > Squash")
 
 
 def mesh_error(obj, err) -> MeshInputError:

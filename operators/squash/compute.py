@@ -23,7 +23,7 @@ import bpy
 import numpy as np
 
 from ...elastic_anim.bem import Squash, build_proxy, check_material
-from ...elastic_anim.bem.cache import cached_proxy, proxy_key
+from ...elastic_anim.bem import cached_proxy, proxy_key
 from ...elastic_anim.dynamics import PlaneCollider
 from ...elastic_anim.errors import CancelledError
 from ...elastic_anim.mesh import ElasticBody
