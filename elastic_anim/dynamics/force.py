@@ -85,9 +85,10 @@ class ContactForce:
     def __init__(self, model, params: Sequence[ContactParams], dominant: int, clippers):
         self.inv_mass = 1.0 / model.mass
         self.kappa = np.array([p.kappa for p in params])
-        self.damping = np.array([p.damping for p in params])
         self.gravity = model.gravity
-        self.air_drag = model.air_drag
+        #: Velocity damping rates (B,1) 1/s: R + c_air in contact, c_air alone otherwise.
+        self.contact_drag = ((np.array([p.damping for p in params]) + model.air_drag) * self.inv_mass)[:, None]
+        self.air_drag_rate = np.full((len(params), 1), model.air_drag * self.inv_mass)
         self.floor = LENGTH_FLOOR * model.size
         self.dominant = dominant
         self.clippers = clippers
@@ -126,20 +127,22 @@ class ContactForce:
             touching = bool(volume[0] > 0.0)
         # One collider: its normal (3,) for every member; several: each member's (B,3).
         n, point = (self.normals[0], self.points[0]) if best is None else (self.normals[best], self.points[best])
-        height = np.maximum(_dot(X - point, n), self.floor)
         if touching:
-            drag = (self.damping + self.air_drag) * self.inv_mass
-            d = X - (centroid - _dot(centroid - point, n)[:, None] * n)      # to the contact patch
+            drag = self.contact_drag
+            d = X - centroid + _dot(centroid - point, n)[:, None] * n      # to the contact patch
             rho = np.sqrt((d * d).sum(axis=1))
-            rho = np.where(rho > self.floor, rho, height)
+            if (rho <= self.floor).any():
+                rho = np.where(rho > self.floor, rho, np.maximum(_dot(X - point, n), self.floor))
         else:
-            drag = np.full(B, self.air_drag * self.inv_mass)
-            rho = height
+            drag = self.air_drag_rate
+            rho = np.maximum(_dot(X - point, n), self.floor)
+        out = np.empty((B, 10))
+        out[:, 0:3] = V
+        out[:, 3:6] = self.gravity + force * self.inv_mass - drag * V
         # omega = n x v_t / rho = n x v / rho; dq/dt = [0, omega] q / 2 (both linear maps).
         omega = (V @ self.cross_normal if best is None else _rows_cross(n, V)) / rho[:, None]
-        qdot = (omega[:, :, None] * Q[:, None, :]).reshape(B, 12) @ QDOT_TABLE
-        accel = self.gravity + force * self.inv_mass - drag[:, None] * V
-        return np.concatenate([V, accel, qdot], axis=1)
+        out[:, 6:10] = (omega[:, :, None] * Q[:, None, :]).reshape(B, 12) @ QDOT_TABLE
+        return out
 
     def _push(self, R: np.ndarray, X: np.ndarray):
         """kappa V F_hat summed over colliders for poses R (B,3,3), X (B,3).
@@ -149,6 +152,9 @@ class ContactForce:
         is one collider) and the centroid (B,3) m of that collider's part (its lowest vertex
         where it holds none).
         """
+        if len(self.clippers) == 1:
+            vol, cen = self.clippers[0].clip_batch(R, X)
+            return self._kappa_v_f_hat(0, vol, cen, X), vol, None, cen
         B = len(X)
         force = np.zeros((B, 3))
         total = np.zeros(B)
@@ -157,19 +163,20 @@ class ContactForce:
         centroids = []
         for i, clipper in enumerate(self.clippers):
             vol, cen = clipper.clip_batch(R, X)
-            arm = X - cen
-            # Where V = 0 the centroid is the lowest vertex, never the centre: the push is 0.
-            dist = np.maximum(np.sqrt((arm * arm).sum(axis=1)), self.floor)
-            push = (self.kappa * vol / dist)[:, None] * arm
-            if self.tilts[i] is not None:
-                push = np.matmul(self.tilts[i], push[:, :, None])[:, :, 0]
-            force += push
+            force += self._kappa_v_f_hat(i, vol, cen, X)
             total += vol
             centroids.append(cen)
-            if len(self.clippers) > 1:
-                better = (vol > 0.0) & (vol > best_v)
-                best_v = np.where(better, vol, best_v)
-                best = np.where(better, i, best)
-        if len(centroids) == 1:
-            return force, total, None, centroids[0]
+            better = (vol > 0.0) & (vol > best_v)
+            best_v = np.where(better, vol, best_v)
+            best = np.where(better, i, best)
         return force, total, best, np.stack(centroids)[best, np.arange(B)]
+
+    def _kappa_v_f_hat(self, i: int, vol: np.ndarray, cen: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """The push (B,3) N of collider i: kappa V (X - centroid) / |X - centroid|, tilted."""
+        arm = X - cen
+        # Where V = 0 the centroid is a vertex, never the centre (dist > 0): the push is 0.
+        dist = np.maximum(np.sqrt((arm * arm).sum(axis=1)), self.floor)
+        push = (self.kappa * vol / dist)[:, None] * arm
+        if self.tilts[i] is not None:
+            push = np.matmul(self.tilts[i], push[:, :, None])[:, :, 0]
+        return push

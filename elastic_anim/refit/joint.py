@@ -108,7 +108,8 @@ def fit_joint(seg: SegmentRunner, layout: SegmentLayout, first: State | None,
     through the later ones. ``reg`` weighs the pull towards the starting constants.
 
     Returns (z per segment (per,), LM iterations, squared marker error at the start, and at
-    the end).
+    the end). Slightly over 60 lines: the residual and Jacobian closures share the chain
+    state and read best next to the solver call.
     """
     n = targets.n
     per = layout.per
