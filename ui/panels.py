@@ -19,11 +19,15 @@ class ElasticPanel:
         return obj is not None and obj.type == 'MESH'
 
 
-def settings_column(layout, context):
-    """(``Object.elastic_anim`` of the active object, a property-split column to draw it in)."""
+def settings_column(layout, context, names=()):
+    """(``Object.elastic_anim`` of the active object, a property-split column to draw it in),
+    with the settings ``names`` already drawn in it, in order."""
     layout.use_property_split = True
     layout.use_property_decorate = False
-    return context.object.elastic_anim, layout.column()
+    settings, col = context.object.elastic_anim, layout.column()
+    for name in names:
+        col.prop(settings, name)
+    return settings, col
 
 
 class VIEW3D_PT_elastic_anim(ElasticPanel, bpy.types.Panel):
@@ -59,12 +63,8 @@ class VIEW3D_PT_elastic_anim_physics(ElasticPanel, bpy.types.Panel):
     bl_parent_id = idnames.MAIN_PANEL
 
     def draw(self, context):
-        settings, col = settings_column(self.layout, context)
-        col.prop(settings, "mass")
-        col.prop(settings, "kappa")
-        col.prop(settings, "damping")
-        col.prop(settings, "air_drag")
-        col.prop(settings, "collider")
+        settings, col = settings_column(self.layout, context,
+                                        ("mass", "kappa", "damping", "air_drag", "collider"))
         scene = context.scene
         if scene.use_gravity:
             g = scene.gravity
@@ -80,10 +80,8 @@ class VIEW3D_PT_elastic_anim_launch(ElasticPanel, bpy.types.Panel):
     bl_parent_id = idnames.MAIN_PANEL
 
     def draw(self, context):
-        settings, col = settings_column(self.layout, context)
-        col.prop(settings, "initial_velocity")
-        col.prop(settings, "initial_angular_velocity")
-        col.prop(settings, "use_scene_range")
+        settings, col = settings_column(self.layout, context,
+                                        ("initial_velocity", "initial_angular_velocity", "use_scene_range"))
         sub = col.column(align=True)
         sub.enabled = not settings.use_scene_range
         sub.prop(settings, "frame_start")

@@ -29,3 +29,16 @@ class ObjectOperator:
         if obj is not None:
             scheduler.drop_refit(obj.name)
         return obj
+
+    #: Whether ``execute`` drops the object's scheduled auto refit (it does the work itself).
+    claims = True
+
+    def execute(self, context):
+        obj = self.claim(context) if self.claims else self.target(context)
+        if obj is None:
+            return {'CANCELLED'}
+        return self.act(context, obj)
+
+    def act(self, context, obj) -> set:
+        """The operator's work on its target mesh object; returns the operator result."""
+        raise NotImplementedError

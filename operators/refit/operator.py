@@ -31,10 +31,7 @@ class ELASTIC_ANIM_OT_refit(ObjectOperator, bpy.types.Operator):
     bl_label = "Refit Bounces"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
-        obj = self.claim(context)
-        if obj is None:
-            return {'CANCELLED'}
+    def act(self, context, obj):
         reports = []
         started = time.perf_counter()
         progress = Progress(context, label="refit")

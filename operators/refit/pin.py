@@ -22,10 +22,9 @@ class ELASTIC_ANIM_OT_toggle_pin(ObjectOperator, bpy.types.Operator):
     kind: StringProperty(name="Marker", default="end", options={'SKIP_SAVE'})
     contact: IntProperty(name="Contact", default=0, min=0, options={'SKIP_SAVE'})
 
-    def execute(self, context):
-        obj = self.target(context)
-        if obj is None:
-            return {'CANCELLED'}
+    claims = False                   # pinning does not replace a pending auto refit
+
+    def act(self, context, obj):
         if pins.unpin(obj, self.kind, self.contact):
             empty = markers.find_markers(obj).get((self.kind, self.contact))
             if empty is not None and empty.get(markers.SIM_PROP) is not None:

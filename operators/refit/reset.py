@@ -22,10 +22,7 @@ class ELASTIC_ANIM_OT_reset_markers(ObjectOperator, bpy.types.Operator):
     bl_label = "Reset Markers"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
-        obj = self.claim(context)
-        if obj is None:
-            return {'CANCELLED'}
+    def act(self, context, obj):
         moved = markers.reset_positions(obj)
         n_pins = len(obj.elastic_anim.pins)
         marker_segments.forget(obj)
@@ -41,10 +38,7 @@ class ELASTIC_ANIM_OT_reset_parameters(ObjectOperator, bpy.types.Operator):
     bl_label = "Reset Parameters"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
-        obj = self.claim(context)
-        if obj is None:
-            return {'CANCELLED'}
+    def act(self, context, obj):
         settings = obj.elastic_anim
         scheduler.drop_rebake(obj.name)
         with guard.writing():
