@@ -205,3 +205,42 @@ def test_lockstep_members_give_the_derivatives_of_the_contact(ball):
                         for e in np.eye(4)]).T
     scale = np.abs(central).max(axis=0)
     assert np.all(np.abs(lockstep - central) <= 0.02 * scale + 2e-4)
+
+
+def test_one_step_function_for_a_state_and_a_batch():
+    """dopri_step on y' = A y (a damped oscillator, closed form) is 5th-order accurate, and a
+    batch of states advances row by row as each state alone (to rounding)."""
+    from scipy.linalg import expm
+
+    from elastic_anim.dynamics.integrator import dopri_step
+
+    a = np.array([[0.0, 1.0], [-4.0, -0.3]])
+    rhs = lambda y: y @ a.T
+    y0 = np.array([[1.0, 0.0], [0.3, -2.0], [-1.0, 0.5]])
+    errors = []
+    for h in (0.1, 0.05):
+        y1, f1, _ = dopri_step(rhs, y0, rhs(y0), h)
+        exact = y0 @ expm(a * h).T
+        errors.append(np.abs(y1 - exact).max())
+        np.testing.assert_allclose(f1, rhs(y1), rtol=0, atol=1e-15)
+        for row in range(3):
+            alone, _, _ = dopri_step(rhs, y0[row], rhs(y0[row]), h)
+            np.testing.assert_allclose(alone, y1[row], rtol=1e-15, atol=1e-15)
+    assert errors[0] / errors[1] > 2 ** 5.5          # local error O(h^6)
+
+
+def test_a_batch_of_one_is_the_single_contact(ball):
+    """The single run and the lockstep derivatives share one loop: a batch of one member
+    ends exactly where ``contact`` ends."""
+    from elastic_anim.dynamics import State
+
+    model = BounceModel(ball, [PlaneCollider()], G)
+    first = drop(ball, 1.2, damping=0.3, duration=1.0, velocity=[1.0, 0, 0]).phases[1]
+    s = State(first.t[0], first.x[0].copy(), first.v[0].copy(), first.q[0].copy(), np.zeros(3))
+    p = ContactParams(2.5e5, 0.3)
+    single = model.contact(s, p, 1, 10.0)
+    ends, ended = model.contact_batch(np.concatenate([s.x, s.v, s.q])[None], s.t, [p], 1, 10.0)
+    assert ended and single.ended
+    assert ends[0].t == single.end.t
+    np.testing.assert_array_equal(ends[0].x, single.end.x)
+    np.testing.assert_array_equal(ends[0].v, single.end.v)
