@@ -1,48 +1,83 @@
-# elastic_anim: `make test` and `make demo` work from a fresh clone (Python 3.11 + make).
-PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
+# elastic_anim: `make test` and `make demo` work from a fresh clone (make + Python 3.11 and 3.13;
+# a pyenv install of them is found off PATH too, see tools/find_python.sh).
+#
+# One venv per Blender of the test matrix, each from its requirements-bpy*.txt:
+#   .venv        Python 3.11, bpy 5.0.1  (also engine tests on 3.11, zip builds, demo, bench)
+#   .venv-bpy42  Python 3.11, bpy 4.2.23 (the floor: blender_version_min)
+#   .venv-bpy45  Python 3.11, bpy 4.5.x  (LTS)
+#   .venv-bpy52  Python 3.13, bpy 5.2.x  (LTS)
+#   .venv-bpy53  Python 3.13, bpy 5.3.x  (current; also engine tests on 3.13)
+# A venv is rebuilt from scratch when its requirements change (the stamp is older).
+
 VENV := .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.requirements.stamp
-VENV42 := .venv42
-PY42 := $(VENV42)/bin/python
-STAMP42 := $(VENV42)/.requirements.stamp
+PY313 := .venv-bpy53/bin/python
+BPY_VENVS := .venv-bpy42 .venv-bpy45 .venv .venv-bpy52 .venv-bpy53
+STAMP := .requirements.stamp
+RUNTIME_REQS := requirements.txt requirements-dev.txt
+# the engine's own warnings are errors; third-party ones are filtered in pyproject.toml
+ENGINE_PYTEST := -W error::DeprecationWarning -m pytest -q tests --ignore=tests/blender
+BLENDER_PYTEST := -m pytest -q tests/blender
 
-.PHONY: venv venv42 build dist test test-engine test-blender test-lts demo bench clean
+.PHONY: venv venvs build dist test test-engine test-engine-311 test-engine-313 test-blender \
+        test-matrix test-lts $(addprefix test-blender-,42 45 50 52 53) lint demo bench clean
 
-venv: $(STAMP)
-venv42: $(STAMP42)
+# $(1) venv folder, $(2) Python version, $(3) requirements file
+define venv_rule
+$(1)/$(STAMP): $(3) $(RUNTIME_REQS)
+	tools/make_venv.sh $(1) $(2) $(3)
+	touch $$@
+endef
+$(eval $(call venv_rule,.venv,3.11,requirements-bpy50.txt))
+$(eval $(call venv_rule,.venv-bpy42,3.11,requirements-bpy42.txt))
+$(eval $(call venv_rule,.venv-bpy45,3.11,requirements-bpy45.txt))
+$(eval $(call venv_rule,.venv-bpy52,3.13,requirements-bpy52.txt))
+$(eval $(call venv_rule,.venv-bpy53,3.13,requirements-bpy53.txt))
 
-# Recreated only when the pinned requirements change.
-$(STAMP): requirements.txt requirements-dev.txt
-	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --disable-pip-version-check -q -r requirements-dev.txt
-	touch $(STAMP)
+venv: $(VENV)/$(STAMP)
+venvs: $(addsuffix /$(STAMP),$(BPY_VENVS))
 
-# Blender 4.2 LTS (bpy 4.2.23) for the LTS run of the Blender tests.
-$(STAMP42): requirements.txt requirements-bpy42.txt
-	$(PYTHON) -m venv $(VENV42)
-	$(PY42) -m pip install --disable-pip-version-check -q -r requirements-bpy42.txt
-	touch $(STAMP42)
-
-build: venv            ## dist/elastic_anim-<version>-linux-x64.zip
+build: venv            ## dist/elastic_anim-<version>-linux-x64.zip (cp311 + cp313 wheels)
 	$(PY) tools/build_extension.py --platform linux-x64
 
 dist: venv             ## the zips of all four platforms
 	$(PY) tools/build_extension.py
 
-# Everything on Blender 5.0, then the Blender tests again on 4.2 LTS (same installed zip).
-test: venv venv42 build
-	$(PY) -m pytest -q tests
-	$(PY42) -m pytest -q tests/blender
+# Engine tests on Python 3.11 (numpy 1.26) and 3.13 (numpy 2.5), then the same installed-zip
+# Blender tests on every Blender of the matrix. All venvs are made first, so a pinned bpy that
+# has left the package index stops the run before any test.
+test: venvs
+	$(MAKE) --no-print-directory test-engine build test-matrix
 
-test-engine: venv
-	$(PY) -m pytest -q tests/engine
+test-engine: test-engine-311 test-engine-313
 
-test-blender: venv build
-	$(PY) -m pytest -q tests/blender
+test-engine-311: venv
+	$(PY) $(ENGINE_PYTEST)
 
-test-lts: venv42 build
-	$(PY42) -m pytest -q tests/blender
+test-engine-313: .venv-bpy53/$(STAMP)
+	$(PY313) $(ENGINE_PYTEST)
+
+# Blender tests on Blender 5.0 only (the quick loop); test-matrix runs all five.
+test-blender: test-blender-50
+
+test-matrix: $(addprefix test-blender-,42 45 50 52 53)
+
+test-lts: $(addprefix test-blender-,42 45 52)
+
+# $(1) Blender (42 = 4.2), $(2) its venv
+define blender_rule
+test-blender-$(1): $(2)/$(STAMP) build
+	$(2)/bin/python $$(BLENDER_PYTEST)
+endef
+$(eval $(call blender_rule,42,.venv-bpy42))
+$(eval $(call blender_rule,45,.venv-bpy45))
+$(eval $(call blender_rule,50,.venv))
+$(eval $(call blender_rule,52,.venv-bpy52))
+$(eval $(call blender_rule,53,.venv-bpy53))
+
+lint: venv             ## ruff (configured in pyproject.toml); not part of `make test` yet
+	$(PY) -m ruff --version >/dev/null 2>&1 || $(PY) -m pip install --disable-pip-version-check -q -r requirements-lint.txt
+	$(PY) -m ruff check .
 
 demo: venv build       ## out/demo.blend and out/demo.png
 	$(PY) tools/demo.py

@@ -13,8 +13,10 @@ Steps:
 
 1. The runtime wheels the extension bundles (scipy and trimesh, the versions pinned in
    ``requirements.txt``; numpy is never bundled, Blender ships it) are fetched for CPython
-   3.11 of each platform with ``pip download --only-binary=:all: --no-deps`` into
-   ``build/wheels/<platform>/``.  A later build finds them there and needs no network.
+   3.11 (Blender 4.2-5.0) and 3.13 (Blender 5.1-5.3) of each platform with
+   ``pip download --only-binary=:all: --no-deps`` into ``build/wheels/<platform>/cp3XX/``.
+   A later build finds them there and needs no network.  One zip lists both sets; Blender
+   keeps, when it installs the zip, the wheels whose tags match its own Python.
 2. A copy of the source is staged in ``build/stage/`` (dev files left out with the manifest's
    own ``[build] paths_exclude_pattern``, using Blender's own pattern matcher) with a generated
    ``blender_manifest.toml`` that adds ``platforms = [...]`` and ``wheels = [...]``.
@@ -50,12 +52,13 @@ PLATFORMS: dict[str, tuple[str, ...]] = {
     "linux-x64": ("manylinux_2_17_x86_64", "manylinux2014_x86_64"),
     "windows-x64": ("win_amd64",),
     "macos-arm64": ("macosx_12_0_arm64",),
-    "macos-x64": ("macosx_10_13_x86_64",),
+    "macos-x64": ("macosx_11_0_x86_64",),
 }
 
 #: Distributions bundled as wheels (numpy is provided by Blender).
 BUNDLED = ("scipy", "trimesh")
-PYTHON_VERSION = "3.11"
+#: CPython versions of the Blenders we support: 3.11 for 4.2-5.0, 3.13 for 5.1-5.3.
+PYTHON_VERSIONS = ("3.11", "3.13")
 
 
 def log(msg: str) -> None:
@@ -72,7 +75,8 @@ def find_blender_ext() -> str:
         if hits:
             return hits[-1]
     raise SystemExit("build_extension: bpy is not installed here; cannot find Blender's "
-                     "blender_ext.py (pip install -r requirements-dev.txt, or --blender-ext)")
+                     "blender_ext.py (make venv, or pip install -r requirements-bpy50.txt, "
+                     "or --blender-ext)")
 
 
 def pinned_versions(requirements: str) -> dict[str, str]:
@@ -90,30 +94,46 @@ def _wheel_glob(dist: str, version: str) -> str:
     return f"{dist.replace('-', '_')}-{version}-*.whl"
 
 
+def python_tag(python_version: str) -> str:
+    """``"3.13"`` -> ``"cp313"``."""
+    return "cp" + python_version.replace(".", "")
+
+
 def ensure_wheels(platform: str, pins: dict[str, str], cache: str) -> list[str]:
-    """Wheel paths of every bundled distribution for ``platform``; downloads missing ones."""
-    target = os.path.join(cache, platform)
-    os.makedirs(target, exist_ok=True)
-    wheels = []
-    for dist in BUNDLED:
-        if dist not in pins:
-            raise SystemExit(f"build_extension: {dist} is not pinned (name==version) in requirements.txt")
-        version = pins[dist]
+    """Wheel paths of every bundled distribution for ``platform`` and every CPython of
+    ``PYTHON_VERSIONS`` (a pure-Python wheel once); downloads missing ones."""
+    wheels: list[str] = []
+    for python_version in PYTHON_VERSIONS:
+        target = os.path.join(cache, platform, python_tag(python_version))
+        os.makedirs(target, exist_ok=True)
+        for dist in BUNDLED:
+            if dist not in pins:
+                raise SystemExit(f"build_extension: {dist} is not pinned (name==version) "
+                                 "in requirements.txt")
+            wheel = ensure_wheel(dist, pins[dist], platform, python_version, target)
+            if os.path.basename(wheel) not in {os.path.basename(w) for w in wheels}:
+                wheels.append(wheel)
+    return wheels
+
+
+def ensure_wheel(dist: str, version: str, platform: str, python_version: str,
+                 target: str) -> str:
+    """Path of the one wheel of ``dist==version`` in ``target``, downloaded when missing."""
+    hits = sorted(glob.glob(os.path.join(target, _wheel_glob(dist, version))))
+    if not hits:
+        log(f"downloading {dist}=={version} for {platform}, Python {python_version}")
+        cmd = [sys.executable, "-m", "pip", "download", "--quiet", "--disable-pip-version-check",
+               "--only-binary=:all:", "--no-deps", "--python-version", python_version,
+               "--implementation", "cp", "--dest", target]
+        for tag in PLATFORMS[platform]:
+            cmd += ["--platform", tag]
+        cmd.append(f"{dist}=={version}")
+        subprocess.run(cmd, check=True)
         hits = sorted(glob.glob(os.path.join(target, _wheel_glob(dist, version))))
         if not hits:
-            log(f"downloading {dist}=={version} for {platform}")
-            cmd = [sys.executable, "-m", "pip", "download", "--quiet", "--disable-pip-version-check",
-                   "--only-binary=:all:", "--no-deps", "--python-version", PYTHON_VERSION,
-                   "--implementation", "cp", "--dest", target]
-            for tag in PLATFORMS[platform]:
-                cmd += ["--platform", tag]
-            cmd.append(f"{dist}=={version}")
-            subprocess.run(cmd, check=True)
-            hits = sorted(glob.glob(os.path.join(target, _wheel_glob(dist, version))))
-            if not hits:
-                raise SystemExit(f"build_extension: pip wrote no wheel for {dist}=={version} ({platform})")
-        wheels.append(hits[-1])
-    return wheels
+            raise SystemExit(f"build_extension: pip wrote no wheel for {dist}=={version} "
+                             f"({platform}, Python {python_version})")
+    return hits[-1]
 
 
 def load_blender_ext(path: str):

@@ -1,12 +1,31 @@
 """The zip installs into a throwaway user folder and registers/unregisters cleanly."""
 
 import os
+import re
+import sys
 import zipfile
 
 import bpy
 import addon_utils  # noqa: E402  (importable once bpy is)
 
 from blender_helpers import EXT_MODULE, ROOT, USER_DIR
+
+#: what the running Blender's Python is: "3.11" (Blender 4.2-5.0) or "3.13" (5.1-5.3)
+PYTHON = f"{sys.version_info.major}.{sys.version_info.minor}"
+CP_TAG = f"cp{sys.version_info.major}{sys.version_info.minor}"
+#: the CPython tags the zip carries scipy wheels for (one zip for Blender 4.2 through 5.3)
+ZIP_CP_TAGS = {"cp311", "cp313"}
+
+
+def _site_packages(python: str) -> str:
+    """Where Blender unpacks an extension's wheels for Python ``python`` ("3.11")."""
+    return os.path.join(USER_DIR, "extensions", ".local", "lib", f"python{python}",
+                        "site-packages")
+
+
+def _pinned(dist: str) -> str:
+    with open(os.path.join(ROOT, "requirements.txt"), encoding="utf-8") as fh:
+        return re.search(rf"(?m)^{dist}==([^\s;#]+)", fh.read()).group(1)
 
 
 def test_installed_copy_is_used(ext):
@@ -18,21 +37,38 @@ def test_installed_copy_is_used(ext):
 
 
 def test_bundled_wheels_unpacked(ext):
-    site = os.path.join(USER_DIR, "extensions", ".local", "lib", "python3.11", "site-packages")
+    site = _site_packages(PYTHON)
     assert os.path.isfile(os.path.join(site, "scipy", "__init__.py"))
     assert os.path.isfile(os.path.join(site, "trimesh", "__init__.py"))
     assert not os.path.exists(os.path.join(site, "numpy"))  # Blender ships numpy
+    # Blender kept the scipy wheel built for its own Python, none for the other one
+    wheel_meta = os.path.join(site, f"scipy-{_pinned('scipy')}.dist-info", "WHEEL")
+    with open(wheel_meta, encoding="utf-8") as fh:
+        tags = re.findall(r"(?m)^Tag: (\S+)", fh.read())
+    assert tags and all(t.startswith(f"{CP_TAG}-{CP_TAG}-") for t in tags), tags
+    for other in ZIP_CP_TAGS - {CP_TAG}:
+        assert not os.path.exists(_site_packages(f"{other[2]}.{other[3:]}"))
+    import scipy
+    assert os.path.realpath(scipy.__file__).startswith(os.path.realpath(site) + os.sep)
+    assert scipy.__version__ == _pinned("scipy")
 
 
 def test_zip_contents(extension_zip):
     names = zipfile.ZipFile(extension_zip).namelist()
     assert "blender_manifest.toml" in names and "__init__.py" in names
-    assert any(n.startswith("wheels/scipy-") and "manylinux" in n for n in names)
-    assert any(n.startswith("wheels/trimesh-") for n in names)
+    scipy_wheels = [n for n in names if n.startswith(f"wheels/scipy-{_pinned('scipy')}-")]
+    assert {re.match(r"wheels/scipy-[^-]+-(cp\d+)-", n).group(1) for n in scipy_wheels} \
+        == ZIP_CP_TAGS
+    assert all("manylinux" in n for n in scipy_wheels)
+    assert [n for n in names if n.startswith("wheels/trimesh-")] \
+        == [f"wheels/trimesh-{_pinned('trimesh')}-py3-none-any.whl"]
     assert not any(n.startswith(("tests/", "tools/", ".venv", "build/", "dist/")) for n in names)
     assert not any("numpy" in n for n in names)
     manifest = zipfile.ZipFile(extension_zip).read("blender_manifest.toml").decode()
     assert 'platforms = ["linux-x64"]' in manifest
+    assert 'blender_version_min = "4.2.0"' in manifest
+    for wheel in scipy_wheels:
+        assert f'"./{wheel}"' in manifest
 
 
 def test_registration(ext):
@@ -41,7 +77,8 @@ def test_registration(ext):
     assert hasattr(bpy.types, "VIEW3D_PT_elastic_anim")
     assert bpy.types.VIEW3D_PT_elastic_anim.bl_category == "Elastic"
     assert "elastic_anim" in bpy.types.Object.bl_rna.properties
-    assert bpy.ops.elastic_anim.bake.idname() == "ELASTIC_ANIM_OT_bake"
+    # the documented idname reaches the registered operator (raises KeyError if it does not)
+    assert bpy.ops.elastic_anim.bake.get_rna_type().identifier == "ELASTIC_ANIM_OT_bake"
 
 
 def test_unregister_and_register_again(ext, scene):
