@@ -15,7 +15,7 @@ PY313 := .venv-bpy53/bin/python
 BPY_VENVS := .venv-bpy42 .venv-bpy45 .venv .venv-bpy52 .venv-bpy53
 STAMP := .requirements.stamp
 RUNTIME_REQS := requirements.txt requirements-dev.txt
-# the engine's own warnings are errors; third-party ones are filtered in pyproject.toml
+# the engine's own warnings are errors; none from third-party code shows up today
 ENGINE_PYTEST := -W error::DeprecationWarning -m pytest -q tests --ignore=tests/blender
 BLENDER_PYTEST := -m pytest -q tests/blender
 
@@ -75,7 +75,7 @@ $(eval $(call blender_rule,50,.venv))
 $(eval $(call blender_rule,52,.venv-bpy52))
 $(eval $(call blender_rule,53,.venv-bpy53))
 
-lint: venv             ## ruff (configured in pyproject.toml); not part of `make test` yet
+lint: venv             ## ruff (configured in ruff.toml); not part of `make test` yet
 	$(PY) -m ruff --version >/dev/null 2>&1 || $(PY) -m pip install --disable-pip-version-check -q -r requirements-lint.txt
 	$(PY) -m ruff check .
 

@@ -31,6 +31,7 @@ Only the Python standard library is needed, plus an installed ``bpy`` wheel for 
 from __future__ import annotations
 
 import argparse
+
 try:
     import fcntl  # POSIX: serialise concurrent builds
 except ImportError:  # Windows: no lock

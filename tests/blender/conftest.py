@@ -3,11 +3,15 @@
 ``BLENDER_USER_RESOURCES`` must point at the temporary folder before ``bpy`` is first
 imported, so this is done at import time of this conftest (engine tests never import bpy).
 The extension under test is always the installed copy ``bl_ext.user_default.elastic_anim``,
-never the checkout.
+never the checkout, and so are the libraries it bundles: Blender's Python has numpy but no
+scipy or trimesh, so those must come from the wheels the zip carries, not from the venv that
+holds the bpy module (which has them for the engine tests).
 """
 
 import atexit
 import importlib
+import importlib.abc
+import importlib.machinery
 import os
 import shutil
 import sys
@@ -23,6 +27,32 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 EXT_MODULE = "bl_ext.user_default.elastic_anim"
 sys.path.insert(0, os.path.join(ROOT, "tools"))
 import extension_zip as extension_zip_tools  # noqa: E402
+
+#: top-level packages the extension bundles as wheels (numpy is Blender's own)
+BUNDLED = ("scipy", "trimesh")
+
+
+class BundledOnlyFinder(importlib.abc.MetaPathFinder):
+    """Finds ``BUNDLED`` packages only under ``USER_DIR`` (where Blender unpacks the wheels).
+
+    Blender appends the extensions' site-packages to ``sys.path`` after the venv's, so without
+    this the venv's copy would be imported and a broken bundled wheel would go unnoticed.
+    """
+
+    def find_spec(self, name, path=None, target=None):
+        if path is not None or name not in BUNDLED:
+            return None  # submodules follow their parent's __path__
+        user = os.path.realpath(USER_DIR) + os.sep
+        where = [p for p in sys.path if os.path.realpath(p).startswith(user)]
+        spec = importlib.machinery.PathFinder.find_spec(name, where)
+        if spec is None:
+            raise ModuleNotFoundError(f"No module named {name!r} among the installed "
+                                      f"extension's wheels ({where or 'none unpacked yet'})",
+                                      name=name)
+        return spec
+
+
+sys.meta_path.insert(0, BundledOnlyFinder())
 
 
 @pytest.fixture(scope="session")
@@ -66,7 +96,8 @@ def scene(ext):
 
 # bpy 4.2 as a Python module segfaults at interpreter exit once a PropertyGroup with a Python
 # callback (or any still-registered operator) was registered; Blender itself is not affected.
-# On bpy < 5.0 end the process with pytest's own exit status once pytest is done.
+# (Checked with the installed zip: 4.2.23 exits with SIGSEGV, 4.5.17, 5.0.1, 5.2.4 and 5.3.1
+# exit cleanly.) On bpy < 5.0 end the process with pytest's own exit status once pytest is done.
 _EXIT_STATUS = [0]
 
 

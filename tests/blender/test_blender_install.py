@@ -6,6 +6,7 @@ import sys
 import zipfile
 
 import bpy
+
 import addon_utils  # noqa: E402  (importable once bpy is)
 
 from blender_helpers import EXT_MODULE, ROOT, USER_DIR
