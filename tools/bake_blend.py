@@ -112,6 +112,7 @@ def this_platform() -> str:
 def ensure_extension(zip_path: str | None) -> None:
     """Make ``bpy.ops.elastic_anim`` available: enable the installed extension or install it."""
     import bpy  # first: addon_utils is on sys.path once bpy is imported
+
     import addon_utils
     if hasattr(bpy.types, "ELASTIC_ANIM_OT_bake"):
         return
