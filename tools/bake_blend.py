@@ -240,8 +240,11 @@ def open_blend(src: str | None, save: str | None) -> None:
     if src and os.path.abspath(src) != os.path.abspath(bpy.data.filepath or "."):
         if not os.path.isfile(src):
             raise FileError(f"bake_blend: no such file: {src}")
-        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(src), load_ui=False,
-                                 use_scripts=False)
+        try:
+            bpy.ops.wm.open_mainfile(filepath=os.path.abspath(src), load_ui=False,
+                                     use_scripts=False)
+        except RuntimeError as err:                  # not a .blend, or a damaged one
+            raise FileError(f"bake_blend: cannot open {src}: {str(err).strip()}") from None
     if not bpy.data.filepath and not save:
         raise FileError("bake_blend: no .blend given: pass FILE.blend or --save OUT.blend")
 
@@ -263,11 +266,17 @@ def bake_file(src: str | None, args: argparse.Namespace) -> int:
         summary["exit_code"] = EXIT_USAGE
     else:
         failed = sum(not bake_object(name, summary) for name in names)
-        os.makedirs(os.path.dirname(out), exist_ok=True)
-        bpy.ops.wm.save_as_mainfile(filepath=out)
-        summary["saved"] = out
         summary["exit_code"] = EXIT_FAILED if failed else EXIT_OK
-        log(f"saved {out}")
+        try:
+            os.makedirs(os.path.dirname(out), exist_ok=True)
+            bpy.ops.wm.save_as_mainfile(filepath=out)
+        except (OSError, RuntimeError) as err:
+            summary["errors"].append(f"bake_blend: cannot save {out}: {str(err).strip()}")
+            summary["exit_code"] = EXIT_FAILED
+            print(summary["errors"][-1], file=sys.stderr)
+        else:
+            summary["saved"] = out
+            log(f"saved {out}")
     summary["seconds"] = round(time.perf_counter() - start, 3)
     if out:
         write_summary(summary, summary_path(args, out))

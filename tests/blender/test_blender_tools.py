@@ -101,10 +101,13 @@ def test_bake_blend_several_files_in_processes(ext, scene, extension_zip, tmp_pa
 def test_bake_blend_one_failing_file_does_not_stop_the_next(ext, scene, extension_zip, tmp_path,
                                                             shared_user):
     good, bad, _ = _save_shots(tmp_path)
-    proc = _run([bad, good, "--output-dir", str(tmp_path / "out"), "--zip", extension_zip],
-                shared_user)                                          # one process
-    assert proc.returncode == 1, proc.stdout + proc.stderr
+    junk = tmp_path / "junk.blend"
+    junk.write_text("not a blend file")
+    proc = _run([bad, str(junk), good, "--output-dir", str(tmp_path / "out"),
+                 "--zip", extension_zip], shared_user)                # one process
+    assert proc.returncode == 2, proc.stdout + proc.stderr
     assert _summary(tmp_path / "out" / "open.bake.json")["exit_code"] == 1
+    assert "cannot open" in _summary(tmp_path / "out" / "junk.bake.json")["errors"][0]
     assert _summary(tmp_path / "out" / "good.bake.json")["objects"][0]["baked"]
     with bpy.data.libraries.load(str(tmp_path / "out" / "good.blend")) as (data_from, _):
         assert "EA Ball" in data_from.actions
