@@ -1,0 +1,271 @@
+"""``MeshClip``: the exact volume of a rigid body inside a mesh collider, for one contact.
+
+The volume of body B inside the solid C of a sheet (``mesh_sheets``), projected along the
+sheet's axis d (u in the plane, h along d; sign s = +-1 of a face seen along +-d):
+
+    V = - sum_{f in C, g in B} s_f s_g  int_{P_f & P_g, h_f > h_g} (h_f(u) - h_g(u)) du
+
+(divergence theorem with the field d * [length of B behind the point along -d]; every
+cancelling term far behind the body drops out), the first moment
+
+    M = - sum s_f s_g int [(h_f - h_g) u + (h_f^2 - h_g^2)/2 d] du
+
+and the area vector of the collider surface inside the body
+``N = sum_f n_f / |n_f . d| * (- sum_g s_g area(P_f & P_g, h_f > h_g))``, the direction the
+collider pushes. Each (f, g) pair is a convex polygon (the body triangle clipped by the
+three edges of the collider triangle and the line h_f = h_g): the integrals are exact
+(``mesh_geometry.overlap_integrals``), so V, the centroid and N are exact for polyhedra, up
+to rounding. Only body faces below some collider face of the column over the body (and
+collider faces in that column) are paired.
+
+Units: m, m^2, m^3. Poses: rotation (B,3,3), position (B,3) of the centre of mass.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .mesh_geometry import inside_count, overlap_integrals, point_triangle_distance
+
+#: Volumes below this fraction of the body's bounding cube are rounding (a cancelled column).
+VOLUME_ROUNDING = 1e-13
+#: After a rebuild for a spread batch, the margin covers this multiple of the spread.
+SPREAD_FACTOR = 4.0
+#: Body vertices are measured against the collider in chunks of this many (memory).
+VERTEX_CHUNK = 512
+
+
+def face_lines(uv: np.ndarray, h: np.ndarray, sign: np.ndarray):
+    """(alpha (F,3,2), beta (F,3), gamma (F,2), delta (F,), sign (F,)) of projected triangles
+    (uv (F,3,2) counter-clockwise corners m, h (F,3) their heights m; see ``mesh_geometry``).
+    Edge-on triangles (sign 0) get a flat plane and lines that contain nothing."""
+    edge = np.roll(uv, -1, axis=1) - uv
+    alpha = np.stack([-edge[:, :, 1], edge[:, :, 0]], axis=2)
+    beta = -np.einsum("fec,fec->fe", alpha, uv)
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    dh1, dh2 = h[:, 1] - h[:, 0], h[:, 2] - h[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    live = sign != 0
+    det = np.where(live, det, 1.0)
+    gamma = np.stack([(dh1 * e2[:, 1] - dh2 * e1[:, 1]) / det, (e1[:, 0] * dh2 - e2[:, 0] * dh1) / det], axis=1)
+    gamma[~live] = 0.0
+    delta = h[:, 0] - np.einsum("fc,fc->f", gamma, uv[:, 0])
+    beta[~live] = -1.0
+    return alpha, beta, gamma, delta, sign.astype(np.float64)
+
+
+class LocalSheet:
+    """One sheet's faces in the column over a contact, relative to the reference point."""
+
+    def __init__(self, frame, faces: np.ndarray, origin: np.ndarray):
+        self.d, self.e1, self.e2 = frame.d, frame.e1, frame.e2
+        uv = frame.uv[faces] - np.array([origin @ frame.e1, origin @ frame.e2])
+        h = frame.h[faces] - origin @ frame.d
+        self.alpha, self.beta, self.gamma, self.delta, self.sign = face_lines(uv, h, frame.sign[faces])
+        self.weight = frame.normal_weight[faces]                       # (F,3) n / |n.d|
+        self.inv_cos = np.linalg.norm(self.weight, axis=1)
+        self.lo, self.hi, self.top = uv.min(axis=1), uv.max(axis=1), h.max(axis=1)
+        self.count = len(faces)
+
+    def integrate(self, world: np.ndarray, faces: np.ndarray):
+        """Volume (B,), moment (B,3), area vector (B,3), area (B,) of the body (vertices
+        ``world`` (B,n,3) relative to the origin, triangles ``faces`` (m,3)) in this sheet."""
+        n_pose = len(world)
+        out = np.zeros((n_pose, 8))
+        if self.count == 0:
+            return out
+        proj = np.stack([world @ self.e1, world @ self.e2, world @ self.d], axis=2)   # (B,n,3)
+        tri = proj[:, faces]                                                        # (B,m,3,3)
+        twice = ((tri[..., 1, 0] - tri[..., 0, 0]) * (tri[..., 2, 1] - tri[..., 0, 1])
+                 - (tri[..., 1, 1] - tri[..., 0, 1]) * (tri[..., 2, 0] - tri[..., 0, 0]))
+        lo, hi = tri[..., :2].min(axis=2), tri[..., :2].max(axis=2)
+        low = tri[..., 2].min(axis=2)
+        cand = ((twice != 0.0) & (low < self.top.max()) & (lo <= self.hi.max(axis=0)).all(axis=2)
+                & (hi >= self.lo.min(axis=0)).all(axis=2))
+        pose, body_face = np.nonzero(cand)
+        if len(pose) == 0:
+            return out
+        c_lo, c_hi, c_low = lo[pose, body_face], hi[pose, body_face], low[pose, body_face]
+        hit = ((self.lo[:, None] <= c_hi[None]).all(axis=2) & (self.hi[:, None] >= c_lo[None]).all(axis=2)
+               & (self.top[:, None] > c_low[None]))
+        f, c = np.nonzero(hit)
+        body_tri = tri[pose[c], body_face[c]]
+        # phi = h_f - h_g is linear on the body triangle: no positive part unless at a corner.
+        phi_corner = np.einsum("pkc,pc->pk", body_tri[:, :, :2], self.gamma[f]) + self.delta[f, None] - body_tri[:, :, 2]
+        keep = phi_corner.max(axis=1) > 0.0
+        f, c, body_tri = f[keep], c[keep], body_tri[keep]
+        if len(f) == 0:
+            return out
+        s_g = np.sign(twice[pose[c], body_face[c]])
+        flip = s_g < 0
+        body_tri[flip] = body_tri[flip][:, [0, 2, 1]]
+        area, phi, phi_u, psi = overlap_integrals(body_tri, self.alpha[f], self.beta[f], self.gamma[f],
+                                                  self.delta[f])
+        w = -self.sign[f] * s_g
+        inside_area = -s_g * area                                   # projected area of f in B
+        vals = np.concatenate([(w * phi)[:, None],
+                               w[:, None] * (phi_u[:, :1] * self.e1 + phi_u[:, 1:] * self.e2 + psi[:, None] * self.d),
+                               inside_area[:, None] * self.weight[f],
+                               (inside_area * self.inv_cos[f])[:, None]], axis=1)
+        at = pose[c]
+        for k in range(8):
+            out[:, k] = np.bincount(at, weights=vals[:, k], minlength=n_pose)
+        return out
+
+
+class MeshClip:
+    """Volume, centroid and normal of a body inside a ``MeshCollider`` near one contact.
+
+    Args:
+        collider: the ``MeshCollider``.
+        body: a ``ClippingMesh`` (``local_vertices`` (n,3) m about the centre of mass,
+            ``faces`` (m,3), ``bounding_radius`` m).
+        position: (3,) m, the centre of mass the face set is built around.
+        margin: m; the set holds every face that can matter while the centre of mass stays
+            within ``margin`` of where it was built, and is rebuilt when it leaves.
+    """
+
+    def __init__(self, collider, body, position: np.ndarray, margin: float):
+        self.collider = collider
+        self.vertices = np.ascontiguousarray(body.local_vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(body.faces, dtype=np.int64)
+        self.radius = float(body.bounding_radius)
+        corners = self.vertices[self.faces]
+        #: Every point of a body face is within this distance (m) of one of its vertices.
+        self.face_reach = float(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max())
+        self.scale = self.radius ** 3 * VOLUME_ROUNDING
+        self.margin = float(margin)
+        self.rebuilds = 0
+        self._build(np.asarray(position, dtype=np.float64))
+
+    def _build(self, origin: np.ndarray):
+        """Collect the column faces of every sheet and the near faces around ``origin`` (3,)."""
+        reach = self.radius + self.margin
+        self.origin = origin.copy()
+        self.sheets = []
+        for sheet in self.collider.sheets:
+            up = sheet.frames[0]
+            faces = sheet.query(np.array([origin @ up.e1, origin @ up.e2]), reach)
+            h = float(origin @ up.d)
+            above = faces[sheet.h_range[faces, 1] > h - reach]
+            frame, chosen = up, above
+            if sheet.closed:
+                below = faces[sheet.h_range[faces, 0] < h + reach]
+                if len(below) < len(above):
+                    frame, chosen = sheet.frames[1], below
+            self.sheets.append(LocalSheet(frame, chosen, origin))
+        near = self.collider.near_faces(origin, reach)
+        self.near = self.collider.corners[near] - origin                       # (F,3,3)
+        self.rebuilds += 1
+
+    def _follow(self, position: np.ndarray):
+        """Rebuild the face set if any centre of mass (B,3) has left it."""
+        shift = np.linalg.norm(position - self.origin, axis=1)
+        if float(shift.max()) >= self.margin:
+            spread = float(np.linalg.norm(position - position[0], axis=1).max())
+            self.margin = max(self.margin, SPREAD_FACTOR * spread)
+            self._build(position[0])
+
+    def integrals(self, rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
+        """(B,8): volume m^3, moment (3) m^4 about the origin, area vector (3) m^2 and area
+        m^2 of the collider surface inside the body, for poses (B,3,3), (B,3)."""
+        rotation = np.asarray(rotation, dtype=np.float64).reshape(-1, 3, 3)
+        position = np.asarray(position, dtype=np.float64).reshape(-1, 3)
+        self._follow(position)
+        world = np.einsum("bij,nj->bni", rotation, self.vertices) + (position - self.origin)[:, None]
+        total = sum(sheet.integrate(world, self.faces) for sheet in self.sheets)
+        total[total[:, 0] <= self.scale] = 0.0
+        return total
+
+    def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
+        """Volume (B,) m^3, centroid (B,3) m and unit normal (B,3) for poses (B,3,3), (B,3).
+
+        The normal is the area-weighted outward normal of the collider surface inside the
+        body (the direction the collider pushes). Where nothing is inside, the centroid is
+        the point of the bounding sphere towards the nearest collider face and the normal
+        that face's normal (zero volume: nothing uses them for a force).
+        """
+        position = np.asarray(position, dtype=np.float64).reshape(-1, 3)
+        total = self.integrals(rotation, position)
+        volume = total[:, 0]
+        inside = volume > 0.0
+        centroid = np.empty((len(volume), 3))
+        normal = np.empty((len(volume), 3))
+        safe = np.where(inside, volume, 1.0)
+        centroid[:] = self.origin + total[:, 1:4] / safe[:, None]
+        length = np.linalg.norm(total[:, 4:7], axis=1)
+        normal[:] = total[:, 4:7] / np.where(length > 0.0, length, 1.0)[:, None]
+        for b in np.flatnonzero(~inside | (length == 0.0)):
+            normal[b] = self._nearest_normal(position[b])
+            if not inside[b]:
+                centroid[b] = position[b] - self.radius * normal[b]
+        return np.where(inside, volume, 0.0), centroid, normal
+
+    def clip(self, rotation: np.ndarray, position: np.ndarray):
+        """``clip_batch`` for one pose (rotation (3,3), position (3,)) -> volume, centroid (3,), normal (3,)."""
+        v, c, n = self.clip_batch(np.asarray(rotation)[None], np.asarray(position)[None])
+        return float(v[0]), c[0], n[0]
+
+    def _nearest_normal(self, x: np.ndarray) -> np.ndarray:
+        """Unit normal (3,) of the near face closest to point x (3,) m (+z when none is near)."""
+        if len(self.near) == 0:
+            return np.array([0.0, 0.0, 1.0])
+        c = self.near
+        dist = point_triangle_distance((x - self.origin)[None], c[:, 0], c[:, 1], c[:, 2])[0]
+        tri = c[int(np.argmin(dist))]
+        n = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        return n / np.linalg.norm(n)
+
+    def _centre_gap(self, x: np.ndarray) -> float:
+        """Exact distance (m) from the centre x (3,) to the collider: over the near faces, or
+        over the whole collider when none of them is within the near set's reach."""
+        cap = self.radius + self.margin - float(np.linalg.norm(x - self.origin))
+        c = self.near
+        dist = float(point_triangle_distance((x - self.origin)[None], c[:, 0], c[:, 1], c[:, 2]).min()) \
+            if len(c) else np.inf
+        return dist if dist < cap else self.collider.distance(x)
+
+    def _inside(self, x: np.ndarray) -> bool:
+        """Whether point x (3,) m is inside the collider (counted over the column faces)."""
+        rel = x - self.origin
+        count = 0.0
+        for s in self.sheets:
+            if s.count:
+                u = np.array([[rel @ s.e1, rel @ s.e2]])
+                count += float(inside_count(u, np.array([rel @ s.d]), s.alpha, s.beta, s.gamma, s.delta,
+                                            s.sign)[0])
+        return count > 0.5
+
+    def lowest_height(self, rotation: np.ndarray, position: np.ndarray) -> float:
+        """Signed separation (m): > 0 clear (a lower bound on the gap), < 0 penetrating.
+
+        1. The bounding sphere's gap to the collider (exact point-triangle distances), if
+           positive, and the body is outside (a lower bound on the true gap).
+        2. Otherwise the exact volume: V > 0 (any penetration, by vertices, edges or faces of
+           either mesh: a thin wall or a sharp edge into a face included) gives minus the
+           mean depth V / (area of collider surface inside the body).
+        3. Otherwise (clear but inside the sphere's reach) the gap of the nearest body
+           vertex minus the longest body edge, a lower bound on the true gap, floored at 0.
+        """
+        x = np.asarray(position, dtype=np.float64).reshape(3)
+        if float(np.linalg.norm(x - self.origin)) >= self.margin:
+            self._build(x)
+        gap = self._centre_gap(x)
+        if gap > self.radius:
+            return -gap - self.radius if self._inside(x) else gap - self.radius
+        total = self.integrals(np.asarray(rotation)[None], x[None])[0]
+        if total[0] > 0.0:
+            return -total[0] / total[7] if total[7] > 0.0 else -float(np.cbrt(total[0]))
+        return max(self._vertex_gap(rotation, x) - self.face_reach, 0.0)
+
+    def _vertex_gap(self, rotation: np.ndarray, x: np.ndarray) -> float:
+        """Smallest distance (m) from a body vertex at the pose to the near faces."""
+        c = self.near
+        if len(c) == 0:
+            return self.radius + self.margin
+        rel = self.vertices @ np.asarray(rotation).T + (x - self.origin)
+        best = np.inf
+        for start in range(0, len(rel), VERTEX_CHUNK):
+            part = rel[start:start + VERTEX_CHUNK]
+            best = min(best, float(point_triangle_distance(part, c[:, 0], c[:, 1], c[:, 2]).min()))
+        return best

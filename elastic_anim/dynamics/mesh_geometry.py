@@ -1,0 +1,141 @@
+"""Vectorised geometry kernels of the mesh collider (no state; numpy only).
+
+* ``clip_polygons``: one Sutherland-Hodgman step on P convex polygons at once.
+* ``overlap_integrals``: exact integrals over P projected triangle-pair overlaps of the
+  polynomials the volume, first moment and area of a mesh collider clip need.
+* ``point_triangle_distance``: exact distances (N,T) from points to triangles.
+* ``inside_count``: how many times points lie behind (below, along the projection axis)
+  projected triangles, signed: the winding count of a solid along one direction.
+
+Units: lengths m, areas m^2, volumes m^3. A projected triangle is described by its three
+edge lines (``alpha`` (F,3,2), ``beta`` (F,3): ``alpha . u + beta >= 0`` inside, u in the
+2-D projection plane) and its height plane (``gamma`` (F,2), ``delta`` (F,): the height
+along the projection axis of the point above u is ``gamma . u + delta``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Extra polygon slots per clip: a convex polygon gains at most one vertex per clip.
+CLIP_GROWTH = 1
+
+
+def clip_polygons(poly: np.ndarray, count: np.ndarray, s: np.ndarray):
+    """Clip P convex polygons by one half-plane each (``s > 0`` inside).
+
+    Args:
+        poly: (P,K,C) vertices; channel values are linear along edges (u1, u2, height...).
+        count: (P,) number of valid vertices in each row (the rest is padding).
+        s: (P,K) value of the half-plane's linear function at each vertex.
+    Returns:
+        (P,K+1,C) clipped vertices and (P,) their counts (0: nothing left).
+    """
+    n_poly, k, _ = poly.shape
+    idx = np.arange(k)[None, :]
+    valid = idx < count[:, None]
+    nxt = np.where(idx + 1 < count[:, None], idx + 1, 0)
+    s_next = np.take_along_axis(s, nxt, axis=1)
+    p_next = np.take_along_axis(poly, nxt[:, :, None], axis=1)
+    inside = valid & (s > 0.0)
+    cross = valid & (inside != (s_next > 0.0))
+    t = s / np.where(cross, s - s_next, 1.0)
+    cut = poly + t[:, :, None] * (p_next - poly)
+    cand = np.stack([poly, cut], axis=2).reshape(n_poly, 2 * k, -1)
+    mask = np.stack([inside, cross], axis=2).reshape(n_poly, 2 * k)
+    k_out = k + CLIP_GROWTH
+    pos = np.cumsum(mask, axis=1) - 1
+    keep = mask & (pos < k_out)
+    out = np.zeros((n_poly, k_out, poly.shape[2]))
+    rows, cols = np.nonzero(keep)
+    out[rows, pos[rows, cols]] = cand[rows, cols]
+    return out, np.minimum(mask.sum(axis=1), k_out)
+
+
+def overlap_integrals(tri: np.ndarray, alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray,
+                      delta: np.ndarray):
+    """Integrals over {u in body triangle g and in collider triangle f, h_f(u) > h_g(u)}.
+
+    Args:
+        tri: (P,3,3) the body triangles, counter-clockwise in the projection plane, channels
+            (u1, u2, h_g) m.
+        alpha, beta: (P,3,2), (P,3) the collider triangles' edge lines (module docstring).
+        gamma, delta: (P,2), (P,) the collider triangles' height planes.
+    Returns:
+        area (P,) m^2 of that polygon, ``phi`` (P,) = int (h_f - h_g) du (m^3),
+        ``phi_u`` (P,2) = int (h_f - h_g) u du (m^4), ``psi`` (P,) = int (h_f^2 - h_g^2)/2 du
+        (m^4). Exact: the polygon is clipped exactly and the integrands (degree <= 2) are
+        integrated by the edge-midpoint rule on a fan of triangles.
+    """
+    poly, count = tri, np.full(len(tri), 3)
+    for e in range(3):
+        s = np.einsum("pkc,pc->pk", poly[:, :, :2], alpha[:, e]) + beta[:, e, None]
+        poly, count = clip_polygons(poly, count, s)
+    s = np.einsum("pkc,pc->pk", poly[:, :, :2], gamma) + delta[:, None] - poly[:, :, 2]
+    poly, count = clip_polygons(poly, count, s)
+    return _fan_integrals(poly, count, gamma, delta)
+
+
+def _fan_integrals(poly, count, gamma, delta):
+    """The four integrals of ``overlap_integrals`` over polygons (P,K,3) with counts (P,)."""
+    n_poly, k, _ = poly.shape
+    area = np.zeros(n_poly)
+    phi = np.zeros(n_poly)
+    phi_u = np.zeros((n_poly, 2))
+    psi = np.zeros(n_poly)
+    a = poly[:, 0]
+    for j in range(1, k - 1):
+        live = count > j + 1
+        if not live.any():
+            break
+        b, c = poly[live, j], poly[live, j + 1]
+        a_l = a[live]
+        tri_area = 0.5 * ((b[:, 0] - a_l[:, 0]) * (c[:, 1] - a_l[:, 1])
+                          - (b[:, 1] - a_l[:, 1]) * (c[:, 0] - a_l[:, 0]))
+        mids = np.stack([a_l + b, b + c, c + a_l], axis=1) * 0.5          # (L,3,3)
+        hf = np.einsum("lmc,lc->lm", mids[:, :, :2], gamma[live]) + delta[live, None]
+        hg = mids[:, :, 2]
+        f = hf - hg
+        w = tri_area / 3.0
+        area[live] += tri_area
+        phi[live] += w * f.sum(axis=1)
+        phi_u[live] += w[:, None] * np.einsum("lm,lmc->lc", f, mids[:, :, :2])
+        psi[live] += w * (0.5 * f * (hf + hg)).sum(axis=1)
+    return area, phi, phi_u, psi
+
+
+def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distances (N,T) m from points p (N,3) to triangles (a, b, c) (T,3) each.
+
+    Inside the triangle's prism the distance is to its plane, else to the nearest edge.
+    """
+    n = np.cross(b - a, c - a)
+    n_len = np.sqrt((n * n).sum(axis=1))
+    unit = n / np.where(n_len > 0.0, n_len, 1.0)[:, None]
+    pa = p[:, None, :] - a[None]
+    inside = np.ones(pa.shape[:2], dtype=bool)
+    best = np.full(pa.shape[:2], np.inf)
+    for start, end in ((a, b), (b, c), (c, a)):
+        edge = end - start
+        rel = p[:, None, :] - start[None]
+        inside &= np.einsum("ntc,tc->nt", rel, np.cross(unit, edge)) >= 0.0
+        t = np.clip(np.einsum("ntc,tc->nt", rel, edge) / np.maximum((edge * edge).sum(axis=1), 1e-300), 0.0, 1.0)
+        off = rel - t[:, :, None] * edge[None]
+        best = np.minimum(best, (off * off).sum(axis=2))
+    plane = np.einsum("ntc,tc->nt", pa, unit)
+    inside &= n_len[None] > 0.0
+    return np.sqrt(np.where(inside, plane * plane, best))
+
+
+def inside_count(u: np.ndarray, h: np.ndarray, alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray,
+                 delta: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """Signed count (N,) of projected triangles each point (u (N,2), h (N,)) lies behind.
+
+    ``sign`` (F,) is +1 for a triangle facing along the projection axis, -1 against it:
+    for a closed solid the count is 1 inside and 0 outside; for a one-sided surface it is 1
+    in its shadow (behind it along the axis).
+    """
+    edges = np.einsum("nc,fec->nfe", u, alpha) + beta[None]
+    within = (edges >= 0.0).all(axis=2)
+    below = h[:, None] < u @ gamma.T + delta[None]
+    return ((within & below) * sign[None]).sum(axis=1)
