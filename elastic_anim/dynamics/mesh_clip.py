@@ -74,29 +74,34 @@ class LocalSheet:
         out = np.zeros((n_pose, 8))
         if self.count == 0:
             return out
-        proj = np.stack([world @ self.e1, world @ self.e2, world @ self.d], axis=2)   # (B,n,3)
-        tri = proj[:, faces]                                                        # (B,m,3,3)
-        twice = ((tri[..., 1, 0] - tri[..., 0, 0]) * (tri[..., 2, 1] - tri[..., 0, 1])
-                 - (tri[..., 1, 1] - tri[..., 0, 1]) * (tri[..., 2, 0] - tri[..., 0, 0]))
-        lo, hi = tri[..., :2].min(axis=2), tri[..., :2].max(axis=2)
-        low = tri[..., 2].min(axis=2)
-        cand = ((twice != 0.0) & (low < self.top.max()) & (lo <= self.hi.max(axis=0)).all(axis=2)
-                & (hi >= self.lo.min(axis=0)).all(axis=2))
-        pose, body_face = np.nonzero(cand)
+        proj = world @ np.stack([self.e1, self.e2, self.d], axis=1)                # (B,n,3)
+        # A body face can only be below a collider face if one of its corners is.
+        low_corner = proj[:, :, 2] < self.top.max()
+        pose, body_face = np.nonzero(low_corner[:, faces].any(axis=2))
+        tri = proj[pose[:, None], faces[body_face]]                               # (C,3,3)
+        lo, hi = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
+        twice = ((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+                 - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0]))
+        top, bottom = self.hi.max(axis=0), self.lo.min(axis=0)
+        cand = ((twice != 0.0) & (lo[:, 0] <= top[0]) & (lo[:, 1] <= top[1]) & (hi[:, 0] >= bottom[0])
+                & (hi[:, 1] >= bottom[1]))
+        pose, tri, twice, lo, hi = pose[cand], tri[cand], twice[cand], lo[cand], hi[cand]
         if len(pose) == 0:
             return out
-        c_lo, c_hi, c_low = lo[pose, body_face], hi[pose, body_face], low[pose, body_face]
-        hit = ((self.lo[:, None] <= c_hi[None]).all(axis=2) & (self.hi[:, None] >= c_lo[None]).all(axis=2)
-               & (self.top[:, None] > c_low[None]))
+        low = tri[:, :, 2].min(axis=1)
+        # (collider face, body face) pairs whose boxes overlap, the body face below the top.
+        hit = ((self.lo[:, 0, None] <= hi[None, :, 0]) & (self.lo[:, 1, None] <= hi[None, :, 1])
+               & (self.hi[:, 0, None] >= lo[None, :, 0]) & (self.hi[:, 1, None] >= lo[None, :, 1])
+               & (self.top[:, None] > low[None]))
         f, c = np.nonzero(hit)
-        body_tri = tri[pose[c], body_face[c]]
+        body_tri = tri[c]
         # phi = h_f - h_g is linear on the body triangle: no positive part unless at a corner.
         phi_corner = np.einsum("pkc,pc->pk", body_tri[:, :, :2], self.gamma[f]) + self.delta[f, None] - body_tri[:, :, 2]
         keep = phi_corner.max(axis=1) > 0.0
         f, c, body_tri = f[keep], c[keep], body_tri[keep]
         if len(f) == 0:
             return out
-        s_g = np.sign(twice[pose[c], body_face[c]])
+        s_g = np.sign(twice[c])
         flip = s_g < 0
         body_tri[flip] = body_tri[flip][:, [0, 2, 1]]
         area, phi, phi_u, psi = overlap_integrals(body_tri, self.alpha[f], self.beta[f], self.gamma[f],

@@ -84,7 +84,7 @@ class MeshCollider:
             first = self.large[:1]
         c = self.corners[first]
         upper = float(point_triangle_distance(x[None], c[:, 0], c[:, 1], c[:, 2])[0, 0])
-        faces = self.near_faces(x, upper)
+        faces = np.concatenate([first, self.near_faces(x, upper)])
         c = self.corners[faces]
         return float(point_triangle_distance(x[None], c[:, 0], c[:, 1], c[:, 2]).min())
 

@@ -17,39 +17,39 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Extra polygon slots per clip: a convex polygon gains at most one vertex per clip.
-CLIP_GROWTH = 1
-
-
-def clip_polygons(poly: np.ndarray, count: np.ndarray, s: np.ndarray):
+def clip_polygons(poly: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Clip P convex polygons by one half-plane each (``s > 0`` inside).
 
     Args:
-        poly: (P,K,C) vertices; channel values are linear along edges (u1, u2, height...).
-        count: (P,) number of valid vertices in each row (the rest is padding).
+        poly: (P,K,C) vertices in order; channel values are linear along edges (u1, u2,
+            height...). A polygon with fewer than K vertices repeats its last one (zero-length
+            edges change nothing); an empty one is all zeros.
         s: (P,K) value of the half-plane's linear function at each vertex.
     Returns:
-        (P,K+1,C) clipped vertices and (P,) their counts (0: nothing left).
+        (P,K+1,C) the clipped polygons in the same form (a convex polygon gains at most one
+        vertex per clip). Rows entirely inside are only padded.
     """
-    n_poly, k, _ = poly.shape
-    idx = np.arange(k)[None, :]
-    valid = idx < count[:, None]
-    nxt = np.where(idx + 1 < count[:, None], idx + 1, 0)
-    s_next = np.take_along_axis(s, nxt, axis=1)
-    p_next = np.take_along_axis(poly, nxt[:, :, None], axis=1)
-    inside = valid & (s > 0.0)
-    cross = valid & (inside != (s_next > 0.0))
-    t = s / np.where(cross, s - s_next, 1.0)
-    cut = poly + t[:, :, None] * (p_next - poly)
-    cand = np.stack([poly, cut], axis=2).reshape(n_poly, 2 * k, -1)
-    mask = np.stack([inside, cross], axis=2).reshape(n_poly, 2 * k)
-    k_out = k + CLIP_GROWTH
-    pos = np.cumsum(mask, axis=1) - 1
-    keep = mask & (pos < k_out)
-    out = np.zeros((n_poly, k_out, poly.shape[2]))
-    rows, cols = np.nonzero(keep)
-    out[rows, pos[rows, cols]] = cand[rows, cols]
-    return out, np.minimum(mask.sum(axis=1), k_out)
+    n_poly, k, n_chan = poly.shape
+    out = np.concatenate([poly, poly[:, -1:]], axis=1)
+    need = (s <= 0.0).any(axis=1)
+    if not need.any():
+        return out
+    p, ss = poly[need], s[need]
+    p_next, s_next = np.roll(p, -1, axis=1), np.roll(ss, -1, axis=1)
+    inside = ss > 0.0
+    cross = inside != (s_next > 0.0)
+    t = ss / np.where(cross, ss - s_next, 1.0)
+    cand = np.stack([p, p + t[:, :, None] * (p_next - p)], axis=2).reshape(-1, n_chan)
+    mask = np.stack([inside, cross], axis=2).reshape(len(p), 2 * k)
+    csum = np.cumsum(mask, axis=1)
+    count = csum[:, -1]
+    # Output slot j takes the (j+1)-th kept candidate (the last one again past the count).
+    slot = np.minimum(np.arange(k + 1)[None, :], np.maximum(count - 1, 0)[:, None])
+    src = np.minimum((csum[:, None, :] <= slot[:, :, None]).sum(axis=2), 2 * k - 1)
+    res = cand[(2 * k) * np.arange(len(p))[:, None] + src]
+    res[count == 0] = 0.0
+    out[need] = res
+    return out
 
 
 def overlap_integrals(tri: np.ndarray, alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray,
@@ -67,40 +67,30 @@ def overlap_integrals(tri: np.ndarray, alpha: np.ndarray, beta: np.ndarray, gamm
         (m^4). Exact: the polygon is clipped exactly and the integrands (degree <= 2) are
         integrated by the edge-midpoint rule on a fan of triangles.
     """
-    poly, count = tri, np.full(len(tri), 3)
+    poly = tri
     for e in range(3):
         s = np.einsum("pkc,pc->pk", poly[:, :, :2], alpha[:, e]) + beta[:, e, None]
-        poly, count = clip_polygons(poly, count, s)
+        poly = clip_polygons(poly, s)
     s = np.einsum("pkc,pc->pk", poly[:, :, :2], gamma) + delta[:, None] - poly[:, :, 2]
-    poly, count = clip_polygons(poly, count, s)
-    return _fan_integrals(poly, count, gamma, delta)
+    poly = clip_polygons(poly, s)
+    return _fan_integrals(poly, gamma, delta)
 
 
-def _fan_integrals(poly, count, gamma, delta):
-    """The four integrals of ``overlap_integrals`` over polygons (P,K,3) with counts (P,)."""
-    n_poly, k, _ = poly.shape
-    area = np.zeros(n_poly)
-    phi = np.zeros(n_poly)
-    phi_u = np.zeros((n_poly, 2))
-    psi = np.zeros(n_poly)
-    a = poly[:, 0]
-    for j in range(1, k - 1):
-        live = count > j + 1
-        if not live.any():
-            break
-        b, c = poly[live, j], poly[live, j + 1]
-        a_l = a[live]
-        tri_area = 0.5 * ((b[:, 0] - a_l[:, 0]) * (c[:, 1] - a_l[:, 1])
-                          - (b[:, 1] - a_l[:, 1]) * (c[:, 0] - a_l[:, 0]))
-        mids = np.stack([a_l + b, b + c, c + a_l], axis=1) * 0.5          # (L,3,3)
-        hf = np.einsum("lmc,lc->lm", mids[:, :, :2], gamma[live]) + delta[live, None]
-        hg = mids[:, :, 2]
-        f = hf - hg
-        w = tri_area / 3.0
-        area[live] += tri_area
-        phi[live] += w * f.sum(axis=1)
-        phi_u[live] += w[:, None] * np.einsum("lm,lmc->lc", f, mids[:, :, :2])
-        psi[live] += w * (0.5 * f * (hf + hg)).sum(axis=1)
+def _fan_integrals(poly, gamma, delta):
+    """The four integrals of ``overlap_integrals`` over polygons (P,K,3) (fan from vertex 0)."""
+    a = poly[:, :1]
+    b, c = poly[:, 1:-1], poly[:, 2:]                                       # (P,K-2,3)
+    tri_area = 0.5 * ((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
+                      - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+    mids = 0.5 * np.stack([a + b, b + c, c + a], axis=2)                     # (P,K-2,3 mids,3)
+    hf = np.einsum("ptmc,pc->ptm", mids[..., :2], gamma) + delta[:, None, None]
+    hg = mids[..., 2]
+    f = hf - hg
+    w = tri_area / 3.0
+    area = tri_area.sum(axis=1)
+    phi = (w * f.sum(axis=2)).sum(axis=1)
+    phi_u = np.einsum("pt,ptm,ptmc->pc", w, f, mids[..., :2])
+    psi = (w * (0.5 * f * (hf + hg)).sum(axis=2)).sum(axis=1)
     return area, phi, phi_u, psi
 
 

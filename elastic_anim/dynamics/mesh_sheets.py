@@ -25,9 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-#: A closed sheet's axis is the best of these tilts (rad) from +z, each at AXIS_AZIMUTHS.
-AXIS_TILTS = (0.0, 0.35, 0.7)
+#: A closed sheet's axis is the least of these tilts (rad) from +z (each at AXIS_AZIMUTHS)
+#: that sees every face at a cosine of at least AXIS_MIN_COSINE, else the one that sees
+#: the most edge-on face best. A small tilt keeps the columns over a contact short.
+AXIS_TILTS = (0.0, 0.2, 0.35, 0.5, 0.7)
 AXIS_AZIMUTHS = 8
+AXIS_MIN_COSINE = 0.1
 #: Faces whose projected circumradius exceeds this multiple of the median skip the tree.
 LARGE_FACE_FACTOR = 8.0
 
@@ -41,13 +44,15 @@ def basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pick_axis(unit_normals: np.ndarray) -> np.ndarray:
-    """The candidate axis (3,) that sees the least edge-on of the faces (unit normals (F,3))."""
+    """The axis (3,) a closed sheet of faces (unit normals (F,3)) is seen along (see AXIS_TILTS)."""
     best, best_score = np.array([0.0, 0.0, 1.0]), -1.0
     for tilt in AXIS_TILTS:
         for k in range(AXIS_AZIMUTHS if tilt else 1):
             phi = 2.0 * np.pi * (k + 0.5) / AXIS_AZIMUTHS
             d = np.array([np.sin(tilt) * np.cos(phi), np.sin(tilt) * np.sin(phi), np.cos(tilt)])
             score = float(np.abs(unit_normals @ d).min())
+            if score >= AXIS_MIN_COSINE:
+                return d
             if score > best_score + 1e-9:
                 best, best_score = d, score
     return best

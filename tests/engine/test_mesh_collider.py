@@ -1,7 +1,7 @@
 """Mesh colliders: volume, centroid and normal of the rest body inside any static mesh.
 
-The reference is an independent exact boolean (manifold3d through trimesh, float32
-vertices: about 1e-7 relative), never our own clipping; the plane-like quad is checked
+The reference is an independent exact boolean (manifold3d, float64 vertices), never our
+own clipping; the plane-like quad is checked
 against ``ClippingMesh.clip`` on a ``PlaneCollider`` (a different formula)."""
 
 import numpy as np
@@ -17,9 +17,9 @@ from elastic_anim.mesh import ElasticBody, icosphere
 manifold3d = pytest.importorskip("manifold3d")
 
 RADIUS = 0.1
-#: Agreement with the float32 boolean: relative volume, centroid as a fraction of the radius.
-VOLUME_RTOL = 2e-6
-CENTROID_TOL = 2e-6
+#: Agreement with the boolean: relative volume, centroid as a fraction of the radius.
+VOLUME_RTOL = 1e-11
+CENTROID_TOL = 1e-11
 
 
 def body_mesh(kind="ball", sub=3):
@@ -49,12 +49,22 @@ def posed(body, rotation, position):
     return trimesh.Trimesh(body.local_vertices @ rotation.T + position, body.faces, process=False)
 
 
+def as_manifold(mesh):
+    return manifold3d.Manifold(manifold3d.Mesh64(vert_properties=np.asarray(mesh.vertices, dtype=np.float64),
+                                                 tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
+
+
+def from_manifold(solid):
+    out = solid.to_mesh64()
+    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=False)
+
+
 def reference(body, rotation, position, solid):
-    """Volume and centroid of body-at-pose & solid by manifold3d."""
-    inter = trimesh.boolean.intersection([posed(body, rotation, position), solid], engine="manifold")
-    if len(inter.faces) == 0:
+    """Volume and centroid of body-at-pose & solid by manifold3d's float64 boolean."""
+    result = from_manifold(as_manifold(posed(body, rotation, position)) ^ as_manifold(solid))
+    if len(result.faces) == 0:
         return 0.0, None
-    return float(inter.volume), np.asarray(inter.center_mass)
+    return float(result.volume), np.asarray(result.center_mass)
 
 
 def compare(body, collider, solid, rotation, position, min_fraction=1e-4):
@@ -130,6 +140,37 @@ def test_ball_in_a_bowl():
     assert normal[2] > 0 and normal[0] < 0                      # towards the bowl's centre
 
 
+def test_ball_in_an_open_bowl_surface():
+    """The inner half of a sphere as a one-sided surface (normals towards the centre)."""
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.9)
+    lower = sphere.faces[(sphere.vertices[sphere.faces][:, :, 2] <= 1e-9).all(axis=1)]
+    collider = MeshCollider(sphere.vertices, lower[:, ::-1])
+    assert not collider.sheets[0].closed and np.allclose(collider.sheets[0].frames[0].d, [0, 0, 1])
+    # near the bottom the solid behind the surface is a block minus the sphere
+    solid = from_manifold(as_manifold(box([1.6, 1.6, 2.0], [0, 0, -1.0])) - as_manifold(sphere))
+    body = body_mesh()
+    rng = np.random.default_rng(8)
+    for x in ([0.0, 0.0, -0.9 + 0.09], [0.3, -0.1, -np.sqrt(0.84 ** 2 - 0.1)]):
+        _, _, normal = compare(body, collider, solid, random_rotation(rng), np.array(x))
+        assert normal[2] > 0.5
+
+
+def test_both_orientations_of_a_closed_sheet_agree():
+    """A closed solid may be seen along +d or -d (the clip picks the shorter column)."""
+    from elastic_anim.dynamics.mesh_clip import LocalSheet
+    stairs = staircase()
+    collider = MeshCollider(stairs.vertices, stairs.faces)
+    sheet = collider.sheets[0]
+    mesh = clipping(body_mesh())
+    rng = np.random.default_rng(9)
+    r, x = random_rotation(rng), np.array([0.6 + 0.02, 0.1, 0.3 + 0.08])
+    world = (mesh.local_vertices @ r.T + x)[None]
+    every = np.arange(len(sheet.faces))
+    up = LocalSheet(sheet.frames[0], every, np.zeros(3)).integrate(world, mesh.faces)[0]
+    down = LocalSheet(sheet.frames[1], every, np.zeros(3)).integrate(world, mesh.faces)[0]
+    assert up[0] > 0 and np.allclose(up, down, rtol=1e-9, atol=1e-15)
+
+
 @pytest.mark.parametrize("x", [0.03, 0.06, 0.105])
 def test_ball_against_a_thin_wall(x):
     wall = box([0.02, 2.0, 1.0], [0.0, 0.0, 0.5])
@@ -198,13 +239,13 @@ def test_random_poses_of_a_box_on_the_stairs():
 
 
 def test_the_comparison_can_fail():
-    """A pose off by 1e-4 of the radius already breaks the tolerances: the test has teeth."""
+    """A pose off by 1e-8 of the radius already breaks the tolerances: the test has teeth."""
     wall = box([0.02, 2.0, 1.0], [0.0, 0.0, 0.5])
     collider = MeshCollider(wall.vertices, wall.faces)
     body = body_mesh()
     x = np.array([-0.05, 0.0, 0.4])
     vol, cen, _ = collider.local(clipping(body), np.eye(3), x, 0.0).clip(np.eye(3), x)
-    ref_v, ref_c = reference(body, np.eye(3), x + [1e-5, 0, 0], wall)
+    ref_v, ref_c = reference(body, np.eye(3), x + [1e-9, 0, 0], wall)
     assert abs(vol - ref_v) > VOLUME_RTOL * ref_v
 
 
