@@ -61,7 +61,10 @@ def timed(fn, calls: int) -> dict:
         for i in range(calls):
             fn(i)
         runs.append((time.perf_counter() - t0) / calls)
-    return {"min_ms": round(1e3 * min(runs), 4), "median_ms": round(1e3 * statistics.median(runs), 4)}
+    return {
+        "min_ms": round(1e3 * min(runs), 4),
+        "median_ms": round(1e3 * statistics.median(runs), 4),
+    }
 
 
 def main() -> dict:
@@ -82,10 +85,15 @@ def main() -> dict:
     batches = [poses(9, rng, centre) for _ in range(POSES)]
     vol, _, normal = clip.clip(R1[0], X1[0])
     out = {
-        "collider_triangles": len(stairs.faces), "body_vertices": len(v), "body_faces": len(f),
-        "sheets": len(collider.sheets), "column_faces": int(sum(s.count for s in clip.sheets)),
-        "volume_fraction": vol / body.volume, "normal": [round(float(c), 4) for c in normal],
-        "build_collider_ms": round(1e3 * build_collider, 2), "build_local_ms": round(1e3 * build_local, 3),
+        "collider_triangles": len(stairs.faces),
+        "body_vertices": len(v),
+        "body_faces": len(f),
+        "sheets": len(collider.sheets),
+        "column_faces": int(sum(s.count for s in clip.sheets)),
+        "volume_fraction": vol / body.volume,
+        "normal": [round(float(c), 4) for c in normal],
+        "build_collider_ms": round(1e3 * build_collider, 2),
+        "build_local_ms": round(1e3 * build_local, 3),
         "clip_B1": timed(lambda i: clip.clip_batch(R1[i][None], X1[i][None]), POSES),
         "clip_B9": timed(lambda i: clip.clip_batch(*batches[i]), POSES),
         "lowest_height_in_contact": timed(lambda i: clip.lowest_height(R1[i], X1[i]), POSES),
@@ -96,11 +104,22 @@ def main() -> dict:
     out["clearance_far"] = timed(lambda i: collider.clearance(far + 1e-3 * i, RADIUS), POSES)
     plane = PlaneCollider((0.0, 0.0, 3 * RISE))
     local = mesh.local(R1[0], X1[0], plane, 0.02 * RADIUS)
-    out["plane_clip_B1_for_scale"] = timed(lambda i: local.clip_batch(R1[i][None], X1[i][None]), POSES)
+    out["plane_clip_B1_for_scale"] = timed(
+        lambda i: local.clip_batch(R1[i][None], X1[i][None]), POSES
+    )
     out["rebuilds"] = clip.rebuilds
     return out
 
 
 if __name__ == "__main__":
-    print(json.dumps({"benchmark": "mesh_collider", "machine": platform.machine(), "cpus": os.cpu_count(),
-                      "results": main()}, indent=1))
+    print(
+        json.dumps(
+            {
+                "benchmark": "mesh_collider",
+                "machine": platform.machine(),
+                "cpus": os.cpu_count(),
+                "results": main(),
+            },
+            indent=1,
+        )
+    )

@@ -31,6 +31,8 @@ from .mesh_geometry import inside_count, overlap_integrals, point_triangle_dista
 VOLUME_ROUNDING = 1e-13
 #: After a rebuild for a spread batch, the margin covers this multiple of the spread.
 SPREAD_FACTOR = 4.0
+#: ``height_rate`` differences the separation over this fraction of the body radius of motion.
+RATE_STEP = 1e-6
 #: Body vertices are measured against the collider in chunks of this many (memory).
 VERTEX_CHUNK = 512
 
@@ -47,7 +49,9 @@ def face_lines(uv: np.ndarray, h: np.ndarray, sign: np.ndarray):
     det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
     live = sign != 0
     det = np.where(live, det, 1.0)
-    gamma = np.stack([(dh1 * e2[:, 1] - dh2 * e1[:, 1]) / det, (e1[:, 0] * dh2 - e2[:, 0] * dh1) / det], axis=1)
+    gamma = np.stack(
+        [(dh1 * e2[:, 1] - dh2 * e1[:, 1]) / det, (e1[:, 0] * dh2 - e2[:, 0] * dh1) / det], axis=1
+    )
     gamma[~live] = 0.0
     delta = h[:, 0] - np.einsum("fc,fc->f", gamma, uv[:, 0])
     beta[~live] = -1.0
@@ -61,8 +65,10 @@ class LocalSheet:
         self.d, self.e1, self.e2 = frame.d, frame.e1, frame.e2
         uv = frame.uv[faces] - np.array([origin @ frame.e1, origin @ frame.e2])
         h = frame.h[faces] - origin @ frame.d
-        self.alpha, self.beta, self.gamma, self.delta, self.sign = face_lines(uv, h, frame.sign[faces])
-        self.weight = frame.normal_weight[faces]                       # (F,3) n / |n.d|
+        self.alpha, self.beta, self.gamma, self.delta, self.sign = face_lines(
+            uv, h, frame.sign[faces]
+        )
+        self.weight = frame.normal_weight[faces]  # (F,3) n / |n.d|
         self.inv_cos = np.linalg.norm(self.weight, axis=1)
         self.lo, self.hi, self.top = uv.min(axis=1), uv.max(axis=1), h.max(axis=1)
         self.count = len(faces)
@@ -74,29 +80,43 @@ class LocalSheet:
         out = np.zeros((n_pose, 8))
         if self.count == 0:
             return out
-        proj = world @ np.stack([self.e1, self.e2, self.d], axis=1)                # (B,n,3)
+        proj = world @ np.stack([self.e1, self.e2, self.d], axis=1)  # (B,n,3)
         # A body face can only be below a collider face if one of its corners is.
         low_corner = proj[:, :, 2] < self.top.max()
         pose, body_face = np.nonzero(low_corner[:, faces].any(axis=2))
-        tri = proj[pose[:, None], faces[body_face]]                               # (C,3,3)
+        tri = proj[pose[:, None], faces[body_face]]  # (C,3,3)
         lo, hi = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
-        twice = ((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
-                 - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0]))
+        twice = (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1]) - (
+            tri[:, 1, 1] - tri[:, 0, 1]
+        ) * (tri[:, 2, 0] - tri[:, 0, 0])
         top, bottom = self.hi.max(axis=0), self.lo.min(axis=0)
-        cand = ((twice != 0.0) & (lo[:, 0] <= top[0]) & (lo[:, 1] <= top[1]) & (hi[:, 0] >= bottom[0])
-                & (hi[:, 1] >= bottom[1]))
+        cand = (
+            (twice != 0.0)
+            & (lo[:, 0] <= top[0])
+            & (lo[:, 1] <= top[1])
+            & (hi[:, 0] >= bottom[0])
+            & (hi[:, 1] >= bottom[1])
+        )
         pose, tri, twice, lo, hi = pose[cand], tri[cand], twice[cand], lo[cand], hi[cand]
         if len(pose) == 0:
             return out
         low = tri[:, :, 2].min(axis=1)
         # (collider face, body face) pairs whose boxes overlap, the body face below the top.
-        hit = ((self.lo[:, 0, None] <= hi[None, :, 0]) & (self.lo[:, 1, None] <= hi[None, :, 1])
-               & (self.hi[:, 0, None] >= lo[None, :, 0]) & (self.hi[:, 1, None] >= lo[None, :, 1])
-               & (self.top[:, None] > low[None]))
+        hit = (
+            (self.lo[:, 0, None] <= hi[None, :, 0])
+            & (self.lo[:, 1, None] <= hi[None, :, 1])
+            & (self.hi[:, 0, None] >= lo[None, :, 0])
+            & (self.hi[:, 1, None] >= lo[None, :, 1])
+            & (self.top[:, None] > low[None])
+        )
         f, c = np.nonzero(hit)
         body_tri = tri[c]
         # phi = h_f - h_g is linear on the body triangle: no positive part unless at a corner.
-        phi_corner = np.einsum("pkc,pc->pk", body_tri[:, :, :2], self.gamma[f]) + self.delta[f, None] - body_tri[:, :, 2]
+        phi_corner = (
+            np.einsum("pkc,pc->pk", body_tri[:, :, :2], self.gamma[f])
+            + self.delta[f, None]
+            - body_tri[:, :, 2]
+        )
         keep = phi_corner.max(axis=1) > 0.0
         f, c, body_tri = f[keep], c[keep], body_tri[keep]
         if len(f) == 0:
@@ -104,14 +124,21 @@ class LocalSheet:
         s_g = np.sign(twice[c])
         flip = s_g < 0
         body_tri[flip] = body_tri[flip][:, [0, 2, 1]]
-        area, phi, phi_u, psi = overlap_integrals(body_tri, self.alpha[f], self.beta[f], self.gamma[f],
-                                                  self.delta[f])
+        area, phi, phi_u, psi = overlap_integrals(
+            body_tri, self.alpha[f], self.beta[f], self.gamma[f], self.delta[f]
+        )
         w = -self.sign[f] * s_g
-        inside_area = -s_g * area                                   # projected area of f in B
-        vals = np.concatenate([(w * phi)[:, None],
-                               w[:, None] * (phi_u[:, :1] * self.e1 + phi_u[:, 1:] * self.e2 + psi[:, None] * self.d),
-                               inside_area[:, None] * self.weight[f],
-                               (inside_area * self.inv_cos[f])[:, None]], axis=1)
+        inside_area = -s_g * area  # projected area of f in B
+        vals = np.concatenate(
+            [
+                (w * phi)[:, None],
+                w[:, None]
+                * (phi_u[:, :1] * self.e1 + phi_u[:, 1:] * self.e2 + psi[:, None] * self.d),
+                inside_area[:, None] * self.weight[f],
+                (inside_area * self.inv_cos[f])[:, None],
+            ],
+            axis=1,
+        )
         at = pose[c]
         for k in range(8):
             out[:, k] = np.bincount(at, weights=vals[:, k], minlength=n_pose)
@@ -138,7 +165,7 @@ class MeshClip:
         corners = self.vertices[self.faces]
         #: Every point of a body face is within this distance (m) of one of its vertices.
         self.face_reach = float(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max())
-        self.scale = self.radius ** 3 * VOLUME_ROUNDING
+        self.scale = self.radius**3 * VOLUME_ROUNDING
         self.margin = float(margin)
         self.rebuilds = 0
         self._build(np.asarray(position, dtype=np.float64))
@@ -160,7 +187,7 @@ class MeshClip:
                     frame, chosen = sheet.frames[1], below
             self.sheets.append(LocalSheet(frame, chosen, origin))
         near = self.collider.near_faces(origin, reach)
-        self.near = self.collider.corners[near] - origin                       # (F,3,3)
+        self.near = self.collider.corners[near] - origin  # (F,3,3)
         self.rebuilds += 1
 
     def _follow(self, position: np.ndarray):
@@ -177,7 +204,9 @@ class MeshClip:
         rotation = np.asarray(rotation, dtype=np.float64).reshape(-1, 3, 3)
         position = np.asarray(position, dtype=np.float64).reshape(-1, 3)
         self._follow(position)
-        world = np.einsum("bij,nj->bni", rotation, self.vertices) + (position - self.origin)[:, None]
+        world = (
+            np.einsum("bij,nj->bni", rotation, self.vertices) + (position - self.origin)[:, None]
+        )
         total = sum(sheet.integrate(world, self.faces) for sheet in self.sheets)
         total[total[:, 0] <= self.scale] = 0.0
         return total
@@ -207,7 +236,8 @@ class MeshClip:
         return np.where(inside, volume, 0.0), centroid, normal
 
     def clip(self, rotation: np.ndarray, position: np.ndarray):
-        """``clip_batch`` for one pose (rotation (3,3), position (3,)) -> volume, centroid (3,), normal (3,)."""
+        """``clip_batch`` for one pose: rotation (3,3), position (3,) -> volume m^3, centroid
+        (3,) m, normal (3,)."""
         v, c, n = self.clip_batch(np.asarray(rotation)[None], np.asarray(position)[None])
         return float(v[0]), c[0], n[0]
 
@@ -226,8 +256,11 @@ class MeshClip:
         over the whole collider when none of them is within the near set's reach."""
         cap = self.radius + self.margin - float(np.linalg.norm(x - self.origin))
         c = self.near
-        dist = float(point_triangle_distance((x - self.origin)[None], c[:, 0], c[:, 1], c[:, 2]).min()) \
-            if len(c) else np.inf
+        dist = (
+            float(point_triangle_distance((x - self.origin)[None], c[:, 0], c[:, 1], c[:, 2]).min())
+            if len(c)
+            else np.inf
+        )
         return dist if dist < cap else self.collider.distance(x)
 
     def _inside(self, x: np.ndarray) -> bool:
@@ -237,8 +270,11 @@ class MeshClip:
         for s in self.sheets:
             if s.count:
                 u = np.array([[rel @ s.e1, rel @ s.e2]])
-                count += float(inside_count(u, np.array([rel @ s.d]), s.alpha, s.beta, s.gamma, s.delta,
-                                            s.sign)[0])
+                count += float(
+                    inside_count(
+                        u, np.array([rel @ s.d]), s.alpha, s.beta, s.gamma, s.delta, s.sign
+                    )[0]
+                )
         return count > 0.5
 
     def lowest_height(self, rotation: np.ndarray, position: np.ndarray) -> float:
@@ -271,6 +307,40 @@ class MeshClip:
         rel = self.vertices @ np.asarray(rotation).T + (x - self.origin)
         best = np.inf
         for start in range(0, len(rel), VERTEX_CHUNK):
-            part = rel[start:start + VERTEX_CHUNK]
+            part = rel[start : start + VERTEX_CHUNK]
             best = min(best, float(point_triangle_distance(part, c[:, 0], c[:, 1], c[:, 2]).min()))
         return best
+
+    def height_rate(
+        self, rotation: np.ndarray, position: np.ndarray, velocity: np.ndarray, omega: np.ndarray
+    ) -> float:
+        """d/dt (m/s) of ``lowest_height`` in contact (minus the mean depth V / area) for the
+        body moving rigidly with velocity (3,) m/s and angular velocity omega (3,) rad/s
+        (world), by a central difference over RATE_STEP of the radius of motion (two clips).
+        Zero when the body is not penetrating or not moving."""
+        v = np.asarray(velocity, dtype=np.float64)
+        w = np.asarray(omega, dtype=np.float64)
+        speed = float(np.linalg.norm(v)) + float(np.linalg.norm(w)) * self.radius
+        if speed == 0.0:
+            return 0.0
+        dt = RATE_STEP * self.radius / speed
+        x = np.asarray(position, dtype=np.float64).reshape(3)
+        poses = []
+        for sign in (-1.0, 1.0):
+            angle = sign * dt * w
+            poses.append(_rotation_matrix(angle) @ np.asarray(rotation, dtype=np.float64))
+        total = self.integrals(np.array(poses), np.array([x - dt * v, x + dt * v]))
+        if (total[:, 0] <= 0.0).any() or (total[:, 7] <= 0.0).any():
+            return 0.0
+        depth = total[:, 0] / total[:, 7]
+        return float(-(depth[1] - depth[0]) / (2.0 * dt))
+
+
+def _rotation_matrix(vector: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3,3) of a rotation vector (3,) rad (Rodrigues)."""
+    angle = float(np.linalg.norm(vector))
+    if angle == 0.0:
+        return np.eye(3)
+    k = vector / angle
+    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * cross + (1.0 - np.cos(angle)) * cross @ cross

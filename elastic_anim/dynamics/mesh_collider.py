@@ -49,7 +49,7 @@ class MeshCollider:
 
     def __init__(self, vertices, faces):
         self.vertices, self.faces = _validated(vertices, faces)
-        self.corners = self.vertices[self.faces]                         # (f,3,3)
+        self.corners = self.vertices[self.faces]  # (f,3,3)
         self.sheets = _sheets(self.vertices, self.faces)
         self._index()
 
@@ -68,8 +68,13 @@ class MeshCollider:
         """Sorted indices of the faces whose bounding box meets the ball (x (3,) m, radius m)."""
         found = [self.large]
         if self.tree is not None:
-            found.append(self.small[np.asarray(self.tree.query_ball_point(x, radius + self.small_radius),
-                                               dtype=np.int64)])
+            found.append(
+                self.small[
+                    np.asarray(
+                        self.tree.query_ball_point(x, radius + self.small_radius), dtype=np.int64
+                    )
+                ]
+            )
         cand = np.concatenate(found).astype(np.int64)
         gap = np.maximum(np.maximum(self.lo[cand] - x, x - self.hi[cand]), 0.0)
         return np.sort(cand[(gap * gap).sum(axis=1) <= radius * radius])
@@ -115,12 +120,14 @@ class MeshCollider:
         of mass, ``faces`` (m,3), ``bounding_radius``) restricted to the faces near the pose
         (rotation (3,3), position (3,) m) within ``margin`` m (at least
         ``LOCAL_MARGIN_FRACTION`` of the body radius); rebuilt when a pose leaves it."""
-        del rotation                                        # the local face set is a ball
+        del rotation  # the local face set is a ball
         margin = max(float(margin), LOCAL_MARGIN_FRACTION * float(body.bounding_radius))
         return MeshClip(self, body, np.asarray(position, dtype=np.float64), margin)
 
     def __repr__(self) -> str:
-        return f"MeshCollider({len(self.vertices)} vertices, {len(self.faces)} faces, {len(self.sheets)} sheets)"
+        counts = f"{len(self.vertices)} vertices, {len(self.faces)} faces"
+        counts += f", {len(self.sheets)} sheets"
+        return f"MeshCollider({counts})"
 
 
 def _lines(frame, faces: np.ndarray):
@@ -134,28 +141,43 @@ def _validated(vertices, faces):
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
     except (TypeError, ValueError) as err:
-        raise ParameterError("collider.mesh", f"vertices and faces must be numeric arrays ({err})") from None
+        raise ParameterError(
+            "collider.mesh", f"vertices and faces must be numeric arrays ({err})"
+        ) from None
     if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3:
         raise ParameterError("collider.vertices", f"must be (k,3) with k >= 3, got shape {v.shape}")
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise ParameterError("collider.faces", f"must be (f,3) triangles, got shape {f.shape}")
     if not np.isfinite(v).all():
-        raise MeshError("non_finite", "collider mesh has non-finite vertex coordinates", int((~np.isfinite(v)).any(axis=1).sum()))
+        raise MeshError(
+            "non_finite",
+            "collider mesh has non-finite vertex coordinates",
+            int((~np.isfinite(v)).any(axis=1).sum()),
+        )
     if not np.issubdtype(f.dtype, np.integer):
         if not np.all(np.equal(np.mod(f, 1), 0)):
             raise ParameterError("collider.faces", "must be integer vertex indices")
     f = f.astype(np.int64)
     bad = np.flatnonzero(((f < 0) | (f >= len(v))).any(axis=1))
     if len(bad):
-        raise MeshError("bad_indices", f"collider faces {bad[:5].tolist()} index missing vertices "
-                        f"(there are {len(v)})", len(bad), faces=bad)
+        raise MeshError(
+            "bad_indices",
+            f"collider faces {bad[:5].tolist()} index missing vertices (there are {len(v)})",
+            len(bad),
+            faces=bad,
+        )
     c = v[f]
     area = 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
     size = float(np.ptp(v, axis=0).max())
     bad = np.flatnonzero(area <= DEGENERATE_AREA * size * size)
     if len(bad):
-        raise MeshError("degenerate_faces", f"collider has {len(bad)} zero-area faces (e.g. {bad[:5].tolist()}); "
-                        "remove them (merge by distance, dissolve degenerate)", len(bad), faces=bad)
+        raise MeshError(
+            "degenerate_faces",
+            f"collider has {len(bad)} zero-area faces (e.g. {bad[:5].tolist()}); "
+            "remove them (merge by distance, dissolve degenerate)",
+            len(bad),
+            faces=bad,
+        )
     return v, f
 
 
@@ -169,12 +191,22 @@ def _edges(f: np.ndarray):
     balance = np.bincount(inverse, weights=np.where(forward, 1.0, -1.0), minlength=len(pairs))
     bad = np.flatnonzero(counts > 2)
     if len(bad):
-        raise MeshError("non_manifold", f"collider has {len(bad)} edges shared by more than two faces; "
-                        "split the mesh into separate parts", len(bad), edges=pairs[bad])
+        raise MeshError(
+            "non_manifold",
+            f"collider has {len(bad)} edges shared by more than two faces; "
+            "split the mesh into separate parts",
+            len(bad),
+            edges=pairs[bad],
+        )
     bad = np.flatnonzero((counts == 2) & (balance != 0))
     if len(bad):
-        raise MeshError("inconsistent_winding", f"collider has {len(bad)} edges whose two faces are wound "
-                        "the same way; recalculate normals", len(bad), edges=pairs[bad])
+        raise MeshError(
+            "inconsistent_winding",
+            f"collider has {len(bad)} edges whose two faces are wound "
+            "the same way; recalculate normals",
+            len(bad),
+            edges=pairs[bad],
+        )
     return inverse, pairs, counts
 
 
@@ -183,27 +215,48 @@ def _sheets(v: np.ndarray, f: np.ndarray) -> list:
     inverse, pairs, counts = _edges(f)
     n_faces = len(f)
     face_of_edge = np.repeat(np.arange(n_faces), 3)
-    graph = coo_matrix((np.ones(len(inverse)), (face_of_edge, inverse)), shape=(n_faces, len(pairs))).tocsr()
+    graph = coo_matrix(
+        (np.ones(len(inverse)), (face_of_edge, inverse)), shape=(n_faces, len(pairs))
+    ).tocsr()
     _, label = connected_components(graph @ graph.T, directed=False)
-    open_face = np.bincount(face_of_edge, weights=(counts[inverse] == 1).astype(float), minlength=n_faces) > 0
+    open_face = (
+        np.bincount(face_of_edge, weights=(counts[inverse] == 1).astype(float), minlength=n_faces)
+        > 0
+    )
     c = v[f]
     area = 0.5 * np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
     closed, axes, groups = [], [], []
     for part in range(int(label.max()) + 1):
         members = np.flatnonzero(label == part)
         if not open_face[members].any():
-            volume = float(np.einsum("ij,ij->i", c[members, 0], np.cross(c[members, 1], c[members, 2])).sum()) / 6.0
+            volume = (
+                float(
+                    np.einsum(
+                        "ij,ij->i", c[members, 0], np.cross(c[members, 1], c[members, 2])
+                    ).sum()
+                )
+                / 6.0
+            )
             if volume <= 0.0:
-                raise MeshError("inconsistent_winding", f"closed collider part {part} is wound inwards "
-                                "(negative volume); flip its normals", len(members), faces=members)
+                raise MeshError(
+                    "inconsistent_winding",
+                    f"closed collider part {part} is wound inwards "
+                    "(negative volume); flip its normals",
+                    len(members),
+                    faces=members,
+                )
             closed.append(members)
             continue
         total = area[members].sum(axis=0)
         length = float(np.linalg.norm(total))
         if length <= MIN_SIDEDNESS * float(np.linalg.norm(area[members], axis=1).sum()):
-            raise MeshError("open", f"open collider part {part} has no side (its normals cancel): close it "
-                            "into a solid or keep only the faces looking at the free side",
-                            len(members), faces=members)
+            raise MeshError(
+                "open",
+                f"open collider part {part} has no side (its normals cancel): close it "
+                "into a solid or keep only the faces looking at the free side",
+                len(members),
+                faces=members,
+            )
         d = total / length
         for i, axis in enumerate(axes):
             if 1.0 - float(axis @ d) < SAME_AXIS:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+
 def clip_polygons(poly: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Clip P convex polygons by one half-plane each (``s > 0`` inside).
 
@@ -52,8 +53,9 @@ def clip_polygons(poly: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
-def overlap_integrals(tri: np.ndarray, alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray,
-                      delta: np.ndarray):
+def overlap_integrals(
+    tri: np.ndarray, alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray, delta: np.ndarray
+):
     """Integrals over {u in body triangle g and in collider triangle f, h_f(u) > h_g(u)}.
 
     Args:
@@ -79,10 +81,12 @@ def overlap_integrals(tri: np.ndarray, alpha: np.ndarray, beta: np.ndarray, gamm
 def _fan_integrals(poly, gamma, delta):
     """The four integrals of ``overlap_integrals`` over polygons (P,K,3) (fan from vertex 0)."""
     a = poly[:, :1]
-    b, c = poly[:, 1:-1], poly[:, 2:]                                       # (P,K-2,3)
-    tri_area = 0.5 * ((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
-                      - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
-    mids = 0.5 * np.stack([a + b, b + c, c + a], axis=2)                     # (P,K-2,3 mids,3)
+    b, c = poly[:, 1:-1], poly[:, 2:]  # (P,K-2,3)
+    tri_area = 0.5 * (
+        (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
+        - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+    )
+    mids = 0.5 * np.stack([a + b, b + c, c + a], axis=2)  # (P,K-2,3 mids,3)
     hf = np.einsum("ptmc,pc->ptm", mids[..., :2], gamma) + delta[:, None, None]
     hg = mids[..., 2]
     f = hf - hg
@@ -94,7 +98,9 @@ def _fan_integrals(poly, gamma, delta):
     return area, phi, phi_u, psi
 
 
-def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+def point_triangle_distance(
+    p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
+) -> np.ndarray:
     """Exact Euclidean distances (N,T) m from points p (N,3) to triangles (a, b, c) (T,3) each.
 
     Inside the triangle's prism the distance is to its plane, else to the nearest edge.
@@ -109,7 +115,11 @@ def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.n
         edge = end - start
         rel = p[:, None, :] - start[None]
         inside &= np.einsum("ntc,tc->nt", rel, np.cross(unit, edge)) >= 0.0
-        t = np.clip(np.einsum("ntc,tc->nt", rel, edge) / np.maximum((edge * edge).sum(axis=1), 1e-300), 0.0, 1.0)
+        t = np.clip(
+            np.einsum("ntc,tc->nt", rel, edge) / np.maximum((edge * edge).sum(axis=1), 1e-300),
+            0.0,
+            1.0,
+        )
         off = rel - t[:, :, None] * edge[None]
         best = np.minimum(best, (off * off).sum(axis=2))
     plane = np.einsum("ntc,tc->nt", pa, unit)
@@ -117,8 +127,15 @@ def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.n
     return np.sqrt(np.where(inside, plane * plane, best))
 
 
-def inside_count(u: np.ndarray, h: np.ndarray, alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray,
-                 delta: np.ndarray, sign: np.ndarray) -> np.ndarray:
+def inside_count(
+    u: np.ndarray,
+    h: np.ndarray,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    gamma: np.ndarray,
+    delta: np.ndarray,
+    sign: np.ndarray,
+) -> np.ndarray:
     """Signed count (N,) of projected triangles each point (u (N,2), h (N,)) lies behind.
 
     ``sign`` (F,) is +1 for a triangle facing along the projection axis, -1 against it:

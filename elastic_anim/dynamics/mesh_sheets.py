@@ -83,20 +83,28 @@ class Sheet:
     surface (only ``d``).
     """
 
-    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, faces: np.ndarray, d: np.ndarray,
-                 closed: bool):
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        triangles: np.ndarray,
+        faces: np.ndarray,
+        d: np.ndarray,
+        closed: bool,
+    ):
         self.faces = faces
         self.closed = closed
-        self.corners = vertices[triangles[faces]]                      # (F,3,3)
-        area = 0.5 * np.cross(self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0])
+        self.corners = vertices[triangles[faces]]  # (F,3,3)
+        area = 0.5 * np.cross(
+            self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0]
+        )
         self.unit_normal = area / np.linalg.norm(area, axis=1)[:, None]
         self.frames = [self._frame(d, *basis(d))]
         if closed:
             e1, e2 = self.frames[0].e1, self.frames[0].e2
             self.frames.append(self._frame(-d, e2, e1))
         up = self.frames[0]
-        self.h_range = np.stack([up.h.min(axis=1), up.h.max(axis=1)], axis=1)   # (F,2) along d
-        self.lo = up.uv.min(axis=1)                                             # (F,2) boxes
+        self.h_range = np.stack([up.h.min(axis=1), up.h.max(axis=1)], axis=1)  # (F,2) along d
+        self.lo = up.uv.min(axis=1)  # (F,2) boxes
         self.hi = up.uv.max(axis=1)
         self._index(up.uv)
 
@@ -105,8 +113,9 @@ class Sheet:
         uv = np.stack([c @ e1, c @ e2], axis=2)
         h = c @ d
         cos = self.unit_normal @ d
-        twice = ((uv[:, 1, 0] - uv[:, 0, 0]) * (uv[:, 2, 1] - uv[:, 0, 1])
-                 - (uv[:, 1, 1] - uv[:, 0, 1]) * (uv[:, 2, 0] - uv[:, 0, 0]))
+        twice = (uv[:, 1, 0] - uv[:, 0, 0]) * (uv[:, 2, 1] - uv[:, 0, 1]) - (
+            uv[:, 1, 1] - uv[:, 0, 1]
+        ) * (uv[:, 2, 0] - uv[:, 0, 0])
         sign = np.sign(twice)
         flip = sign < 0
         uv[flip] = uv[flip][:, [0, 2, 1]]

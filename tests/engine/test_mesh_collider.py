@@ -50,13 +50,19 @@ def posed(body, rotation, position):
 
 
 def as_manifold(mesh):
-    return manifold3d.Manifold(manifold3d.Mesh64(vert_properties=np.asarray(mesh.vertices, dtype=np.float64),
-                                                 tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
+    return manifold3d.Manifold(
+        manifold3d.Mesh64(
+            vert_properties=np.asarray(mesh.vertices, dtype=np.float64),
+            tri_verts=np.asarray(mesh.faces, dtype=np.uint32),
+        )
+    )
 
 
 def from_manifold(solid):
     out = solid.to_mesh64()
-    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=False)
+    return trimesh.Trimesh(
+        np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=False
+    )
 
 
 def reference(body, rotation, position, solid):
@@ -85,8 +91,15 @@ def random_rotation(rng):
 
 
 def staircase(steps=4, depth=0.3, rise=0.15, width=1.0):
-    return union(*[box([depth * (steps - k), width, rise * (k + 1)],
-                       [depth * k + depth * (steps - k) / 2, 0.0, rise * (k + 1) / 2]) for k in range(steps)])
+    return union(
+        *[
+            box(
+                [depth * (steps - k), width, rise * (k + 1)],
+                [depth * k + depth * (steps - k) / 2, 0.0, rise * (k + 1) / 2],
+            )
+            for k in range(steps)
+        ]
+    )
 
 
 # ---------------------------------------------------------------- the plane as a mesh
@@ -94,11 +107,15 @@ def staircase(steps=4, depth=0.3, rise=0.15, width=1.0):
 def test_plane_like_quad_matches_the_plane_collider(kind):
     body = body_mesh(kind, 4)
     mesh = clipping(body)
-    quad = MeshCollider([[-50, -50, 0.0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]], [[0, 1, 2], [0, 2, 3]])
+    quad = MeshCollider(
+        [[-50, -50, 0.0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]], [[0, 1, 2], [0, 2, 3]]
+    )
     rng = np.random.default_rng(1)
     for _ in range(6):
         r = random_rotation(rng)
-        x = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.2, 0.9) * mesh.bounding_radius])
+        x = np.array(
+            [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.2, 0.9) * mesh.bounding_radius]
+        )
         p = mesh.clip(r, x, PlaneCollider())
         vol, cen, normal = quad.local(mesh, r, x, 0.0).clip(r, x)
         assert p.volume > 0
@@ -109,8 +126,11 @@ def test_plane_like_quad_matches_the_plane_collider(kind):
 
 # ---------------------------------------------------------------- against the boolean
 def test_ball_in_a_box_corner():
-    corner = union(box([1, 1, 0.2], [0.5, 0.5, -0.1]), box([0.2, 1, 1], [-0.1, 0.5, 0.5]),
-                   box([1, 0.2, 1], [0.5, -0.1, 0.5]))
+    corner = union(
+        box([1, 1, 0.2], [0.5, 0.5, -0.1]),
+        box([0.2, 1, 1], [-0.1, 0.5, 0.5]),
+        box([1, 0.2, 1], [0.5, -0.1, 0.5]),
+    )
     collider = MeshCollider(corner.vertices, corner.faces)
     body = body_mesh()
     for x in ([0.09, 0.09, 0.09], [0.07, 0.095, 0.085], [0.3, 0.06, 0.09]):
@@ -125,19 +145,27 @@ def test_ball_on_a_staircase_edge():
     collider = MeshCollider(stairs.vertices, stairs.faces)
     body = body_mesh()
     rng = np.random.default_rng(2)
-    for x in ([0.3 - 0.05, 0.1, 0.15 + 0.06], [0.3 - 0.02, -0.2, 0.15 + 0.09], [0.6 + 0.03, 0.0, 0.3 + 0.07]):
+    for x in (
+        [0.3 - 0.05, 0.1, 0.15 + 0.06],
+        [0.3 - 0.02, -0.2, 0.15 + 0.09],
+        [0.6 + 0.03, 0.0, 0.3 + 0.07],
+    ):
         compare(body, collider, stairs, random_rotation(rng), np.array(x))
 
 
 def test_ball_in_a_bowl():
     outer = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
     inner = trimesh.creation.icosphere(subdivisions=4, radius=0.9)
-    bowl = trimesh.boolean.difference([outer, inner, box([3, 3, 3], [0, 0, 1.5])], engine="manifold")
+    bowl = trimesh.boolean.difference(
+        [outer, inner, box([3, 3, 3], [0, 0, 1.5])], engine="manifold"
+    )
     collider = MeshCollider(bowl.vertices, bowl.faces)
     body = body_mesh()
     compare(body, collider, bowl, np.eye(3), np.array([0.0, 0.0, -0.9 + 0.08]))
-    _, _, normal = compare(body, collider, bowl, np.eye(3), np.array([0.55, 0.0, -0.9 * 0.8 + 0.05]))
-    assert normal[2] > 0 and normal[0] < 0                      # towards the bowl's centre
+    _, _, normal = compare(
+        body, collider, bowl, np.eye(3), np.array([0.55, 0.0, -0.9 * 0.8 + 0.05])
+    )
+    assert normal[2] > 0 and normal[0] < 0  # towards the bowl's centre
 
 
 def test_ball_in_an_open_bowl_surface():
@@ -150,7 +178,7 @@ def test_ball_in_an_open_bowl_surface():
     solid = from_manifold(as_manifold(box([1.6, 1.6, 2.0], [0, 0, -1.0])) - as_manifold(sphere))
     body = body_mesh()
     rng = np.random.default_rng(8)
-    for x in ([0.0, 0.0, -0.9 + 0.09], [0.3, -0.1, -np.sqrt(0.84 ** 2 - 0.1)]):
+    for x in ([0.0, 0.0, -0.9 + 0.09], [0.3, -0.1, -np.sqrt(0.84**2 - 0.1)]):
         _, _, normal = compare(body, collider, solid, random_rotation(rng), np.array(x))
         assert normal[2] > 0.5
 
@@ -158,6 +186,7 @@ def test_ball_in_an_open_bowl_surface():
 def test_both_orientations_of_a_closed_sheet_agree():
     """A closed solid may be seen along +d or -d (the clip picks the shorter column)."""
     from elastic_anim.dynamics.mesh_clip import LocalSheet
+
     stairs = staircase()
     collider = MeshCollider(stairs.vertices, stairs.faces)
     sheet = collider.sheets[0]
@@ -180,12 +209,21 @@ def test_ball_against_a_thin_wall(x):
     if x > 0.02:
         assert np.allclose(normal, [-1, 0, 0], atol=1e-9)
     # the wall's top edge cutting the ball's side
-    compare(body, collider, wall, random_rotation(np.random.default_rng(3)), np.array([-0.05, 0.0, 1.05]))
+    compare(
+        body,
+        collider,
+        wall,
+        random_rotation(np.random.default_rng(3)),
+        np.array([-0.05, 0.0, 1.05]),
+    )
 
 
 def test_ramp_is_one_sided():
     angle = 0.4
-    up, along = np.array([-np.sin(angle), 0, np.cos(angle)]), np.array([np.cos(angle), 0, np.sin(angle)])
+    up, along = (
+        np.array([-np.sin(angle), 0, np.cos(angle)]),
+        np.array([np.cos(angle), 0, np.sin(angle)]),
+    )
     side = np.array([0.0, 1.0, 0.0])
     quad = np.array([-along - side, along - side, along + side, -along + side])
     collider = MeshCollider(quad, [[0, 1, 2], [0, 2, 3]])
@@ -211,9 +249,13 @@ def test_multi_part_table_and_open_floor():
     solid = union(table, box([6, 6, 2], [0, 0, -1]))
     body = body_mesh()
     rng = np.random.default_rng(5)
-    compare(body, collider, solid, random_rotation(rng), np.array([0.3, 0.0, 0.76 + 0.07]))   # on the top
-    compare(body, collider, solid, random_rotation(rng), np.array([0.0, 0.2, 0.65]))   # under it
-    compare(body, collider, solid, random_rotation(rng), np.array([0.4 - 0.1, 0.4, 0.09]))   # leg + floor
+    compare(
+        body, collider, solid, random_rotation(rng), np.array([0.3, 0.0, 0.76 + 0.07])
+    )  # on the top
+    compare(body, collider, solid, random_rotation(rng), np.array([0.0, 0.2, 0.65]))  # under it
+    compare(
+        body, collider, solid, random_rotation(rng), np.array([0.4 - 0.1, 0.4, 0.09])
+    )  # leg + floor
 
 
 def test_random_poses_of_a_box_on_the_stairs():
@@ -226,8 +268,13 @@ def test_random_poses_of_a_box_on_the_stairs():
     while done < 12:
         r = random_rotation(rng)
         k = rng.integers(0, 3)
-        x = np.array([0.3 * (k + 1) + rng.uniform(-0.1, 0.1), rng.uniform(-0.3, 0.3),
-                      0.15 * (k + 1) + rng.uniform(-0.02, 0.08)])
+        x = np.array(
+            [
+                0.3 * (k + 1) + rng.uniform(-0.1, 0.1),
+                rng.uniform(-0.3, 0.3),
+                0.15 * (k + 1) + rng.uniform(-0.02, 0.08),
+            ]
+        )
         ref_v, ref_c = reference(body, r, x, stairs)
         vol, cen, _ = collider.local(mesh, r, x, 0.0).clip(r, x)
         if ref_v < 1e-4 * body.volume:
@@ -254,18 +301,22 @@ def test_batch_equals_single_poses_and_normal_is_minus_volume_gradient():
     collider = MeshCollider(stairs.vertices, stairs.faces)
     mesh = clipping(body_mesh())
     rng = np.random.default_rng(7)
-    R = np.array([random_rotation(rng) for _ in range(5)])
-    X = np.array([0.3, 0.0, 0.21]) + rng.uniform(-0.02, 0.02, size=(5, 3))
-    clip = collider.local(mesh, R[0], X[0], 0.0)
-    vols, cens, normals = clip.clip_batch(R, X)
+    rs = np.array([random_rotation(rng) for _ in range(5)])
+    xs = np.array([0.3, 0.0, 0.21]) + rng.uniform(-0.02, 0.02, size=(5, 3))
+    clip = collider.local(mesh, rs[0], xs[0], 0.0)
+    vols, cens, normals = clip.clip_batch(rs, xs)
     for b in range(5):
-        v, c, n = collider.local(mesh, R[b], X[b], 0.0).clip(R[b], X[b])
+        v, c, n = collider.local(mesh, rs[b], xs[b], 0.0).clip(rs[b], xs[b])
         assert vols[b] == pytest.approx(v, rel=1e-12)
         assert np.allclose(cens[b], c, atol=1e-14) and np.allclose(normals[b], n, atol=1e-12)
         # N = -dV/dX (area vector of the collider surface inside the body), by central differences
         eps = 1e-6
-        grad = np.array([(clip.clip(R[b], X[b] + e)[0] - clip.clip(R[b], X[b] - e)[0]) / (2 * eps)
-                         for e in np.eye(3) * eps])
+        grad = np.array(
+            [
+                (clip.clip(rs[b], xs[b] + e)[0] - clip.clip(rs[b], xs[b] - e)[0]) / (2 * eps)
+                for e in np.eye(3) * eps
+            ]
+        )
         assert np.allclose(-grad / np.linalg.norm(grad), n, atol=1e-5)
 
 
@@ -276,8 +327,18 @@ def test_lowest_height_signs_and_a_sharp_edge_into_a_face():
     cube = trimesh.creation.box(extents=[0.4, 0.4, 0.4])
     body = ElasticBody(cube.vertices, cube.faces, mass=1.0)
     mesh = clipping(body)
-    ridge = trimesh.convex.convex_hull(np.array([[-0.05, -0.5, 0.0], [0.05, -0.5, 0.0], [0.0, -0.5, 0.1],
-                                                 [-0.05, 0.5, 0.0], [0.05, 0.5, 0.0], [0.0, 0.5, 0.1]]))
+    ridge = trimesh.convex.convex_hull(
+        np.array(
+            [
+                [-0.05, -0.5, 0.0],
+                [0.05, -0.5, 0.0],
+                [0.0, -0.5, 0.1],
+                [-0.05, 0.5, 0.0],
+                [0.05, 0.5, 0.0],
+                [0.0, 0.5, 0.1],
+            ]
+        )
+    )
     collider = MeshCollider(ridge.vertices, ridge.faces)
     r = np.eye(3)
     above = np.array([0.0, 0.0, 0.3 + 1e-3])
@@ -290,7 +351,24 @@ def test_lowest_height_signs_and_a_sharp_edge_into_a_face():
     assert -1e-3 <= depth < 0.0
     far = np.array([0.0, 0.0, 0.6])
     assert collider.local(mesh, r, far, 0.0).lowest_height(r, far) == pytest.approx(
-        0.6 - 0.1 - body.bounding_radius, rel=1e-12)
+        0.6 - 0.1 - body.bounding_radius, rel=1e-12
+    )
+
+
+def test_height_rate_is_the_rate_of_the_separation():
+    stairs = staircase()
+    collider = MeshCollider(stairs.vertices, stairs.faces)
+    mesh = clipping(body_mesh())
+    rng = np.random.default_rng(10)
+    r, x = random_rotation(rng), np.array([0.62, 0.0, 0.3 + 0.09])
+    v, w = np.array([0.4, 0.1, 1.5]), np.array([2.0, -1.0, 0.5])
+    clip = collider.local(mesh, r, x, 0.0)
+    rate = clip.height_rate(r, x, v, w)
+    dt = 1e-5
+    turn = rot.to_matrix(rot.from_rotation_vector(dt * w))
+    later = clip.lowest_height(turn @ r, x + dt * v)
+    assert clip.lowest_height(r, x) < 0 and rate > 0
+    assert (later - clip.lowest_height(r, x)) / dt == pytest.approx(rate, rel=1e-3)
 
 
 def test_clearance_is_a_lower_bound_and_stops_a_fast_ball_before_a_thin_wall():
@@ -308,20 +386,38 @@ def test_clearance_is_a_lower_bound_and_stops_a_fast_ball_before_a_thin_wall():
         assert steps < 200
     hit = (x + v * t)[0]
     assert -0.01 - radius - 1e-6 <= hit < -0.01 - radius + 1e-6
-    assert collider.clearance(np.array([0.0, 0.0, 0.5]), radius) < 0     # inside
+    assert collider.clearance(np.array([0.0, 0.0, 0.5]), radius) < 0  # inside
     assert collider.clearance(np.array([0.0, 0.0, 1.5]), radius) == pytest.approx(0.5 - radius)
 
 
 # ---------------------------------------------------------------- input checks
-@pytest.mark.parametrize("vertices, faces, error, problem", [
-    ([[0, 0, 0], [1, 0, 0]], [[0, 1, 0]], ParameterError, None),
-    ([[0, 0, 0], [1, 0, 0], [0, 1, np.nan]], [[0, 1, 2]], MeshError, "non_finite"),
-    ([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 3]], MeshError, "bad_indices"),
-    ([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], MeshError, "degenerate_faces"),
-    ([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], [[0, 1, 2], [1, 3, 2], [0, 1, 2]], MeshError, None),
-    ([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], [[0, 1, 2], [1, 2, 3]], MeshError, "inconsistent_winding"),
-    ([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 1e-3]], [[0, 1, 2], [1, 0, 3]], MeshError, "open"),
-])
+@pytest.mark.parametrize(
+    "vertices, faces, error, problem",
+    [
+        ([[0, 0, 0], [1, 0, 0]], [[0, 1, 0]], ParameterError, None),
+        ([[0, 0, 0], [1, 0, 0], [0, 1, np.nan]], [[0, 1, 2]], MeshError, "non_finite"),
+        ([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 3]], MeshError, "bad_indices"),
+        ([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], MeshError, "degenerate_faces"),
+        (
+            [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
+            [[0, 1, 2], [1, 3, 2], [0, 1, 2]],
+            MeshError,
+            None,
+        ),
+        (
+            [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
+            [[0, 1, 2], [1, 2, 3]],
+            MeshError,
+            "inconsistent_winding",
+        ),
+        (
+            [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 1e-3]],
+            [[0, 1, 2], [1, 0, 3]],
+            MeshError,
+            "open",
+        ),
+    ],
+)
 def test_bad_meshes_are_refused(vertices, faces, error, problem):
     with pytest.raises(error) as err:
         MeshCollider(vertices, faces)
