@@ -4,6 +4,7 @@ The reference is an independent exact boolean (manifold3d, float64 vertices), ne
 own clipping; the plane-like quad is checked
 against ``ClippingMesh.clip`` on a ``PlaneCollider`` (a different formula)."""
 
+import manifold3d  # the independent reference (requirements-dev.txt): missing fails, never skips
 import numpy as np
 import pytest
 import trimesh
@@ -13,8 +14,6 @@ from elastic_anim.dynamics import ClippingMesh, PlaneCollider
 from elastic_anim.dynamics.mesh_collider import MeshCollider
 from elastic_anim.errors import MeshError, ParameterError
 from elastic_anim.mesh import ElasticBody, icosphere
-
-manifold3d = pytest.importorskip("manifold3d")
 
 RADIUS = 0.1
 #: Agreement with the boolean: relative volume, centroid as a fraction of the radius.
