@@ -1,13 +1,35 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""3D View sidebar, tab "Elastic": bake buttons, status and settings."""
+"""3D View sidebar, tab "Elastic": bake buttons, status and settings.
+
+The panels show for a mesh object and for anything of ours that belongs to one (a marker
+Empty, the path curve): then they show the settings and bounces of that owner, so the tab
+stays while the artist directs the bounce.
+"""
 
 import bpy
 
 from . import idnames
 
+#: Custom property (an Object pointer) on every marker Empty and path curve: the baked object.
+OWNER_PROP = "elastic_anim_owner"
+
+
+def owner_of(obj):
+    """The mesh object whose settings the panels show for ``obj`` (itself, or the owner of a
+    marker / path of ours), else None."""
+    if obj is None:
+        return None
+    if obj.type == 'MESH':
+        return obj
+    owner = obj.get(OWNER_PROP)
+    if isinstance(owner, bpy.types.Object) and owner.type == 'MESH':
+        return owner
+    return None
+
 
 class ElasticPanel:
-    """Where every panel of ours lives (3D View sidebar, tab "Elastic"); shown for meshes."""
+    """Where every panel of ours lives (3D View sidebar, tab "Elastic"); shown for meshes and
+    for the markers and paths of baked meshes."""
 
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
@@ -15,16 +37,20 @@ class ElasticPanel:
 
     @classmethod
     def poll(cls, context):
-        obj = context.object
-        return obj is not None and obj.type == 'MESH'
+        return owner_of(context.object) is not None
+
+
+def settings_of(context):
+    """``Object.elastic_anim`` of the object the panels show (see ``owner_of``)."""
+    return owner_of(context.object).elastic_anim
 
 
 def settings_column(layout, context, names=()):
-    """(``Object.elastic_anim`` of the active object, a property-split column to draw it in),
+    """(``Object.elastic_anim`` of the shown object, a property-split column to draw it in),
     with the settings ``names`` already drawn in it, in order."""
     layout.use_property_split = True
     layout.use_property_decorate = False
-    settings, col = context.object.elastic_anim, layout.column()
+    settings, col = settings_of(context), layout.column()
     for name in names:
         col.prop(settings, name)
     return settings, col
@@ -37,11 +63,14 @@ class VIEW3D_PT_elastic_anim(ElasticPanel, bpy.types.Panel):
     bl_label = "Elastic Anim"
 
     def draw_header(self, context):
-        self.layout.prop(context.object.elastic_anim, "enabled", text="")
+        self.layout.prop(settings_of(context), "enabled", text="")
 
     def draw(self, context):
         layout = self.layout
-        settings = context.object.elastic_anim
+        owner = owner_of(context.object)
+        settings = owner.elastic_anim
+        if owner != context.object:
+            layout.label(text=f"{context.object.name} of {owner.name}", icon='EMPTY_DATA')
         row = layout.row(align=True)
         row.scale_y = 1.3
         row.operator(idnames.BAKE, text="Rebake" if settings.bake.baked else "Bake",
@@ -83,9 +112,13 @@ class VIEW3D_PT_elastic_anim_launch(ElasticPanel, bpy.types.Panel):
         settings, col = settings_column(self.layout, context,
                                         ("initial_velocity", "initial_angular_velocity", "use_scene_range"))
         sub = col.column(align=True)
-        sub.enabled = not settings.use_scene_range
-        sub.prop(settings, "frame_start")
-        sub.prop(settings, "frame_end")
+        if settings.use_scene_range:          # the range the bake uses: the scene's
+            sub.enabled = False
+            sub.prop(context.scene, "frame_start", text="Start")
+            sub.prop(context.scene, "frame_end", text="End")
+        else:
+            sub.prop(settings, "frame_start")
+            sub.prop(settings, "frame_end")
 
 
 class VIEW3D_PT_elastic_anim_squash(ElasticPanel, bpy.types.Panel):
@@ -95,7 +128,7 @@ class VIEW3D_PT_elastic_anim_squash(ElasticPanel, bpy.types.Panel):
     bl_parent_id = idnames.MAIN_PANEL
 
     def draw_header(self, context):
-        self.layout.prop(context.object.elastic_anim, "deform", text="")
+        self.layout.prop(settings_of(context), "deform", text="")
 
     def draw(self, context):
         settings, col = settings_column(self.layout, context)

@@ -48,6 +48,7 @@ def note_moved_marker(marker: bpy.types.Object) -> str | None:
             pin = settings.pins.add()
             pin.kind, pin.contact = kind, j
         pin.position = here
+        objects.set_look(marker, bool(marker.get(objects.RELOCATED_PROP, False)))
     return owner.name
 
 

@@ -8,7 +8,12 @@ never rendered):
   with custom properties ``elastic_anim_marker`` ("launch"/"start"/"end"),
   ``elastic_anim_contact`` (j, -1 for the launch), ``elastic_anim_owner`` (the baked object)
   and ``elastic_anim_simulated`` (where the bake put it, world). Spheres are simulated
-  markers, cones markers the last refit relocated (the paper's circles and triangles);
+  markers, cones markers the last refit relocated (the paper's circles and triangles).
+  Looks (``MARKER_SIZES``, ``set_look``): sizes relative to the body (launch < start < end),
+  end markers also show their axes, pinned markers show their name, and a pinned marker whose
+  contact left the frame range is kept where the artist put it as a cube (unreachable,
+  ``elastic_anim_unreachable``) rather than deleted. The launch marker is not selectable
+  (``hide_select``; it is locked anyway), so a click on the body selects the body;
 * a poly curve ``<object>.path`` of the centre-of-mass path, and after the first refit
   ``<object>.path.original``, the path before the edits (the paper's Fig. 5).
 
@@ -23,18 +28,20 @@ import bpy
 import numpy as np
 
 from ...elastic_anim.refit import extract_markers
+from ...ui.panels import OWNER_PROP
+from ...ui.segments import find_pin
 from . import guard, segments
 
 MARKER_PROP = "elastic_anim_marker"
 CONTACT_PROP = "elastic_anim_contact"
-OWNER_PROP = "elastic_anim_owner"
 SIM_PROP = "elastic_anim_simulated"
 RELOCATED_PROP = "elastic_anim_relocated"
+UNREACHABLE_PROP = "elastic_anim_unreachable"
 CURVE_PROP = "elastic_anim_curve"           # "path" | "ghost"
 COLLECTION_PROP = "elastic_anim_markers"
 KINDS = ("launch", "start", "end")
-#: Empty size as a fraction of the body's bounding radius.
-MARKER_SIZE = 0.12
+#: Empty display size (its radius) of each kind, as a fraction of the body's bounding radius.
+MARKER_SIZES = {"launch": 0.2, "start": 0.25, "end": 0.4}
 #: Path samples per second of simulated time (plus every marker).
 PATH_RATE = 240.0
 #: A marker counts as moved when it is farther than this from where the bake put it (m).
@@ -254,16 +261,16 @@ def write(obj, inputs, result) -> None:
             seg.frame = first + c.start_time * fps
         coll = ensure_collection(obj)
         existing = find_markers(obj)
-        size = MARKER_SIZE * float(inputs.body.bounding_radius)
+        radius = float(inputs.body.bounding_radius)
         marks = extract_markers(traj)
         for m in marks:
             o = _marker_object(obj, existing, m.kind, m.contact, coll)
             relocated = False
             if m.kind != "launch" and m.contact < len(segs):
                 relocated = bool(getattr(segs[m.contact], f"{m.kind}_relocated"))
-            o.empty_display_type = 'CONE' if relocated else 'SPHERE'
-            o.empty_display_size = size
-            o.show_in_front = True
+            o.empty_display_size = MARKER_SIZES[m.kind] * radius
+            o[UNREACHABLE_PROP] = False
+            set_look(o, relocated)
             old = o.get(SIM_PROP)
             if not (old is not None and differs(o.location, old)):
                 o.location = tuple(map(float, m.position))
@@ -273,10 +280,39 @@ def write(obj, inputs, result) -> None:
             o.lock_location = (m.kind == "launch",) * 3
             o[SIM_PROP] = _as_float32(m.position)   # what an Empty at the marker reads back
             o[RELOCATED_PROP] = relocated
-        for o in existing.values():                 # contacts that no longer happen
-            _remove_object(o)
+        _keep_pinned_unreachable(settings, existing)   # contacts that no longer happen
         _write_curve(obj, "path", path_points(traj, inputs.duration, [m.time for m in marks]),
                      coll)
+
+
+def set_look(o, relocated: bool) -> None:
+    """Display type and decorations of marker Empty ``o`` from its kind, its pin (of its
+    owner), ``relocated`` and its unreachable flag; the size is left as it is."""
+    info = marker_info(o)
+    if info is None:
+        return
+    owner, kind, j = info
+    unreachable = bool(o.get(UNREACHABLE_PROP, False))
+    pinned = kind != "launch" and find_pin(owner.elastic_anim, kind, j) is not None
+    o.empty_display_type = 'CUBE' if unreachable else 'CONE' if relocated else 'SPHERE'
+    o.show_axis = kind == "end"
+    o.show_name = pinned or unreachable
+    o.show_in_front = True
+    o.hide_select = kind == "launch"
+
+
+def _keep_pinned_unreachable(settings, leftover: dict) -> None:
+    """Markers ``{(kind, j): Empty}`` whose contact no longer happens: a pinned one (the artist
+    dragged it there) stays at its pin as an unreachable cube, the others are removed."""
+    for (kind, j), o in leftover.items():
+        pin = find_pin(settings, kind, j) if kind != "launch" else None
+        if pin is None:
+            _remove_object(o)
+            continue
+        o.location = tuple(pin.position)
+        o[UNREACHABLE_PROP] = True
+        o[RELOCATED_PROP] = False
+        set_look(o, False)
 
 
 def reset_positions(obj) -> int:
@@ -297,7 +333,7 @@ def set_relocated_display(obj) -> None:
     with guard.writing():
         for (kind, j), o in find_markers(obj).items():
             rel = kind != "launch" and j < len(segs) and getattr(segs[j], f"{kind}_relocated")
-            o.empty_display_type = 'CONE' if rel else 'SPHERE'
+            set_look(o, bool(rel))
             o[RELOCATED_PROP] = bool(rel)
 
 
