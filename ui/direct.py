@@ -14,7 +14,7 @@ from .panels import ElasticPanel, owner_of
 from .segments import find_pin
 
 #: (header, width in UI units) of each column of the bounce list.
-COLUMNS = (("#", 1.2), ("\u03ba", 3.4), ("R", 2.4), ("Pins", 2.0), ("Miss", 2.2))
+COLUMNS = (("#", 1.4), ("\u03ba", 3.2), ("R", 2.0), ("Pins", 2.0), ("Miss", 1.8))
 HEADER = tuple(name for name, _ in COLUMNS)
 UNITS_CAPTION = "\u03ba N/m\u00b3, R N s/m, miss mm"
 #: Pixels of one UI unit at a UI scale of 1 (Blender's U.widget_unit).

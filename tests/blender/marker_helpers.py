@@ -81,3 +81,51 @@ def drag_last_farther(obj, factor=1.3):
     x = m[key].location.x
     drag(m[key], dx=(factor - 1.0) * (x - launch_x))
     return key, np.array(m[key].location, dtype=np.float64)
+
+
+class TreeLayout:
+    """A panel layout stand-in that keeps the tree: ``log`` gets ``("prop", data, name,
+    enabled)`` and ``("label", text, ui_units_x)`` tuples, where ``enabled`` is the effective
+    one (this layout's and its parents') and ``ui_units_x`` the width set on the layout."""
+
+    def __init__(self, log: list, parent=None):
+        self.log, self.parent = log, parent
+        self.use_property_split = self.use_property_decorate = False
+        self.enabled = self.active = True
+        self.scale_y, self.ui_units_x = 1.0, 0.0
+
+    def effective_enabled(self) -> bool:
+        return self.enabled and (self.parent is None or self.parent.effective_enabled())
+
+    def prop(self, data, name, **kw):
+        assert name in data.bl_rna.properties, name
+        self.log.append(("prop", data, name, self.effective_enabled()))
+
+    def operator(self, idname, **kw):
+        self.log.append(("operator", idname))
+        return type("Op", (), {})()
+
+    def template_list(self, list_id, *args, **kw):
+        self.log.append(("list", list_id))
+
+    def label(self, text="", **kw):
+        self.log.append(("label", text, self.ui_units_x))
+
+    def row(self, **kw):
+        return TreeLayout(self.log, self)
+
+    column = row
+
+
+def draw_panel(name: str, log: list) -> None:
+    """Draw the registered panel ``name`` into a ``TreeLayout`` writing to ``log``."""
+    fake = type("P", (), {"layout": TreeLayout(log)})()
+    getattr(bpy.types, name).draw(fake, bpy.context)
+
+
+def activate(o) -> None:
+    """Make ``o`` the only selected and the active object."""
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    o.select_set(True)
+    bpy.context.view_layer.objects.active = o

@@ -9,8 +9,15 @@ import numpy as np
 
 from blender_helpers import EXT_MODULE, RecordingLayout
 from marker_helpers import clean  # noqa: F401  (autouse fixture)
-from marker_helpers import (ball, baked_trajectory, drag, drag_last_farther, empties, markers_of,
-                            mod, ours)
+from marker_helpers import (TreeLayout, activate, ball, baked_trajectory, drag, drag_last_farther,
+                            draw_panel, empties, markers_of, mod, ours)
+
+#: Pixels per character of a number in Blender's UI font at scale 1 (digits; tests/window measures the real font).
+CHAR_PX = 6.0
+#: Pixels a text needs besides its glyphs inside a list cell.
+TEXT_PAD_PX = 8
+#: Width (px) a bounce-list row gets in the default sidebar (measured: tests/window).
+DEFAULT_LIST_PX = 216
 
 # --------------------------------------------------------------------------- markers
 
@@ -213,3 +220,113 @@ def test_a_new_object_of_a_removed_ones_name_gets_the_documented_marker_names(ex
     assert not any(".00" in n for n in names)
     assert len(ours()) == len(names)                  # the orphans that held the names went
     assert bpy.data.collections.get("EA Markers Ball").get("elastic_anim_owner") == new
+
+# --------------------------------------------------------------------------- what the window shows
+
+PANELS = ("VIEW3D_PT_elastic_anim", "VIEW3D_PT_elastic_anim_physics",
+          "VIEW3D_PT_elastic_anim_launch", "VIEW3D_PT_elastic_anim_squash",
+          "VIEW3D_PT_elastic_anim_direct")
+
+
+def test_panels_show_the_owner_while_a_marker_or_the_path_is_active(ext, scene):
+    obj = ball()
+    bpy.ops.elastic_anim.bake()
+    obj.elastic_anim.mass = 2.5
+    other = bpy.data.objects.new("Plain empty", None)
+    scene.collection.objects.link(other)
+    for o in [obj, bpy.data.objects["Ball.path"]] + list(empties(obj).values()):
+        activate(o)
+        assert all(getattr(bpy.types, p).poll(bpy.context) for p in PANELS), o.name
+        log = []
+        for p in PANELS:
+            draw_panel(p, log)
+        props = [(e[1], e[2]) for e in log if e[0] == "prop"]
+        assert (obj.elastic_anim, "mass") in props and ("list", mod("ui.idnames").SEGMENTS_LIST) in log
+    activate(other)
+    assert not any(getattr(bpy.types, p).poll(bpy.context) for p in PANELS)
+
+
+def test_launch_marker_gives_way_and_kinds_look_distinct(ext, scene):
+    obj = ball()
+    bpy.ops.elastic_anim.bake()
+    inputs, _ = baked_trajectory(obj)
+    radius = inputs.body.bounding_radius
+    m = empties(obj)
+    launch = m[("launch", -1)]
+    assert launch.hide_select and not any(o.hide_select for k, o in m.items() if k[0] != "launch")
+    sizes = {kind: {round(o.empty_display_size / radius, 6) for k, o in m.items() if k[0] == kind}
+             for kind in ("launch", "start", "end")}
+    assert all(len(v) == 1 for v in sizes.values())
+    assert max(sizes["launch"]) < min(sizes["start"]) < min(sizes["end"]) < 0.5
+    assert all(o.show_axis == (k[0] == "end") for k, o in m.items())
+    assert not any(o.show_name for o in m.values())            # nothing pinned yet
+    obj.elastic_anim.auto_refit = False
+    key, _ = drag_last_farther(obj)
+    assert [k for k, o in empties(obj).items() if o.show_name] == [key]   # pinned: named
+
+
+def test_pinned_marker_of_a_contact_out_of_range_is_kept_as_unreachable(ext, scene):
+    obj = ball()
+    s = obj.elastic_anim
+    s.auto_refit = False
+    bpy.ops.elastic_anim.bake()
+    key, where = drag_last_farther(obj)
+    marker = empties(obj)[key]
+    activate(marker)
+    s.use_scene_range = False
+    s.frame_start, s.frame_end = 1, int(s.segments[key[1]].frame) - 2   # that contact is gone
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    m = empties(obj)
+    assert key in m and m[key] == marker and ("start", key[1]) not in m
+    assert marker["elastic_anim_unreachable"] and marker.empty_display_type == 'CUBE'
+    assert marker.show_name
+    np.testing.assert_allclose(marker.location, where, atol=1e-6)
+    assert bpy.context.view_layer.objects.active == marker and marker.select_get()
+    assert not any(o.get("elastic_anim_unreachable") for k, o in m.items() if k != key)
+    s.use_scene_range = True                                # the contact is back
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    marker = empties(obj)[key]
+    assert not marker["elastic_anim_unreachable"] and marker.empty_display_type == 'SPHERE'
+
+
+def test_scene_range_shows_the_range_it_uses(ext, scene):
+    obj = ball()
+    s = obj.elastic_anim
+    scene.frame_start, scene.frame_end = 3, 30
+    s.frame_start, s.frame_end = 1, 250
+    for use_scene, data, enabled in ((True, scene, False), (False, s, True)):
+        s.use_scene_range = use_scene
+        log = []
+        draw_panel("VIEW3D_PT_elastic_anim_launch", log)
+        drawn = {e[2]: (e[1], e[3]) for e in log if e[0] == "prop" and e[2].startswith("frame_")}
+        assert drawn == {"frame_start": (data, enabled), "frame_end": (data, enabled)}
+    assert s.frame_range(scene) == (1, 250)
+
+
+def test_bounce_list_columns_have_a_header_widths_and_short_texts(ext, scene):
+    direct = mod("ui.direct")
+    obj = ball()
+    bpy.ops.elastic_anim.bake()
+    settings = obj.elastic_anim
+    settings.segments[0].kappa = 12500.0
+    log = []
+    draw_panel("VIEW3D_PT_elastic_anim_direct", log)
+    widths = [units for _, units in direct.COLUMNS]
+    header = [(e[1], e[2]) for e in log if e[0] == "label" and e[1] in direct.HEADER]
+    assert header == list(zip(direct.HEADER, widths))           # one cell per column
+    assert not any("  " in e[1] for e in log if e[0] == "label")  # no spaced-out typed header
+    log = []
+    ul = bpy.types.ELASTIC_ANIM_UL_segments
+    ul.draw_item(None, bpy.context, TreeLayout(log), settings, settings.segments[0], 0,
+                 settings, "active_segment", 0)
+    texts = direct.cell_texts(0, settings.segments[0])
+    assert texts[0] == "0*"                                  # edited: its own constants
+    assert [e for e in log if e[0] == "label"] == [("label", texts[0], widths[0]),
+                                                   ("label", texts[4], widths[4])]
+    for seg in settings.segments:
+        texts = direct.cell_texts(0, seg)
+        assert texts[1] == f"{seg.kappa:.1f}"
+        for text, px in zip(texts, direct.column_widths()):
+            assert len(text) * CHAR_PX + TEXT_PAD_PX <= px, (text, px)
+    assert direct.miss_text(0.0469) == "46.9" and direct.miss_text(-1.0) == "-"
+    assert sum(direct.column_widths()) <= DEFAULT_LIST_PX

@@ -75,14 +75,13 @@ def _object_state(o, win, region, rv3d):
 
 
 def _motion(obj):
-    scene = bpy.context.scene
-    keep = scene.frame_current
-    out = {}
-    for f in MOTION_FRAMES:
-        scene.frame_set(f)
-        out[str(f)] = list(obj.matrix_world.translation)
-    scene.frame_set(keep)
-    return out
+    """The keyed location at ``MOTION_FRAMES`` (from the action's curves: changing the frame
+    here would make Blender evaluate the depsgraph outside ``depsgraph_update_post``)."""
+    curves = {fc.array_index: fc for fc in obj.animation_data.action.fcurves
+              if fc.data_path == "location"}
+    if len(curves) < 3:
+        return None
+    return {str(f): [curves[i].evaluate(f) for i in range(3)] for f in MOTION_FRAMES}
 
 
 def _panels(win, area, ui):
@@ -135,8 +134,16 @@ def state() -> dict:
          "objects": {o.name: _object_state(o, win, region, rv3d) for o in scene.objects},
          "window": [win.x, win.y, win.width, win.height]}
     if ui is not None:
-        s["sidebar"] = {"width": ui.width, "x": ui.x, "category": getattr(ui, "active_panel_category", None),
+        s["sidebar"] = {"width": ui.width, "x": ui.x, "top": win.height - (ui.y + ui.height),
+                        "height": ui.height, "category": getattr(ui, "active_panel_category", None),
                         "panels": _panels(win, area, ui), "list": _list_layout(ui)}
+    guard = sys.modules.get(EXT + ".operators.markers.guard")
+    sched = sys.modules.get(EXT + ".operators.markers.scheduler")
+    s["extension"] = {
+        "handlers": [f"{getattr(f, '__module__', '')}.{getattr(f, '__name__', '')}"
+                     for f in bpy.app.handlers.depsgraph_update_post],
+        "writing": guard.is_writing() if guard else None,
+        "pending": {k: list(v) for k, v in sched.pending().items()} if sched else None}
     ball = bpy.data.objects.get("Ball")
     if ball is not None and ball.animation_data and ball.animation_data.action:
         s["motion"] = _motion(ball)
