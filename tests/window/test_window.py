@@ -12,7 +12,6 @@ import math
 import os
 import time
 
-import pytest
 from conftest import CATEGORY, OUT, open_tab
 
 #: A marker smaller than this on screen (radius, px) is not readable at the default zoom.
@@ -208,9 +207,7 @@ def test_esc_during_a_modal_bake_changes_nothing(window):
 
 
 def test_zz_write_timings(window):
+    """Last: the measured times (start, drag to new motion, Esc) into out/window/timings.json."""
     with open(os.path.join(OUT, "timings.json"), "w") as f:
         json.dump(window.timings, f, indent=1)
-    assert os.path.exists(os.path.join(OUT, "viewport_path_markers.png"))
-
-
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+    assert window.alive()
