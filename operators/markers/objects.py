@@ -10,7 +10,7 @@ never rendered):
   and ``elastic_anim_simulated`` (where the bake put it, world). Spheres are simulated
   markers, cones markers the last refit relocated (the paper's circles and triangles).
   Looks (``MARKER_SIZES``, ``set_look``): sizes relative to the body (launch < start < end),
-  end markers also show their axes, pinned markers show their name, and a pinned marker whose
+  pinned markers show their name, and a pinned marker whose
   contact left the frame range is kept where the artist put it as a cube (unreachable,
   ``elastic_anim_unreachable``) rather than deleted. The launch marker is not selectable
   (``hide_select``; it is locked anyway), so a click on the body selects the body;
@@ -295,7 +295,6 @@ def set_look(o, relocated: bool) -> None:
     unreachable = bool(o.get(UNREACHABLE_PROP, False))
     pinned = kind != "launch" and find_pin(owner.elastic_anim, kind, j) is not None
     o.empty_display_type = 'CUBE' if unreachable else 'CONE' if relocated else 'SPHERE'
-    o.show_axis = kind == "end"
     o.show_name = pinned or unreachable
     o.show_in_front = True
     o.hide_select = kind == "launch"

@@ -258,7 +258,6 @@ def test_launch_marker_gives_way_and_kinds_look_distinct(ext, scene):
              for kind in ("launch", "start", "end")}
     assert all(len(v) == 1 for v in sizes.values())
     assert max(sizes["launch"]) < min(sizes["start"]) < min(sizes["end"]) < 0.5
-    assert all(o.show_axis == (k[0] == "end") for k, o in m.items())
     assert not any(o.show_name for o in m.values())            # nothing pinned yet
     obj.elastic_anim.auto_refit = False
     key, _ = drag_last_farther(obj)
