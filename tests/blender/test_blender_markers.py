@@ -12,7 +12,8 @@ from marker_helpers import clean  # noqa: F401  (autouse fixture)
 from marker_helpers import (TreeLayout, activate, ball, baked_trajectory, drag, drag_last_farther,
                             draw_panel, empties, markers_of, mod, ours)
 
-#: Pixels per character of a number in Blender's UI font at scale 1 (digits; tests/window measures the real font).
+#: Pixels per character of a number in Blender's UI font at scale 1 (digits; tests/window
+#: measures the real font).
 CHAR_PX = 6.0
 #: Pixels a text needs besides its glyphs inside a list cell.
 TEXT_PAD_PX = 8
@@ -241,7 +242,8 @@ def test_panels_show_the_owner_while_a_marker_or_the_path_is_active(ext, scene):
         for p in PANELS:
             draw_panel(p, log)
         props = [(e[1], e[2]) for e in log if e[0] == "prop"]
-        assert (obj.elastic_anim, "mass") in props and ("list", mod("ui.idnames").SEGMENTS_LIST) in log
+        assert (obj.elastic_anim, "mass") in props
+        assert ("list", mod("ui.idnames").SEGMENTS_LIST) in log
     activate(other)
     assert not any(getattr(bpy.types, p).poll(bpy.context) for p in PANELS)
 

@@ -57,7 +57,8 @@ def window():
     root = runner.ensure_chroot()
     made = time.monotonic() - start
     with runner.Window(root, _zip(), OUT) as w:
-        w.timings = {"chroot_s": round(made, 1), "boot_s": round(time.monotonic() - start - made, 1)}
+        booted = time.monotonic() - start - made
+        w.timings = {"chroot_s": round(made, 1), "boot_s": round(booted, 1)}
         w.xdo("mousemove", 800, 500)
         w.xdo("key", "Escape")                       # the splash screen
         w.command("scene")
