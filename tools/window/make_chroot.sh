@@ -14,6 +14,10 @@ STAMP="$ROOT/.elastic_anim_stamp"
 
 die() { echo "make_chroot: error: $*" >&2; exit 1; }
 [ "$(id -u)" = 0 ] || die "needs root (debootstrap, chroot, mount); run as root"
+# one maker at a time per ROOT (a second run waits, then finds the chroot up to date)
+mkdir -p "$(dirname "$ROOT")"
+exec 9>"$ROOT.lock"
+flock 9 || die "cannot lock $ROOT.lock"
 
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$STAMP_TEXT" ] && [ -x "$ROOT/usr/bin/blender" ]; then
     echo "make_chroot: $ROOT is up to date"
