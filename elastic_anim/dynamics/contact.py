@@ -5,12 +5,14 @@ derivatives integrate a reference member (0) and its perturbations (1..B-1) in l
 with member 0's step sizes (internal numerical differentiation: the members' differences
 then vary smoothly with the perturbation instead of carrying step-size noise).
 
-* ``integrate_contact``: Dormand-Prince 5(4) steps (``integrator``) on ``force.ContactForce``
+* ``integrate_contact``: Dormand-Prince 5(4) steps (``integrator``) on the model's force law
+  (``force.contact_force``: ``ContactForce`` or ``RigidContactForce``)
   until member 0's lowest vertex is back above every collider, the end located on the
   quintic dense output and hit exactly by one more step (``locate_end``).
 * ``place_member_ends``: each perturbed member's own lift-off, to first order from member 0's.
 
-Shapes: Y (B,10) states [x (3) m, v (3) m/s, q (4)], F (B,10) their time derivatives; t s.
+Shapes: Y (B,n) states [x (3) m, v (3) m/s, q (4)] (n = 10, PAPER) or [x, v, q, L (3)
+kg m^2/s] (n = 13, RIGID; ``BounceModel.state_size``), F (B,n) their time derivatives; t s.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 
 from .. import rotation as rot
 from ..errors import SimulationError
-from .force import ContactForce
+from .force import PAPER_STATE, contact_force
 from .integrator import (NONFINITE_FACTOR, bracket_root, dopri_step, error_norm, grow_factor, hermite_cubic,
                          hermite_quintic, shrink_factor)
 from .state import MAX_STEPS_PER_CONTACT, Deadline
@@ -44,9 +46,9 @@ END_OVERSHOOT = 1.01
 
 @dataclass
 class ContactRun:
-    """Result of ``integrate_contact``: the final time ``t`` (s), states Y (B,10) and
-    derivatives F (B,10) there, whether member 0's contact ``ended``, and member 0's
-    accepted step ends ``ts`` (k,), ``ys`` / ``fs`` (k,10) when recorded."""
+    """Result of ``integrate_contact``: the final time ``t`` (s), states Y (B,n) and
+    derivatives F (B,n) there, whether member 0's contact ``ended``, and member 0's
+    accepted step ends ``ts`` (k,), ``ys`` / ``fs`` (k,n) when recorded."""
 
     t: float
     Y: np.ndarray
@@ -59,7 +61,7 @@ class ContactRun:
     ts: list = field(default_factory=list)
     ys: list = field(default_factory=list)
     fs: list = field(default_factory=list)
-    rhs: ContactForce | None = None
+    rhs: object = None
     lowest: object = None
 
 
@@ -87,7 +89,7 @@ def check_not_sunk(colliders, x: np.ndarray, t: float):
 
 def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_end: float,
                       h0: float | None = None, record: bool = True) -> ContactRun:
-    """Integrate contact ``index`` from Y0 (B,10) at t0 (touching, V = 0) to its end.
+    """Integrate contact ``index`` from Y0 (B,n) at t0 (touching, V = 0) to its end.
 
     ``params``: B ``ContactParams``. Member 0 controls the steps and the end; the run stops
     at ``t_end`` if the contact lasts longer (``ended`` False). ``h0``: first step (s), e.g.
@@ -102,12 +104,14 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     r0 = rot.to_matrix(q0)
     # Only faces near each collider are clipped (rebuilt if the body goes deeper or turns).
     clippers = [model.mesh.local(r0, x0, c, CLIP_BAND * model.size) for c in model.colliders]
-    rhs = ContactForce(model, params, dominant, clippers)
+    rhs = contact_force(model, params, dominant, clippers)
     lowest = lowest_through(clippers)
     t = t0
     F = rhs(Y)
     vscale = max(float(np.linalg.norm(Y[0, 3:6])), np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-6)
     tol = model.rtol * np.concatenate([np.full(3, model.size), np.full(3, vscale), np.full(4, 1.0)])
+    if Y.shape[1] > PAPER_STATE:            # RIGID: L, scaled by the largest moment's spin scale
+        tol = np.concatenate([tol, np.full(3, model.rtol * model.inertia_scale * vscale / model.size)])
     h = h0 if h0 else FIRST_STEP_FRACTION * model.size / vscale
     h_max = max(MAX_STEP, MAX_STEP_GROWTH * h)
     run = ContactRun(t, Y, F, False, dominant, 0.0, 0.0, t)

@@ -6,7 +6,9 @@ Without contact, equation (1) is  m x'' = m g - c_air x'  with b = c_air / m (1/
     x(t) = x0 + phi1(tau) v0 + phi2(tau) g,    v(t) = exp(-b tau) v0 + phi1(tau) g,
     phi1 = (1 - exp(-b tau)) / b,    phi2 = (tau - phi1) / b     (tau and tau^2 / 2 when b = 0),
 
-and the body keeps its angular velocity: q(t) = exp(tau omega / 2) q0. Units: x m, v m/s,
+and the body keeps its angular velocity: q(t) = exp(tau omega / 2) q0 (PAPER, and RIGID for an
+isotropic body); a RIGID body that wobbles keeps its angular momentum and its orientation
+comes from ``BounceModel.free_rotation`` (``free_rotation.FreeRotation``). Units: x m, v m/s,
 g m/s^2, omega rad/s, q w,x,y,z; t s.
 
 * ``flight``: times (k,) -> x (k,3), v (k,3), q (k,4); a scalar time without drag takes the
@@ -47,7 +49,8 @@ SERIES_LIMIT = 1e-4
 
 def flight(model, s, t):
     """Closed-form flight from state ``s`` to times ``t`` (k,) -> x (k,3), v (k,3), q (k,4)."""
-    if model.drag_rate == 0.0 and np.ndim(t) == 0:
+    free = model.free_rotation(s)
+    if model.drag_rate == 0.0 and np.ndim(t) == 0 and free is None:
         return flight_one(model, s, float(t))
     tau = np.atleast_1d(np.asarray(t, dtype=np.float64)) - s.t
     b = model.drag_rate
@@ -62,6 +65,8 @@ def flight(model, s, t):
     decay = np.exp(-bt)
     x = s.x + phi1[:, None] * s.v + phi2[:, None] * model.gravity
     v = decay[:, None] * s.v + phi1[:, None] * model.gravity
+    if free is not None:
+        return x, v, np.array([free.at(tt) for tt in tau + s.t])
     q = rot.multiply(rot.from_rotation_vector(tau[:, None] * s.omega), s.q)
     return x, v, q
 
@@ -98,7 +103,7 @@ def next_contact(model, s, t_end: float) -> float | None:
     returned time is the bracket's early end (V = 0 there).
     """
     t = max(s.t, safe_time(model, s, t_end))
-    spin = float(np.linalg.norm(s.omega)) * model.size
+    spin = model.spin_bound(s) * model.size
     accel = float(np.linalg.norm(model.gravity))
     normals = np.array([c.normal for c in model.colliders])
     g, _ = flight_height(model, s, t)

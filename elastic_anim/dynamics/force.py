@@ -1,4 +1,6 @@
-"""Equation (1) of the paper: the force on the body in contact, for a batch of members.
+"""The two contact force laws, for a batch of members: the paper's equation (1) and RIGID.
+
+PAPER (``ContactForce``, bit-identical to the paper's model):
 
     m x'' = kappa * V * F_hat  -  R * x'  +  m g  -  c_air * x'              (1)
 
@@ -15,6 +17,16 @@
   contact patch (the centroid projected on the plane); dq/dt = [0, omega] q / 2.
 
 The state of one member is y = [x (3) m, v (3) m/s, q (4) w,x,y,z]; a batch is Y (B,10).
+
+RIGID (``RigidContactForce``): per collider the push kappa V acts along the collider's
+normal n at the centroid c of the penetrating volume (a torque (c - x) x F about the centre
+of mass); R damps the normal velocity v_n of the body at c; Coulomb friction
+-mu N v_t / max(|v_t|, ``SLIP_SPEED``) acts on its tangential slip v_t there (N the normal
+force, never negative; the regularisation is viscous below ``SLIP_SPEED``, so it only
+removes energy). Rotation is dynamic: the state carries the world angular momentum L (3)
+kg m^2/s, omega = R I^-1 R^T L with I the rest mesh's inertia about its centre of mass, and
+dL/dt is the torque. State y = [x (3), v (3), q (4), L (3)], a batch Y (B,13).
+
 A single simulation is a batch of one; the refit's derivatives integrate a reference member
 and its perturbations together (``contact.integrate_contact``). Flight (V = 0) is in closed
 form in ``flight``.
@@ -31,6 +43,16 @@ from .state import ContactParams
 
 #: Lengths below this fraction of the body size count as zero (a rolling radius, an arm).
 LENGTH_FLOOR = 1e-12
+#: RIGID friction relaxes the slip of the contact point with the time constant
+#: tau = FRICTION_RELAXATION * sqrt(m / (kappa size^2)) (a fraction of the contact's own time
+#: scale) below the Coulomb cap: |F_t| = min(mu N, m_eff |v_t| / tau), m_eff the body's
+#: effective mass for a push at that point along the slip. It opposes the slip (never adds
+#: energy), is continuous (no chatter at rolling), and its rate 1/tau stays within the
+#: explicit steps the contact takes anyway.
+FRICTION_RELAXATION = 0.5
+#: State sizes of the two models: [x, v, q] and [x, v, q, L].
+PAPER_STATE = 10
+RIGID_STATE = 13
 
 
 def tangent_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -180,3 +202,90 @@ class ContactForce:
         if self.tilts[i] is not None:
             push = np.matmul(self.tilts[i], push[:, :, None])[:, :, 0]
         return push
+
+
+class RigidContactForce:
+    """dY/dt of the RIGID model for B members in contact: Y (B,13) -> (B,13).
+
+    Same arguments as ``ContactForce`` (``params`` also give mu, ``ContactParams.friction``;
+    ``tilt`` is the paper model's control and is not used here). ``self.volume`` (B,) is
+    the total V (m^3) of the last evaluation. The contact terms (damping; friction follows
+    the normal force) switch for every member together as member 0 does, per collider.
+    """
+
+    def __init__(self, model, params: Sequence[ContactParams], dominant: int, clippers):
+        self.inv_mass = 1.0 / model.mass
+        self.kappa = np.array([p.kappa for p in params])
+        self.damping = np.array([p.damping for p in params])
+        self.friction = np.array([p.friction for p in params])
+        #: 1 / tau (B,) 1/s, the slip relaxation rate (``FRICTION_RELAXATION``).
+        self.relax_rate = np.sqrt(self.kappa * model.size ** 2 / model.mass) / FRICTION_RELAXATION
+        self.gravity = model.gravity
+        self.air_drag_rate = model.drag_rate
+        self.inv_inertia = np.linalg.inv(model.body.inertia)
+        self.dominant = dominant
+        self.clippers = clippers
+        self.normals = np.array([c.normal for c in model.colliders])
+        self.volume = np.zeros(len(params))
+
+    def __call__(self, Y: np.ndarray, touching: bool | None = None) -> np.ndarray:
+        """dY/dt (B,13) at states Y (B,13); ``touching`` forces the contact terms on/off."""
+        B = len(Y)
+        X, V, Q, L = Y[:, 0:3], Y[:, 3:6], Y[:, 6:10], Y[:, 10:13]
+        Q = Q / np.sqrt((Q * Q).sum(axis=1))[:, None]
+        R = rot.to_matrix(Q[0].tolist())[None] if B == 1 else rot.to_matrices(Q)
+        omega = world_omega(R, self.inv_inertia, L)
+        force = np.zeros((B, 3))
+        torque = np.zeros((B, 3))
+        clips = [c.clip_batch(R, X) for c in self.clippers]
+        self.volume = sum(vol for vol, _ in clips)
+        if touching is None:
+            touching = bool(self.volume[0] > 0.0)
+        for n, (vol, cen) in zip(self.normals, clips):
+            arm = cen - X
+            on = touching and (len(clips) == 1 or vol[0] > 0.0)
+            push = self._push(n, vol, arm, V, omega, on, R)
+            force += push
+            torque += _rows_cross(arm, push)
+        out = np.empty((B, RIGID_STATE))
+        out[:, 0:3] = V
+        out[:, 3:6] = self.gravity + force * self.inv_mass - self.air_drag_rate * V
+        out[:, 6:10] = (omega[:, :, None] * Q[:, None, :]).reshape(B, 12) @ QDOT_TABLE
+        out[:, 10:13] = torque
+        return out
+
+    def _push(self, n, vol, arm, V, omega, on: bool, R) -> np.ndarray:
+        """Force (B,3) N of one collider (normal n (3,)) at the centroids ``arm`` (B,3) m
+        from the centre of mass: kappa V n, and while ``on`` the damping -R v_n n and the
+        Coulomb friction on the slip of the centroid point (relaxed below the cap)."""
+        normal = self.kappa * vol
+        if not on:
+            return normal[:, None] * n
+        vp = V + _rows_cross(omega, arm)                        # velocity of the centroid point
+        vn = vp @ n
+        normal = normal - self.damping * vn
+        slip = vp - vn[:, None] * n
+        speed = np.sqrt((slip * slip).sum(axis=1))
+        moving = speed > 0.0
+        if not moving.any():
+            return normal[:, None] * n
+        # Effective mass along the slip: 1/m_eff = 1/m + (r x t) . I_world^-1 (r x t).
+        t_hat = slip / np.where(moving, speed, 1.0)[:, None]
+        lever = _rows_cross(arm, t_hat)
+        turn = (lever * world_omega(R, self.inv_inertia, lever)).sum(axis=1)
+        relaxed = self.relax_rate * speed / (self.inv_mass + turn)
+        grip = np.minimum(self.friction * np.maximum(normal, 0.0), relaxed)
+        return normal[:, None] * n - grip[:, None] * t_hat
+
+
+def world_omega(R: np.ndarray, inv_inertia: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """World angular velocities (B,3) rad/s = R I^-1 R^T L for rotations R (B,3,3), the body
+    frame's inverse inertia (3,3) 1/(kg m^2) and world angular momenta L (B,3) kg m^2/s."""
+    body_l = np.einsum("bji,bj->bi", R, L)
+    return np.einsum("bij,bj->bi", R, body_l @ inv_inertia.T)
+
+
+def contact_force(model, params: Sequence[ContactParams], dominant: int, clippers):
+    """The model's force law (``ContactForce`` for 'paper', ``RigidContactForce`` for 'rigid')."""
+    law = RigidContactForce if model.contact_model == "rigid" else ContactForce
+    return law(model, params, dominant, clippers)

@@ -1,4 +1,8 @@
-"""``BounceModel``: one rigid body against its colliders under equation (1).
+"""``BounceModel``: one rigid body against its colliders, under one of the two contact models.
+
+``contact_model`` 'rigid' (default: force along the collider normal at the centroid of the
+penetrating volume, friction, Euler's equations; state (13,)) or 'paper' (equation (1) as
+published, kinematic rolling; state (10,)). The force laws are in ``force.py``.
 
 The model holds what every phase needs (mass, gravity, air drag, the rest mesh prepared for
 clipping, accuracy, wall-clock limit) and runs the phases:
@@ -8,7 +12,8 @@ clipping, accuracy, wall-clock limit) and runs the phases:
 * ``flight`` / ``next_contact``: closed-form flight and the search for the next touch-down
   (``flight``).
 
-Equation (1) itself is written once, in ``force.py``.
+Both force laws are written once, in ``force.py``; flight in ``flight.py`` (its RIGID
+rotation of a non-isotropic body in ``free_rotation.py``).
 """
 
 from __future__ import annotations
@@ -19,15 +24,19 @@ from .. import rotation as rot
 from ..errors import ParameterError
 from . import flight as closed_form
 from .contact import integrate_contact, place_member_ends
+from .force import PAPER_STATE, RIGID_STATE
+from .free_rotation import FreeRotation, is_isotropic
 from .penetration import ClippingMesh, PlaneCollider
-from .state import ContactParams, ContactPhase, State
+from .state import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, ContactParams, ContactPhase, State
 
 #: Accepted range of the relative accuracy of contact integration.
 RTOL_RANGE = (1e-12, 1e-2)
+#: Flight rotations kept per model (one per flight start; the refit revisits a few).
+FREE_ROTATION_MEMO = 64
 
 
 class BounceModel:
-    """Equation (1) for one rigid body against plane colliders.
+    """One rigid body against plane colliders under ``contact_model``.
 
     Args:
         body: an ``ElasticBody`` (its rest vertices define V).
@@ -37,10 +46,20 @@ class BounceModel:
         rtol: relative accuracy of contact integration (lengths scaled by the body size).
         time_limit: wall-clock seconds one ``contact``/``next_contact`` call may take before
             it gives up with a SimulationError (None: no limit).
+        contact_model: 'rigid' (default) or 'paper'.
+
+    Colliders are used through ``normal``, ``point`` and the clipping mesh's
+    ``local``/``lowest_height`` only, so other collider types can join the loop.
     """
 
     def __init__(self, body, colliders, gravity=(0.0, 0.0, -9.81), air_drag: float = 0.0,
-                 rtol: float = 1e-6, time_limit: float | None = 300.0):
+                 rtol: float = 1e-6, time_limit: float | None = 300.0,
+                 contact_model: str = DEFAULT_CONTACT_MODEL):
+        if contact_model not in CONTACT_MODELS:
+            raise ParameterError("contact_model", f"must be one of {', '.join(CONTACT_MODELS)}, got {contact_model!r}")
+        self.contact_model = contact_model
+        #: Length of a contact state row: 10 (PAPER: x, v, q) or 13 (RIGID: x, v, q, L).
+        self.state_size = RIGID_STATE if contact_model == "rigid" else PAPER_STATE
         self.body = body
         self.mass = float(body.mass)
         self.colliders = list(colliders)
@@ -65,6 +84,54 @@ class BounceModel:
         #: None, or a dict in which ``contact`` keeps its phases so that a repeated call with
         #: the same inputs returns the same phase (the refit sets it while it runs).
         self.contact_memo = None
+        #: Largest principal moment (kg m^2): the angular momentum's tolerance scale.
+        self.inertia_scale = float(np.linalg.eigvalsh(body.inertia)[-1])
+        #: RIGID flight keeps omega constant (closed form) only for an isotropic body.
+        self.wobbles = contact_model == "rigid" and not is_isotropic(body.inertia)
+        self._rotations = {}
+
+    # ------------------------------------------------------------------ states
+    def row(self, s: State) -> np.ndarray:
+        """The contact state row (state_size,) of ``s``: [x, v, q] and for RIGID the world
+        angular momentum L = R I R^T omega (kg m^2/s)."""
+        if self.state_size == PAPER_STATE:
+            return np.concatenate([s.x, s.v, s.q])
+        r = rot.to_matrix((s.q / np.linalg.norm(s.q)).tolist())
+        return np.concatenate([s.x, s.v, s.q, r @ (self.body.inertia @ (r.T @ s.omega))])
+
+    def state_at(self, t: float, y: np.ndarray, f: np.ndarray) -> State:
+        """State at time t (s) of a contact row y and its derivative f (state_size,)."""
+        return State(float(t), y[0:3].copy(), y[3:6].copy(), y[6:10].copy(), rot.omega_from_qdot(y[6:10], f[6:10]))
+
+    def free_rotation(self, s: State):
+        """The ``FreeRotation`` of the flight from ``s`` (RIGID, non-isotropic body), or None
+        when omega stays constant in flight (PAPER, or an isotropic body)."""
+        if not self.wobbles:
+            return None
+        key = (s.t, s.q.tobytes(), s.omega.tobytes())
+        hit = self._rotations.get(key)
+        if hit is None:
+            if len(self._rotations) >= FREE_ROTATION_MEMO:
+                self._rotations.clear()
+            hit = self._rotations[key] = FreeRotation(self.body.inertia, s.t, s.q, s.omega)
+        return hit
+
+    def flight_omega(self, s: State, q: np.ndarray) -> np.ndarray:
+        """World angular velocity (3,) rad/s at orientation q (4,) of the flight from ``s``."""
+        free = self.free_rotation(s)
+        return s.omega.copy() if free is None else free.omega(q)
+
+    def flight_state(self, s: State, t: float) -> State:
+        """The State at time t (s) of the flight from ``s``."""
+        x, v, q = closed_form.flight(self, s, t)
+        return State(float(t), x[0], v[0], q[0], self.flight_omega(s, q[0]))
+
+    def spin_bound(self, s: State) -> float:
+        """Bound (rad/s) on |omega| over the flight from ``s`` (|L| / smallest moment)."""
+        free = self.free_rotation(s)
+        if free is None:
+            return float(np.linalg.norm(s.omega))
+        return float(np.linalg.norm(free.momentum)) / float(np.linalg.eigvalsh(self.body.inertia)[0])
 
     # ------------------------------------------------------------------ geometry
     def lowest_height(self, x: np.ndarray, q: np.ndarray) -> tuple[float, int]:
@@ -120,11 +187,10 @@ class BounceModel:
         return phase
 
     def _integrate(self, s: State, params: ContactParams, index: int, t_end: float, h0) -> ContactPhase:
-        y0 = np.concatenate([s.x, s.v, s.q])[None]
+        y0 = self.row(s)[None]
         run = integrate_contact(self, y0, s.t, [params], index, t_end, h0, record=True)
         ya, fa = np.array(run.ys), np.array(run.fs)
-        y, f = run.Y[0], run.F[0]
-        end = State(run.t, y[0:3].copy(), y[3:6].copy(), y[6:10].copy(), rot.omega_from_qdot(y[6:10], f[6:10]))
+        end = self.state_at(run.t, run.Y[0], run.F[0])
         return ContactPhase(index=index, collider=run.collider, params=params, t=np.array(run.ts),
                             x=ya[:, 0:3], v=ya[:, 3:6], a=fa[:, 3:6], q=ya[:, 6:10], qdot=fa[:, 6:10],
                             peak_volume=run.peak_volume, ended=run.ended, end=end,
@@ -132,7 +198,8 @@ class BounceModel:
 
     def contact_batch(self, y0: np.ndarray, t0: float, params: list, index: int, t_end: float,
                       h0: float | None = None):
-        """Contact ``index`` for B nearby members in lockstep: y0 (B,10) at t0 (s), params
+        """Contact ``index`` for B nearby members in lockstep: y0 (B, state_size) rows
+        (``row``) at t0 (s), params
         (B,) ``ContactParams`` -> (B end States, whether member 0's contact ended).
 
         Member 0 is the reference: it controls the steps and its end is located exactly;
@@ -142,6 +209,5 @@ class BounceModel:
         run = integrate_contact(self, y0, t0, params, index, t_end, h0, record=False)
         times = place_member_ends(self, run)
         Y, F = run.Y, run.F
-        ends = [State(float(times[b]), Y[b, 0:3].copy(), Y[b, 3:6].copy(), Y[b, 6:10].copy(),
-                      rot.omega_from_qdot(Y[b, 6:10], F[b, 6:10])) for b in range(len(Y))]
+        ends = [self.state_at(times[b], Y[b], F[b]) for b in range(len(Y))]
         return ends, run.ended

@@ -1,4 +1,5 @@
-"""``simulate``: run equation (1) from an initial state and return a ``Trajectory``."""
+"""``simulate``: run the bounce (RIGID or PAPER contact model) from an initial state and
+return a ``Trajectory``."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 
 from .. import rotation as rot
 from .model import BounceModel
-from .state import MAX_PHASES, ContactParams, FlightPhase, State
+from .state import DEFAULT_CONTACT_MODEL, MAX_PHASES, ContactParams, FlightPhase, State
 from ..errors import CancelledError, ParameterError, SimulationError
 from .trajectory import Trajectory
 
@@ -41,7 +42,8 @@ def simulate(body, colliders, gravity=(0.0, 0.0, -9.81), position=None, velocity
              contact: ContactParams = ContactParams(2.5e5, 0.0),
              segments: Sequence[ContactParams] = (), air_drag: float = 0.0,
              duration: float = 3.0, rtol: float = 1e-6,
-             progress: Callable[[float], bool] | None = None) -> Trajectory:
+             progress: Callable[[float], bool] | None = None,
+             contact_model: str = DEFAULT_CONTACT_MODEL) -> Trajectory:
     """Simulate the bouncing body for ``duration`` seconds.
 
     Args:
@@ -52,12 +54,13 @@ def simulate(body, colliders, gravity=(0.0, 0.0, -9.81), position=None, velocity
         segments: entry j applies from contact j on (a later entry overrides it).
         progress: called with the simulated fraction in [0, 1]; return True to cancel
             (raises ``CancelledError``).
+        contact_model: 'rigid' (default) or 'paper' (``BounceModel``).
     """
     if not np.isfinite(duration) or duration <= 0:
         raise ParameterError("duration", f"must be a positive number of seconds, got {duration}")
     if not isinstance(contact, ContactParams):
         raise ParameterError("contact", "must be a ContactParams")
-    model = BounceModel(body, colliders, gravity, air_drag, rtol)
+    model = BounceModel(body, colliders, gravity, air_drag, rtol, contact_model=contact_model)
     start = initial_state(body.center_of_mass if position is None else position,
                           velocity, orientation, angular_velocity)
     return run(model, start, contact, list(segments), duration, progress)
@@ -81,8 +84,7 @@ def run(model: BounceModel, start: State, contact: ContactParams, segments: list
             phases.append(FlightPhase(state.copy(), t1))
             if t_hit is None:
                 break
-            x, v, q = model.flight(state, t_hit)
-            state = State(t_hit, x[0], v[0], q[0], state.omega.copy())
+            state = model.flight_state(state, t_hit)
             in_contact = True
         else:
             phase = model.contact(state, params_for_contact(j, contact, segments), j, duration, h0)

@@ -20,20 +20,27 @@ MAX_PHASES = 20_000
 DEADLINE_STRIDE = 64
 #: Largest tilt of F_hat the constants may carry (rad): beyond it the push would point away.
 MAX_TILT = 0.5 * np.pi
+#: Coulomb coefficient mu of the RIGID model when none is given (rubber-ish on a floor).
+DEFAULT_FRICTION = 0.5
+#: The two contact models: 'rigid' (the default) and 'paper' (equation (1) as published).
+CONTACT_MODELS = ("rigid", "paper")
+DEFAULT_CONTACT_MODEL = "rigid"
 
 
 @dataclass(frozen=True)
 class ContactParams:
     """Constants of one bounce.
 
-    ``kappa`` N/m^3 (> 0), contact damping ``damping`` N s/m (>= 0), and an optional
+    ``kappa`` N/m^3 (> 0), contact damping ``damping`` N s/m (>= 0), an optional
     ``tilt`` (2,) rad: a deflection of F_hat about two axes tangent to the collider (a
-    bumpy-floor tilt; only the refit sets it, within a user limit).
+    bumpy-floor tilt of the PAPER model; only the refit sets it, within a user limit), and
+    the Coulomb coefficient ``friction`` mu (>= 0, RIGID model only; keyword).
     """
 
     kappa: float
     damping: float = 0.0
     tilt: tuple = (0.0, 0.0)
+    friction: float = DEFAULT_FRICTION
 
     def __post_init__(self):
         if not np.isfinite(self.kappa) or self.kappa <= 0:
@@ -44,6 +51,9 @@ class ContactParams:
         if len(tilt) != 2 or not all(np.isfinite(tilt)) or max(map(abs, tilt)) > MAX_TILT:
             raise ParameterError("tilt", f"must be two angles within +-90 degrees (rad), got {self.tilt}")
         object.__setattr__(self, "tilt", tilt)
+        if not np.isfinite(self.friction) or self.friction < 0:
+            raise ParameterError("friction", f"must be zero or a positive coefficient, got {self.friction}")
+        object.__setattr__(self, "friction", float(self.friction))
 
 
 @dataclass

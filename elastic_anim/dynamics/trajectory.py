@@ -27,6 +27,7 @@ class Contact:
     collider: int
     kappa: float
     damping: float
+    friction: float = 0.0
 
 
 class Trajectory:
@@ -42,7 +43,7 @@ class Trajectory:
                     end_time=float(p.t[-1]) if p.ended else None,
                     start_position=p.x[0].copy(), end_position=p.x[-1].copy(),
                     peak_volume=p.peak_volume, collider=p.collider,
-                    kappa=p.params.kappa, damping=p.params.damping)
+                    kappa=p.params.kappa, damping=p.params.damping, friction=p.params.friction)
             for p in phases if isinstance(p, ContactPhase)]
 
     def sample(self, times):
@@ -66,6 +67,23 @@ class Trajectory:
             flips = np.cumprod(np.where(np.einsum("ij,ij->i", ori[1:], ori[:-1]) < 0, -1.0, 1.0))
             ori[1:] *= flips[:, None]
         return pos, ori, contact
+
+    def sample_velocities(self, times):
+        """Centre-of-mass velocities (k,3) m/s and world angular velocities (k,3) rad/s at
+        times (k,) s (inside a contact: the quintic velocity, omega linear between steps)."""
+        times = np.asarray(times, dtype=np.float64).reshape(-1)
+        vel = np.empty((len(times), 3))
+        omega = np.empty((len(times), 3))
+        which = np.clip(np.searchsorted(self._starts, times, side="right") - 1, 0, len(self.phases) - 1)
+        for i in np.unique(which):
+            sel = np.flatnonzero(which == i)
+            p = self.phases[i]
+            if isinstance(p, FlightPhase):
+                _, vel[sel], q = self.model.flight(p.start, times[sel])
+                omega[sel] = [self.model.flight_omega(p.start, qq) for qq in q]
+            else:
+                vel[sel], omega[sel] = _contact_velocities(p, times[sel])
+        return vel, omega
 
     def marker_positions(self) -> np.ndarray:
         """(2k, 3) centre of mass at start and end of every contact, in order."""
@@ -97,3 +115,20 @@ def _sample_contact(p: ContactPhase, times: np.ndarray):
         x[sel], _ = hermite_quintic(p.x[j], p.v[j], p.a[j], p.x[j + 1], p.v[j + 1], p.a[j + 1], h, s)
         q[sel] = hermite_cubic(p.q[j], p.qdot[j], p.q[j + 1], p.qdot[j + 1], h, s)
     return x, rot.normalize(q)
+
+
+def _contact_velocities(p: ContactPhase, times: np.ndarray):
+    """Quintic Hermite velocities (k,3) m/s and step-linear angular velocities (k,3) rad/s."""
+    tt = np.clip(times, p.t[0], p.t[-1])
+    w = rot.omega_from_qdot(p.q, p.qdot)                    # (n,3) at the step ends
+    if len(p.t) == 1:
+        return np.tile(p.v[0], (len(tt), 1)), np.tile(w[0], (len(tt), 1))
+    k = np.clip(np.searchsorted(p.t, tt, side="right") - 1, 0, len(p.t) - 2)
+    vel = np.empty((len(tt), 3))
+    for j in np.unique(k):
+        sel = np.flatnonzero(k == j)
+        h = p.t[j + 1] - p.t[j]
+        _, vel[sel] = hermite_quintic(p.x[j], p.v[j], p.a[j], p.x[j + 1], p.v[j + 1], p.a[j + 1], h,
+                                      (tt[sel] - p.t[j]) / h)
+    s = ((tt - p.t[k]) / (p.t[k + 1] - p.t[k]))[:, None]
+    return vel, (1 - s) * w[k] + s * w[k + 1]

@@ -64,8 +64,7 @@ def launch_state(model: BounceModel, start: State, v0: np.ndarray, duration: flo
     t_hit = model.next_contact(s, refit_horizon(duration))
     if t_hit is None:
         return None
-    x, v, q = model.flight(s, t_hit)
-    return State(t_hit, x[0], v[0], q[0], s.omega.copy())
+    return model.flight_state(s, t_hit)
 
 
 def fit_launch(model: BounceModel, start: State, target: np.ndarray, length: float,

@@ -54,11 +54,11 @@ def _segment_blocks(seg: SegmentRunner, layout: SegmentLayout, targets: SegmentT
     steps = np.where(z + EPS > hi, -EPS, EPS)
     own = 0 if known is not None else per
     params = [layout.params(j, z)] + [layout.params(j, z + steps[i] * np.eye(per)[i]) for i in range(own)]
-    y = np.concatenate([state.x, state.v, state.q])
+    y = seg.model.row(state)
     starts = [np.tile(y, (own + 1, 1))]
     chain_on = j > 0
     if chain_on:
-        rows, s_steps = state_members(state, seg.model.size, max(vscale, float(np.linalg.norm(state.v))))
+        rows, s_steps = state_members(seg.model, state, max(vscale, float(np.linalg.norm(state.v))))
         starts.append(rows)
         params += [params[0]] * len(rows)
     if len(params) == 1:

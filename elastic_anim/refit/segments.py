@@ -112,9 +112,8 @@ class SegmentRunner:
         if t_hit is None:
             x, v, q = model.flight(end, self.horizon)
             return end.x.copy(), None, x[0]
-        x, v, q = model.flight(end, t_hit)
-        nxt = State(t_hit, x[0], v[0], q[0], end.omega.copy())
-        return end.x.copy(), nxt, x[0]
+        nxt = model.flight_state(end, t_hit)
+        return end.x.copy(), nxt, nxt.x.copy()
 
     def run_batch(self, state: State, params: list, j: int, starts: np.ndarray | None = None):
         """Segment j for members in lockstep (``BounceModel.contact_batch``); member 0 is the
@@ -127,7 +126,7 @@ class SegmentRunner:
         """
         model = self.model
         B = len(params)
-        y0 = np.tile(np.concatenate([state.x, state.v, state.q]), (B, 1)) if starts is None else starts
+        y0 = np.tile(model.row(state), (B, 1)) if starts is None else starts
         ends, ended = model.contact_batch(y0, state.t, params, j, self.horizon)
         end_x = np.array([e.x for e in ends])
         if not ended:
@@ -137,18 +136,19 @@ class SegmentRunner:
         if t_hit is None:
             pos = np.array([model.flight(e, self.horizon)[0][0] for e in ends])
             return end_x, [None] * B, pos
-        x0, v0, q0 = (a[0] for a in model.flight(e0, t_hit))
+        first = model.flight_state(e0, t_hit)
+        x0, v0, q0 = first.x, first.v, first.q
         g0 = model.lowest_height(x0, q0)[0]
-        rate = model.height_rate(x0, v0, q0, e0.omega)
-        nxt, pos = [State(t_hit, x0, v0, q0, e0.omega.copy())], [x0]
+        rate = model.height_rate(x0, v0, q0, first.omega)
+        nxt, pos = [first], [x0]
         for e in ends[1:]:
             t_b = e.t + (t_hit - e0.t)
             if rate < 0.0:
                 xb, _, qb = model.flight(e, t_b)
                 t_b -= (model.lowest_height(xb[0], qb[0])[0] - g0) / rate
-            xb, vb, qb = (a[0] for a in model.flight(e, t_b))
-            nxt.append(State(t_b, xb, vb, qb, e.omega.copy()))
-            pos.append(xb)
+            nb = model.flight_state(e, t_b)
+            nxt.append(nb)
+            pos.append(nb.x)
         return end_x, nxt, np.array(pos)
 
 
@@ -186,7 +186,7 @@ class SegmentLayout:
         """Segment j's ``ContactParams`` (kappa N/m^3, R N s/m, tilt rad) at z (per,)."""
         tilt = (float(z[2] * self.tilt_max), float(z[3] * self.tilt_max)) if self.per == 4 else (0.0, 0.0)
         return ContactParams(float(self.base[j].kappa * np.exp(z[0])),
-                             float(max(z[1], 0.0) * self.r_scale[j]), tilt)
+                             float(max(z[1], 0.0) * self.r_scale[j]), tilt, friction=self.base[j].friction)
 
 
 class SegmentCache:
@@ -268,23 +268,24 @@ def _rotation_delta(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
     return 2.0 * d[1:4] * (1.0 if d[0] >= 0 else -1.0)
 
 
-def state_members(state: State, size: float, vscale: float):
-    """Start rows (9,10) perturbing x (by EPS * ``size`` m), v (by EPS * ``vscale`` m/s) and
-    the orientation (by EPS rad) of ``state``, and their steps (9,)."""
-    y = np.concatenate([state.x, state.v, state.q])
+def state_members(model: BounceModel, state: State, vscale: float):
+    """Start rows (9, model.state_size) perturbing x (by EPS * ``model.size`` m), v (by
+    EPS * ``vscale`` m/s) and the orientation (by EPS rad) of ``state`` (the world angular
+    velocity kept), and their steps (9,)."""
+    size = model.size
     rows, steps = [], []
     for k in range(3):
-        r = y.copy()
-        r[k] += EPS * size
-        rows.append(r), steps.append(EPS * size)
+        s = state.copy()
+        s.x[k] += EPS * size
+        rows.append(model.row(s)), steps.append(EPS * size)
     for k in range(3):
-        r = y.copy()
-        r[3 + k] += EPS * vscale
-        rows.append(r), steps.append(EPS * vscale)
+        s = state.copy()
+        s.v[k] += EPS * vscale
+        rows.append(model.row(s)), steps.append(EPS * vscale)
     for k in range(3):
-        r = y.copy()
-        r[6:10] = rot.multiply(rot.from_rotation_vector(EPS * np.eye(3)[k]), state.q)
-        rows.append(r), steps.append(EPS)
+        s = state.copy()
+        s.q = rot.multiply(rot.from_rotation_vector(EPS * np.eye(3)[k]), state.q)
+        rows.append(model.row(s)), steps.append(EPS)
     return np.array(rows), np.array(steps)
 
 

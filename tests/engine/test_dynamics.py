@@ -176,10 +176,11 @@ def test_progress_and_cancel(ball):
 
 def test_lockstep_members_give_the_derivatives_of_the_contact(ball):
     """contact_batch: member 0 is the ordinary contact; the others' differences from it are
-    derivatives (w.r.t. kappa, R and tilt) that agree with central differences of whole runs."""
+    derivatives (w.r.t. kappa, R and tilt) that agree with central differences of whole runs.
+    The tilt is the PAPER model's control, so this is the PAPER model (RIGID: test_rigid.py)."""
     from elastic_anim.dynamics import State
-    model = BounceModel(ball, [PlaneCollider()], G)
-    first = drop(ball, 1.2, damping=0.3, duration=1.0, velocity=[1.0, 0, 0]).phases[1]
+    model = BounceModel(ball, [PlaneCollider()], G, contact_model="paper")
+    first = drop(ball, 1.2, damping=0.3, duration=1.0, velocity=[1.0, 0, 0], contact_model="paper").phases[1]
     s = State(first.t[0], first.x[0].copy(), first.v[0].copy(), first.q[0].copy(), np.zeros(3))
 
     def params(z):
@@ -229,17 +230,19 @@ def test_one_step_function_for_a_state_and_a_batch():
     assert errors[0] / errors[1] > 2 ** 5.5          # local error O(h^6)
 
 
-def test_a_batch_of_one_is_the_single_contact(ball):
+@pytest.mark.parametrize("contact_model", ["rigid", "paper"])
+def test_a_batch_of_one_is_the_single_contact(ball, contact_model):
     """The single run and the lockstep derivatives share one loop: a batch of one member
-    ends exactly where ``contact`` ends."""
+    ends exactly where ``contact`` ends (both contact models)."""
     from elastic_anim.dynamics import State
 
-    model = BounceModel(ball, [PlaneCollider()], G)
-    first = drop(ball, 1.2, damping=0.3, duration=1.0, velocity=[1.0, 0, 0]).phases[1]
+    model = BounceModel(ball, [PlaneCollider()], G, contact_model=contact_model)
+    first = drop(ball, 1.2, damping=0.3, duration=1.0, velocity=[1.0, 0, 0],
+                 contact_model=contact_model).phases[1]
     s = State(first.t[0], first.x[0].copy(), first.v[0].copy(), first.q[0].copy(), np.zeros(3))
     p = ContactParams(2.5e5, 0.3)
     single = model.contact(s, p, 1, 10.0)
-    ends, ended = model.contact_batch(np.concatenate([s.x, s.v, s.q])[None], s.t, [p], 1, 10.0)
+    ends, ended = model.contact_batch(model.row(s)[None], s.t, [p], 1, 10.0)
     assert ended and single.ended
     assert ends[0].t == single.end.t
     np.testing.assert_array_equal(ends[0].x, single.end.x)

@@ -1,0 +1,95 @@
+"""Torque-free rotation of a rigid body (the RIGID model's flight): q(t) with L constant.
+
+In flight nothing exerts a torque about the centre of mass, so the world angular momentum
+L (3,) kg m^2/s is constant and exact; the orientation obeys
+
+    dq/dt = 0.5 [0, omega] q,    omega = R(q) I^-1 R(q)^T L        (Euler's equations)
+
+with I (3,3) kg m^2 the rest mesh's inertia in the body frame. For an isotropic inertia
+omega is constant and q(t) = exp(tau omega / 2) q0 in closed form (``flight.flight``); any
+other body wobbles and ``FreeRotation`` integrates q with the Dormand-Prince 5(4) steps of
+``integrator`` to ``ROTATION_TOL``, stores the accepted steps, and answers any time by one
+more step from the step start before it (the dense output: its error is no larger than the
+stored step's). q is (4,) w,x,y,z; t s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import rotation as rot
+from ..errors import SimulationError
+from .integrator import dopri_step, grow_factor, shrink_factor
+
+#: Absolute error allowed per step on the unit quaternion (the flight's orientation).
+ROTATION_TOL = 1e-12
+#: Relative spread of the principal moments below which the body counts as isotropic
+#: (an icosphere's is ~1e-16; omega then stays constant and the closed form is exact).
+ISOTROPY_TOL = 1e-9
+#: The first step turns the body by this angle (rad).
+FIRST_ANGLE = 1e-2
+#: A flight needing more accepted + rejected rotation steps than this is refused.
+MAX_ROTATION_STEPS = 1_000_000
+
+
+def is_isotropic(inertia: np.ndarray) -> bool:
+    """True when the principal moments of ``inertia`` (3,3) agree to ``ISOTROPY_TOL``."""
+    moments = np.linalg.eigvalsh(inertia)
+    return float(moments[-1] - moments[0]) <= ISOTROPY_TOL * float(moments[-1])
+
+
+class FreeRotation:
+    """q(t) of the torque-free rotation from ``q0`` (4,) at ``t0`` s with world angular
+    velocity ``omega0`` (3,) rad/s, for the body-frame inertia (3,3) kg m^2.
+
+    ``momentum`` (3,) is L; ``at(t)`` gives q (4,) and ``omega(q)`` the world angular
+    velocity (3,) at an orientation of this motion.
+    """
+
+    def __init__(self, inertia: np.ndarray, t0: float, q0: np.ndarray, omega0: np.ndarray):
+        self.inv_inertia = np.linalg.inv(inertia)
+        r0 = rot.to_matrix(rot.normalize(q0).tolist())
+        self.momentum = r0 @ (inertia @ (r0.T @ np.asarray(omega0, dtype=np.float64)))
+        self.ts = [float(t0)]
+        self.qs = [rot.normalize(q0)]
+        self.fs = [self._rhs(self.qs[0])]
+        spin = float(np.linalg.norm(omega0))
+        self.h = FIRST_ANGLE / spin if spin > 0.0 else np.inf
+
+    def omega(self, q: np.ndarray) -> np.ndarray:
+        """World angular velocity (3,) rad/s at orientation q (4,)."""
+        r = rot.to_matrix((q / np.linalg.norm(q)).tolist())
+        return r @ (self.inv_inertia @ (r.T @ self.momentum))
+
+    def _rhs(self, q: np.ndarray) -> np.ndarray:
+        """dq/dt (4,) = 0.5 [0, omega] q."""
+        w = self.omega(q)
+        return 0.5 * rot.multiply(np.array([0.0, w[0], w[1], w[2]]), q)
+
+    def at(self, t: float) -> np.ndarray:
+        """Orientation q (4,) at time t >= t0 (s); earlier times give q0."""
+        t = float(t)
+        if t <= self.ts[0] or not np.isfinite(self.h):
+            return self.qs[0].copy()
+        while self.ts[-1] < t:
+            self._extend()
+        k = int(np.searchsorted(self.ts, t, side="right")) - 1
+        if self.ts[k] == t:
+            return self.qs[k].copy()
+        q, _, _ = dopri_step(self._rhs, self.qs[k], self.fs[k], t - self.ts[k])
+        return q / np.linalg.norm(q)
+
+    def _extend(self):
+        """One more accepted step past the last stored one."""
+        for _ in range(MAX_ROTATION_STEPS):
+            q, f, err = dopri_step(self._rhs, self.qs[-1], self.fs[-1], self.h)
+            en = float(np.sqrt(np.mean((err / ROTATION_TOL) ** 2)))
+            if en <= 1.0:
+                norm = np.linalg.norm(q)
+                self.ts.append(self.ts[-1] + self.h)
+                self.qs.append(q / norm)
+                self.fs.append(f / norm)
+                self.h *= grow_factor(en)
+                return
+            self.h *= shrink_factor(en)
+        raise SimulationError("the free rotation of the body did not converge")
