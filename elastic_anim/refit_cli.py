@@ -73,7 +73,8 @@ def cmd_refit(args) -> int:
     if ("launch", -1) in moved:
         # A moved launch point moves the initial position itself.
         scene.position = moved.pop(("launch", -1)) + 0.0
-    model = BounceModel(scene.body, scene.colliders, scene.gravity, scene.air_drag, scene.rtol)
+    model = BounceModel(scene.body, scene.colliders, scene.gravity, scene.air_drag, scene.rtol,
+                        contact_model=scene.contact_model)
     start = initial_state(scene.position, scene.velocity, scene.orientation, scene.angular_velocity)
     original = run(model, start, scene.contact, scene.segments, scene.duration)
     targets = targets_from_moves(original, moved, pinned, red, options.fit_launch_velocity)
@@ -92,7 +93,8 @@ def refit_to_json(scene, result) -> dict:
     ``segments`` (tilt in degrees), ``launch_velocity`` m/s, ``targets``, ``residuals`` and
     ``fit``."""
     out = trajectory_to_json(scene, result.trajectory)
-    out["segments"] = [{"kappa": p.kappa, "damping": p.damping, "tilt_deg": list(np.degrees(p.tilt))}
+    out["segments"] = [{"kappa": p.kappa, "damping": p.damping, "friction": p.friction,
+                        "tilt_deg": list(np.degrees(p.tilt))}
                        for p in result.segments]
     out["launch_velocity"] = [float(v) for v in result.launch_velocity]
     out["targets"] = [{"contact": j, "kind": k, "position": [float(v) for v in pos]}

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import ContactParams, PlaneCollider
+from .dynamics import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, DEFAULT_FRICTION, ContactParams, PlaneCollider
 from .errors import MeshError, SceneError
 from .mesh import ElasticBody, icosphere
 
@@ -53,6 +53,7 @@ class Scene:
     duration: float = DEFAULT_DURATION
     fps: float = DEFAULT_FPS
     rtol: float = DEFAULT_RTOL
+    contact_model: str = DEFAULT_CONTACT_MODEL
 
     def simulate_kwargs(self) -> dict:
         """Keyword arguments of ``dynamics.simulate`` (after the body) for this scene."""
@@ -60,7 +61,7 @@ class Scene:
                     velocity=self.velocity, orientation=self.orientation,
                     angular_velocity=self.angular_velocity, contact=self.contact,
                     segments=self.segments, air_drag=self.air_drag, duration=self.duration,
-                    rtol=self.rtol)
+                    rtol=self.rtol, contact_model=self.contact_model)
 
     def frame_times(self) -> np.ndarray:
         """Times (k,) s of frames 0..floor(duration*fps)."""
@@ -106,13 +107,23 @@ def json_vector(value, path: str, size: int = 3) -> np.ndarray:
 
 
 def _params(value, path: str) -> ContactParams:
-    """``{"kappa": N/m^3, "damping": N s/m}`` at ``path``."""
+    """``{"kappa": N/m^3, "damping": N s/m, "friction": mu}`` at ``path`` (friction: RIGID
+    model only, default ``DEFAULT_FRICTION``)."""
     d = json_object(value, path)
-    check_keys(d, path, {"kappa", "damping"})
+    check_keys(d, path, {"kappa", "damping", "friction"})
     if "kappa" not in d:
         raise SceneError(f"{path}.kappa", "is required (contact stiffness, N/m^3)")
     return ContactParams(json_number(d["kappa"], f"{path}.kappa", positive=True),
-                         json_number(d.get("damping", 0.0), f"{path}.damping", non_negative=True))
+                         json_number(d.get("damping", 0.0), f"{path}.damping", non_negative=True),
+                         friction=json_number(d.get("friction", DEFAULT_FRICTION), f"{path}.friction",
+                                              non_negative=True))
+
+
+def _contact_model(value) -> str:
+    """The scene's ``contact_model``: "rigid" (default) or "paper"."""
+    if value not in CONTACT_MODELS:
+        raise SceneError("contact_model", f"must be one of {', '.join(CONTACT_MODELS)}, got {value!r}")
+    return value
 
 
 def _mesh(value, path: str, base_dir: str):
@@ -201,7 +212,7 @@ def parse_scene(data, base_dir: str = ".") -> Scene:
     """Build a ``Scene`` from the decoded SCENE.json ``data``; mesh paths relative to base_dir."""
     d = json_object(data, "scene")
     check_keys(d, "", {"version", "body", "colliders", "gravity", "initial", "contact",
-                        "segments", "air_drag", "time", "tolerance"})
+                        "contact_model", "segments", "air_drag", "time", "tolerance"})
     if d.get("version") != SCENE_VERSION:
         raise SceneError("version", f"must be {SCENE_VERSION}, got {d.get('version')!r}")
     body = _body(d, base_dir)
@@ -214,7 +225,7 @@ def parse_scene(data, base_dir: str = ".") -> Scene:
 
     segments_d = d.get("segments", [])
     if not isinstance(segments_d, list):
-        raise SceneError("segments", "must be a list of {\"kappa\", \"damping\"}")
+        raise SceneError("segments", "must be a list of {\"kappa\", \"damping\", \"friction\"}")
     time_d = json_object(d.get("time", {}), "time")
     check_keys(time_d, "time", {"duration", "fps"})
     return Scene(
@@ -230,6 +241,7 @@ def parse_scene(data, base_dir: str = ".") -> Scene:
         duration=json_number(time_d.get("duration", DEFAULT_DURATION), "time.duration", positive=True),
         fps=json_number(time_d.get("fps", DEFAULT_FPS), "time.fps", positive=True),
         rtol=json_number(d.get("tolerance", DEFAULT_RTOL), "tolerance", positive=True),
+        contact_model=_contact_model(d.get("contact_model", DEFAULT_CONTACT_MODEL)),
     )
 
 
@@ -257,9 +269,11 @@ def _list(a) -> list:
 
 def trajectory_to_json(scene: Scene, traj) -> dict:
     """OUT.json (version 1) for a simulated scene: body, contacts, segments and every frame
-    (positions m, orientations as (w, x, y, z) quaternions, times s)."""
+    (positions m, orientations as (w, x, y, z) quaternions, centre-of-mass velocity m/s,
+    world angular velocity rad/s, times s)."""
     times = scene.frame_times()
     pos, ori, contact = traj.sample(times)
+    vel, omega = traj.sample_velocities(times)
     b = scene.body
     return {
         "version": SCENE_VERSION,
@@ -269,9 +283,11 @@ def trajectory_to_json(scene: Scene, traj) -> dict:
                       "start_position": _list(c.start_position), "end_position": _list(c.end_position),
                       "peak_volume": c.peak_volume, "collider": c.collider}
                      for c in traj.contacts],
-        "segments": [{"kappa": c.kappa, "damping": c.damping} for c in traj.contacts],
+        "contact_model": scene.contact_model,
+        "segments": [{"kappa": c.kappa, "damping": c.damping, "friction": c.friction} for c in traj.contacts],
         "frames": [{"frame": i, "time": float(t), "position": _list(pos[i]),
-                    "orientation": _list(ori[i]), "in_contact": bool(contact[i])}
+                    "orientation": _list(ori[i]), "velocity": _list(vel[i]),
+                    "angular_velocity": _list(omega[i]), "in_contact": bool(contact[i])}
                    for i, t in enumerate(times)],
     }
 

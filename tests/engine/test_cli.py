@@ -38,12 +38,14 @@ def test_simulate_writes_the_schema(tmp_path):
     assert set(out["body"]) >= {"mass", "volume", "center_of_mass"}
     assert len(out["frames"]) == int(1.5 * 24) + 1
     f = out["frames"][10]
-    assert set(f) == {"frame", "time", "position", "orientation", "in_contact"}
+    assert set(f) == {"frame", "time", "position", "orientation", "velocity", "angular_velocity",
+                      "in_contact"}
     assert f["time"] == pytest.approx(10 / 24)
     c = out["contacts"][0]
     assert set(c) == {"index", "start_time", "end_time", "start_position", "end_position",
                       "peak_volume", "collider"}
-    assert out["segments"][0] == {"kappa": 2.0e5, "damping": 1.0}
+    assert out["segments"][0] == {"kappa": 2.0e5, "damping": 1.0, "friction": 0.5}
+    assert out["contact_model"] == "rigid"
     assert out["frames"][0]["position"] == [0, 0, 1.5]
 
 
@@ -70,6 +72,10 @@ def test_mesh_file_relative_to_the_scene(tmp_path):
     ({"segments": [{"kappa": 1e5, "damping": -2}]}, "segments[0].damping"),
     ({"time": {"duration": "long"}}, "time.duration"),
     ({"gravty": [0, 0, -9.81]}, "gravty"),
+    ({"contact_model": "soft"}, "contact_model"),
+    ({"contact": {"kappa": 1e5, "friction": -0.1}}, "contact.friction"),
+    ({"segments": [{"kappa": 1e5, "friction": "high"}]}, "segments[0].friction"),
+    ({"contact": {"kappa": 1e5, "mu": 0.3}}, "contact.mu"),
 ])
 def test_bad_input_exits_2_with_one_line_naming_the_field(tmp_path, patch, field):
     (tmp_path / "s.json").write_text(json.dumps(scene(**patch)))
@@ -96,3 +102,23 @@ def test_open_mesh_file_and_invalid_json(tmp_path):
     assert p.returncode == 2 and "not found" in p.stderr
     p = cli("simulate")
     assert p.returncode == 2
+
+
+def test_contact_model_and_velocities_in_the_output(tmp_path):
+    """"contact_model": "paper" selects equation (1) (no friction key needed); the frames'
+    velocities are the derivative of their positions, and a ball's spin after a PAPER bounce
+    is its rolling."""
+    outs = {}
+    for model in ("paper", "rigid"):
+        (tmp_path / "s.json").write_text(json.dumps(scene(contact_model=model, time={"duration": 1.5, "fps": 240})))
+        p = cli("simulate", str(tmp_path / "s.json"), "-o", str(tmp_path / "o.json"), "-q")
+        assert p.returncode == 0, p.stderr
+        outs[model] = out = json.loads((tmp_path / "o.json").read_text())
+        assert out["contact_model"] == model
+        pos = np.array([f["position"] for f in out["frames"]])
+        vel = np.array([f["velocity"] for f in out["frames"]])
+        mid = (pos[2:] - pos[:-2]) * 240 / 2
+        touching = np.array([f["in_contact"] for f in out["frames"]])
+        flying = ~(touching[:-2] | touching[1:-1] | touching[2:])       # the neighbours too
+        np.testing.assert_allclose(mid[flying], vel[1:-1][flying], atol=2e-4)
+    assert outs["paper"]["frames"][-1]["position"] != outs["rigid"]["frames"][-1]["position"]
