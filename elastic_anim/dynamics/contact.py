@@ -110,8 +110,10 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     F = rhs(Y)
     vscale = max(float(np.linalg.norm(Y[0, 3:6])), np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-6)
     tol = model.rtol * np.concatenate([np.full(3, model.size), np.full(3, vscale), np.full(4, 1.0)])
+    rigid = None
     if Y.shape[1] > PAPER_STATE:            # RIGID: L, scaled by the largest moment's spin scale
-        tol = np.concatenate([tol, np.full(3, model.rtol * model.inertia_scale * vscale / model.size)])
+        rigid = np.full(3, model.rtol * model.inertia_scale * vscale / model.size)
+        tol = np.concatenate([tol, rigid])
     h = h0 if h0 else FIRST_STEP_FRACTION * model.size / vscale
     h_max = max(MAX_STEP, MAX_STEP_GROWTH * h)
     run = ContactRun(t, Y, F, False, dominant, 0.0, 0.0, t)
@@ -126,7 +128,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         run.t_needed = max(run.t_needed, t + min(h, h_max))
         h = min(h, t_end - t, h_max)
         Y_new, F_new, err = dopri_step(rhs, Y, F, h)
-        en = error_norm(err[0], tol)
+        en = error_norm(err[0], tol) if rigid is None else rigid_error_norm(err[0], tol)
         if not np.isfinite(en):
             h *= NONFINITE_FACTOR
             continue
@@ -160,6 +162,13 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     run.first_step = run.first_step or h
     run.rhs, run.lowest = rhs, lowest
     return run
+
+
+def rigid_error_norm(err: np.ndarray, tol: np.ndarray) -> float:
+    """The RIGID error norm of err / tol (13,): the root of the sum of squares over the
+    PAPER state's count (10), so a body whose angular momentum errs by nothing (a ball
+    without friction) takes exactly the PAPER model's steps; L's error adds to it."""
+    return float(np.sqrt(((err / tol) ** 2).sum() / PAPER_STATE))
 
 
 def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1):
