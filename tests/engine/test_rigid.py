@@ -283,9 +283,10 @@ def test_one_rigid_contact_matches_solve_ivp():
 
 def test_rigid_lockstep_members_give_the_derivatives_of_the_contact():
     """contact_batch under RIGID: the members' differences (kappa, R, mu perturbed) agree with
-    central differences of whole contacts."""
+    central differences of whole contacts (rtol 1e-9: the spin's central differences carry
+    the adaptive stepping's noise at looser tolerances)."""
     body = box()
-    model = BounceModel(body, [PlaneCollider()], G)
+    model = BounceModel(body, [PlaneCollider()], G, rtol=1e-9)
     q0 = quat([0.3, 0.5, 0.2])
     s = State(0.0, np.array([0, 0, -model.lowest_height(np.zeros(3), q0)[0]]), np.array([1.5, 0, -2.5]),
               q0, np.array([0.0, 1.0, 0.0]))
