@@ -19,9 +19,10 @@ import dataclasses
 import bpy
 import numpy as np
 
-from ..elastic_anim.dynamics import PlaneCollider
+from ..elastic_anim.dynamics import ContactPhase, PlaneCollider, params_for_contact
 from ..elastic_anim.dynamics import simulate as engine_simulate
 from ..elastic_anim.errors import CancelledError
+from ..ui.properties import stamp_contact_model
 from . import bpy_io, transform
 from .bake import cache, record
 from .gather import collider
@@ -43,11 +44,13 @@ class BakeResult:
 
 
 def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
-    """Run equation (1) over the frame range and sample it at every frame.
+    """Run the object's contact model over the frame range and sample it at every frame.
 
     A rebake from bit-identical inputs (only squash settings changed, or nothing) reuses the
     last bake's trajectory instead of integrating again."""
     traj = cache.last_trajectory(inputs.object_name, inputs)
+    if traj is not None and not same_model(traj, inputs):
+        traj = None
     if traj is not None:
         if progress is not None and progress(1.0):
             raise CancelledError("bake cancelled")
@@ -64,8 +67,18 @@ def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
         segments=inputs.segments,
         air_drag=inputs.air_drag,
         duration=inputs.duration,
-        progress=progress)
+        progress=progress,
+        contact_model=inputs.contact_model)
     return _sampled(traj, inputs)
+
+
+def same_model(traj, inputs: BakeInputs) -> bool:
+    """Whether ``traj`` ran the contact model and per-contact constants (friction included)
+    of ``inputs``: the bake cache's key holds kappa, R and tilt only."""
+    if traj.model.contact_model != inputs.contact_model:
+        return False
+    phases = [p for p in traj.phases if isinstance(p, ContactPhase)]
+    return all(p.params == params_for_contact(p.index, inputs.contact, inputs.segments) for p in phases)
 
 
 def _sampled(traj, inputs: BakeInputs) -> BakeResult:
@@ -81,6 +94,8 @@ def write(obj: bpy.types.Object, inputs: BakeInputs, result: BakeResult) -> None
     The previous bake's action (if any) is replaced; the pre-bake record is kept from the
     first bake so Clear always goes back to the artist's own state.
     """
+    # Before the record marks it baked and enabled: a new object's model stays what it read as.
+    stamp_contact_model(obj.elastic_anim)
     location, quats = transform.basis_channels(
         inputs.matrix_world, inputs.parent, inputs.scale, inputs.body.center_of_mass,
         result.positions, result.orientations, inputs.reference_quat)

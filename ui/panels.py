@@ -57,14 +57,18 @@ class VIEW3D_PT_elastic_anim(ElasticPanel, bpy.types.Panel):
 
 
 class VIEW3D_PT_elastic_anim_physics(ElasticPanel, bpy.types.Panel):
-    """Mass, contact constants and the floor."""
+    """Contact model, mass, contact constants and the floor."""
 
     bl_label = "Physics"
     bl_parent_id = idnames.MAIN_PANEL
 
     def draw(self, context):
-        settings, col = settings_column(self.layout, context,
-                                        ("mass", "kappa", "damping", "air_drag", "collider"))
+        settings, col = settings_column(self.layout, context, ("contact_model", "mass", "kappa", "damping"))
+        row = col.row()
+        row.active = settings.contact_model == 'RIGID'     # PAPER has no friction
+        row.prop(settings, "friction")
+        col.prop(settings, "air_drag")
+        col.prop(settings, "collider")
         scene = context.scene
         if scene.use_gravity:
             g = scene.gravity

@@ -1,7 +1,16 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Settings stored on every object: ``Object.elastic_anim`` (public identifiers).
 
-``ElasticAnimSettings`` holds what the artist sets (SI units). ``ElasticAnimBakeState``
+``ElasticAnimSettings`` holds what the artist sets (SI units).
+
+The contact model (``contact_model``: 'RIGID', the default for new objects, or 'PAPER') is
+stored in the hidden ``contact_model_code`` (0 until chosen). Files from before the contact
+models have no code, and Blender reads a missing property as its default, so the code's
+default cannot be RIGID: an object without a code reads as PAPER when it was set up by the
+old extension (``enabled`` or baked) and as RIGID otherwise (a never-baked object has no
+old result to keep). The code is written the first time it matters: when ``enabled`` changes
+(the header checkbox, the bake's own switch-on) or at a bake (``operators/pipeline.py``), so
+an object's model never changes by itself afterwards. ``ElasticAnimBakeState``
 (``Object.elastic_anim.bake``) is bookkeeping written by the bake operator so that
 ``elastic_anim.clear_bake`` can put the object back exactly as it was; it is not meant to be
 edited by hand.
@@ -56,6 +65,49 @@ class ElasticAnimBakeState(bpy.types.PropertyGroup):
     proxy_nodes: IntProperty(options={'HIDDEN'})
 
 
+#: ``contact_model_code`` values: not chosen yet, then the ``contact_model`` items.
+MODEL_UNSET = 0
+MODEL_RIGID = 1
+MODEL_PAPER = 2
+CONTACT_MODEL_ITEMS = (
+    ('RIGID', "Rigid", "Physical contact: the push along the floor's normal at the contact, "
+     "friction, spin from the torque (every shape bounces forward)", MODEL_RIGID),
+    ('PAPER', "Paper", "The paper's equation (1): push towards the centre of mass, rolling "
+     "imposed (exact for a ball; files made before the models keep it)", MODEL_PAPER),
+)
+
+
+def resolved_model_code(settings) -> int:
+    """The contact model code of ``settings``: the stored one, or for an object without one
+    PAPER if the old extension set it up (enabled or baked), else RIGID."""
+    code = settings.contact_model_code
+    if code != MODEL_UNSET:
+        return code
+    return MODEL_PAPER if (settings.enabled or settings.bake.baked) else MODEL_RIGID
+
+
+def stamp_contact_model(settings) -> None:
+    """Store the model the object reads as now, if none is stored (before a bake writes)."""
+    if settings.contact_model_code == MODEL_UNSET:
+        settings.contact_model_code = resolved_model_code(settings)
+
+
+def _get_contact_model(self) -> int:
+    return resolved_model_code(self)
+
+
+def _set_contact_model(self, value: int) -> None:
+    self.contact_model_code = value
+
+
+def _enabled_changed(self, context) -> None:
+    """``enabled`` just changed: store the model the object read as before the change (it
+    was ``not self.enabled``), so switching it does not switch the model."""
+    if self.contact_model_code == MODEL_UNSET:
+        was_set_up = (not self.enabled) or self.bake.baked
+        self.contact_model_code = MODEL_PAPER if was_set_up else MODEL_RIGID
+
+
 def _collider_poll(self, obj) -> bool:
     """Only mesh objects other than the body itself can be colliders."""
     return obj.type == 'MESH' and obj != self.id_data
@@ -65,9 +117,21 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
     """Bounce settings of one object (``Object.elastic_anim``); SI units throughout."""
 
     enabled: BoolProperty(
-        name="Enabled", default=False,
+        name="Enabled", default=False, update=_enabled_changed,
         description="Simulate this object (set by Bake; tools/bake_blend.py bakes every "
                     "enabled object)")
+    contact_model: EnumProperty(
+        name="Contact Model", items=CONTACT_MODEL_ITEMS, get=_get_contact_model,
+        set=_set_contact_model,
+        description="How the floor pushes back: Rigid (physical, the default) or Paper "
+                    "(the paper's equation (1), for reproducing it)")
+    contact_model_code: IntProperty(
+        default=MODEL_UNSET, min=0, max=MODEL_PAPER, options={'HIDDEN'},
+        description="Stored contact model (0: not chosen, read as Paper for objects the "
+                    "old extension set up)")
+    friction: fields.friction_property(
+        "Coulomb friction coefficient mu at the contact (Rigid model); higher grips more: "
+        "spin and slowdown along the floor")
     mass: FloatProperty(
         name="Mass", default=1.0, min=1e-6, soft_min=1e-3, soft_max=1e3, unit='MASS',
         description="Mass of the body (kg)")

@@ -18,7 +18,7 @@ NO_RESIDUAL = -1.0
 
 
 def _bounce_edited(self, context):
-    """kappa/R/tilt of a bounce edited: the operators' ``hooks.BOUNCE_EDITED`` callback marks
+    """kappa/R/mu/tilt of a bounce edited: the operators' ``hooks.BOUNCE_EDITED`` callback marks
     it as no longer following the base values and schedules a rebake (it ignores the writes
     of the extension itself)."""
     hooks.call(hooks.BOUNCE_EDITED, self)
@@ -30,11 +30,13 @@ class ElasticAnimSegment(bpy.types.PropertyGroup):
     custom: BoolProperty(
         name="Edited", default=False,
         description="The bounce has its own constants (refit or edited); off: it uses the "
-                    "object's Stiffness and Damping")
+                    "object's Stiffness, Damping and Friction")
     kappa: fields.kappa_property("Contact stiffness kappa of this bounce (N/m^3)",
                                  update=_bounce_edited)
     damping: fields.damping_property("Contact damping R of this bounce (N s/m)",
                                      update=_bounce_edited)
+    friction: fields.friction_property("Friction coefficient mu of this bounce (Rigid contact "
+                                       "model)", update=_bounce_edited)
     tilt: FloatVectorProperty(
         name="Floor Tilt", size=2, default=(0.0, 0.0), subtype='NONE', unit='ROTATION',
         min=-fields.MAX_TILT, max=fields.MAX_TILT, update=_bounce_edited,

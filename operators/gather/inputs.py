@@ -46,6 +46,7 @@ class BakeInputs:
     contact: ContactParams
     air_drag: float
     segments: list = dataclasses.field(default_factory=list)   # ContactParams per contact
+    contact_model: str = "rigid"  # the engine's 'rigid' or 'paper' (Object.elastic_anim.contact_model)
 
     @property
     def duration(self) -> float:
@@ -55,17 +56,23 @@ class BakeInputs:
 def engine_segments(settings) -> list:
     """ContactParams per contact for the bake, or [] when no bounce has its own constants.
 
-    A bounce that was never refit or edited (``custom`` off) uses the object's Stiffness and
-    Damping, so changing those and rebaking behaves as before any refit. The engine applies
+    A bounce that was never refit or edited (``custom`` off) uses the object's Stiffness,
+    Damping and Friction, so changing those and rebaking behaves as before any refit. The engine applies
     entry j from contact j on (the last entry to any later contact).
     """
     segs = settings.segments
     if not any(s.custom for s in segs):
         return []
-    base = ContactParams(kappa=float(settings.kappa), damping=float(settings.damping))
+    base = base_params(settings)
     return [ContactParams(kappa=float(s.kappa), damping=float(s.damping),
-                          tilt=(float(s.tilt[0]), float(s.tilt[1]))) if s.custom else base
-            for s in segs]
+                          tilt=(float(s.tilt[0]), float(s.tilt[1])), friction=float(s.friction))
+            if s.custom else base for s in segs]
+
+
+def base_params(settings) -> ContactParams:
+    """The object's own constants (Stiffness, Damping, Friction) as ``ContactParams``."""
+    return ContactParams(kappa=float(settings.kappa), damping=float(settings.damping),
+                         friction=float(settings.friction))
 
 
 def parent_matrix(obj: bpy.types.Object, basis: np.ndarray) -> np.ndarray:
@@ -142,5 +149,5 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
         body=body, plane_point=point, plane_normal=normal, gravity=gravity,
         velocity=np.array(settings.initial_velocity, dtype=np.float64),
         angular_velocity=np.array(settings.initial_angular_velocity, dtype=np.float64),
-        contact=ContactParams(kappa=float(settings.kappa), damping=float(settings.damping)),
-        air_drag=float(settings.air_drag), segments=engine_segments(settings))
+        contact=base_params(settings), air_drag=float(settings.air_drag),
+        segments=engine_segments(settings), contact_model=settings.contact_model.lower())

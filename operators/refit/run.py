@@ -20,6 +20,7 @@ import numpy as np
 from ...elastic_anim.dynamics import BounceModel, PlaneCollider, initial_state, run
 from ...elastic_anim.refit import RefitOptions, extract_markers, refit, targets_from_moves
 from ...ui import idnames
+from .. import pipeline
 from ..bake import cache, record
 from ..gather import inputs as gather_inputs
 from ..markers import guard, pins
@@ -41,7 +42,7 @@ def engine_setup(inputs):
     """(BounceModel, initial State) exactly as ``pipeline.simulate`` builds them."""
     model = BounceModel(inputs.body, [PlaneCollider(point=inputs.plane_point,
                                                     normal=inputs.plane_normal)],
-                        inputs.gravity, inputs.air_drag, RTOL)
+                        inputs.gravity, inputs.air_drag, RTOL, contact_model=inputs.contact_model)
     start = initial_state(inputs.body.center_of_mass, inputs.velocity, (1.0, 0.0, 0.0, 0.0),
                           inputs.angular_velocity)
     return model, start
@@ -76,7 +77,7 @@ def _snapshot(settings) -> dict:
     return dict(
         velocity=tuple(settings.initial_velocity), launch_fitted=settings.launch_fitted,
         base_velocity=tuple(settings.base_velocity),
-        segs=[(s.custom, s.kappa, s.damping, tuple(s.tilt), tuple(s.start_target),
+        segs=[(s.custom, s.kappa, s.damping, s.friction, tuple(s.tilt), tuple(s.start_target),
                tuple(s.end_target), s.has_start_target, s.has_end_target, s.start_relocated,
                s.end_relocated) for s in settings.segments])
 
@@ -87,7 +88,7 @@ def _restore(settings, snap) -> None:
         settings.launch_fitted = snap["launch_fitted"]
         settings.base_velocity = snap["base_velocity"]
         for seg, v in zip(settings.segments, snap["segs"]):
-            (seg.custom, seg.kappa, seg.damping, seg.tilt, seg.start_target, seg.end_target,
+            (seg.custom, seg.kappa, seg.damping, seg.friction, seg.tilt, seg.start_target, seg.end_target,
              seg.has_start_target, seg.has_end_target, seg.start_relocated,
              seg.end_relocated) = v
 
@@ -116,7 +117,7 @@ def original_motion(context, obj, reports: list):
     inputs = gather_inputs.gather(context, obj)
     model, start = engine_setup(inputs)
     original = cache.last_trajectory(obj, inputs)      # the bake's, when inputs match
-    if original is None:
+    if original is None or not pipeline.same_model(original, inputs):
         original = run(model, start, inputs.contact, list(inputs.segments), inputs.duration)
     if not original.contacts:
         reports.append(('ERROR', f"'{obj.name}' does not touch the floor in the frame range: "
@@ -162,7 +163,7 @@ def store(settings, options, res, moved: dict, marks: dict) -> None:
             settings.initial_velocity = tuple(map(float, res.launch_velocity))
         for j, (seg, p) in enumerate(zip(settings.segments, res.segments)):
             seg.custom = True
-            seg.kappa, seg.damping = float(p.kappa), float(p.damping)
+            seg.kappa, seg.damping, seg.friction = float(p.kappa), float(p.damping), float(p.friction)
             seg.tilt = tuple(map(float, p.tilt))
             _store_targets(seg, j, res, moved, marks)
 

@@ -1,0 +1,110 @@
+"""The contact models in Blender: RIGID by default for new objects (every primitive thrown
+forward moves forward), PAPER kept for objects the old extension set up, the settings in the
+Physics panel and in the engine inputs."""
+
+import importlib
+
+import bpy
+import numpy as np
+import pytest
+
+from blender_helpers import EXT_MODULE, RecordingLayout, add_icosphere
+
+
+def com_path(obj, scene):
+    """(k, 3) world centre of the evaluated mesh's bounding box at every frame (tests only)."""
+    out = []
+    for f in range(scene.frame_start, scene.frame_end + 1):
+        scene.frame_set(f)
+        bpy.context.view_layer.update()
+        m = np.array(obj.matrix_world)
+        corners = np.array([list(c) for c in obj.bound_box])
+        out.append((corners @ m[:3, :3].T + m[:3, 3]).mean(axis=0))
+    scene.frame_set(scene.frame_start)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("primitive", ["cube", "cylinder", "cone"])
+def test_primitives_thrown_forward_move_forward(scene, primitive):
+    """Blender's default cube, a cylinder and a cone thrown forward at 2 m/s from 3 m (their
+    centre; defaults otherwise, 72 frames): x increases overall and never falls behind the
+    start. (The defaults bounce with a restitution near 1: an edge landing with sticking
+    friction can send a body back, as a superball; from 2.5 m the cube ends 0.18 m behind.)"""
+    scene.frame_end = 72
+    getattr(bpy.ops.mesh, f"primitive_{primitive}_add")(location=(0.0, 0.0, 3.0))
+    obj = bpy.context.active_object
+    obj.elastic_anim.initial_velocity = (2.0, 0.0, 0.0)
+    assert obj.elastic_anim.contact_model == 'RIGID'
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert obj.elastic_anim.contact_model == 'RIGID'         # the bake stored it
+    assert obj.elastic_anim.contact_model_code != 0
+    x = com_path(obj, scene)[:, 0]
+    print(f"{primitive}: x from {x[0]:.3f} to {x[-1]:.3f} m (min {x.min():.3f})")
+    assert x[-1] > x[0] + 0.5
+    assert x.min() >= x[0] - 1e-6
+
+
+def test_settings_reach_the_engine_and_the_panel(scene):
+    obj = add_icosphere()
+    s = obj.elastic_anim
+    s.friction = 0.3
+    s.contact_model = 'PAPER'
+    inputs_mod = importlib.import_module(EXT_MODULE + ".operators.gather.inputs")
+    inputs = inputs_mod.gather(bpy.context, obj)
+    assert inputs.contact_model == "paper" and inputs.contact.friction == pytest.approx(0.3)
+    s.contact_model = 'RIGID'
+    assert inputs_mod.gather(bpy.context, obj).contact_model == "rigid"
+    seg = s.segments.add()
+    seg.custom, seg.kappa, seg.damping, seg.friction = True, 2e4, 0.5, 0.9
+    assert inputs_mod.engine_segments(s)[0].friction == pytest.approx(0.9)
+    panels = importlib.import_module(EXT_MODULE + ".ui.panels")
+    log = []
+    panel = type("P", (), {"layout": RecordingLayout(log)})()
+    panels.VIEW3D_PT_elastic_anim_physics.draw(panel, bpy.context)
+    assert {"contact_model", "friction"} <= set(log)
+
+
+def test_old_files_keep_the_paper_model(scene, tmp_path):
+    """An object the old extension baked (no stored contact model) reads as PAPER after
+    reloading and rebakes exactly as the PAPER engine run; a new object stays RIGID."""
+    old = add_icosphere(location=(0.0, 0.0, 2.0), name="Old")
+    old.elastic_anim.initial_velocity = (1.0, 0.0, 0.0)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    del old.elastic_anim["contact_model_code"]            # what a file from before looks like
+    new = add_icosphere(location=(3.0, 0.0, 2.0), name="New")
+    new.elastic_anim.initial_velocity = (1.0, 0.0, 0.0)
+    path = str(tmp_path / "old.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    old, new = bpy.data.objects["Old"], bpy.data.objects["New"]
+    assert old.elastic_anim.contact_model == 'PAPER'
+    assert new.elastic_anim.contact_model == 'RIGID'
+    inputs_mod = importlib.import_module(EXT_MODULE + ".operators.gather.inputs")
+    assert inputs_mod.gather(bpy.context, old).contact_model == "paper"
+    for obj in (old, new):
+        bpy.ops.object.select_all(action='DESELECT')
+        bpy.context.view_layer.objects.active = obj
+        obj.select_set(True)
+        assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert old.elastic_anim.contact_model_code == 2 and new.elastic_anim.contact_model_code == 1
+    run = importlib.import_module(EXT_MODULE + ".operators.refit.run")
+    traj = importlib.import_module(EXT_MODULE + ".operators.bake.cache").last_trajectory(
+        old, inputs_mod.gather(bpy.context, old))
+    assert traj is not None and traj.model.contact_model == "paper"
+    # Switching enabled off and on again keeps the stored model.
+    old.elastic_anim.enabled = False
+    old.elastic_anim.enabled = True
+    assert old.elastic_anim.contact_model == 'PAPER'
+    assert run is not None
+
+
+def test_enabling_a_new_object_keeps_it_rigid(scene):
+    obj = add_icosphere()
+    obj.elastic_anim.enabled = True                        # the panel header's checkbox
+    assert obj.elastic_anim.contact_model == 'RIGID'
+    legacy = add_icosphere(location=(3.0, 0.0, 2.0))
+    legacy.elastic_anim.enabled = True
+    del legacy.elastic_anim["contact_model_code"]          # enabled by the old extension
+    assert legacy.elastic_anim.contact_model == 'PAPER'
+    legacy.elastic_anim.enabled = False                    # switching it off keeps PAPER
+    assert legacy.elastic_anim.contact_model == 'PAPER'
