@@ -4,16 +4,14 @@
 ``ElasticAnimSettings`` holds what the artist sets (SI units).
 
 The contact model (``contact_model``: 'RIGID', the default for new objects, or 'PAPER') is
-stored in the hidden ``contact_model_code`` (0 until chosen). Files from before the contact
-models have no code, and Blender reads a missing property as its default, so the code's
-default cannot be RIGID: an object without a code reads as PAPER when it was set up by the
-old extension (``enabled`` or baked) and as RIGID otherwise (a never-baked object has no
-old result to keep). The code is written the first time it matters: when ``enabled`` changes
-(the header checkbox, the bake's own switch-on) or at a bake (``operators/pipeline.py``), so
-an object's model never changes by itself afterwards. ``ElasticAnimBakeState``
-(``Object.elastic_anim.bake``) is bookkeeping written by the bake operator so that
-``elastic_anim.clear_bake`` can put the object back exactly as it was; it is not meant to be
-edited by hand.
+the artist's choice in the hidden ``contact_model_code`` (0 until chosen), else the model a
+bake ran with (``bake.model_code``, part of the bake record: Clear resets it), else a rule:
+files from before the contact models have neither, and Blender reads a missing property as
+its default, so no default can be RIGID; an object without either reads as PAPER when the old
+extension set it up (``enabled`` or baked) and as RIGID otherwise (a never-baked object has
+no old result to keep). The bake writes ``bake.model_code`` before it enables and marks the
+object (``operators/pipeline.py``), and switching ``enabled`` by hand stores the model the
+object read as just before, so an object's model never changes by itself.
 """
 
 import bpy
@@ -63,6 +61,9 @@ class ElasticAnimBakeState(bpy.types.PropertyGroup):
     squash_frames: IntProperty(options={'HIDDEN'})
     peak_pressure: FloatProperty(options={'HIDDEN'}, description="Pa")
     proxy_nodes: IntProperty(options={'HIDDEN'})
+    # The contact model the bake ran with (``contact_model``'s code; 0: none recorded).
+    model_code: IntProperty(options={'HIDDEN'}, min=0,
+                            description="Contact model of the bake (1 Rigid, 2 Paper)")
 
 
 #: ``contact_model_code`` values: not chosen yet, then the ``contact_model`` items.
@@ -77,19 +78,26 @@ CONTACT_MODEL_ITEMS = (
 )
 
 
-def resolved_model_code(settings) -> int:
-    """The contact model code of ``settings``: the stored one, or for an object without one
-    PAPER if the old extension set it up (enabled or baked), else RIGID."""
+def stored_model_code(settings) -> int:
+    """The artist's choice, else the last bake's model, else ``MODEL_UNSET``."""
     code = settings.contact_model_code
+    return code if code != MODEL_UNSET else settings.bake.model_code
+
+
+def resolved_model_code(settings) -> int:
+    """The contact model code of ``settings``: the stored one (``stored_model_code``), or for
+    an object without one PAPER if the old extension set it up (enabled or baked), else RIGID."""
+    code = stored_model_code(settings)
     if code != MODEL_UNSET:
         return code
     return MODEL_PAPER if (settings.enabled or settings.bake.baked) else MODEL_RIGID
 
 
 def stamp_contact_model(settings) -> None:
-    """Store the model the object reads as now, if none is stored (before a bake writes)."""
-    if settings.contact_model_code == MODEL_UNSET:
-        settings.contact_model_code = resolved_model_code(settings)
+    """Record the model a bake runs with in the bake record (before the bake marks the
+    object baked and enabled), unless one is stored already."""
+    if stored_model_code(settings) == MODEL_UNSET:
+        settings.bake.model_code = resolved_model_code(settings)
 
 
 def _get_contact_model(self) -> int:
@@ -103,7 +111,7 @@ def _set_contact_model(self, value: int) -> None:
 def _enabled_changed(self, context) -> None:
     """``enabled`` just changed: store the model the object read as before the change (it
     was ``not self.enabled``), so switching it does not switch the model."""
-    if self.contact_model_code == MODEL_UNSET:
+    if stored_model_code(self) == MODEL_UNSET:
         was_set_up = (not self.enabled) or self.bake.baked
         self.contact_model_code = MODEL_PAPER if was_set_up else MODEL_RIGID
 

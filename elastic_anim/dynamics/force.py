@@ -208,7 +208,8 @@ class RigidContactForce:
     """dY/dt of the RIGID model for B members in contact: Y (B,13) -> (B,13).
 
     Same arguments as ``ContactForce`` (``params`` also give mu, ``ContactParams.friction``;
-    ``tilt`` is the paper model's control and is not used here). ``self.volume`` (B,) is
+    a member's ``tilt`` turns the collider's normal about its tangents, a bumpy floor, as it
+    turns F_hat in the paper model). ``self.volume`` (B,) is
     the total V (m^3) of the last evaluation. The contact terms (damping; friction follows
     the normal force) switch for every member together as member 0 does, per collider.
     """
@@ -225,7 +226,11 @@ class RigidContactForce:
         self.inv_inertia = np.linalg.inv(model.body.inertia)
         self.dominant = dominant
         self.clippers = clippers
-        self.normals = np.array([c.normal for c in model.colliders])
+        #: Per collider the normal (3,), or each member's tilted normal (B,3).
+        self.normals = []
+        for c in model.colliders:
+            tilt = ContactForce._tilt_matrices(c.normal, params)
+            self.normals.append(c.normal if tilt is None else tilt @ c.normal)
         self.volume = np.zeros(len(params))
 
     def __call__(self, Y: np.ndarray, touching: bool | None = None) -> np.ndarray:
@@ -255,14 +260,14 @@ class RigidContactForce:
         return out
 
     def _push(self, n, vol, arm, V, omega, on: bool, R) -> np.ndarray:
-        """Force (B,3) N of one collider (normal n (3,)) at the centroids ``arm`` (B,3) m
+        """Force (B,3) N of one collider (normal n (3,) or (B,3)) at the centroids ``arm`` (B,3) m
         from the centre of mass: kappa V n, and while ``on`` the damping -R v_n n and the
         Coulomb friction on the slip of the centroid point (relaxed below the cap)."""
         normal = self.kappa * vol
         if not on:
             return normal[:, None] * n
         vp = V + _rows_cross(omega, arm)                        # velocity of the centroid point
-        vn = vp @ n
+        vn = _dot(vp, n)
         normal = normal - self.damping * vn
         slip = vp - vn[:, None] * n
         speed = np.sqrt((slip * slip).sum(axis=1))

@@ -36,8 +36,8 @@ def test_primitives_thrown_forward_move_forward(scene, primitive):
     obj.elastic_anim.initial_velocity = (2.0, 0.0, 0.0)
     assert obj.elastic_anim.contact_model == 'RIGID'
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-    assert obj.elastic_anim.contact_model == 'RIGID'         # the bake stored it
-    assert obj.elastic_anim.contact_model_code != 0
+    assert obj.elastic_anim.contact_model == 'RIGID'         # the bake recorded it
+    assert obj.elastic_anim.bake.model_code == 1 and obj.elastic_anim.contact_model_code == 0
     x = com_path(obj, scene)[:, 0]
     print(f"{primitive}: x from {x[0]:.3f} to {x[-1]:.3f} m (min {x.min():.3f})")
     assert x[-1] > x[0] + 0.5
@@ -70,7 +70,7 @@ def test_old_files_keep_the_paper_model(scene, tmp_path):
     old = add_icosphere(location=(0.0, 0.0, 2.0), name="Old")
     old.elastic_anim.initial_velocity = (1.0, 0.0, 0.0)
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-    del old.elastic_anim["contact_model_code"]            # what a file from before looks like
+    del old.elastic_anim.bake["model_code"]               # what a file from before looks like
     new = add_icosphere(location=(3.0, 0.0, 2.0), name="New")
     new.elastic_anim.initial_velocity = (1.0, 0.0, 0.0)
     path = str(tmp_path / "old.blend")
@@ -86,7 +86,7 @@ def test_old_files_keep_the_paper_model(scene, tmp_path):
         bpy.context.view_layer.objects.active = obj
         obj.select_set(True)
         assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-    assert old.elastic_anim.contact_model_code == 2 and new.elastic_anim.contact_model_code == 1
+    assert old.elastic_anim.bake.model_code == 2 and new.elastic_anim.bake.model_code == 1
     run = importlib.import_module(EXT_MODULE + ".operators.refit.run")
     traj = importlib.import_module(EXT_MODULE + ".operators.bake.cache").last_trajectory(
         old, inputs_mod.gather(bpy.context, old))
@@ -96,6 +96,10 @@ def test_old_files_keep_the_paper_model(scene, tmp_path):
     old.elastic_anim.enabled = True
     assert old.elastic_anim.contact_model == 'PAPER'
     assert run is not None
+    # Clear puts a new object back as it was (no stored model) and it still reads RIGID.
+    bpy.context.view_layer.objects.active = new
+    assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
+    assert new.elastic_anim.contact_model_code == 0 and new.elastic_anim.contact_model == 'RIGID'
 
 
 def test_enabling_a_new_object_keeps_it_rigid(scene):
