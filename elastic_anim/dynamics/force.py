@@ -239,7 +239,9 @@ class RigidContactForce:
         X, V, Q, L = Y[:, 0:3], Y[:, 3:6], Y[:, 6:10], Y[:, 10:13]
         Q = Q / np.sqrt((Q * Q).sum(axis=1))[:, None]
         R = rot.to_matrix(Q[0].tolist())[None] if B == 1 else rot.to_matrices(Q)
-        omega = world_omega(R, self.inv_inertia, L)
+        # World inverse inertia (B,3,3) = R I^-1 R^T; omega = that times L.
+        inv_world = np.matmul(np.matmul(R, self.inv_inertia), R.transpose(0, 2, 1))
+        omega = np.matmul(inv_world, L[:, :, None])[:, :, 0]
         force = np.zeros((B, 3))
         torque = np.zeros((B, 3))
         clips = [c.clip_batch(R, X) for c in self.clippers]
@@ -249,7 +251,7 @@ class RigidContactForce:
         for n, (vol, cen) in zip(self.normals, clips):
             arm = cen - X
             on = touching and (len(clips) == 1 or vol[0] > 0.0)
-            push = self._push(n, vol, arm, V, omega, on, R)
+            push = self._push(n, vol, arm, V, omega, on, inv_world)
             force += push
             torque += _rows_cross(arm, push)
         out = np.empty((B, RIGID_STATE))
@@ -259,10 +261,11 @@ class RigidContactForce:
         out[:, 10:13] = torque
         return out
 
-    def _push(self, n, vol, arm, V, omega, on: bool, R) -> np.ndarray:
+    def _push(self, n, vol, arm, V, omega, on: bool, inv_world) -> np.ndarray:
         """Force (B,3) N of one collider (normal n (3,) or (B,3)) at the centroids ``arm`` (B,3) m
         from the centre of mass: kappa V n, and while ``on`` the damping -R v_n n and the
-        Coulomb friction on the slip of the centroid point (relaxed below the cap)."""
+        Coulomb friction on the slip of the centroid point (relaxed below the cap);
+        ``inv_world`` (B,3,3) the world inverse inertia."""
         normal = self.kappa * vol
         if not on:
             return normal[:, None] * n
@@ -277,17 +280,10 @@ class RigidContactForce:
         # Effective mass along the slip: 1/m_eff = 1/m + (r x t) . I_world^-1 (r x t).
         t_hat = slip / np.where(moving, speed, 1.0)[:, None]
         lever = _rows_cross(arm, t_hat)
-        turn = (lever * world_omega(R, self.inv_inertia, lever)).sum(axis=1)
+        turn = (lever * np.matmul(inv_world, lever[:, :, None])[:, :, 0]).sum(axis=1)
         relaxed = self.relax_rate * speed / (self.inv_mass + turn)
         grip = np.minimum(self.friction * np.maximum(normal, 0.0), relaxed)
         return normal[:, None] * n - grip[:, None] * t_hat
-
-
-def world_omega(R: np.ndarray, inv_inertia: np.ndarray, L: np.ndarray) -> np.ndarray:
-    """World angular velocities (B,3) rad/s = R I^-1 R^T L for rotations R (B,3,3), the body
-    frame's inverse inertia (3,3) 1/(kg m^2) and world angular momenta L (B,3) kg m^2/s."""
-    body_l = np.einsum("bji,bj->bi", R, L)
-    return np.einsum("bij,bj->bi", R, body_l @ inv_inertia.T)
 
 
 def contact_force(model, params: Sequence[ContactParams], dominant: int, clippers):
