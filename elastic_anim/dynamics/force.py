@@ -238,10 +238,16 @@ class RigidContactForce:
         B = len(Y)
         X, V, Q, L = Y[:, 0:3], Y[:, 3:6], Y[:, 6:10], Y[:, 10:13]
         Q = Q / np.sqrt((Q * Q).sum(axis=1))[:, None]
-        R = rot.to_matrix(Q[0].tolist())[None] if B == 1 else rot.to_matrices(Q)
-        # World inverse inertia (B,3,3) = R I^-1 R^T; omega = that times L.
-        inv_world = np.matmul(np.matmul(R, self.inv_inertia), R.transpose(0, 2, 1))
-        omega = np.matmul(inv_world, L[:, :, None])[:, :, 0]
+        # World inverse inertia (B,3,3) = R I^-1 R^T; omega = that times L (one member: 2-D
+        # products, cheaper than stacked ones).
+        if B == 1:
+            r = rot.to_matrix(Q[0].tolist())
+            R, inv_world = r[None], (r @ self.inv_inertia @ r.T)[None]
+            omega = L @ inv_world[0].T
+        else:
+            R = rot.to_matrices(Q)
+            inv_world = np.matmul(np.matmul(R, self.inv_inertia), R.transpose(0, 2, 1))
+            omega = np.matmul(inv_world, L[:, :, None])[:, :, 0]
         force = np.zeros((B, 3))
         torque = np.zeros((B, 3))
         clips = [c.clip_batch(R, X) for c in self.clippers]
@@ -275,12 +281,13 @@ class RigidContactForce:
         slip = vp - vn[:, None] * n
         speed = np.sqrt((slip * slip).sum(axis=1))
         moving = speed > 0.0
-        if not moving.any():
+        if not moving.any() or not self.friction.any():
             return normal[:, None] * n
         # Effective mass along the slip: 1/m_eff = 1/m + (r x t) . I_world^-1 (r x t).
         t_hat = slip / np.where(moving, speed, 1.0)[:, None]
         lever = _rows_cross(arm, t_hat)
-        turn = (lever * np.matmul(inv_world, lever[:, :, None])[:, :, 0]).sum(axis=1)
+        turned = lever @ inv_world[0].T if len(lever) == 1 else np.matmul(inv_world, lever[:, :, None])[:, :, 0]
+        turn = (lever * turned).sum(axis=1)
         relaxed = self.relax_rate * speed / (self.inv_mass + turn)
         grip = np.minimum(self.friction * np.maximum(normal, 0.0), relaxed)
         return normal[:, None] * n - grip[:, None] * t_hat
