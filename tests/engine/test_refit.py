@@ -152,3 +152,17 @@ def test_cli_refit(tmp_path):
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2 and "markers[0].kind" in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("mode", ["sequential", "joint"])
+def test_refit_under_the_paper_model(mode):
+    """The refit works the same on the PAPER model (its own contact loop and state size)."""
+    v, f = icosphere(0.5, 2)
+    model = BounceModel(ElasticBody(v, f, mass=1.0), [PlaneCollider()], (0, 0, -9.81), contact_model="paper")
+    start = initial_state([0, 0, 1.2], [1.0, 0, 0], [1, 0, 0, 0], [0, 0, 0])
+    original = run(model, start, BASE, [], DURATION)
+    truth = [ContactParams(2.5e5 * f, d) for f, d in [(1.6, 0.2), (0.7, 1.0), (1.2, 0.3), (1.0, 0.6)]]
+    targets = marker_targets(run(model, start, BASE, truth, DURATION), len(original.contacts))
+    res = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode=mode))
+    assert max(r["error"] for r in res.residuals) < 1e-3 * res.bounce_length, res.messages
+    assert res.segments[0].kappa == pytest.approx(truth[0].kappa, rel=0.02)
