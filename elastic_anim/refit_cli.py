@@ -5,7 +5,7 @@ TARGETS.json::
     {"markers": [{"contact": 3, "kind": "end", "position": [x, y, z]}, ...],
      "pinned": [{"contact": 1, "kind": "start"}], "redistribute": true,
      "mode": "joint" | "sequential" | "auto", "fit_launch_velocity": false,
-     "max_deflection_deg": 0}
+     "max_deflection_deg": 0, "fit_friction": false}
 
 OUT.json is the simulate output with the fitted ``segments``, plus ``targets`` (every marker
 after redistribution), ``residuals`` and ``fit`` (mode, iterations, seconds, messages).
@@ -28,7 +28,7 @@ def parse_targets(data) -> tuple[dict, list, bool, RefitOptions]:
     """(moved {(kind, j): (3,)}, pinned [(kind, j)], redistribute, options) from TARGETS.json."""
     d = json_object(data, "targets")
     check_keys(d, "", {"markers", "pinned", "redistribute", "mode", "fit_launch_velocity",
-                        "max_deflection_deg"})
+                        "max_deflection_deg", "fit_friction"})
     moved = {}
     markers = d.get("markers", [])
     if not isinstance(markers, list) or not markers:
@@ -45,13 +45,15 @@ def parse_targets(data) -> tuple[dict, list, bool, RefitOptions]:
         raise SceneError("mode", f"must be one of {', '.join(MODES)}, got {mode!r}")
     flv = d.get("fit_launch_velocity", False)
     red = d.get("redistribute", True)
-    for name, val in (("fit_launch_velocity", flv), ("redistribute", red)):
+    ffr = d.get("fit_friction", False)
+    for name, val in (("fit_launch_velocity", flv), ("redistribute", red), ("fit_friction", ffr)):
         if not isinstance(val, bool):
             raise SceneError(name, f"must be true or false, got {val!r}")
     dev = json_number(d.get("max_deflection_deg", 0.0), "max_deflection_deg", non_negative=True)
     if dev > MAX_DEFLECTION_DEG:
         raise SceneError("max_deflection_deg", f"must be at most {MAX_DEFLECTION_DEG:g}, got {dev}")
-    return moved, pinned, red, RefitOptions(mode=mode, fit_launch_velocity=flv, max_deflection_deg=dev)
+    return moved, pinned, red, RefitOptions(mode=mode, fit_launch_velocity=flv, max_deflection_deg=dev,
+                                            fit_friction=ffr)
 
 
 def _key(m: dict, path: str) -> tuple:

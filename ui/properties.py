@@ -189,6 +189,10 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         name="Floor Tilt", default=False,
         description="Let the refit tilt the contact force of each bounce (a bumpy floor), "
                     "needed for sideways moves")
+    fit_friction: BoolProperty(
+        name="Fit Friction", default=False,
+        description="Let the refit change each bounce's friction (Rigid model): a physical "
+                    "way to shorten or lengthen a bounce along the floor")
     max_deflection_deg: FloatProperty(
         name="Max Tilt", default=10.0, min=0.0, max=fields.MAX_TILT_DEG, subtype='NONE',
         description="Largest tilt of the contact force per bounce, degrees (with Floor Tilt)")

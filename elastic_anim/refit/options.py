@@ -20,6 +20,10 @@ MODES = ("auto", "joint", "sequential")
 #: the force would read as a push along the floor, not a bounce.
 MAX_DEFLECTION_DEG = 45.0
 
+#: Largest friction coefficient a refit with ``fit_friction`` may give a bounce (beyond ~1.5
+#: rubber on concrete; more only makes the contact stick sooner).
+MAX_FIT_FRICTION = 2.0
+
 
 @dataclass
 class RefitOptions:
@@ -31,7 +35,9 @@ class RefitOptions:
     [k0/f, k0*f]; ``damping_range``: R stays within [0, f * m / T_c] (T_c the contact's
     original duration, s); ``regularization``: weight of the pull towards the starting values;
     ``tolerance``: a marker is reached when its error is below this fraction of the mean bounce
-    length; ``max_iterations``: of each Levenberg-Marquardt fit.
+    length; ``max_iterations``: of each Levenberg-Marquardt fit; ``fit_friction``: each
+    bounce's friction mu moves too, within [0, ``MAX_FIT_FRICTION``] (RIGID model: a physical
+    way to shorten or lengthen a bounce along the floor).
     """
 
     mode: str = "auto"
@@ -42,6 +48,7 @@ class RefitOptions:
     regularization: float = 1e-6
     tolerance: float = 1e-3
     max_iterations: int = 15
+    fit_friction: bool = False
 
     def validate(self):
         """Raise ``ParameterError`` naming the first option out of range."""

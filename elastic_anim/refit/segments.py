@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import rotation as rot
 from ..dynamics import BounceModel, ContactParams, State
-from .options import RefitOptions
+from .options import MAX_FIT_FRICTION, RefitOptions
 
 #: Perturbation of the scaled constants z (and, times the size / a speed, of a start state)
 #: for lockstep derivatives: small against the fit's steps, large against rtol's noise.
@@ -155,15 +155,18 @@ class SegmentRunner:
 class SegmentLayout:
     """Maps each segment's constants to a scaled, bounded parameter vector z.
 
-    z = (log(kappa / kappa_0), R / (m / T_c)[, tilt_x / tilt_max, tilt_y / tilt_max]):
-    ``per`` = 2, or 4 with a tilt. ``base``: each contact's starting ``ContactParams``;
-    ``durations``: each contact's original duration T_c (s); ``mass`` kg.
+    z = (log(kappa / kappa_0), R / (m / T_c)[, tilt_x / tilt_max, tilt_y / tilt_max][, mu]):
+    ``per`` = 2, plus 2 with a tilt, plus 1 with ``fit_friction``. ``base``: each contact's
+    starting ``ContactParams``; ``durations``: each contact's original duration T_c (s);
+    ``mass`` kg.
     """
 
     def __init__(self, base: list, durations: list, mass: float, opt: RefitOptions):
         self.base = base
         self.tilt_max = np.radians(opt.max_deflection_deg)
-        self.per = 2 + (2 if self.tilt_max > 0 else 0)
+        self.tilted = self.tilt_max > 0
+        self.fits_friction = bool(opt.fit_friction)
+        self.per = 2 + (2 if self.tilted else 0) + (1 if self.fits_friction else 0)
         self.r_scale = [mass / max(d, MIN_CONTACT_SECONDS) for d in durations]
         self.k_log = np.log(opt.kappa_range)
         self.r_max = opt.damping_range
@@ -172,21 +175,26 @@ class SegmentLayout:
         """(per,) z of segment j's starting constants."""
         p = self.base[j]
         z = [0.0, p.damping / self.r_scale[j]]
-        if self.per == 4:
+        if self.tilted:
             z += [p.tilt[0] / self.tilt_max, p.tilt[1] / self.tilt_max]
+        if self.fits_friction:
+            z += [p.friction]
         return np.array(z)
 
     def bounds(self, j: int):
         """(lo (per,), hi (per,)) of segment j's z."""
-        lo = [-self.k_log, 0.0] + ([-1.0, -1.0] if self.per == 4 else [])
-        hi = [self.k_log, max(self.r_max, self.z0(j)[1] * DAMPING_HEADROOM)] + ([1.0, 1.0] if self.per == 4 else [])
+        lo = [-self.k_log, 0.0] + ([-1.0, -1.0] if self.tilted else [])
+        hi = [self.k_log, max(self.r_max, self.z0(j)[1] * DAMPING_HEADROOM)] + ([1.0, 1.0] if self.tilted else [])
+        if self.fits_friction:
+            lo, hi = lo + [0.0], hi + [max(MAX_FIT_FRICTION, self.base[j].friction)]
         return np.array(lo), np.array(hi)
 
     def params(self, j: int, z: np.ndarray) -> ContactParams:
-        """Segment j's ``ContactParams`` (kappa N/m^3, R N s/m, tilt rad) at z (per,)."""
-        tilt = (float(z[2] * self.tilt_max), float(z[3] * self.tilt_max)) if self.per == 4 else (0.0, 0.0)
+        """Segment j's ``ContactParams`` (kappa N/m^3, R N s/m, tilt rad, mu) at z (per,)."""
+        tilt = (float(z[2] * self.tilt_max), float(z[3] * self.tilt_max)) if self.tilted else (0.0, 0.0)
+        friction = float(max(z[-1], 0.0)) if self.fits_friction else self.base[j].friction
         return ContactParams(float(self.base[j].kappa * np.exp(z[0])),
-                             float(max(z[1], 0.0) * self.r_scale[j]), tilt, friction=self.base[j].friction)
+                             float(max(z[1], 0.0) * self.r_scale[j]), tilt, friction=friction)
 
 
 class SegmentCache:

@@ -130,7 +130,8 @@ def fit(settings, inputs, model, start, original, moved: dict, progress=None):
     """(RefitOptions, the engine's RefitResult) for the moved markers ``{(kind, j): (3,)}``."""
     options = RefitOptions(
         mode=settings.refit_mode.lower(), fit_launch_velocity=settings.fit_launch_velocity,
-        max_deflection_deg=float(settings.max_deflection_deg) if settings.use_deflection else 0.0)
+        max_deflection_deg=float(settings.max_deflection_deg) if settings.use_deflection else 0.0,
+        fit_friction=bool(settings.fit_friction) and settings.contact_model == 'RIGID')
     targets = targets_from_moves(original, moved, pinned=(), redistribute=True,
                                  fit_launch_velocity=options.fit_launch_velocity)
     res = refit(model, start, inputs.contact, list(inputs.segments), inputs.duration, original,

@@ -166,3 +166,18 @@ def test_refit_under_the_paper_model(mode):
     res = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode=mode))
     assert max(r["error"] for r in res.residuals) < 1e-3 * res.bounce_length, res.messages
     assert res.segments[0].kappa == pytest.approx(truth[0].kappa, rel=0.02)
+
+
+def test_fit_friction_reaches_markers_moved_along_the_floor(setup):
+    """RIGID: bounces with other friction (and stiffness) land elsewhere along the floor; a
+    refit with ``fit_friction`` reaches those markers and finds the friction of bounce 0."""
+    model, start, original = setup
+    truth = [ContactParams(2.5e5 * f, 0.5, friction=mu) for f, mu in [(1.3, 0.15), (0.9, 0.9), (1.1, 0.3)]]
+    targets = marker_targets(run(model, start, BASE, truth, DURATION), len(original.contacts))
+    res = refit(model, start, BASE, [], DURATION, original, targets,
+                RefitOptions(mode="sequential", fit_friction=True))
+    errs = [r["error"] for r in res.residuals]
+    print(f"fit_friction: worst marker error {max(errs) / res.bounce_length:.1e} bounce lengths, "
+          f"mu_0 = {res.segments[0].friction:.3f}")
+    assert max(errs) < 1e-3 * res.bounce_length, res.messages
+    assert res.segments[0].friction == pytest.approx(0.15, abs=0.02)
