@@ -1,10 +1,17 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Settings stored on every object: ``Object.elastic_anim`` (public identifiers).
 
-``ElasticAnimSettings`` holds what the artist sets (SI units). ``ElasticAnimBakeState``
-(``Object.elastic_anim.bake``) is bookkeeping written by the bake operator so that
-``elastic_anim.clear_bake`` can put the object back exactly as it was; it is not meant to be
-edited by hand.
+``ElasticAnimSettings`` holds what the artist sets (SI units).
+
+The contact model (``contact_model``: 'RIGID', the default for new objects, or 'PAPER') is
+the artist's choice in the hidden ``contact_model_code`` (0 until chosen), else the model a
+bake ran with (``bake.model_code``, part of the bake record: Clear resets it), else a rule:
+files from before the contact models have neither, and Blender reads a missing property as
+its default, so no default can be RIGID; an object without either reads as PAPER when the old
+extension set it up (``enabled`` or baked) and as RIGID otherwise (a never-baked object has
+no old result to keep). The bake writes ``bake.model_code`` before it enables and marks the
+object (``operators/pipeline.py``), and switching ``enabled`` by hand stores the model the
+object read as just before, so an object's model never changes by itself.
 """
 
 import bpy
@@ -54,6 +61,59 @@ class ElasticAnimBakeState(bpy.types.PropertyGroup):
     squash_frames: IntProperty(options={'HIDDEN'})
     peak_pressure: FloatProperty(options={'HIDDEN'}, description="Pa")
     proxy_nodes: IntProperty(options={'HIDDEN'})
+    # The contact model the bake ran with (``contact_model``'s code; 0: none recorded).
+    model_code: IntProperty(options={'HIDDEN'}, min=0,
+                            description="Contact model of the bake (1 Rigid, 2 Paper)")
+
+
+#: ``contact_model_code`` values: not chosen yet, then the ``contact_model`` items.
+MODEL_UNSET = 0
+MODEL_RIGID = 1
+MODEL_PAPER = 2
+CONTACT_MODEL_ITEMS = (
+    ('RIGID', "Rigid", "Physical contact: the push along the floor's normal at the contact, "
+     "friction, spin from the torque (every shape bounces forward)", MODEL_RIGID),
+    ('PAPER', "Paper", "The paper's equation (1): push towards the centre of mass, rolling "
+     "imposed (exact for a ball; files made before the models keep it)", MODEL_PAPER),
+)
+
+
+def stored_model_code(settings) -> int:
+    """The artist's choice, else the last bake's model, else ``MODEL_UNSET``."""
+    code = settings.contact_model_code
+    return code if code != MODEL_UNSET else settings.bake.model_code
+
+
+def resolved_model_code(settings) -> int:
+    """The contact model code of ``settings``: the stored one (``stored_model_code``), or for
+    an object without one PAPER if the old extension set it up (enabled or baked), else RIGID."""
+    code = stored_model_code(settings)
+    if code != MODEL_UNSET:
+        return code
+    return MODEL_PAPER if (settings.enabled or settings.bake.baked) else MODEL_RIGID
+
+
+def stamp_contact_model(settings) -> None:
+    """Record the model a bake runs with in the bake record (before the bake marks the
+    object baked and enabled), unless one is stored already."""
+    if stored_model_code(settings) == MODEL_UNSET:
+        settings.bake.model_code = resolved_model_code(settings)
+
+
+def _get_contact_model(self) -> int:
+    return resolved_model_code(self)
+
+
+def _set_contact_model(self, value: int) -> None:
+    self.contact_model_code = value
+
+
+def _enabled_changed(self, context) -> None:
+    """``enabled`` just changed: store the model the object read as before the change (it
+    was ``not self.enabled``), so switching it does not switch the model."""
+    if stored_model_code(self) == MODEL_UNSET:
+        was_set_up = (not self.enabled) or self.bake.baked
+        self.contact_model_code = MODEL_PAPER if was_set_up else MODEL_RIGID
 
 
 def _collider_poll(self, obj) -> bool:
@@ -65,9 +125,21 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
     """Bounce settings of one object (``Object.elastic_anim``); SI units throughout."""
 
     enabled: BoolProperty(
-        name="Enabled", default=False,
+        name="Enabled", default=False, update=_enabled_changed,
         description="Simulate this object (set by Bake; tools/bake_blend.py bakes every "
                     "enabled object)")
+    contact_model: EnumProperty(
+        name="Contact Model", items=CONTACT_MODEL_ITEMS, get=_get_contact_model,
+        set=_set_contact_model,
+        description="How the floor pushes back: Rigid (physical, the default) or Paper "
+                    "(the paper's equation (1), for reproducing it)")
+    contact_model_code: IntProperty(
+        default=MODEL_UNSET, min=0, max=MODEL_PAPER, options={'HIDDEN'},
+        description="Stored contact model (0: not chosen, read as Paper for objects the "
+                    "old extension set up)")
+    friction: fields.friction_property(
+        "Coulomb friction coefficient mu at the contact (Rigid model); higher grips more: "
+        "spin and slowdown along the floor")
     mass: FloatProperty(
         name="Mass", default=1.0, min=1e-6, soft_min=1e-3, soft_max=1e3, unit='MASS',
         description="Mass of the body (kg)")
@@ -117,6 +189,10 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         name="Floor Tilt", default=False,
         description="Let the refit tilt the contact force of each bounce (a bumpy floor), "
                     "needed for sideways moves")
+    fit_friction: BoolProperty(
+        name="Fit Friction", default=False,
+        description="Let the refit change each bounce's friction (Rigid model): a physical "
+                    "way to shorten or lengthen a bounce along the floor")
     max_deflection_deg: FloatProperty(
         name="Max Tilt", default=10.0, min=0.0, max=fields.MAX_TILT_DEG, subtype='NONE',
         description="Largest tilt of the contact force per bounce, degrees (with Floor Tilt)")

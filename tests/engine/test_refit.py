@@ -152,3 +152,32 @@ def test_cli_refit(tmp_path):
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2 and "markers[0].kind" in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("mode", ["sequential", "joint"])
+def test_refit_under_the_paper_model(mode):
+    """The refit works the same on the PAPER model (its own contact loop and state size)."""
+    v, f = icosphere(0.5, 2)
+    model = BounceModel(ElasticBody(v, f, mass=1.0), [PlaneCollider()], (0, 0, -9.81), contact_model="paper")
+    start = initial_state([0, 0, 1.2], [1.0, 0, 0], [1, 0, 0, 0], [0, 0, 0])
+    original = run(model, start, BASE, [], DURATION)
+    truth = [ContactParams(2.5e5 * f, d) for f, d in [(1.6, 0.2), (0.7, 1.0), (1.2, 0.3), (1.0, 0.6)]]
+    targets = marker_targets(run(model, start, BASE, truth, DURATION), len(original.contacts))
+    res = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode=mode))
+    assert max(r["error"] for r in res.residuals) < 1e-3 * res.bounce_length, res.messages
+    assert res.segments[0].kappa == pytest.approx(truth[0].kappa, rel=0.02)
+
+
+def test_fit_friction_reaches_markers_moved_along_the_floor(setup):
+    """RIGID: bounces with other friction (and stiffness) land elsewhere along the floor; a
+    refit with ``fit_friction`` reaches those markers and finds the friction of bounce 0."""
+    model, start, original = setup
+    truth = [ContactParams(2.5e5 * f, 0.5, friction=mu) for f, mu in [(1.3, 0.15), (0.9, 0.9), (1.1, 0.3)]]
+    targets = marker_targets(run(model, start, BASE, truth, DURATION), len(original.contacts))
+    res = refit(model, start, BASE, [], DURATION, original, targets,
+                RefitOptions(mode="sequential", fit_friction=True))
+    errs = [r["error"] for r in res.residuals]
+    print(f"fit_friction: worst marker error {max(errs) / res.bounce_length:.1e} bounce lengths, "
+          f"mu_0 = {res.segments[0].friction:.3f}")
+    assert max(errs) < 1e-3 * res.bounce_length, res.messages
+    assert res.segments[0].friction == pytest.approx(0.15, abs=0.02)
