@@ -49,8 +49,6 @@ def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
     A rebake from bit-identical inputs (only squash settings changed, or nothing) reuses the
     last bake's trajectory instead of integrating again."""
     traj = cache.last_trajectory(inputs.object_name, inputs)
-    if traj is not None and not same_model(traj, inputs):
-        traj = None
     if traj is not None:
         if progress is not None and progress(1.0):
             raise CancelledError("bake cancelled")
@@ -74,7 +72,7 @@ def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
 
 def same_model(traj, inputs: BakeInputs) -> bool:
     """Whether ``traj`` ran the contact model and per-contact constants (friction included)
-    of ``inputs``: the bake cache's key holds kappa, R and tilt only."""
+    of ``inputs`` (a trajectory kept from a bake that used other settings is not its motion)."""
     if traj.model.contact_model != inputs.contact_model:
         return False
     phases = [p for p in traj.phases if isinstance(p, ContactPhase)]

@@ -111,6 +111,7 @@ class VIEW3D_PT_elastic_anim_direct(ElasticPanel, bpy.types.Panel):
         box.use_property_decorate = False
         box.prop(settings, "refit_mode")
         box.prop(settings, "fit_launch_velocity")
+        box.prop(settings, "fit_friction")
         row = box.row(heading="Floor Tilt")
         row.prop(settings, "use_deflection", text="")
         sub = row.row()

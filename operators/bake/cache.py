@@ -23,8 +23,8 @@ def fingerprint(inputs) -> str:
                 inputs.gravity, inputs.velocity, inputs.angular_velocity, inputs.times):
         h.update(np.ascontiguousarray(arr).tobytes())
     params = [inputs.contact] + list(inputs.segments)
-    h.update(repr([(p.kappa, p.damping, tuple(p.tilt)) for p in params]).encode())
-    h.update(repr((inputs.body.mass, inputs.air_drag, len(inputs.segments))).encode())
+    h.update(repr([(p.kappa, p.damping, tuple(p.tilt), p.friction) for p in params]).encode())
+    h.update(repr((inputs.body.mass, inputs.air_drag, len(inputs.segments), inputs.contact_model)).encode())
     return h.hexdigest()
 
 

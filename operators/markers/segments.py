@@ -21,6 +21,7 @@ def sync_segments(obj, trajectory) -> None:
             if prev is not None and prev.custom:       # the engine applies the last entry on
                 new.custom = True
                 new.kappa, new.damping, new.tilt = prev.kappa, prev.damping, prev.tilt
+                new.friction = prev.friction
         while len(segs) > len(contacts):
             segs.remove(len(segs) - 1)
         for seg in segs:
@@ -31,6 +32,8 @@ def sync_segments(obj, trajectory) -> None:
                     seg.damping = settings.damping
                 if tuple(seg.tilt) != (0.0, 0.0):
                     seg.tilt = (0.0, 0.0)
+                if seg.friction != settings.friction:
+                    seg.friction = settings.friction
         settings.active_segment = min(max(settings.active_segment, 0), max(len(segs) - 1, 0))
 
 

@@ -65,8 +65,8 @@ def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1))):
         gravity=tuple(scene.gravity) if scene.use_gravity else (0, 0, 0),
         position=body.center_of_mass, velocity=tuple(s.initial_velocity),
         orientation=(1, 0, 0, 0), angular_velocity=tuple(s.initial_angular_velocity),
-        contact=eng.dynamics.ContactParams(kappa=s.kappa, damping=s.damping),
-        air_drag=s.air_drag, duration=float(times[-1]))
+        contact=eng.dynamics.ContactParams(kappa=s.kappa, damping=s.damping, friction=s.friction),
+        contact_model=s.contact_model.lower(), air_drag=s.air_drag, duration=float(times[-1]))
     pos, quat, _ = traj.sample(times)
     rot = importlib.import_module(EXT_MODULE + ".elastic_anim.rotation").to_matrices(quat)
     verts = np.asarray(pos)[:, None, :] + np.einsum("kij,nj->kni", rot, rest - body.center_of_mass)

@@ -66,6 +66,10 @@ def _parented(obj):
     obj.matrix_world = world
     _rotated_scaled(obj)
     _origin_off_com(obj)
+    # The parent's float32 matrices round the inputs by ~1e-7 m; the paper model's imposed
+    # rolling keeps that below TOL, the rigid model's free spin and friction amplify it to
+    # ~1.5e-5 m over the bounces (its own motion test is test_blender_rigid.py).
+    obj.elastic_anim.contact_model = 'PAPER'
 
 
 @pytest.mark.parametrize("setup", [None, _origin_off_com, _rotated_scaled, _parented],

@@ -144,6 +144,7 @@ def test_save_reload_keeps_markers_pins_bounces_and_the_handler(ext, scene, tmp_
 
 def test_clear_removes_markers_and_curves_only(ext, scene):
     obj = ball()
+    obj.elastic_anim.contact_model = 'PAPER'            # five markers in the range, as counted below
     impostor = bpy.data.objects.new("Ball.start.0", None)   # the artist's own, same name
     scene.collection.objects.link(impostor)
     bpy.ops.elastic_anim.bake()

@@ -49,6 +49,7 @@ def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, cap
     scheduler = mod("operators.markers.scheduler")
     obj = ball(subdivisions=3)
     s = obj.elastic_anim
+    s.contact_model = 'PAPER'                     # the Floor Tilt control of the paper model
     s.fit_launch_velocity = True
     s.use_deflection = True
     s.refit_mode = 'SEQUENTIAL'
