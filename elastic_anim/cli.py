@@ -13,6 +13,7 @@ import time
 
 from .dynamics import simulate
 from .errors import ElasticAnimError
+from .limits import add_budget_arguments, budget_of
 from .refit_cli import register as register_refit
 from .scene import load_scene, trajectory_to_json, write_json
 
@@ -50,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-q", "--quiet", action="store_true", help="no summary line")
     s.set_defaults(func=_cmd_simulate)
     register_refit(sub)
+    for command in sub.choices.values():
+        add_budget_arguments(command)
     return p
 
 
@@ -57,7 +60,8 @@ def main(argv=None) -> int:
     """Run the command line ``argv`` (default: sys.argv[1:]); returns the exit code."""
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        with budget_of(args):
+            return args.func(args)
     except ElasticAnimError as exc:
         print(f"elastic_anim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

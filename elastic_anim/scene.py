@@ -15,6 +15,7 @@ import numpy as np
 
 from .dynamics import ContactParams, PlaneCollider
 from .errors import MeshError, SceneError
+from .limits import check_scene
 from .mesh import ElasticBody, icosphere
 
 SCENE_VERSION = 1
@@ -247,7 +248,9 @@ def read_json(path: str, what: str):
 def load_scene(path: str) -> Scene:
     """Read and parse SCENE.json at ``path``."""
     data = read_json(path, "scene")
-    return parse_scene(data, os.path.dirname(os.path.abspath(path)))
+    scene = parse_scene(data, os.path.dirname(os.path.abspath(path)))
+    check_scene(scene)
+    return scene
 
 
 def _list(a) -> list:

@@ -10,6 +10,7 @@ from .. import rotation as rot
 from .model import BounceModel
 from .state import MAX_PHASES, ContactParams, FlightPhase, State
 from ..errors import CancelledError, ParameterError, SimulationError
+from ..limits import check_dynamics
 from .trajectory import Trajectory
 
 
@@ -57,6 +58,7 @@ def simulate(body, colliders, gravity=(0.0, 0.0, -9.81), position=None, velocity
         raise ParameterError("duration", f"must be a positive number of seconds, got {duration}")
     if not isinstance(contact, ContactParams):
         raise ParameterError("contact", "must be a ContactParams")
+    check_dynamics(body.mass, body.bounding_radius, [contact, *segments], air_drag, duration, rtol)
     model = BounceModel(body, colliders, gravity, air_drag, rtol)
     start = initial_state(body.center_of_mass if position is None else position,
                           velocity, orientation, angular_velocity)

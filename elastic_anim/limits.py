@@ -1,0 +1,275 @@
+"""The cost of a simulation, estimated before paying it, and the limits it must stay within.
+
+Every check here runs before the engine integrates or allocates anything: it estimates the
+work from the inputs and refuses what exceeds a named limit with a ``ParameterError`` whose
+message says the estimate and what to change. The same checks run on the command line
+(``scene.load_scene``, ``dynamics.simulate``) and in Blender (``operators/gather/checks.py``).
+
+The estimates (SI units):
+
+* frames: ``duration * fps + 1``;
+* contact time scale ``t_c = sqrt(m / (kappa A))`` s, with ``A = pi r^2`` m^2 the largest
+  cross-section the body can have (``r`` its bounding radius): the period / 2 pi of the
+  stiffest penalty oscillator the contact can be;
+* damping time ``t_d = m / (R + c_air)`` s: the contact's velocity decays at this rate;
+* steps: the explicit integrator is stable for steps up to ``STABILITY * min(t_c, t_d)``,
+  so a body resting on a collider for the whole duration needs
+  ``duration / (STABILITY * min(t_c, t_d))`` steps (an upper bound for a damped body that
+  bounces, then rests; an undamped body never rests and is only held to ``MIN_TIME_SCALE``);
+* memory: the frame arrays and output, the recorded steps and, in Blender, keyframes and
+  shape keys.
+
+``budget`` is the caller's wall-clock and memory budget for a whole run (the CLI's
+``--time-limit`` / ``--memory-limit``; Blender's add-on preferences give the same numbers to
+the checks). It never changes what a run computes, only whether it may run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import threading
+
+from .errors import ParameterError, SimulationError
+
+#: Most frames one bake (or one OUT.json) may have.
+MAX_FRAMES = 1_000_000
+#: Most integrator steps the estimate may reach (about 4 min at ~900 steps/s on one core).
+MAX_STEPS = 200_000
+#: Shortest contact or damping time scale (s) that can be integrated: contact ends are
+#: located to 1e-9 s (``dynamics.EVENT_TOL``), so a contact must last a hundred times longer.
+MIN_TIME_SCALE = 1e-7
+#: Explicit Dormand-Prince steps are stable up to about this many time scales (its stability
+#: region reaches -3.3 on the real axis).
+STABILITY = 3.3
+#: The step estimate never assumes a step longer than this (s): ``dynamics`` caps its steps.
+LONGEST_STEP = 0.05
+#: Relative tolerance the step estimate is calibrated at; a finer one takes more steps
+#: (a fifth-order method: steps grow as tolerance^(-1/5)).
+REFERENCE_RTOL = 1e-6
+RTOL_ORDER = 5
+
+#: Default wall-clock budget of a run (s) and memory budget (bytes) beyond what the program
+#: holds when the run starts: a 2-core / 24 GB machine stays usable for others.
+DEFAULT_TIME_LIMIT = 600.0
+GB = 1024 ** 3
+DEFAULT_MEMORY_LIMIT = 4 * GB
+
+#: Bytes per frame of the command line's output (the sampled arrays, the JSON objects).
+BYTES_PER_FRAME_OUTPUT = 1_500
+#: Bytes per recorded integrator step (state, derivative and time kept for dense output).
+BYTES_PER_STEP = 700
+#: Bytes per keyframe point in Blender, and the transform channels a bake keys per frame.
+BYTES_PER_KEYFRAME = 120
+KEYED_CHANNELS = 10
+#: Bytes per vertex of one shape key (three float32 coordinates) and of its working copy.
+BYTES_PER_KEY_VERTEX = 24
+
+
+def _g(x: float) -> str:
+    """A number in 3 significant digits (1e+07 style for the very large or small)."""
+    return f"{x:.3g}"
+
+
+def size_text(n_bytes: float) -> str:
+    """``n_bytes`` as a short human size (MB / GB)."""
+    return f"{n_bytes / GB:.3g} GB" if n_bytes >= 0.1 * GB else f"{n_bytes / 1024 ** 2:.3g} MB"
+
+
+class _Active:
+    """The memory budget (bytes) checks compare estimates with (set by ``budget``)."""
+
+    memory_limit = DEFAULT_MEMORY_LIMIT
+
+
+def memory_limit() -> float:
+    """The memory budget (bytes) in force: ``budget``'s, else ``DEFAULT_MEMORY_LIMIT``."""
+    return _Active.memory_limit
+
+
+# ---------------------------------------------------------------- estimates
+def cross_section(radius: float) -> float:
+    """Largest cross-section (m^2) of a body of bounding radius ``radius`` m."""
+    return math.pi * radius * radius
+
+
+def contact_time(mass: float, kappa: float, radius: float) -> float:
+    """Contact time scale sqrt(m / (kappa A)) s for ``mass`` kg, ``kappa`` N/m^3."""
+    return math.sqrt(mass / (kappa * cross_section(radius)))
+
+
+def damping_time(mass: float, damping: float, air_drag: float = 0.0) -> float:
+    """Damping time m / (R + c_air) s (infinite without damping)."""
+    rate = damping + air_drag
+    return math.inf if rate <= 0.0 else mass / rate
+
+
+def frame_count(duration: float, fps: float) -> float:
+    """Frames (float, may be astronomically large) of ``duration`` s at ``fps``."""
+    return math.floor(duration * fps) + 1.0
+
+
+def step_count(duration: float, time_scale: float, rtol: float = REFERENCE_RTOL) -> float:
+    """Integrator steps (upper bound) of ``duration`` s in contact at ``time_scale`` s."""
+    step = min(LONGEST_STEP, STABILITY * time_scale)
+    return duration / step * max(1.0, (REFERENCE_RTOL / rtol) ** (1.0 / RTOL_ORDER))
+
+
+# ---------------------------------------------------------------- checks
+def check_frames(duration: float, fps: float, field: str = "time",
+                 bytes_per_frame: float = BYTES_PER_FRAME_OUTPUT) -> int:
+    """Refuse more than ``MAX_FRAMES`` frames or frame data over the memory budget.
+
+    Returns the frame count. ``field`` names the input in the error (a JSON path, or a
+    Blender setting's label).
+    """
+    n = frame_count(duration, fps)
+    need = n * bytes_per_frame
+    if n > MAX_FRAMES:
+        raise ParameterError(field, f"{_g(duration)} s at {_g(fps)} fps is {_g(n)} frames "
+                                    f"({size_text(need)}); at most {_g(MAX_FRAMES)} frames per "
+                                    f"bake: lower fps or the duration")
+    check_memory(need, field, f"{_g(n)} frames", "lower fps or the duration")
+    return int(n)
+
+
+def check_memory(need: float, field: str, what: str, change: str) -> None:
+    """Refuse an estimate of ``need`` bytes over the memory budget."""
+    limit = memory_limit()
+    if need > limit:
+        raise ParameterError(field, f"{what} need about {size_text(need)}, more than the "
+                                    f"{size_text(limit)} memory budget: {change} (or raise "
+                                    f"the memory limit)")
+
+
+def check_dynamics(mass: float, radius: float, params, air_drag: float, duration: float,
+                   rtol: float = REFERENCE_RTOL, names: dict | None = None) -> float:
+    """Refuse a contact too fast to integrate or a run needing more than ``MAX_STEPS`` steps.
+
+    Args:
+        mass: kg; radius: bounding radius m; params: the ``ContactParams`` of every contact
+            (base and segments: the stiffest and most damped one counts); air_drag N s/m;
+            duration s; rtol the integrator's relative tolerance.
+        names: field names for ``mass``, ``kappa``, ``damping`` in the error (default those).
+    Returns the estimated steps.
+    """
+    names = {"mass": "mass", "kappa": "kappa", "damping": "damping", **(names or {})}
+    kappa = max(p.kappa for p in params)
+    damping = max(p.damping for p in params)
+    t_c = contact_time(mass, kappa, radius)
+    t_d = damping_time(mass, damping, air_drag)
+    scale = min(t_c, t_d)
+    steps = step_count(duration, scale, rtol)
+    # Without dissipation the body never comes to rest: each bounce takes a few dozen steps
+    # whatever the time scale (the phase count is bounded by ``dynamics.MAX_PHASES``).
+    resting = damping + air_drag > 0.0
+    if scale >= MIN_TIME_SCALE and (steps <= MAX_STEPS or not resting):
+        return steps if resting else 0.0
+    if t_d < t_c:
+        # R above this damps in fewer steps than the limits allow: the contact would stick.
+        r_max = mass / max(MIN_TIME_SCALE, duration / (MAX_STEPS * STABILITY))
+        raise ParameterError(names["damping"], (
+            f"damping {_g(damping)} N s/m on a {_g(mass)} kg body damps in {_g(t_d)} s (m/R): "
+            f"the contact sticks and would need about {_g(steps)} integrator steps "
+            f"(at most {_g(MAX_STEPS)}, time scales of at least {_g(MIN_TIME_SCALE)} s); "
+            f"lower damping to at most {_g(r_max)} N s/m, raise the mass or shorten the duration"))
+    raise ParameterError(names["mass"], (
+        f"a {_g(mass)} kg body with kappa {_g(kappa)} N/m^3 over {_g(cross_section(radius))} m^2 "
+        f"has contacts on a {_g(t_c)} s time scale (sqrt(m/(kappa A))) and would need about "
+        f"{_g(steps)} integrator steps (at most {_g(MAX_STEPS)}, time scales of at least "
+        f"{_g(MIN_TIME_SCALE)} s): raise the mass, lower kappa or shorten the duration"))
+
+
+def check_scene(scene) -> None:
+    """The command line's checks of a parsed ``scene.Scene``: frames, output memory, steps."""
+    check_frames(scene.duration, scene.fps)
+    steps = check_dynamics(scene.body.mass, scene.body.bounding_radius,
+                           [scene.contact, *scene.segments], scene.air_drag, scene.duration,
+                           scene.rtol, {"mass": "body.mass", "kappa": "contact.kappa",
+                                        "damping": "contact.damping"})
+    check_memory(steps * BYTES_PER_STEP, "time.duration", f"{_g(steps)} integrator steps",
+                 "shorten the duration")
+
+
+def bake_memory(frames: int, vertices: int, squash: bool, steps: float) -> float:
+    """Bytes (estimate) a Blender bake writes and holds: keyframes, shape keys, steps."""
+    keys = frames * vertices * BYTES_PER_KEY_VERTEX if squash else 0
+    return frames * KEYED_CHANNELS * BYTES_PER_KEYFRAME + keys + steps * BYTES_PER_STEP
+
+
+# ---------------------------------------------------------------- budgets
+def _statm_bytes() -> int:
+    """Virtual memory (bytes) the process maps now (0 where /proc is missing)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as fh:
+            return int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def _time_up(limit: float):
+    def handler(signum, frame):
+        raise SimulationError(f"the run took longer than the {_g(limit)} s time budget "
+                              f"(--time-limit): shorten the duration, lower fps or kappa, or "
+                              f"raise the time limit")
+    return handler
+
+
+@contextlib.contextmanager
+def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
+           memory_limit: float | None = DEFAULT_MEMORY_LIMIT):
+    """Run the block within ``time_limit`` s of wall clock and ``memory_limit`` bytes more
+    memory than the process holds now (None or 0: no limit of that kind).
+
+    The time limit is a SIGALRM timer (main thread, POSIX only); the memory limit is
+    RLIMIT_AS (Linux) and the budget the estimates are checked against. Exceeding either
+    raises ``SimulationError``; both are restored when the block ends.
+    """
+    saved_memory = _Active.memory_limit
+    _Active.memory_limit = memory_limit or math.inf
+    restore = []
+    main = threading.current_thread() is threading.main_thread()
+    if time_limit and main and hasattr(signal, "setitimer"):
+        old = signal.signal(signal.SIGALRM, _time_up(time_limit))
+        signal.setitimer(signal.ITIMER_REAL, time_limit)
+        restore.append(lambda: (signal.setitimer(signal.ITIMER_REAL, 0), signal.signal(signal.SIGALRM, old)))
+    if memory_limit and _statm_bytes():
+        import resource      # POSIX only: imported where it is used
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        cap = int(_statm_bytes() + memory_limit)
+        if hard == resource.RLIM_INFINITY or cap < hard:
+            resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+            restore.append(lambda: resource.setrlimit(resource.RLIMIT_AS, (soft, hard)))
+    try:
+        yield
+    except MemoryError:
+        raise SimulationError(f"the run needed more than the {size_text(memory_limit or 0)} "
+                              f"memory budget (--memory-limit): lower fps, the duration or "
+                              f"the mesh resolution, or raise the memory limit") from None
+    finally:
+        for undo in reversed(restore):
+            undo()
+        _Active.memory_limit = saved_memory
+
+
+def add_budget_arguments(parser) -> None:
+    """``--time-limit SECONDS`` and ``--memory-limit GB`` on an argparse (sub)parser."""
+    parser.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT, metavar="S",
+                        help=f"wall-clock budget in seconds (default {DEFAULT_TIME_LIMIT:g}; 0: none)")
+    parser.add_argument("--memory-limit", type=float, default=DEFAULT_MEMORY_LIMIT / GB, metavar="GB",
+                        help=f"memory budget in GB (default {DEFAULT_MEMORY_LIMIT / GB:g}; 0: none)")
+
+
+def budget_of(args):
+    """``budget`` for parsed ``--time-limit`` / ``--memory-limit`` arguments."""
+    return budget(args.time_limit, args.memory_limit * GB)
+
+
+__all__ = ["BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME", "BYTES_PER_STEP",
+           "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "KEYED_CHANNELS", "LONGEST_STEP",
+           "MAX_FRAMES", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY", "add_budget_arguments",
+           "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames", "check_memory",
+           "check_scene", "contact_time", "cross_section", "damping_time", "frame_count",
+           "memory_limit", "size_text", "step_count"]
