@@ -119,11 +119,11 @@ def step_count(duration: float, time_scale: float, rtol: float = REFERENCE_RTOL)
 
 # ---------------------------------------------------------------- checks
 def check_frames(duration: float, fps: float, field: str = "time",
-                 bytes_per_frame: float = BYTES_PER_FRAME_OUTPUT) -> int:
+                 bytes_per_frame: float = BYTES_PER_FRAME_OUTPUT, limit: float | None = None) -> int:
     """Refuse more than ``MAX_FRAMES`` frames or frame data over the memory budget.
 
     Returns the frame count. ``field`` names the input in the error (a JSON path, or a
-    Blender setting's label).
+    Blender setting's label); ``limit`` bytes (default: ``memory_limit()``).
     """
     n = frame_count(duration, fps)
     need = n * bytes_per_frame
@@ -131,13 +131,14 @@ def check_frames(duration: float, fps: float, field: str = "time",
         raise ParameterError(field, f"{_g(duration)} s at {_g(fps)} fps is {_g(n)} frames "
                                     f"({size_text(need)}); at most {_g(MAX_FRAMES)} frames per "
                                     f"bake: lower fps or the duration")
-    check_memory(need, field, f"{_g(n)} frames", "lower fps or the duration")
+    check_memory(need, field, f"{_g(n)} frames", "lower fps or the duration", limit)
     return int(n)
 
 
-def check_memory(need: float, field: str, what: str, change: str) -> None:
-    """Refuse an estimate of ``need`` bytes over the memory budget."""
-    limit = memory_limit()
+def check_memory(need: float, field: str, what: str, change: str, limit: float | None = None) -> None:
+    """Refuse an estimate of ``need`` bytes over ``limit`` bytes (default: ``memory_limit()``;
+    0: no limit)."""
+    limit = memory_limit() if limit is None else (limit or math.inf)
     if need > limit:
         raise ParameterError(field, f"{what} need about {size_text(need)}, more than the "
                                     f"{size_text(limit)} memory budget: {change} (or raise "

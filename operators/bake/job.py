@@ -14,8 +14,10 @@ import time
 
 import bpy
 
-from ...elastic_anim.errors import CancelledError, ElasticAnimError
+from ...elastic_anim.errors import CancelledError, ElasticAnimError, SimulationError
+from ...ui.preferences import budgets
 from .. import pipeline
+from ..gather import checks
 from ..gather import inputs as gather_inputs
 from ..gather.errors import BakeInputError, MeshInputError
 from ..markers import objects as markers
@@ -48,6 +50,18 @@ class _Item:
         self.squash = None
 
 
+def within(callback, started: float, limit: float):
+    """The progress ``callback`` that first raises SimulationError once ``limit`` s (0: no
+    limit) of wall clock have passed since ``started`` (a ``time.perf_counter()``)."""
+    def timed(fraction):
+        if limit and time.perf_counter() - started > limit:
+            raise SimulationError(f"the bake took longer than the {limit:g} s time budget "
+                                  "(Time Limit in the add-on's preferences): shorten the frame "
+                                  "range, lower the stiffness or raise the time limit")
+        return callback(fraction)
+    return timed
+
+
 class BakeJob:
     """Bake of several objects: ``prepare`` (main thread), ``compute``, ``commit`` (main)."""
 
@@ -57,10 +71,13 @@ class BakeJob:
         self.warnings: list[str] = []
         self.gate = Gate(threaded=False)
         self.seconds = 0.0
+        self.time_limit = 0.0
         self._started = time.perf_counter()
 
     def prepare(self, context) -> None:
-        """Read and check every object. Raises BakeInputError / ElasticAnimError naming it."""
+        """Read and check every object, and its estimated cost against the budgets.
+        Raises BakeInputError / ElasticAnimError naming it."""
+        self.time_limit, memory_limit = budgets()
         for name in self.names:
             obj = bpy.data.objects.get(name)
             try:
@@ -69,6 +86,7 @@ class BakeJob:
                 raise
             except (ElasticAnimError, BakeInputError) as err:
                 raise _named(name, err) from None
+            checks.check_cost(obj, inputs, memory_limit)
             self.items.append(_Item(obj, inputs))
 
     def compute(self, progress) -> None:
@@ -82,8 +100,8 @@ class BakeJob:
                 obj = bpy.data.objects.get(item.name)
                 split = squash.progress_split(obj)
             try:
-                item.result = pipeline.simulate(item.inputs,
-                                                progress.sub(base, base + span * split))
+                item.result = pipeline.simulate(item.inputs, within(
+                    progress.sub(base, base + span * split), self._started, self.time_limit))
             except ElasticAnimError as err:
                 if isinstance(err, CancelledError):
                     raise
@@ -96,7 +114,7 @@ class BakeJob:
 
                 def squash_progress(fraction, _stage=stage, _gate=gate):
                     _gate.leave()          # the squash reads Blender data before its first call
-                    return _stage(fraction)
+                    return within(_stage, self._started, self.time_limit)(fraction)
                 try:
                     item.squash = squash.compute(obj, item.inputs, item.result,
                                                      squash_progress)

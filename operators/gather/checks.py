@@ -11,6 +11,9 @@ import bpy
 import numpy as np
 
 from ...elastic_anim.bem import NU_MAX
+from ...elastic_anim.errors import ParameterError
+from ...elastic_anim.limits import (BYTES_PER_KEYFRAME, KEYED_CHANNELS, bake_memory, check_dynamics,
+                                    check_frames, check_memory)
 from .errors import BakeInputError, MeshInputError
 
 #: Meshes with more vertices than this are refused (the squash and the proxy would take hours
@@ -164,7 +167,36 @@ def frame_rate(obj, scene, settings) -> tuple[int, int, float]:
     if not finite([fps]) or fps <= 0.0:
         raise BakeInputError(f"Scene frame rate {fps:g} is not usable: set Output Properties "
                              "> Frame Rate")
+    try:
+        check_frames((last - first) / fps, fps, "Frame range",
+                     KEYED_CHANNELS * BYTES_PER_KEYFRAME, limit=0)
+    except ParameterError as err:
+        raise BakeInputError(f"'{obj.name}': {err}") from None
     return first, last, fps
+
+
+#: Blender's labels of the settings the cost estimate names.
+COST_LABELS = {"mass": "Mass", "kappa": "Stiffness (kappa)", "damping": "Damping (R)"}
+
+
+def check_cost(obj, inputs, memory_limit: float) -> None:
+    """Refuse a bake whose estimated cost exceeds a limit (``elastic_anim.limits``): a contact
+    too fast or too damped to integrate, too many steps, or more than ``memory_limit`` bytes
+    (0: no limit) of keyframes, shape keys and steps. The messages are the command line's."""
+    try:
+        steps = check_dynamics(inputs.body.mass, inputs.body.bounding_radius,
+                               [inputs.contact, *inputs.segments], inputs.air_drag,
+                               inputs.duration, names=COST_LABELS)
+        n_frames = len(inputs.frames)
+        deform = bool(obj.elastic_anim.deform)
+        need = bake_memory(n_frames, len(obj.data.vertices), deform, steps)
+        what = f"{n_frames:,} frames" + (f" of {len(obj.data.vertices):,}-vertex shape keys" if deform else "")
+        check_memory(need, "Memory Limit", what,
+                     "shorten the frame range" + (", lower the mesh resolution or turn Squash "
+                                                  "(Deform) off" if deform else ""), memory_limit or 0)
+    except ParameterError as err:
+        raise BakeInputError(f"'{obj.name}': {err}: set it under Elastic in the sidebar, or the "
+                             "budgets in the add-on's preferences") from None
 
 
 def check_scene_transform(obj, scene) -> None:

@@ -1,0 +1,90 @@
+"""Limits in Blender: the command line's estimates and messages, checked before anything is
+written; the time and memory budgets of the add-on's preferences. A refused bake reports an
+error and changes nothing."""
+
+import time
+
+import bpy
+import pytest
+
+from robust_helpers import assert_same, ball, mod, scene_state, select_only
+
+#: A refused bake must answer within this many seconds (it is refused before integrating).
+REFUSE_SECONDS = 15.0
+
+
+def _prefs():
+    return bpy.context.preferences.addons[mod("ui.preferences").ADDON_PACKAGE].preferences
+
+
+@pytest.fixture
+def prefs(ext):
+    p = _prefs()
+    saved = p.time_limit, p.memory_limit
+    yield p
+    p.time_limit, p.memory_limit = saved
+
+
+def _tiny_mass(obj):
+    obj.elastic_anim["mass"] = 1e-30          # an ID property: RNA's range is not applied
+    obj.elastic_anim.damping = 0.0            # else the damping time m/R is the shorter one
+    return r"'Ball': Mass: a 1e-30 kg body .* time scale .*raise the mass, lower kappa"
+
+
+def _sticky(obj):
+    obj.elastic_anim["damping"] = 1e30
+    return r"'Ball': Damping \(R\): damping 1e\+30 N s/m .*sticks.*lower damping to at most"
+
+
+def _million_frames(obj):
+    obj.elastic_anim.use_scene_range = False
+    obj.elastic_anim["frame_start"], obj.elastic_anim["frame_end"] = 1, 2_000_000_000
+    return r"'Ball': Frame range: .* frames .*at most 1e\+06 frames per bake"
+
+
+CASES = {"tiny_mass": _tiny_mass, "sticky": _sticky, "million_frames": _million_frames}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_extreme_settings_are_refused_and_change_nothing(ext, scene, case):
+    other = ball("Other", (10.0, 0.0, 2.0))
+    assert bpy.ops.elastic_anim.bake(object_name="Other") == {'FINISHED'}
+    obj = ball("Ball", (0.0, 0.0, 2.0))
+    message = CASES[case](obj)
+    select_only(obj)
+    before = scene_state()
+    t0 = time.perf_counter()
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.elastic_anim.bake()
+    assert time.perf_counter() - t0 < REFUSE_SECONDS
+    assert_same(before, scene_state())
+    assert other.elastic_anim.bake.baked
+
+
+def test_preferences_have_the_command_line_defaults(ext, engine, prefs):
+    limits = engine.limits
+    assert prefs.time_limit == pytest.approx(limits.DEFAULT_TIME_LIMIT)
+    assert prefs.memory_limit == pytest.approx(limits.DEFAULT_MEMORY_LIMIT / limits.GB)
+
+
+def test_memory_budget_refuses_before_writing(ext, scene, prefs):
+    obj = ball("Ball", (0.0, 0.0, 2.0), deform=True)
+    prefs.memory_limit = 1e-4                  # 100 kB: less than the shape keys need
+    select_only(obj)
+    before = scene_state()
+    with pytest.raises(RuntimeError, match=r"'Ball': Memory Limit: 48 frames of 42-vertex "
+                                           r"shape keys need about .* memory budget"):
+        bpy.ops.elastic_anim.bake()
+    assert_same(before, scene_state())
+    prefs.memory_limit = 4.0
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+
+
+def test_time_budget_ends_the_bake_and_changes_nothing(ext, scene, prefs):
+    obj = ball("Ball", (0.0, 0.0, 2.0))
+    prefs.time_limit = 1e-6
+    select_only(obj)
+    before = scene_state()
+    with pytest.raises(RuntimeError, match=r"took longer than the 1e-06 s time budget"):
+        bpy.ops.elastic_anim.bake()
+    assert_same(before, scene_state())
