@@ -57,6 +57,11 @@ DEFAULT_TIME_LIMIT = 600.0
 GB = 1024 ** 3
 DEFAULT_MEMORY_LIMIT = 4 * GB
 
+#: The address-space cap of ``budget`` leaves at least this much (bytes) above what the
+#: process maps when the run starts: libraries loaded later (trimesh, scipy) and thread stacks
+#: map memory too, and a C library denied it may crash instead of raising MemoryError.
+ADDRESS_HEADROOM = GB // 2
+
 #: Bytes per frame of the command line's output (the sampled arrays, the JSON objects).
 BYTES_PER_FRAME_OUTPUT = 1_500
 #: Bytes per recorded integrator step (state, derivative and time kept for dense output).
@@ -74,8 +79,14 @@ def _g(x: float) -> str:
 
 
 def size_text(n_bytes: float) -> str:
-    """``n_bytes`` as a short human size (MB / GB)."""
-    return f"{n_bytes / GB:.3g} GB" if n_bytes >= 0.1 * GB else f"{n_bytes / 1024 ** 2:.3g} MB"
+    """``n_bytes`` as a short human size (MB below a GB, else GB)."""
+    return f"{n_bytes / GB:.3g} GB" if n_bytes >= GB else f"{n_bytes / 1024 ** 2:.3g} MB"
+
+
+def round_down(x: float) -> float:
+    """``x`` > 0 rounded down to two significant digits (a bound that stays inside a limit)."""
+    unit = 10.0 ** (math.floor(math.log10(x)) - 1)
+    return math.floor(x / unit * (1 + 1e-12)) * unit
 
 
 class _Active:
@@ -170,7 +181,7 @@ def check_dynamics(mass: float, radius: float, params, air_drag: float, duration
         return steps if resting else 0.0
     if t_d < t_c:
         # R above this damps in fewer steps than the limits allow: the contact would stick.
-        r_max = mass / max(MIN_TIME_SCALE, duration / (MAX_STEPS * STABILITY))
+        r_max = round_down(mass / max(MIN_TIME_SCALE, duration / (MAX_STEPS * STABILITY)) * (1 - 1e-9))
         raise ParameterError(names["damping"], (
             f"damping {_g(damping)} N s/m on a {_g(mass)} kg body damps in {_g(t_d)} s (m/R): "
             f"the contact sticks and would need about {_g(steps)} integrator steps "
@@ -221,12 +232,14 @@ def _time_up(limit: float):
 @contextlib.contextmanager
 def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
            memory_limit: float | None = DEFAULT_MEMORY_LIMIT):
-    """Run the block within ``time_limit`` s of wall clock and ``memory_limit`` bytes more
-    memory than the process holds now (None or 0: no limit of that kind).
+    """Run the block within ``time_limit`` s of wall clock and ``memory_limit`` bytes of
+    memory for the whole process (None or 0: no limit of that kind).
 
-    The time limit is a SIGALRM timer (main thread, POSIX only); the memory limit is
-    RLIMIT_AS (Linux) and the budget the estimates are checked against. Exceeding either
-    raises ``SimulationError``; both are restored when the block ends.
+    The time limit is a SIGALRM timer (main thread, POSIX only). The memory limit is the
+    budget the estimates are checked against, and RLIMIT_AS (Linux): the address space is
+    capped at the limit, but never below what the process maps now plus
+    ``ADDRESS_HEADROOM``. Exceeding either raises ``SimulationError``; both are restored when
+    the block ends.
     """
     saved_memory = _Active.memory_limit
     _Active.memory_limit = memory_limit or math.inf
@@ -239,7 +252,7 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
     if memory_limit and _statm_bytes():
         import resource      # POSIX only: imported where it is used
         soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-        cap = int(_statm_bytes() + memory_limit)
+        cap = int(max(memory_limit, _statm_bytes() + ADDRESS_HEADROOM))
         if hard == resource.RLIM_INFINITY or cap < hard:
             resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
             restore.append(lambda: resource.setrlimit(resource.RLIMIT_AS, (soft, hard)))
@@ -268,9 +281,9 @@ def budget_of(args):
     return budget(args.time_limit, args.memory_limit * GB)
 
 
-__all__ = ["BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME", "BYTES_PER_STEP",
+__all__ = ["ADDRESS_HEADROOM", "BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME", "BYTES_PER_STEP",
            "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "KEYED_CHANNELS", "LONGEST_STEP",
            "MAX_FRAMES", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY", "add_budget_arguments",
            "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames", "check_memory",
            "check_scene", "contact_time", "cross_section", "damping_time", "frame_count",
-           "memory_limit", "size_text", "step_count"]
+           "memory_limit", "round_down", "size_text", "step_count"]
