@@ -41,6 +41,9 @@ MAX_STEPS = 200_000
 #: Shortest contact or damping time scale (s) that can be integrated: contact ends are
 #: located to 1e-9 s (``dynamics.EVENT_TOL``), so a contact must last a hundred times longer.
 MIN_TIME_SCALE = 1e-7
+#: Largest magnitude of any input number (SI units): the engine squares and multiplies them
+#: (norms, energies, clipped volumes), and beyond about 1e150 a square overflows float64.
+MAX_MAGNITUDE = 1e100
 #: Explicit Dormand-Prince steps are stable up to about this many time scales (its stability
 #: region reaches -3.3 on the real axis).
 STABILITY = 3.3
@@ -194,8 +197,33 @@ def check_dynamics(mass: float, radius: float, params, air_drag: float, duration
         f"{_g(MIN_TIME_SCALE)} s): raise the mass, lower kappa or shorten the duration"))
 
 
+def check_magnitudes(named) -> None:
+    """Refuse any number beyond ``MAX_MAGNITUDE`` in ``named``: (field, array-like) pairs."""
+    for field, values in named:
+        for v in (float(x) for x in list(_flat(values))):
+            if not abs(v) <= MAX_MAGNITUDE:
+                raise ParameterError(field, f"{_g(v)} is beyond {_g(MAX_MAGNITUDE)}, the largest "
+                                            f"number the engine computes with (SI units): use a "
+                                            f"smaller value")
+
+
+def _flat(values):
+    """Every number of a number, (nested) sequence or array."""
+    if hasattr(values, "reshape"):
+        return values.reshape(-1).tolist()
+    if isinstance(values, (list, tuple)):
+        return [v for item in values for v in _flat(item)]
+    return [values]
+
+
 def check_scene(scene) -> None:
-    """The command line's checks of a parsed ``scene.Scene``: frames, output memory, steps."""
+    """The command line's checks of a parsed ``scene.Scene``: magnitudes, frames, output
+    memory, steps."""
+    check_magnitudes([("gravity", scene.gravity), ("initial.position", scene.position),
+                      ("initial.velocity", scene.velocity),
+                      ("initial.angular_velocity", scene.angular_velocity),
+                      ("body.mesh", scene.body.bounding_radius)]
+                     + [(f"colliders[{i}].point", c.point) for i, c in enumerate(scene.colliders)])
     check_frames(scene.duration, scene.fps)
     steps = check_dynamics(scene.body.mass, scene.body.bounding_radius,
                            [scene.contact, *scene.segments], scene.air_drag, scene.duration,
@@ -283,7 +311,7 @@ def budget_of(args):
 
 __all__ = ["ADDRESS_HEADROOM", "BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME", "BYTES_PER_STEP",
            "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "KEYED_CHANNELS", "LONGEST_STEP",
-           "MAX_FRAMES", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY", "add_budget_arguments",
-           "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames", "check_memory",
+           "MAX_FRAMES", "MAX_MAGNITUDE", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY", "add_budget_arguments",
+           "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames", "check_magnitudes", "check_memory",
            "check_scene", "contact_time", "cross_section", "damping_time", "frame_count",
            "memory_limit", "round_down", "size_text", "step_count"]

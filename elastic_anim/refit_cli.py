@@ -39,6 +39,8 @@ def parse_targets(data) -> tuple[dict, list, bool, RefitOptions]:
         check_keys(m, path, {"contact", "kind", "position"})
         key = _key(m, path)
         moved[key] = json_vector(m.get("position"), f"{path}.position")
+    if not isinstance(d.get("pinned", []), list):
+        raise SceneError("pinned", "must be a list of {contact, kind}")
     pinned = [_key(json_object(p, f"pinned[{i}]"), f"pinned[{i}]") for i, p in enumerate(d.get("pinned", []))]
     mode = d.get("mode", "auto")
     if mode not in MODES:

@@ -241,7 +241,7 @@ def read_json(path: str, what: str):
             return json.load(fh)
     except FileNotFoundError:
         raise SceneError(what, f"file not found: {path}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise SceneError(what, f"not valid JSON: {exc}") from None
 
 

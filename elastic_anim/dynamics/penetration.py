@@ -32,6 +32,10 @@ class PlaneCollider:
         length = np.linalg.norm(n) if n.shape == (3,) else 0.0
         if n.shape != (3,) or not np.isfinite(n).all() or length < 1e-12:
             raise ParameterError("collider.normal", f"must be a non-zero 3-vector, got {normal!r}")
+        if not np.isfinite(length):
+            # its square overflows (a 1e200 normal is a direction too): scale it down first
+            n = n / np.abs(n).max()
+            length = np.linalg.norm(n)
         self.point = p
         self.normal = n / length
 
