@@ -78,6 +78,7 @@ class BakeJob:
         """Read and check every object, and its estimated cost against the budgets.
         Raises BakeInputError / ElasticAnimError naming it."""
         self.time_limit, memory_limit = budgets()
+        need = 0.0
         for name in self.names:
             obj = bpy.data.objects.get(name)
             try:
@@ -86,8 +87,9 @@ class BakeJob:
                 raise
             except (ElasticAnimError, BakeInputError) as err:
                 raise _named(name, err) from None
-            checks.check_cost(obj, inputs, memory_limit)
+            need += checks.check_cost(obj, inputs, memory_limit)
             self.items.append(_Item(obj, inputs))
+        checks.check_total_memory(len(self.items), need, memory_limit)
 
     def compute(self, progress) -> None:
         """The engine for every object (nothing is written; CancelledError stops it)."""

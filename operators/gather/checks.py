@@ -179,10 +179,11 @@ def frame_rate(obj, scene, settings) -> tuple[int, int, float]:
 COST_LABELS = {"mass": "Mass", "kappa": "Stiffness (kappa)", "damping": "Damping (R)"}
 
 
-def check_cost(obj, inputs, memory_limit: float) -> None:
+def check_cost(obj, inputs, memory_limit: float) -> float:
     """Refuse a bake whose estimated cost exceeds a limit (``elastic_anim.limits``): a contact
     too fast or too damped to integrate, too many steps, or more than ``memory_limit`` bytes
-    (0: no limit) of keyframes, shape keys and steps. The messages are the command line's."""
+    (0: no limit) of keyframes, shape keys and steps. The messages are the command line's.
+    Returns the estimated bytes."""
     try:
         steps = check_dynamics(inputs.body.mass, inputs.body.bounding_radius,
                                [inputs.contact, *inputs.segments], inputs.air_drag,
@@ -197,6 +198,17 @@ def check_cost(obj, inputs, memory_limit: float) -> None:
     except ParameterError as err:
         raise BakeInputError(f"'{obj.name}': {err}: set it under Elastic in the sidebar, or the "
                              "budgets in the add-on's preferences") from None
+    return need
+
+
+def check_total_memory(count: int, need: float, memory_limit: float) -> None:
+    """Refuse ``count`` objects whose estimates add up to more than ``memory_limit`` bytes (a
+    bake holds every object's result until it writes them all)."""
+    try:
+        check_memory(need, "Memory Limit", f"the {count} objects", "bake fewer objects at once",
+                     memory_limit or 0)
+    except ParameterError as err:
+        raise BakeInputError(f"{err}: the budget is in the add-on's preferences") from None
 
 
 def check_scene_transform(obj, scene) -> None:

@@ -88,3 +88,52 @@ def test_time_budget_ends_the_bake_and_changes_nothing(ext, scene, prefs):
     with pytest.raises(RuntimeError, match=r"took longer than the 1e-06 s time budget"):
         bpy.ops.elastic_anim.bake()
     assert_same(before, scene_state())
+
+
+# --------------------------------------------------------------------------- many objects
+#: Objects of the load test (bench/bench_many.py measures 200).
+MANY = 20
+
+
+def _many():
+    objs = [ball(f"M{i:02d}", (3.0 * (i % 5), 3.0 * (i // 5), 2.0)) for i in range(MANY)]
+    select_only(*objs, active=objs[0])
+    return objs
+
+
+def test_many_objects_bake_in_one_undo_step(ext, scene):
+    objs = _many()
+    bpy.ops.ed.undo_push(message="before the bake")
+    before = scene_state()
+    assert bpy.ops.elastic_anim.bake('EXEC_DEFAULT', True) == {'FINISHED'}
+    assert all(bpy.data.objects[o.name].elastic_anim.bake.baked for o in objs)
+    assert bpy.ops.ed.undo() == {'FINISHED'}           # one step back: none is baked
+    assert_same(before, scene_state())
+
+
+def test_many_objects_cancel_changes_nothing(ext, scene, monkeypatch):
+    _many()
+    before = scene_state()
+    bake_mod = mod("operators.bake.operator")
+    base = bake_mod.Progress
+
+    class StopHalfway(base):
+        def __call__(self, fraction):
+            result = base.__call__(self, fraction)
+            if fraction > 0.5:
+                self.cancelled = True
+                return True
+            return result
+    monkeypatch.setattr(bake_mod, "Progress", StopHalfway)
+    assert bpy.ops.elastic_anim.bake() == {'CANCELLED'}
+    assert_same(before, scene_state())
+
+
+def test_many_objects_over_the_memory_budget_change_nothing(ext, scene, prefs):
+    objs = _many()
+    need = mod("elastic_anim.limits").bake_memory(48, len(objs[0].data.vertices), False, 0)
+    prefs.memory_limit = need * (MANY - 0.5) / mod("elastic_anim.limits").GB
+    before = scene_state()
+    with pytest.raises(RuntimeError, match=rf"the {MANY} objects need about .*, more than"):
+        bpy.ops.elastic_anim.bake()
+    assert_same(before, scene_state())
