@@ -216,6 +216,26 @@ def _flat(values):
     return [values]
 
 
+def impact_speed(velocity, angular_velocity, gravity, radius: float, heights) -> float:
+    """Bound (m/s) on how fast a point of the body meets a collider: launch speed, free fall
+    from the highest start ``heights`` (m, of the centre above each plane), and spin."""
+    g = math.hypot(*gravity)
+    fall = max([0.0, *heights])
+    return (math.sqrt(math.hypot(*velocity) ** 2 + 2.0 * g * fall)
+            + math.hypot(*angular_velocity) * radius)
+
+
+def check_speed(radius: float, speed: float, field: str = "initial.velocity") -> None:
+    """Refuse a body that crosses its own size (``radius`` m) faster than ``MIN_TIME_SCALE``
+    at ``speed`` m/s (``impact_speed``): no step of the contact could resolve it."""
+    fastest = radius / MIN_TIME_SCALE
+    if speed > fastest:
+        raise ParameterError(field, f"the body meets the collider at up to {_g(speed)} m/s and "
+                                    f"crosses its {_g(radius)} m size in {_g(radius / speed)} s; "
+                                    f"at most {_g(fastest)} m/s can be integrated: lower the "
+                                    f"launch velocity, spin, gravity or drop height")
+
+
 def check_scene(scene) -> None:
     """The command line's checks of a parsed ``scene.Scene``: magnitudes, frames, output
     memory, steps."""
@@ -225,6 +245,10 @@ def check_scene(scene) -> None:
                       ("body.mesh", scene.body.bounding_radius)]
                      + [(f"colliders[{i}].point", c.point) for i, c in enumerate(scene.colliders)])
     check_frames(scene.duration, scene.fps)
+    heights = [float((scene.position - c.point) @ c.normal) for c in scene.colliders]
+    check_speed(scene.body.bounding_radius, impact_speed(scene.velocity, scene.angular_velocity,
+                                                         scene.gravity, scene.body.bounding_radius,
+                                                         heights))
     steps = check_dynamics(scene.body.mass, scene.body.bounding_radius,
                            [scene.contact, *scene.segments], scene.air_drag, scene.duration,
                            scene.rtol, {"mass": "body.mass", "kappa": "contact.kappa",
@@ -312,6 +336,6 @@ def budget_of(args):
 __all__ = ["ADDRESS_HEADROOM", "BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME", "BYTES_PER_STEP",
            "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "KEYED_CHANNELS", "LONGEST_STEP",
            "MAX_FRAMES", "MAX_MAGNITUDE", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY", "add_budget_arguments",
-           "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames", "check_magnitudes", "check_memory",
-           "check_scene", "contact_time", "cross_section", "damping_time", "frame_count",
+           "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames", "check_magnitudes", "check_memory", "check_speed",
+           "check_scene", "contact_time", "cross_section", "damping_time", "frame_count", "impact_speed",
            "memory_limit", "round_down", "size_text", "step_count"]

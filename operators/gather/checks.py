@@ -13,7 +13,7 @@ import numpy as np
 from ...elastic_anim.bem import NU_MAX
 from ...elastic_anim.errors import ParameterError
 from ...elastic_anim.limits import (BYTES_PER_KEYFRAME, KEYED_CHANNELS, bake_memory, check_dynamics,
-                                    check_frames, check_memory)
+                                    check_frames, check_memory, check_speed, impact_speed)
 from .errors import BakeInputError, MeshInputError
 
 #: Meshes with more vertices than this are refused (the squash and the proxy would take hours
@@ -185,6 +185,10 @@ def check_cost(obj, inputs, memory_limit: float) -> float:
     (0: no limit) of keyframes, shape keys and steps. The messages are the command line's.
     Returns the estimated bytes."""
     try:
+        radius = inputs.body.bounding_radius
+        height = float((inputs.body.center_of_mass - inputs.plane_point) @ inputs.plane_normal)
+        check_speed(radius, impact_speed(inputs.velocity, inputs.angular_velocity,
+                                         inputs.gravity, radius, [height]), "Velocity")
         steps = check_dynamics(inputs.body.mass, inputs.body.bounding_radius,
                                [inputs.contact, *inputs.segments], inputs.air_drag,
                                inputs.duration, names=COST_LABELS)

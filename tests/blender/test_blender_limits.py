@@ -2,10 +2,13 @@
 written; the time and memory budgets of the add-on's preferences. A refused bake reports an
 error and changes nothing."""
 
+import os
 import time
 
 import bpy
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from robust_helpers import assert_same, ball, mod, scene_state, select_only
 
@@ -137,3 +140,51 @@ def test_many_objects_over_the_memory_budget_change_nothing(ext, scene, prefs):
     with pytest.raises(RuntimeError, match=rf"the {MANY} objects need about .*, more than"):
         bpy.ops.elastic_anim.bake()
     assert_same(before, scene_state())
+
+
+# --------------------------------------------------------------------------- settings fuzz
+#: Settings examples in CI; ELASTIC_ANIM_FUZZ_EXAMPLES raises it (e.g. 300).
+SETTINGS_EXAMPLES = max(int(os.environ.get("ELASTIC_ANIM_FUZZ_EXAMPLES", 0)), 16)
+#: The time budget (s) of the fuzzed bakes: each must end by itself well within the test.
+FUZZ_TIME_LIMIT = 5.0
+SETTINGS_OUTCOMES = []
+
+
+def _magnitude():
+    return st.builds(lambda s, m, e: s * m * 10.0 ** e, st.sampled_from([1.0, 1.0, -1.0]),
+                     st.floats(1.0, 9.99), st.integers(-30, 30))
+
+
+@settings(max_examples=SETTINGS_EXAMPLES, deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(st.dictionaries(st.sampled_from(["mass", "kappa", "damping", "air_drag"]), _magnitude(),
+                       min_size=1, max_size=3),
+       st.lists(st.one_of(st.floats(-5.0, 5.0), _magnitude()), min_size=3, max_size=3),
+       st.integers(2, 3000))
+def _fuzzed_settings_bake(values, velocity, frames):
+    bpy.context.scene.frame_end = frames
+    obj = ball("Fuzz", (0.0, 0.0, 2.0))
+    for name, value in values.items():
+        obj.elastic_anim[name] = value            # ID properties: RNA's ranges are not applied
+    obj.elastic_anim["initial_velocity"] = velocity
+    select_only(obj)
+    before = scene_state()
+    t0 = time.perf_counter()
+    try:
+        bpy.ops.elastic_anim.bake()
+        ok = True
+    except RuntimeError as err:
+        assert str(err).startswith("Error: ") and "Traceback" not in str(err)
+        assert_same(before, scene_state())
+        ok = False
+    assert time.perf_counter() - t0 < REFUSE_SECONDS
+    SETTINGS_OUTCOMES.append(ok)
+    bpy.data.objects.remove(obj)
+
+
+def test_fuzzed_settings_bake_or_refuse_quickly(ext, scene, prefs):
+    prefs.time_limit = FUZZ_TIME_LIMIT
+    SETTINGS_OUTCOMES.clear()
+    _fuzzed_settings_bake()
+    print(f"fuzz settings: {len(SETTINGS_OUTCOMES)} bakes, {sum(SETTINGS_OUTCOMES)} baked")
+    assert len(SETTINGS_OUTCOMES) >= SETTINGS_EXAMPLES // 2

@@ -168,20 +168,27 @@ def plausible(draw):
     return doc
 
 
+def _holds(node, key) -> bool:
+    """Whether ``node`` (a dict or list) has ``key`` (earlier mutations change the types)."""
+    if isinstance(node, dict):
+        return key in node
+    return isinstance(node, list) and isinstance(key, int) and key < len(node)
+
+
 def put(doc, path, value):
     node = doc
     for k in path[:-1]:
-        if isinstance(node, dict) and k in node or isinstance(node, list) and k < len(node):
-            node = node[k]
-        else:
+        if not _holds(node, k):
             return                                    # an earlier mutation replaced a parent
-    if not isinstance(node, (dict, list)) or (isinstance(node, list) and path[-1] >= len(node)):
+        node = node[k]
+    last = path[-1]
+    if not (isinstance(node, dict) or _holds(node, last)):
         return
     if value == "__delete__":
         if isinstance(node, dict):
-            node.pop(path[-1], None)
+            node.pop(last, None)
         return
-    node[path[-1]] = value
+    node[last] = value
 
 
 def _huge_text(kind: str, n: int) -> str:
