@@ -31,6 +31,7 @@ import math
 import os
 import signal
 import threading
+import warnings
 
 from .errors import ParameterError, SimulationError
 
@@ -291,7 +292,8 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
     budget the estimates are checked against, and RLIMIT_AS (Linux): the address space is
     capped at the limit, but never below what the process maps now plus
     ``ADDRESS_HEADROOM``. Exceeding either raises ``SimulationError``; both are restored when
-    the block ends.
+    the block ends. numpy's RuntimeWarnings (overflow, invalid value) are silenced inside: a
+    command line run says one line on stderr, and every result is checked to be finite.
     """
     saved_memory = _Active.memory_limit
     _Active.memory_limit = memory_limit or math.inf
@@ -308,6 +310,10 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
         if hard == resource.RLIM_INFINITY or cap < hard:
             resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
             restore.append(lambda: resource.setrlimit(resource.RLIMIT_AS, (soft, hard)))
+    quiet = warnings.catch_warnings()
+    quiet.__enter__()
+    warnings.simplefilter("ignore", RuntimeWarning)
+    restore.append(lambda: quiet.__exit__(None, None, None))
     try:
         yield
     except MemoryError:
