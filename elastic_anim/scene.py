@@ -15,6 +15,7 @@ import numpy as np
 
 from .dynamics import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, DEFAULT_FRICTION, ContactParams, PlaneCollider
 from .errors import MeshError, SceneError
+from .limits import check_scene
 from .mesh import ElasticBody, icosphere
 
 SCENE_VERSION = 1
@@ -252,14 +253,16 @@ def read_json(path: str, what: str):
             return json.load(fh)
     except FileNotFoundError:
         raise SceneError(what, f"file not found: {path}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise SceneError(what, f"not valid JSON: {exc}") from None
 
 
 def load_scene(path: str) -> Scene:
     """Read and parse SCENE.json at ``path``."""
     data = read_json(path, "scene")
-    return parse_scene(data, os.path.dirname(os.path.abspath(path)))
+    scene = parse_scene(data, os.path.dirname(os.path.abspath(path)))
+    check_scene(scene)
+    return scene
 
 
 def _list(a) -> list:

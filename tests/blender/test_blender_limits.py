@@ -1,0 +1,190 @@
+"""Limits in Blender: the command line's estimates and messages, checked before anything is
+written; the time and memory budgets of the add-on's preferences. A refused bake reports an
+error and changes nothing."""
+
+import os
+import time
+
+import bpy
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from robust_helpers import assert_same, ball, mod, scene_state, select_only
+
+#: A refused bake must answer within this many seconds (it is refused before integrating).
+REFUSE_SECONDS = 15.0
+
+
+def _prefs():
+    return bpy.context.preferences.addons[mod("ui.preferences").ADDON_PACKAGE].preferences
+
+
+@pytest.fixture
+def prefs(ext):
+    p = _prefs()
+    saved = p.time_limit, p.memory_limit
+    yield p
+    p.time_limit, p.memory_limit = saved
+
+
+def _tiny_mass(obj):
+    obj.elastic_anim["mass"] = 1e-30          # an ID property: RNA's range is not applied
+    obj.elastic_anim.damping = 0.0            # else the damping time m/R is the shorter one
+    return r"'Ball': Mass: a 1e-30 kg body .* time scale .*raise the mass, lower kappa"
+
+
+def _sticky(obj):
+    obj.elastic_anim["damping"] = 1e30
+    return r"'Ball': Damping \(R\): damping 1e\+30 N s/m .*sticks.*lower damping to at most"
+
+
+def _million_frames(obj):
+    obj.elastic_anim.use_scene_range = False
+    obj.elastic_anim["frame_start"], obj.elastic_anim["frame_end"] = 1, 2_000_000_000
+    return r"'Ball': Frame range: .* frames .*at most 1e\+06 frames per bake"
+
+
+CASES = {"tiny_mass": _tiny_mass, "sticky": _sticky, "million_frames": _million_frames}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_extreme_settings_are_refused_and_change_nothing(ext, scene, case):
+    other = ball("Other", (10.0, 0.0, 2.0))
+    assert bpy.ops.elastic_anim.bake(object_name="Other") == {'FINISHED'}
+    obj = ball("Ball", (0.0, 0.0, 2.0))
+    message = CASES[case](obj)
+    select_only(obj)
+    before = scene_state()
+    t0 = time.perf_counter()
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.elastic_anim.bake()
+    assert time.perf_counter() - t0 < REFUSE_SECONDS
+    assert_same(before, scene_state())
+    assert other.elastic_anim.bake.baked
+
+
+def test_preferences_have_the_command_line_defaults(ext, engine, prefs):
+    limits = engine.limits
+    assert prefs.time_limit == pytest.approx(limits.DEFAULT_TIME_LIMIT)
+    assert prefs.memory_limit == pytest.approx(limits.DEFAULT_MEMORY_LIMIT / limits.GB)
+
+
+def test_memory_budget_refuses_before_writing(ext, scene, prefs):
+    obj = ball("Ball", (0.0, 0.0, 2.0), deform=True)
+    prefs.memory_limit = 1e-4                  # 100 kB: less than the shape keys need
+    select_only(obj)
+    before = scene_state()
+    with pytest.raises(RuntimeError, match=r"'Ball': Memory Limit: 48 frames of 42-vertex "
+                                           r"shape keys need about .* memory budget"):
+        bpy.ops.elastic_anim.bake()
+    assert_same(before, scene_state())
+    prefs.memory_limit = 4.0
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+
+
+def test_time_budget_ends_the_bake_and_changes_nothing(ext, scene, prefs):
+    obj = ball("Ball", (0.0, 0.0, 2.0))
+    prefs.time_limit = 1e-6
+    select_only(obj)
+    before = scene_state()
+    with pytest.raises(RuntimeError, match=r"took longer than the 1e-06 s time budget"):
+        bpy.ops.elastic_anim.bake()
+    assert_same(before, scene_state())
+
+
+# --------------------------------------------------------------------------- many objects
+#: Objects of the load test (bench/bench_many.py measures 200).
+MANY = 20
+
+
+def _many():
+    objs = [ball(f"M{i:02d}", (3.0 * (i % 5), 3.0 * (i // 5), 2.0)) for i in range(MANY)]
+    select_only(*objs, active=objs[0])
+    return objs
+
+
+def test_many_objects_bake_in_one_undo_step(ext, scene):
+    objs = _many()
+    bpy.ops.ed.undo_push(message="before the bake")
+    before = scene_state()
+    assert bpy.ops.elastic_anim.bake('EXEC_DEFAULT', True) == {'FINISHED'}
+    assert all(bpy.data.objects[o.name].elastic_anim.bake.baked for o in objs)
+    assert bpy.ops.ed.undo() == {'FINISHED'}           # one step back: none is baked
+    assert_same(before, scene_state())
+
+
+def test_many_objects_cancel_changes_nothing(ext, scene, monkeypatch):
+    _many()
+    before = scene_state()
+    bake_mod = mod("operators.bake.operator")
+    base = bake_mod.Progress
+
+    class StopHalfway(base):
+        def __call__(self, fraction):
+            result = base.__call__(self, fraction)
+            if fraction > 0.5:
+                self.cancelled = True
+                return True
+            return result
+    monkeypatch.setattr(bake_mod, "Progress", StopHalfway)
+    assert bpy.ops.elastic_anim.bake() == {'CANCELLED'}
+    assert_same(before, scene_state())
+
+
+def test_many_objects_over_the_memory_budget_change_nothing(ext, scene, prefs):
+    objs = _many()
+    need = mod("elastic_anim.limits").bake_memory(48, len(objs[0].data.vertices), False, 0)
+    prefs.memory_limit = need * (MANY - 0.5) / mod("elastic_anim.limits").GB
+    before = scene_state()
+    with pytest.raises(RuntimeError, match=rf"the {MANY} objects need about .*, more than"):
+        bpy.ops.elastic_anim.bake()
+    assert_same(before, scene_state())
+
+
+# --------------------------------------------------------------------------- settings fuzz
+#: Settings examples in CI; ELASTIC_ANIM_FUZZ_EXAMPLES raises it (e.g. 300).
+SETTINGS_EXAMPLES = max(int(os.environ.get("ELASTIC_ANIM_FUZZ_EXAMPLES", 0)), 16)
+#: The time budget (s) of the fuzzed bakes: each must end by itself well within the test.
+FUZZ_TIME_LIMIT = 5.0
+SETTINGS_OUTCOMES = []
+
+
+def _magnitude():
+    return st.builds(lambda s, m, e: s * m * 10.0 ** e, st.sampled_from([1.0, 1.0, -1.0]),
+                     st.floats(1.0, 9.99), st.integers(-30, 30))
+
+
+@settings(max_examples=SETTINGS_EXAMPLES, deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(st.dictionaries(st.sampled_from(["mass", "kappa", "damping", "air_drag"]), _magnitude(),
+                       min_size=1, max_size=3),
+       st.lists(st.one_of(st.floats(-5.0, 5.0), _magnitude()), min_size=3, max_size=3),
+       st.integers(2, 3000))
+def _fuzzed_settings_bake(values, velocity, frames):
+    bpy.context.scene.frame_end = frames
+    obj = ball("Fuzz", (0.0, 0.0, 2.0))
+    for name, value in values.items():
+        obj.elastic_anim[name] = value            # ID properties: RNA's ranges are not applied
+    obj.elastic_anim["initial_velocity"] = velocity
+    select_only(obj)
+    before = scene_state()
+    t0 = time.perf_counter()
+    try:
+        bpy.ops.elastic_anim.bake()
+        ok = True
+    except RuntimeError as err:
+        assert str(err).startswith("Error: ") and "Traceback" not in str(err)
+        assert_same(before, scene_state())
+        ok = False
+    assert time.perf_counter() - t0 < REFUSE_SECONDS
+    SETTINGS_OUTCOMES.append(ok)
+    bpy.data.objects.remove(obj)
+
+
+def test_fuzzed_settings_bake_or_refuse_quickly(ext, scene, prefs):
+    prefs.time_limit = FUZZ_TIME_LIMIT
+    SETTINGS_OUTCOMES.clear()
+    _fuzzed_settings_bake()
+    print(f"fuzz settings: {len(SETTINGS_OUTCOMES)} bakes, {sum(SETTINGS_OUTCOMES)} baked")
+    assert len(SETTINGS_OUTCOMES) >= SETTINGS_EXAMPLES // 2
