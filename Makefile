@@ -48,7 +48,7 @@ dist: venv             ## the zips of all four platforms
 # Blender tests on every Blender of the matrix. All venvs are made first, so a pinned bpy that
 # has left the package index stops the run before any test.
 test: venvs
-	$(MAKE) --no-print-directory test-engine build test-matrix test-window
+	$(MAKE) --no-print-directory lint test-engine build test-matrix test-window
 
 test-engine: test-engine-311 test-engine-313
 
@@ -82,7 +82,7 @@ $(eval $(call blender_rule,50,.venv))
 $(eval $(call blender_rule,52,.venv-bpy52))
 $(eval $(call blender_rule,53,.venv-bpy53))
 
-lint: venv             ## ruff (configured in ruff.toml); not part of `make test` yet
+lint: venv             ## ruff (configured in ruff.toml); the first step of `make test`
 	$(PY) -m ruff --version >/dev/null 2>&1 || $(PY) -m pip install --disable-pip-version-check -q -r requirements-lint.txt
 	$(PY) -m ruff check .
 

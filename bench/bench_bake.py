@@ -32,12 +32,14 @@ import types
 USER_DIR = tempfile.mkdtemp(prefix="elastic_anim_bench_user_")
 os.environ["BLENDER_USER_RESOURCES"] = USER_DIR      # before bpy is imported
 
-import bpy  # noqa: E402
 import numpy as np  # noqa: E402
+
+import bpy  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tools"))
 import extension_zip  # noqa: E402
+
 EXT = "bl_ext.user_default.elastic_anim"
 FPS = 24
 

@@ -25,8 +25,7 @@ import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from elastic_anim.bem import (ContactDeformer, ElastostaticBEM, Squash, assemble,  # noqa: E402
-                              build_proxy, clear_memory_cache)
+from elastic_anim.bem import ContactDeformer, ElastostaticBEM, Squash, assemble, build_proxy, clear_memory_cache  # noqa: E402
 from elastic_anim.dynamics import PlaneCollider  # noqa: E402
 from elastic_anim.mesh import ElasticBody  # noqa: E402
 

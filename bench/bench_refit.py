@@ -22,6 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import bench_simulate  # noqa: E402  (bench/ is on sys.path above)
+
 from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run, simulate  # noqa: E402
 from elastic_anim.mesh import ElasticBody, icosphere  # noqa: E402
 from elastic_anim.refit import RefitOptions, refit, targets_from_moves  # noqa: E402

@@ -39,8 +39,7 @@ import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from elastic_anim.bem import (Squash, build_proxy, clear_memory_cache,  # noqa: E402
-                              interpolation_matrix)
+from elastic_anim.bem import Squash, build_proxy, clear_memory_cache, interpolation_matrix  # noqa: E402
 from elastic_anim.dynamics import ContactParams, PlaneCollider, simulate  # noqa: E402
 from elastic_anim.mesh import ElasticBody  # noqa: E402
 

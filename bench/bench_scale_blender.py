@@ -18,6 +18,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_bake  # noqa: E402  (sets BLENDER_USER_RESOURCES before bpy is imported)
+
 import bpy  # noqa: E402
 
 

@@ -13,10 +13,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from elastic_anim.dynamics import PlaneCollider  # noqa: E402
-from elastic_anim.dynamics import ContactParams  # noqa: E402
+from elastic_anim.dynamics import (
+    ContactParams,  # noqa: E402
+    PlaneCollider,  # noqa: E402
+    simulate,  # noqa: E402
+)
 from elastic_anim.mesh import ElasticBody, icosphere  # noqa: E402
-from elastic_anim.dynamics import simulate  # noqa: E402
 
 
 def run(subdivisions: int, repeats: int = 3) -> dict:

@@ -3,8 +3,7 @@
 Pure numpy/scipy (trimesh only for file loading); never imports bpy.
 """
 
-from .errors import (CancelledError, ElasticAnimError, MeshError, ParameterError,
-                     SceneError, SimulationError)
+from .errors import CancelledError, ElasticAnimError, MeshError, ParameterError, SceneError, SimulationError
 
 __version__ = "0.1.0"
 

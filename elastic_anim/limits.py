@@ -304,7 +304,7 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
         signal.setitimer(signal.ITIMER_REAL, time_limit)
         restore.append(lambda: (signal.setitimer(signal.ITIMER_REAL, 0), signal.signal(signal.SIGALRM, old)))
     if memory_limit and _statm_bytes():
-        import resource      # POSIX only: imported where it is used
+        import resource  # POSIX only: imported where it is used
         soft, hard = resource.getrlimit(resource.RLIMIT_AS)
         cap = int(max(memory_limit, _statm_bytes() + ADDRESS_HEADROOM))
         if hard == resource.RLIM_INFINITY or cap < hard:
@@ -339,9 +339,12 @@ def budget_of(args):
     return budget(args.time_limit, args.memory_limit * GB)
 
 
-__all__ = ["ADDRESS_HEADROOM", "BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME", "BYTES_PER_STEP",
-           "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "KEYED_CHANNELS", "LONGEST_STEP",
-           "MAX_FRAMES", "MAX_MAGNITUDE", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY", "add_budget_arguments",
-           "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames", "check_magnitudes", "check_memory", "check_speed",
-           "check_scene", "contact_time", "cross_section", "damping_time", "frame_count", "impact_speed",
-           "memory_limit", "round_down", "size_text", "step_count"]
+__all__ = [
+    "ADDRESS_HEADROOM", "BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME",
+    "BYTES_PER_STEP", "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "KEYED_CHANNELS",
+    "LONGEST_STEP", "MAX_FRAMES", "MAX_MAGNITUDE", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY",
+    "add_budget_arguments", "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames",
+    "check_magnitudes", "check_memory", "check_speed", "check_scene", "contact_time",
+    "cross_section", "damping_time", "frame_count", "impact_speed", "memory_limit", "round_down",
+    "size_text", "step_count",
+]

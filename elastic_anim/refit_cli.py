@@ -20,8 +20,16 @@ import numpy as np
 from .dynamics import BounceModel, initial_state, run
 from .errors import SceneError
 from .refit import MAX_DEFLECTION_DEG, MODES, RefitOptions, marker_order, refit, targets_from_moves
-from .scene import (check_keys, json_number, json_object, json_vector, load_scene, read_json,
-                    trajectory_to_json, write_json)
+from .scene import (
+    check_keys,
+    json_number,
+    json_object,
+    json_vector,
+    load_scene,
+    read_json,
+    trajectory_to_json,
+    write_json,
+)
 
 
 def parse_targets(data) -> tuple[dict, list, bool, RefitOptions]:

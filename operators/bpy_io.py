@@ -8,8 +8,9 @@ and through slots, layers, strips and channelbags on 4.4+ (5.0 removed ``action.
 
 from __future__ import annotations
 
-import bpy
 import numpy as np
+
+import bpy
 
 #: ``Keyframe.interpolation`` enum values for ``foreach_set``.
 INTERPOLATION = {'CONSTANT': 0, 'LINEAR': 1, 'BEZIER': 2}

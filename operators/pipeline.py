@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import dataclasses
 
-import bpy
 import numpy as np
+
+import bpy
 
 from ..elastic_anim.dynamics import ContactPhase, PlaneCollider, params_for_contact
 from ..elastic_anim.dynamics import simulate as engine_simulate

@@ -127,8 +127,9 @@ def main(argv=None) -> int:
     user = tempfile.mkdtemp(prefix="elastic_anim_demo_user_")
     os.environ["BLENDER_USER_RESOURCES"] = user    # before bpy is imported
     try:
-        import bpy
         import numpy as np
+
+        import bpy
 
         log(f"installing {os.path.relpath(zip_path, ROOT)} into a throwaway user folder")
         bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
@@ -171,7 +172,7 @@ def main(argv=None) -> int:
              f"(kappa = {ball.elastic_anim.kappa:.0f} N/m³, R = {ball.elastic_anim.damping:g} N s/m)")
         log(f"wrote {os.path.relpath(png, ROOT)}")
 
-        import demo_refit      # tools/ is on sys.path (this script's folder)
+        import demo_refit  # tools/ is on sys.path (this script's folder)
         refit_png = demo_refit.run(bpy, ball, out, log)["png"]
         log(f"wrote {os.path.relpath(refit_png, ROOT)}")
     finally:

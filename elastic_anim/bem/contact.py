@@ -22,8 +22,8 @@ import scipy.sparse as sp
 from ..errors import ParameterError, SimulationError
 from .cache import cached_compliance, compliance_key
 from .geometry import as_mesh
-from .rigid import RigidBody
 from .material import check_material
+from .rigid import RigidBody
 from .solver import ElastostaticBEM
 
 MAX_ACTIVE_SET_ITERATIONS = 100

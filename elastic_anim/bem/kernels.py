@@ -56,7 +56,7 @@ def kelvin_stack(dx: np.ndarray, n: np.ndarray, wj: np.ndarray, nu: float) -> np
     gtdb = gtd * b
     ee = np.empty(shape)
     tmp = np.empty(shape)
-    for row, (k, l) in enumerate(U_PAIRS):
+    for row, (k, l) in enumerate(U_PAIRS):     # noqa: E741 (the index pair k, l of the Kelvin kernel)
         np.multiply(e[k], e[l], out=ee)
         if k == l:
             np.multiply(gtd3, ee, out=out[6 + 4 * k])

@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from .. import rotation as rot
+from ..errors import CancelledError
 from .contact import ContactDeformer
 from .proxy import build_proxy, interpolation_matrix
-from ..errors import CancelledError
 
 #: clamp candidates: render vertices within this times the largest proxy displacement
 #: along the normal (a hair over 1, so rounding cannot leave one out)

@@ -17,12 +17,21 @@ from .force import tangent_basis
 from .model import BounceModel
 from .penetration import ClippingMesh, Penetration, PlaneCollider
 from .simulation import initial_state, params_for_contact, run, simulate
-from .state import (CONTACT_MODELS, DEFAULT_CONTACT_MODEL, DEFAULT_FRICTION, MAX_PHASES, ContactParams,
-                    ContactPhase, FlightPhase, State)
+from .state import (
+                    CONTACT_MODELS,
+                    DEFAULT_CONTACT_MODEL,
+                    DEFAULT_FRICTION,
+                    MAX_PHASES,
+                    ContactParams,
+                    ContactPhase,
+                    FlightPhase,
+                    State,
+)
 from .trajectory import Contact, Trajectory
 
 __all__ = [
-    "CLIP_BAND", "CONTACT_MODELS", "DEFAULT_CONTACT_MODEL", "DEFAULT_FRICTION", "EVENT_TOL", "MAX_PHASES", "BounceModel", "ClippingMesh", "Contact", "ContactParams",
-    "ContactPhase", "FlightPhase", "Penetration", "PlaneCollider", "State", "Trajectory",
-    "initial_state", "params_for_contact", "run", "simulate", "tangent_basis",
+    "CLIP_BAND", "CONTACT_MODELS", "DEFAULT_CONTACT_MODEL", "DEFAULT_FRICTION", "EVENT_TOL",
+    "MAX_PHASES", "BounceModel", "ClippingMesh", "Contact", "ContactParams", "ContactPhase",
+    "FlightPhase", "Penetration", "PlaneCollider", "State", "Trajectory", "initial_state",
+    "params_for_contact", "run", "simulate", "tangent_basis",
 ]

@@ -24,8 +24,16 @@ import numpy as np
 from .. import rotation as rot
 from ..errors import SimulationError
 from .force import PAPER_STATE, contact_force
-from .integrator import (NONFINITE_FACTOR, bracket_root, dopri_step, error_norm, grow_factor, hermite_cubic,
-                         hermite_quintic, shrink_factor)
+from .integrator import (
+    NONFINITE_FACTOR,
+    bracket_root,
+    dopri_step,
+    error_norm,
+    grow_factor,
+    hermite_cubic,
+    hermite_quintic,
+    shrink_factor,
+)
 from .state import MAX_STEPS_PER_CONTACT, Deadline
 
 #: Event times are resolved to this width (s).

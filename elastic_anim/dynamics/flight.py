@@ -164,7 +164,9 @@ def safe_time(model, s, t_end: float, t: float | None = None) -> float:
 
 def bracket_flight(model, s, a: float, b: float) -> float:
     """Shrink [a, b] with height(a) >= 0 > height(b) to EVENT_TOL; return a (V = 0 there)."""
-    f = lambda tt: flight_height(model, s, tt)[0]
+    def f(tt):
+        return flight_height(model, s, tt)[0]
+
     a, _ = bracket_root(f, a, f(a), b, f(b), EVENT_TOL)
     return a
 

@@ -8,10 +8,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .. import rotation as rot
-from .model import BounceModel
-from .state import DEFAULT_CONTACT_MODEL, MAX_PHASES, ContactParams, FlightPhase, State
 from ..errors import CancelledError, ParameterError, SimulationError
 from ..limits import check_dynamics
+from .model import BounceModel
+from .state import DEFAULT_CONTACT_MODEL, MAX_PHASES, ContactParams, FlightPhase, State
 from .trajectory import Trajectory
 
 

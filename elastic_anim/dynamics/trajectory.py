@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import rotation as rot
+from .integrator import hermite_cubic, hermite_quintic
 from .model import BounceModel
 from .state import ContactPhase, FlightPhase
-from .integrator import hermite_cubic, hermite_quintic
 
 
 @dataclass

@@ -16,8 +16,7 @@ segment's problem), ``fits`` (launch and sequential fits), ``joint`` (joint fit)
 
 from .driver import refit
 from .lsq import levenberg_marquardt
-from .markers import (KINDS, Marker, extract_markers, marker_order, path_length_at, redistribute,
-                      targets_from_moves)
+from .markers import KINDS, Marker, extract_markers, marker_order, path_length_at, redistribute, targets_from_moves
 from .options import MAX_DEFLECTION_DEG, MODES, RefitOptions, RefitResult
 
 __all__ = [

@@ -15,8 +15,15 @@ import numpy as np
 from ..dynamics import BounceModel, State
 from .lsq import levenberg_marquardt
 from .options import RefitOptions
-from .segments import (EPS, MISSING_RESIDUAL, SegmentLayout, SegmentRunner, SegmentTargets,
-                       refit_horizon, segment_problem)
+from .segments import (
+    EPS,
+    MISSING_RESIDUAL,
+    SegmentLayout,
+    SegmentRunner,
+    SegmentTargets,
+    refit_horizon,
+    segment_problem,
+)
 
 #: A fit stops when a step would move the scaled residual norm by less than this fraction of
 #: the tolerance (a plateau of unreachable targets).

@@ -18,7 +18,7 @@ def _clearable(obj) -> bool:
 
 
 class ELASTIC_ANIM_OT_clear_bake(bpy.types.Operator):
-    """Remove the bake of the active object and of every selected baked object, and give them back their previous action, rotation mode and transform"""
+    """Remove the bake of the active object and of every selected baked object, and give them back their previous action, rotation mode and transform"""  # noqa: E501 (Blender shows the docstring as one tooltip)
 
     bl_idname = idnames.CLEAR_BAKE
     bl_label = "Clear Elastic Bake"

@@ -41,7 +41,7 @@ def _bakeable(obj) -> bool:
 
 
 class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
-    """Simulate the bounce of the active object and of every selected enabled object, and bake it onto keyframes (Esc cancels)"""
+    """Simulate the bounce of the active object and of every selected enabled object, and bake it onto keyframes (Esc cancels)"""  # noqa: E501 (Blender shows the docstring as one tooltip)
 
     bl_idname = idnames.BAKE
     bl_label = "Bake Elastic Bounce"

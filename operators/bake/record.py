@@ -8,8 +8,10 @@ reference to Blender data is kept between operator calls.
 
 from __future__ import annotations
 
-import bpy
 import numpy as np
+
+import bpy
+
 from mathutils import Euler, Matrix, Quaternion
 
 from .. import bpy_io

@@ -7,13 +7,22 @@ solid) with a message that names the object and says what to do in Blender.
 
 from __future__ import annotations
 
-import bpy
 import numpy as np
+
+import bpy
 
 from ...elastic_anim.bem import NU_MAX
 from ...elastic_anim.errors import ParameterError
-from ...elastic_anim.limits import (BYTES_PER_KEYFRAME, KEYED_CHANNELS, bake_memory, check_dynamics,
-                                    check_frames, check_memory, check_speed, impact_speed)
+from ...elastic_anim.limits import (
+    BYTES_PER_KEYFRAME,
+    KEYED_CHANNELS,
+    bake_memory,
+    check_dynamics,
+    check_frames,
+    check_memory,
+    check_speed,
+    impact_speed,
+)
 from .errors import BakeInputError, MeshInputError
 
 #: Meshes with more vertices than this are refused (the squash and the proxy would take hours

@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
-import bpy
 import numpy as np
+
+import bpy
 
 from .. import bpy_io
 from .errors import BakeInputError

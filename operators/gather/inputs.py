@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 
-import bpy
 import numpy as np
+
+import bpy
 
 from ...elastic_anim.dynamics import ContactParams
 from ...elastic_anim.errors import MeshError

@@ -16,9 +16,11 @@ deselected); in Edit Mode the edit mesh is changed the same way through ``bmesh`
 
 from __future__ import annotations
 
-import bmesh
-import bpy
 import numpy as np
+
+import bpy
+
+import bmesh
 
 from ...ui import idnames
 from ..selection import object_name_property, target_object
@@ -98,7 +100,7 @@ def select_edges(obj: bpy.types.Object, edges: np.ndarray) -> None:
 
 
 class ELASTIC_ANIM_OT_select_problem_edges(bpy.types.Operator):
-    """Select the edges that keep the mesh from being closed (holes, edges with more than two faces, flipped faces); Tab into Edit Mode to see them"""
+    """Select the edges that keep the mesh from being closed (holes, edges with more than two faces, flipped faces); Tab into Edit Mode to see them"""  # noqa: E501 (Blender shows the docstring as one tooltip)
 
     bl_idname = idnames.SELECT_PROBLEM_EDGES
     bl_label = "Select Problem Edges"

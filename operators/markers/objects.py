@@ -24,8 +24,9 @@ carries them is ever removed. The Empties are unparented: their location is worl
 
 from __future__ import annotations
 
-import bpy
 import numpy as np
+
+import bpy
 
 from ...elastic_anim.refit import extract_markers
 from ...ui.panels import OWNER_PROP

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-
 from ..markers import scheduler
 from ..selection import object_name_property, owner_of, target_object
 

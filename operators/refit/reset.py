@@ -32,7 +32,7 @@ class ELASTIC_ANIM_OT_reset_markers(ObjectOperator, bpy.types.Operator):
 
 
 class ELASTIC_ANIM_OT_reset_parameters(ObjectOperator, bpy.types.Operator):
-    """Give every bounce the object's Stiffness and Damping again (and the launch velocity from before the refits), then rebake"""
+    """Give every bounce the object's Stiffness and Damping again (and the launch velocity from before the refits), then rebake"""  # noqa: E501 (Blender shows the docstring as one tooltip)
 
     bl_idname = idnames.RESET_PARAMETERS
     bl_label = "Reset Parameters"

@@ -19,11 +19,11 @@ import dataclasses
 import time
 from collections import OrderedDict
 
-import bpy
 import numpy as np
 
-from ...elastic_anim.bem import Squash, build_proxy, check_material
-from ...elastic_anim.bem import cached_proxy, proxy_key
+import bpy
+
+from ...elastic_anim.bem import Squash, build_proxy, cached_proxy, check_material, proxy_key
 from ...elastic_anim.dynamics import PlaneCollider
 from ...elastic_anim.errors import CancelledError
 from ...elastic_anim.mesh import ElasticBody

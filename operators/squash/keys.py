@@ -15,8 +15,9 @@ import contextlib
 import re
 import time
 
-import bpy
 import numpy as np
+
+import bpy
 
 from .. import bpy_io
 from .compute import LAST_TIMINGS, SquashBake

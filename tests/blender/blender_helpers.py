@@ -3,8 +3,9 @@
 import importlib
 import os
 
-import bpy
 import numpy as np
+
+import bpy
 
 EXT_MODULE = "bl_ext.user_default.elastic_anim"
 USER_DIR = os.environ["BLENDER_USER_RESOURCES"]  # set by conftest before bpy is imported

@@ -2,9 +2,10 @@
 
 import importlib
 
-import bpy
 import numpy as np
 import pytest
+
+import bpy
 
 from blender_helpers import EXT_MODULE, add_icosphere
 

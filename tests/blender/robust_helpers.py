@@ -7,9 +7,11 @@ shape keys), every action (all keyframe arrays) and the counts of the data block
 
 import importlib
 
-import bpy
-import bmesh  # noqa: E402  (after bpy)
 import numpy as np
+
+import bpy
+
+import bmesh  # noqa: E402  (after bpy)
 
 from blender_helpers import EXT_MODULE, add_icosphere
 

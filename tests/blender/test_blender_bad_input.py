@@ -1,14 +1,25 @@
 """Bad input is refused with a message and changes nothing; Select Problem Edges.
 """
 
-import bpy
-import bmesh  # noqa: E402  (after bpy)
 import numpy as np
 import pytest
 
-from blender_helpers import RecordingLayout, add_icosphere
-from robust_helpers import (mod, scene_state, assert_same, select_only, ball, open_icosphere, boundary_edges, two_tetrahedra, NAN)
+import bpy
 
+import bmesh  # noqa: E402  (after bpy)
+
+from blender_helpers import RecordingLayout, add_icosphere
+from robust_helpers import (
+    NAN,
+    assert_same,
+    ball,
+    boundary_edges,
+    mod,
+    open_icosphere,
+    scene_state,
+    select_only,
+    two_tetrahedra,
+)
 
 # --------------------------------------------------------------------------- bad input
 

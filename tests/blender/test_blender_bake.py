@@ -2,12 +2,12 @@
 
 import math
 
-import bpy
 import numpy as np
 import pytest
 
-from blender_helpers import (RecordingLayout, add_icosphere, baked_world_vertices,
-                             expected_motion, triangles, volume_com)
+import bpy
+
+from blender_helpers import RecordingLayout, add_icosphere, baked_world_vertices, expected_motion, triangles, volume_com
 
 TOL = 1e-5  # m
 

@@ -4,11 +4,11 @@
 import os
 import threading
 
-import bpy
 import pytest
 
-from robust_helpers import (mod, scene_state, assert_same, select_only, baked_keys, ball)
+import bpy
 
+from robust_helpers import assert_same, baked_keys, ball, mod, scene_state, select_only
 
 # --------------------------------------------------------------------------- cancel
 

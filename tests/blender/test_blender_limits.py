@@ -5,10 +5,11 @@ error and changes nothing."""
 import os
 import time
 
-import bpy
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+import bpy
 
 from robust_helpers import assert_same, ball, mod, scene_state, select_only
 

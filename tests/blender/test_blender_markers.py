@@ -4,13 +4,25 @@ the timer, the Direct panel, save/reload and Clear (the refit itself: test_blend
 Scenes are small (icospheres of subdivision 2 or 3, 48 frames at 24 fps, two contacts).
 """
 
-import bpy
 import numpy as np
 
+import bpy
+
 from blender_helpers import EXT_MODULE, RecordingLayout
-from marker_helpers import clean  # noqa: F401  (autouse fixture)
-from marker_helpers import (TreeLayout, activate, ball, baked_trajectory, drag, drag_last_farther,
-                            draw_panel, empties, markers_of, mod, ours)
+from marker_helpers import (
+    TreeLayout,
+    activate,
+    baked_trajectory,
+    ball,
+    clean,  # noqa: F401  (autouse fixture)
+    drag,
+    drag_last_farther,
+    draw_panel,
+    empties,
+    markers_of,
+    mod,
+    ours,
+)
 
 #: Pixels per character of a number in Blender's UI font at scale 1 (digits; tests/window
 #: measures the real font).

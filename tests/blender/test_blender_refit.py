@@ -4,12 +4,23 @@ Scenes are small (icospheres of subdivision 2 or 3, 48 frames at 24 fps, two con
 refit takes about a second or three.
 """
 
-import bpy
 import numpy as np
 
-from marker_helpers import clean  # noqa: F401  (autouse fixture)
-from marker_helpers import (TOL, ball, baked_trajectory, drag, drag_last_farther, empties,
-                            last_key, location_keys, markers_of, mod)
+import bpy
+
+from marker_helpers import (
+    TOL,
+    baked_trajectory,
+    ball,
+    clean,  # noqa: F401  (autouse fixture)
+    drag,
+    drag_last_farther,
+    empties,
+    last_key,
+    location_keys,
+    markers_of,
+    mod,
+)
 
 
 def test_refit_reaches_reachable_targets(ext, scene):

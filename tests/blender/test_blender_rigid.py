@@ -4,9 +4,10 @@ Physics panel and in the engine inputs."""
 
 import importlib
 
-import bpy
 import numpy as np
 import pytest
+
+import bpy
 
 from blender_helpers import EXT_MODULE, RecordingLayout, add_icosphere
 

@@ -4,13 +4,13 @@ installed extension.
 
 import os
 
-import bpy
 import numpy as np
 import pytest
 
-from blender_helpers import add_icosphere, world_vertices_evaluated
-from robust_helpers import (mod, scene_state, assert_same, select_only, baked_keys, ball, open_icosphere, progress_lines)
+import bpy
 
+from blender_helpers import add_icosphere, world_vertices_evaluated
+from robust_helpers import assert_same, baked_keys, ball, mod, open_icosphere, progress_lines, scene_state, select_only
 
 # --------------------------------------------------------------------------- multi-object
 

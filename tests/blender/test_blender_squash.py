@@ -9,12 +9,15 @@ bake survives save/reload (the exporters: test_blender_squash_export.py).
 
 import math
 
-import bpy
 import numpy as np
+
+import bpy
+
 from mathutils import Vector
 
 from blender_helpers import baked_world_vertices, expected_motion, triangles
 from squash_helpers import EA, FLOOR_TOL, REST_TOL, drop_ball, ea_names, key_fcurves, key_offsets
+
 
 def volume(verts, tris):
     a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]

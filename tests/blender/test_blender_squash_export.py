@@ -3,13 +3,13 @@
 import json
 import os
 
-import bpy
 import numpy as np
 import pytest
 
+import bpy
+
 from blender_helpers import baked_world_vertices
-from squash_helpers import (FLOOR_TOL, drop_ball, ea_names, key_fcurves, key_offsets,
-                            rigid_residual)
+from squash_helpers import FLOOR_TOL, drop_ball, ea_names, key_fcurves, key_offsets, rigid_residual
 
 
 @pytest.fixture

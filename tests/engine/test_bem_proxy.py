@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from elastic_anim.bem import (build_proxy, closest_point_barycentric, interpolation_matrix,
-                              triangle_quality)
+from elastic_anim.bem import build_proxy, closest_point_barycentric, interpolation_matrix, triangle_quality
 from elastic_anim.errors import MeshError, ParameterError
 
 

@@ -2,11 +2,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from elastic_anim.dynamics import PlaneCollider
-from elastic_anim.dynamics import BounceModel, ContactParams
+from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, simulate
 from elastic_anim.errors import CancelledError, ParameterError, SimulationError
 from elastic_anim.mesh import ElasticBody, icosphere
-from elastic_anim.dynamics import simulate
 
 G = np.array([0.0, 0.0, -9.81])
 
@@ -125,7 +123,6 @@ def test_deterministic(ball):
 def test_rolling_rotation_follows_translation(ball):
     traj = simulate(ball, [PlaneCollider()], G, position=[0, 0, 1.0], velocity=[2.0, 0, 0], duration=1.5)
     c = traj.contacts[0]
-    model = traj.model
     phase = next(p for p in traj.phases if hasattr(p, "t"))
     # After the contact the body spins about +y (rolling towards +x), omega = v_t / rho.
     omega = phase.end.omega
@@ -216,7 +213,9 @@ def test_one_step_function_for_a_state_and_a_batch():
     from elastic_anim.dynamics.integrator import dopri_step
 
     a = np.array([[0.0, 1.0], [-4.0, -0.3]])
-    rhs = lambda y: y @ a.T
+    def rhs(y):
+        return y @ a.T
+
     y0 = np.array([[1.0, 0.0], [0.3, -2.0], [-1.0, 0.5]])
     errors = []
     for h in (0.1, 0.05):

@@ -3,7 +3,8 @@
 The examples: legal scenes with every number drawn over a wide physical range; the base
 scene (or targets file) with numbers scaled across 60 orders of magnitude; and the base with
 one to three of its fields replaced by anything: a number from 1e-30 to 1e30, a non-finite or
-wrong-typed value, a huge array or a deeply nested one, a deleted field or an unknown one. Each runs ``python -m elastic_anim`` in
+wrong-typed value, a huge array or a deeply nested one, a deleted field or an unknown one.
+Each runs ``python -m elastic_anim`` in
 a child process under a hard cap (``cli_runner``: 10 s, 1 GB of address space) with a
 ``--time-limit`` below the cap. Every example must end by itself with exit 0, or exit 2 and
 one line on stderr; a large share of them must reach the integrator (the count is printed).

@@ -8,11 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from cli_runner import run_cli
 from elastic_anim import limits
 from elastic_anim.dynamics import ContactParams
 from elastic_anim.errors import ParameterError, SimulationError
 from elastic_anim.scene import parse_scene
+
+from cli_runner import run_cli
 
 #: What the issue asks of every extreme input: seconds and peak resident bytes.
 ENDS_WITHIN = 15.0

@@ -3,8 +3,16 @@ import pytest
 import trimesh
 
 from elastic_anim.errors import MeshError, ParameterError
-from elastic_anim.mesh import (ElasticBody, edge_index, edge_keys, edge_problems, edges_of, icosphere,
-                               mass_properties, validate_mesh)
+from elastic_anim.mesh import (
+    ElasticBody,
+    edge_index,
+    edge_keys,
+    edge_problems,
+    edges_of,
+    icosphere,
+    mass_properties,
+    validate_mesh,
+)
 
 
 def box(ext=(2.0, 1.0, 3.0), centre=(0.0, 0.0, 0.0)):

@@ -9,8 +9,15 @@ import pytest
 from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run
 from elastic_anim.errors import CancelledError
 from elastic_anim.mesh import ElasticBody, icosphere
-from elastic_anim.refit import (Marker, RefitOptions, extract_markers, path_length_at, redistribute, refit,
-                                targets_from_moves)
+from elastic_anim.refit import (
+    Marker,
+    RefitOptions,
+    extract_markers,
+    path_length_at,
+    redistribute,
+    refit,
+    targets_from_moves,
+)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 BASE = ContactParams(2.5e5, 0.5)

@@ -231,7 +231,7 @@ def rigid_rhs(body, params, normal=np.array([0.0, 0.0, 1.0])):
     relax = np.sqrt(params.kappa * size ** 2 / body.mass) / FRICTION_RELAXATION
 
     def f(_, y):
-        x, v, q, L = y[:3], y[3:6], y[6:10] / np.linalg.norm(y[6:10]), y[10:]
+        x, v, q, L = y[:3], y[3:6], y[6:10] / np.linalg.norm(y[6:10]), y[10:]  # noqa: N806 (L: angular momentum)
         r = rot.to_matrix(q)
         inv_w = r @ inv @ r.T
         w = inv_w @ L

@@ -8,6 +8,7 @@ command lines a Worker would run.
 import os
 
 import pytest
+
 from flamenco_job import BAKE_SCRIPT, RECORDER, compile_job, python_argv, run_in_order
 
 SCRIPT = "/farm/elastic_anim/tools/bake_blend.py"

@@ -23,6 +23,7 @@ import time
 import traceback
 
 import bpy
+
 from bpy_extras import view3d_utils
 from mathutils import Vector
 
