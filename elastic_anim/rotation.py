@@ -61,6 +61,15 @@ def from_rotation_vector(rv: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cos(half), rv * k], axis=-1)
 
 
+def tangent_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors e1, e2 (3,) spanning the plane perpendicular to the unit ``normal``
+    (3,), with e1 x e2 = normal; deterministic (the helper axis is the one least along it)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
+
+
 def to_matrices(q: np.ndarray) -> np.ndarray:
     """(B, 4) quaternions w, x, y, z (normalised here) -> (B, 3, 3) rotation matrices."""
     q = normalize(np.asarray(q, dtype=np.float64).reshape(-1, 4))

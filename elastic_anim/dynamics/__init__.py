@@ -12,8 +12,8 @@ Public API (everything else in this package is internal to it):
 * ``Trajectory``, ``Contact``: a simulation sampled at frames.
 """
 
+from ..rotation import tangent_basis
 from .contact import CLIP_BAND, EVENT_TOL
-from .force import tangent_basis
 from .model import BounceModel
 from .penetration import ClippingMesh, Penetration, PlaneCollider
 from .simulation import initial_state, params_for_contact, run, simulate

@@ -55,14 +55,6 @@ PAPER_STATE = 10
 RIGID_STATE = 13
 
 
-def tangent_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors (3,) spanning the plane perpendicular to ``normal`` (deterministic)."""
-    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
-    e1 = np.cross(normal, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(normal, e1)
-
-
 def _qdot_table() -> np.ndarray:
     """(12, 4): dq/dt = 0.5 [0, omega] q as a linear map of the products omega_j q_k."""
     table = np.zeros((3, 4, 4))
@@ -127,7 +119,7 @@ class ContactForce:
         """(B,3,3) rotations of F_hat by each member's tilt about ``normal``'s tangents, or None."""
         if all(p.tilt == (0.0, 0.0) for p in params):
             return None
-        e1, e2 = tangent_basis(normal)
+        e1, e2 = rot.tangent_basis(normal)
         return np.array([rot.to_matrix(rot.from_rotation_vector(p.tilt[0] * e1 + p.tilt[1] * e2))
                          for p in params])
 

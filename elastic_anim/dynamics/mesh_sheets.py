@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .. import rotation as rot
+
 #: A closed sheet's axis is the least of these tilts (rad) from +z (each at AXIS_AZIMUTHS)
 #: that sees every face at a cosine of at least AXIS_MIN_COSINE, else the one that sees
 #: the most edge-on face best. A small tilt keeps the columns over a contact short.
@@ -33,14 +35,6 @@ AXIS_AZIMUTHS = 8
 AXIS_MIN_COSINE = 0.1
 #: Faces whose projected circumradius exceeds this multiple of the median skip the tree.
 LARGE_FACE_FACTOR = 8.0
-
-
-def basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit vectors e1, e2 (3,) with e1 x e2 = d (d unit (3,)), deterministic."""
-    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
-    e1 = np.cross(helper, d)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(d, e1)
 
 
 def pick_axis(unit_normals: np.ndarray) -> np.ndarray:
@@ -98,7 +92,7 @@ class Sheet:
             self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0]
         )
         self.unit_normal = area / np.linalg.norm(area, axis=1)[:, None]
-        self.frames = [self._frame(d, *basis(d))]
+        self.frames = [self._frame(d, *rot.tangent_basis(d))]
         if closed:
             e1, e2 = self.frames[0].e1, self.frames[0].e2
             self.frames.append(self._frame(-d, e2, e1))
