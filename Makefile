@@ -16,12 +16,12 @@ BPY_VENVS := .venv-bpy42 .venv-bpy45 .venv .venv-bpy52 .venv-bpy53
 STAMP := .requirements.stamp
 RUNTIME_REQS := requirements.txt requirements-dev.txt
 # the engine's own warnings are errors; none from third-party code shows up today
-ENGINE_PYTEST := -W error::DeprecationWarning -m pytest -q tests --ignore=tests/blender --ignore=tests/window
-WINDOW_PYTEST := -m pytest -q tests/window
+ENGINE_PYTEST := -W error::DeprecationWarning -m pytest -q tests --ignore=tests/blender --ignore=tests/gui
+GUI_PYTEST := -m pytest -q tests/gui
 BLENDER_PYTEST := -m pytest -q tests/blender
 
 .PHONY: venv venvs build dist test test-engine test-engine-311 test-engine-313 test-blender \
-        test-matrix test-window test-lts $(addprefix test-blender-,42 45 50 52 53) lint demo bench clean
+        test-matrix test-gui no-gui test-lts $(addprefix test-blender-,42 45 50 52 53) lint demo bench clean
 
 # $(1) venv folder, $(2) Python version, $(3) requirements file
 define venv_rule
@@ -48,7 +48,7 @@ dist: venv             ## the zips of all four platforms
 # Blender tests on every Blender of the matrix. All venvs are made first, so a pinned bpy that
 # has left the package index stops the run before any test.
 test: venvs
-	$(MAKE) --no-print-directory lint test-engine build test-matrix test-window
+	$(MAKE) --no-print-directory lint test-engine build test-matrix $(if $(filter 0,$(shell id -u)),test-gui,no-gui)
 
 test-engine: test-engine-311 test-engine-313
 
@@ -65,11 +65,15 @@ test-matrix: $(addprefix test-blender-,42 45 50 52 53)
 
 test-lts: $(addprefix test-blender-,42 45 52)
 
+# Without root there is no chroot: say so loudly (CI runs as root and always runs test-gui).
+no-gui:
+	@echo "make test: NOT running the real-window tests (tests/gui): they need root (make test-gui as root)" >&2
+
 # A real Blender 4.3 window (Debian 13's package in a chroot under Xvfb, real input by xdotool).
 # Needs root (debootstrap, mounts); the chroot is made once (~3 min) and reused, see tools/window.
-test-window: venv build
+test-gui: venv build
 	tools/window/make_chroot.sh
-	$(PY) $(WINDOW_PYTEST)
+	$(PY) $(GUI_PYTEST)
 
 # $(1) Blender (42 = 4.2), $(2) its venv
 define blender_rule

@@ -24,12 +24,12 @@ from marker_helpers import (
     ours,
 )
 
-#: Pixels per character of a number in Blender's UI font at scale 1 (digits; tests/window
+#: Pixels per character of a number in Blender's UI font at scale 1 (digits; tests/gui
 #: measures the real font).
 CHAR_PX = 6.0
 #: Pixels a text needs besides its glyphs inside a list cell.
 TEXT_PAD_PX = 8
-#: Width (px) a bounce-list row gets in the default sidebar (measured: tests/window).
+#: Width (px) a bounce-list row gets in the default sidebar (measured: tests/gui).
 DEFAULT_LIST_PX = 216
 
 # --------------------------------------------------------------------------- markers

@@ -4,7 +4,7 @@ state file the Blender-side driver writes (tools/window/driver.py).
 
 Needs root (debootstrap, chroot, mounts) and the built linux zip (`make build`). A chroot
 that cannot be made fails every test with make_chroot.sh's output; nothing is skipped.
-Screenshots and Blender's log go to out/window/.
+Screenshots and Blender's log go to out/gui/.
 """
 
 import glob
@@ -18,7 +18,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 sys.path.insert(0, os.path.join(ROOT, "tools", "window"))
 import runner  # noqa: E402
 
-OUT = os.path.join(ROOT, "out", "window")
+OUT = os.path.join(ROOT, "out", "gui")
 #: The sidebar tab our panels live in.
 CATEGORY = "Elastic"
 #: Width of the sidebar's tab strip (px) and the step of the clicks that look for a tab.

@@ -207,7 +207,7 @@ def test_esc_during_a_modal_bake_changes_nothing(window):
 
 
 def test_zz_write_timings(window):
-    """Last: the measured times (start, drag to new motion, Esc) into out/window/timings.json."""
+    """Last: the measured times (start, drag to new motion, Esc) into out/gui/timings.json."""
     with open(os.path.join(OUT, "timings.json"), "w") as f:
         json.dump(window.timings, f, indent=1)
     assert window.alive()
