@@ -4,7 +4,8 @@ Blender timer), never inferred from when the input was sent.
 
 One Blender session for the module (tests run in file order; each one makes its own scene).
 Scenes: an icosphere of subdivision 2 (42 vertices) at z = 2 m, 1.5 m/s along x, frames
-1-96 at 24 fps (4 contacts); the Esc test bakes a subdivision-5 ball (10242 vertices).
+1-96 at 24 fps (4 contacts); the Esc and progress tests bake a subdivision-5 ball (10242
+vertices).
 """
 
 import json
@@ -22,6 +23,12 @@ REFIT_TIMEOUT = 90.0
 TEXT_PAD_PX = 8.0
 #: Pixels of the sidebar that a list row cannot use (tabs, panel and list margins, scrollbar).
 SIDEBAR_CHROME_PX = 66.0
+#: Two motions (or places) closer than this (m, at every reported frame) are the same.
+SAME_M = 1e-4
+#: Seconds an undo or redo may take to show in the state (a memfile undo, a loaded machine).
+UNDO_TIMEOUT = 30.0
+#: Status-bar pixels that must change between two progress samples (the percentage's digits).
+MIN_STATUS_PIXELS = 5
 PANELS = ("VIEW3D_PT_elastic_anim", "VIEW3D_PT_elastic_anim_physics",
           "VIEW3D_PT_elastic_anim_launch", "VIEW3D_PT_elastic_anim_direct")
 
@@ -55,6 +62,32 @@ def moved_motion(before):
         m = s.get("motion")
         return m and any(math.dist(m[f], before[f]) > 1e-4 for f in before)
     return check
+
+
+def same_motion(a, b) -> bool:
+    return bool(a and b) and all(math.dist(a[f], b[f]) <= SAME_M for f in b)
+
+
+def settled(s) -> bool:
+    """Nothing of ours scheduled or being written, and no modal operator running."""
+    ext = s["extension"]
+    return not s["modal"] and not ext["writing"] and not any((ext["pending"] or {}).values())
+
+
+def mouse_drag(w, name, dx_px=90):
+    """G on ``name`` (the active object) and a real mouse move ``dx_px`` right, then a click."""
+    s = w.fresh_state()
+    start = s["objects"][name]["location"]
+    x, y = s["objects"][name]["screen"]
+    w.xdo("mousemove", int(x), int(y))
+    w.xdo("key", "g")
+    w.wait(lambda s: s["modal"], 30, "the G transform")
+    for _ in range(dx_px // 15):
+        w.xdo("mousemove_relative", "--", 15, 0)
+        time.sleep(0.1)
+    w.xdo("click", 1)
+    return w.wait(lambda s: not s["modal"] and math.dist(s["objects"][name]["location"], start)
+                  > 0.05, 30, "the drag's confirmation")
 
 
 def warm_up_transform(w):
@@ -204,6 +237,90 @@ def test_esc_during_a_modal_bake_changes_nothing(window):
     assert sorted(s["objects"]) == objects_before
     assert "ball" not in s and "motion" not in s            # no action, not baked
     assert not markers(s)
+
+
+def test_ctrl_z_undoes_drag_and_refit_in_one_step_and_ctrl_shift_z_redoes(window):
+    w = window
+    s = bake(w)
+    end = last_end(s)
+    click_select(w, end)                          # an undo step holding the baked scene
+    warm_up_transform(w)
+    s = w.wait(settled, 30, "a calm scene before the drag")
+    before, start = s["motion"], s["objects"][end]["location"]
+    mouse_drag(w, end)
+    w.wait(moved_motion(before), REFIT_TIMEOUT, "the auto refit's new motion")
+    refitted = w.wait(settled, REFIT_TIMEOUT, "the end of the refit")
+    moved = refitted["objects"][end]["location"]
+    assert not same_motion(refitted["motion"], before)
+    w.xdo("mousemove", 800, 400)                 # over the viewport, object mode
+    n = dict(refitted["undo"])
+    w.xdo("key", "ctrl+z")
+    undone = w.wait(lambda s: s["undo"]["undo"] > n["undo"], UNDO_TIMEOUT, "Blender's undo")
+    undone = w.wait(lambda s: s["time"] > undone["time"] + 2.0 and settled(s), REFIT_TIMEOUT,
+                    "a calm scene after Ctrl+Z")      # a refit scheduled by the undo has run
+    w.command("redraw")
+    w.fresh_state()
+    w.screenshot("after_ctrl_z")
+    marker = undone["objects"][end]["location"]
+    observed = {"undos": undone["undo"]["undo"] - n["undo"],
+                "motion_back": same_motion(undone.get("motion"), before),
+                "motion_refitted": same_motion(undone.get("motion"), refitted["motion"]),
+                "marker_back": math.dist(marker, start) <= SAME_M,
+                "marker_dragged": math.dist(marker, moved) <= SAME_M, "marker": marker,
+                "start": start, "dragged": moved}
+    w.timings["ctrl_z"] = observed
+    assert observed["undos"] == 1, observed
+    assert observed["motion_back"] and observed["marker_back"], \
+        f"one Ctrl+Z did not undo the drag and its refit together: {observed}"
+    w.xdo("key", "ctrl+shift+z")
+    redone = w.wait(lambda s: s["undo"]["redo"] > n["redo"], UNDO_TIMEOUT, "Blender's redo")
+    redone = w.wait(lambda s: s["time"] > redone["time"] + 1.0 and settled(s), REFIT_TIMEOUT,
+                    "a calm scene after Ctrl+Shift+Z")
+    w.screenshot("after_ctrl_shift_z")
+    assert same_motion(redone["motion"], refitted["motion"]), "Ctrl+Shift+Z: not the refit"
+    assert math.dist(redone["objects"][end]["location"], moved) <= SAME_M
+
+
+def test_status_bar_shows_the_progress_of_a_long_bake(window):
+    """While a modal bake runs, its Progress drives the window manager's progress and rises, and
+    the status bar (pixels of screenshots, which lag the state by a redraw) shows a text that
+    is not there at rest and that changes as the bake goes on."""
+    w = window
+    w.command("scene", subdivisions=5, deform=True)
+    w.command("view")
+    w.xdo("mousemove", 600, 500)
+    s = w.fresh_state()
+    bar = s["statusbar"]
+    if bar is None:                               # not among the screen's areas: the bottom strip
+        wx, wy, ww, wh = s["window"]
+        bar = [wx, wy + wh - 30, ww, 30]
+    w.screenshot("status_bar_idle", crop=bar)
+    assert w.command("bake", modal=True) == ["RUNNING_MODAL"]
+    w.wait(lambda s: s["progress"] and s["progress"][0]["calls"] > 0, 60, "the modal bake's progress")
+    shown = []                                    # (screenshot, progress) with a status text
+    for i in range(1, 200):
+        s = w.state()
+        if not s or not s.get("progress"):
+            break
+        name = f"status_bar_progress_{i}"
+        w.screenshot(name, crop=bar)
+        if w.pixels_differ("status_bar_idle", name) >= MIN_STATUS_PIXELS:
+            shown.append((name, s["progress"][0]))
+        if len(shown) >= 2 and w.pixels_differ(shown[0][0], shown[-1][0]) >= MIN_STATUS_PIXELS:
+            break
+        time.sleep(0.3)
+    w.screenshot("modal_bake_status_bar")
+    w.timings["bake_progress"] = {"shown": shown, "statusbar": bar, "areas": s.get("areas")}
+    if (w.state() or {}).get("progress"):
+        w.xdo("key", "Escape")
+    w.wait(lambda s: not s["progress"] and not s["modal"], 60, "the end of the bake")
+    assert len(shown) >= 2, f"the status bar showed no progress text: {shown}"
+    (first, a), (last, b) = shown[0], shown[-1]
+    assert w.pixels_differ(first, last) >= MIN_STATUS_PIXELS, "the status bar did not change"
+    assert a["operator"] == b["operator"] and "bake" in a["operator"].lower()
+    assert a["window_manager"] and b["window_manager"], "no window-manager progress"
+    assert 0.0 <= a["fraction"] < b["fraction"] <= 1.0
+    assert b["calls"] > a["calls"]
 
 
 def test_zz_write_timings(window):

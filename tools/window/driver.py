@@ -11,7 +11,10 @@ extension from ``EXCHANGE_DIR/extension.zip`` and then, from a ``bpy.app.timers`
   time, the active and selected objects, the running modal operators, every object of the
   scene with its world location, its window position (x, y in X screen pixels, origin top
   left) and radius in pixels, the ball's motion (location at a few frames), the sidebar's
-  category and width, which of our panels poll true, and the layout of the bounce list.
+  category and width, which of our panels poll true, the layout of the bounce list, the
+  status bar's rectangle, how many undos and redos Blender ran (counted by ``undo_post`` /
+  ``redo_post`` handlers) and the progress of our running modal operators (read from the
+  operator's ``Progress``: fraction, calls, whether it drives the window manager's).
 
 The host side (``tools/window/runner.py``) sends the real input with xdotool.
 """
@@ -36,6 +39,8 @@ EXT = "bl_ext.user_default.elastic_anim"
 MOTION_FRAMES = (1, 12, 24, 36, 48, 60, 72, 84, 96)
 _done = {"id": 0, "result": None, "error": None}
 _boot = {"installed": False, "error": None}
+#: How many times Blender ran its undo / redo handlers (counted by ``_count``).
+_undo = {"undo": 0, "redo": 0}
 
 
 def view3d():
@@ -122,18 +127,40 @@ def _list_layout(ui):
             "caption": measured([direct.UNITS_CAPTION])[0], "scale": scale}
 
 
+def _modal_progress(win):
+    """The ``Progress`` of each running modal operator that has one (the modal bake)."""
+    out = []
+    for op in getattr(win, "modal_operators", ()):
+        p = getattr(op, "_progress", None)
+        if p is not None:
+            out.append({"operator": op.bl_idname, "fraction": p.fraction, "calls": p.calls,
+                        "window_manager": getattr(p, "_wm", None) is not None,
+                        "cancelled": p.cancelled})
+    return out
+
+
+def _statusbar(win):
+    """[x, y, width, height] (X screen pixels, from the top left) of the status bar, or None."""
+    for a in win.screen.areas:
+        if a.type == 'STATUSBAR':
+            return [win.x + a.x, win.height - (a.y + a.height) + win.y, a.width, a.height]
+    return None
+
+
 def state() -> dict:
     win, area, region, ui, space = view3d()
     rv3d = space.region_3d if space is not None else None
     scene = bpy.context.scene
     obj = bpy.context.view_layer.objects.active
-    s = {"time": time.monotonic(), "done": _done, "boot": _boot,
+    s = {"time": time.monotonic(), "done": _done, "boot": _boot, "undo": _undo,
          "active": obj.name if obj else None,
          "selected": [o.name for o in bpy.context.selected_objects],
          "modal": [op.bl_idname for op in getattr(win, "modal_operators", ())],
          "frame_range": [scene.frame_start, scene.frame_end],
          "objects": {o.name: _object_state(o, win, region, rv3d) for o in scene.objects},
-         "window": [win.x, win.y, win.width, win.height]}
+         "window": [win.x, win.y, win.width, win.height],
+         "progress": _modal_progress(win), "statusbar": _statusbar(win),
+         "areas": sorted({a.type for a in win.screen.areas})}
     if ui is not None:
         s["sidebar"] = {"width": ui.width, "x": ui.x, "top": win.height - (ui.y + ui.height),
                         "height": ui.height, "category": getattr(ui, "active_panel_category", None),
@@ -268,5 +295,14 @@ def tick():
     return PERIOD
 
 
+def _count(kind):
+    @bpy.app.handlers.persistent
+    def handler(*_args):
+        _undo[kind] += 1
+    return handler
+
+
 os.makedirs(EXCHANGE, exist_ok=True)
+bpy.app.handlers.undo_post.append(_count("undo"))
+bpy.app.handlers.redo_post.append(_count("redo"))
 bpy.app.timers.register(tick, first_interval=1.0, persistent=True)

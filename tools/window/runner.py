@@ -11,7 +11,9 @@ unmounts. Its methods:
 * ``command(action, **args)``: one driver action, waits until the driver says it ran it;
 * ``wait(predicate, timeout)``: polls ``state()`` until ``predicate(state)`` is true;
 * ``xdo(*args)``: xdotool on the window's display (real mouse and keys);
-* ``screenshot(name)``: ``import -window root`` into ``out_dir/name.png``.
+* ``screenshot(name, crop=None)``: ``import -window root`` into ``out_dir/name.png`` (only the
+  rectangle ``crop`` = (x, y, width, height) when given);
+* ``pixels_differ(a, b)``: how many pixels differ between two screenshots (ImageMagick).
 
 Standard library only (it runs in the test venv, outside Blender).
 """
@@ -166,10 +168,23 @@ class Window:
         time.sleep(0.2)
         self.xdo("click", button)
 
-    def screenshot(self, name: str) -> Path:
+    def screenshot(self, name: str, crop=None) -> Path:
         inside = f"{INSIDE}/{name}.png"
-        subprocess.run(self._in_chroot("import", "-window", "root", inside), check=True,
+        extra = []
+        if crop is not None:
+            x, y, width, height = (int(round(v)) for v in crop)
+            extra = ["-crop", f"{width}x{height}+{x}+{y}", "+repage"]
+        subprocess.run(self._in_chroot("import", "-window", "root", *extra, inside), check=True,
                        capture_output=True)
         dest = self.out_dir / f"{name}.png"
         shutil.copy(self.root / inside.lstrip("/"), dest)
         return dest
+
+    def pixels_differ(self, a: str, b: str) -> int:
+        """Pixels that differ between screenshots ``a`` and ``b`` (taken by ``screenshot``)."""
+        r = subprocess.run(self._in_chroot("compare", "-metric", "AE", f"{INSIDE}/{a}.png",
+                                           f"{INSIDE}/{b}.png", "null:"),
+                           capture_output=True, text=True)
+        if r.returncode not in (0, 1):
+            raise WindowError(f"compare {a} {b} failed: {r.stderr}")
+        return int(float(r.stderr.split()[0]))
