@@ -14,7 +14,6 @@ import os
 import time
 
 import pytest
-
 from conftest import CATEGORY, OUT, open_tab
 
 #: A marker smaller than this on screen (radius, px) is not readable at the default zoom.
