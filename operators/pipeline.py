@@ -20,7 +20,7 @@ import numpy as np
 
 import bpy
 
-from ..elastic_anim.dynamics import ContactPhase, PlaneCollider, params_for_contact
+from ..elastic_anim.dynamics import PlaneCollider
 from ..elastic_anim.dynamics import simulate as engine_simulate
 from ..elastic_anim.errors import CancelledError
 from ..ui.properties import stamp_contact_model
@@ -69,15 +69,6 @@ def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
         progress=progress,
         contact_model=inputs.contact_model)
     return _sampled(traj, inputs)
-
-
-def same_model(traj, inputs: BakeInputs) -> bool:
-    """Whether ``traj`` ran the contact model and per-contact constants (friction included)
-    of ``inputs`` (a trajectory kept from a bake that used other settings is not its motion)."""
-    if traj.model.contact_model != inputs.contact_model:
-        return False
-    phases = [p for p in traj.phases if isinstance(p, ContactPhase)]
-    return all(p.params == params_for_contact(p.index, inputs.contact, inputs.segments) for p in phases)
 
 
 def _sampled(traj, inputs: BakeInputs) -> BakeResult:

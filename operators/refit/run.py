@@ -20,7 +20,6 @@ import numpy as np
 from ...elastic_anim.dynamics import BounceModel, PlaneCollider, initial_state, run
 from ...elastic_anim.refit import RefitOptions, extract_markers, refit, targets_from_moves
 from ...ui import idnames
-from .. import pipeline
 from ..bake import cache, record
 from ..gather import inputs as gather_inputs
 from ..markers import guard, pins
@@ -117,7 +116,7 @@ def original_motion(context, obj, reports: list):
     inputs = gather_inputs.gather(context, obj)
     model, start = engine_setup(inputs)
     original = cache.last_trajectory(obj, inputs)      # the bake's, when inputs match
-    if original is None or not pipeline.same_model(original, inputs):
+    if original is None:
         original = run(model, start, inputs.contact, list(inputs.segments), inputs.duration)
     if not original.contacts:
         reports.append(('ERROR', f"'{obj.name}' does not touch the floor in the frame range: "
