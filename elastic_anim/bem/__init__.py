@@ -18,6 +18,8 @@ Public API (outside code imports these names from ``elastic_anim.bem``, nothing 
     clear_memory_cache()                         # forget cached compliances and proxies
     compliance_key(v, f, nu)                     # name of a compliance cache entry
     triangle_quality(v, f); closest_point_barycentric(p, a, b, c)   # mesh measures
+    du = keep_volume(rest_v, f, squashed_v, plane_point, plane_normal)  # (n, 3) m, volume kept
+    VOLUME_NU_MIN                                # keep_volume is meant for nu >= this
 """
 
 from .assembly import assemble
@@ -29,8 +31,9 @@ from .material import NU_MAX, check_material
 from .proxy import build_proxy, interpolation_matrix
 from .solver import ElastostaticBEM
 from .squash import Squash
+from .volume import VOLUME_NU_MIN, keep_volume
 
 __all__ = ["ElastostaticBEM", "ContactDeformer", "Squash", "NU_MAX", "assemble",
            "build_proxy", "cached_proxy", "check_material", "clear_memory_cache",
            "closest_point_barycentric", "compliance_key", "interpolation_matrix", "proxy_key",
-           "triangle_quality"]
+           "triangle_quality", "VOLUME_NU_MIN", "keep_volume"]
