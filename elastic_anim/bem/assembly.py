@@ -2,11 +2,13 @@
 
 The discrete boundary integral equation at every node i is
 
-    sum_j H_ij u_j = sum_j G_ij t_j,     H, G: (3n, 3n), row 3i+k, column 3j+l,
+    sum_j H_ij u_j = sum_c G_ic t_c,     H: (3m, 3n), G: (3m, 3m), row 3i+k, column 3j+l,
 
-with u [m] and t [Pa] the nodal displacements and tractions. G is assembled for E = 1 Pa
-(divide by E for a real material); H is dimensionless. Integration classes per
-(node, element) pair:
+with u [m] the displacements of the n vertices and t [Pa] the tractions of the m traction
+copies of a :class:`.sharp.TractionLayout` (m = n and i = j = vertex on a smooth surface;
+copies of a vertex on a sharp edge are collocated at points inside their faces). G is
+assembled for E = 1 Pa (divide by E for a real material); H is dimensionless. Integration
+classes per (collocation point, element) pair:
 
 * far: the 3-point (degree 2) rule for every pair, evaluated as dense (nodes x quadrature
   points) blocks and scattered to nodes with a sparse product;
@@ -15,8 +17,10 @@ with u [m] and t [Pa] the nodal displacements and tractions. G is assembled for 
   distance / element size (see NEAR_CLASSES); the pairs come from a k-d tree;
 * touching (node is a corner): G by a Duffy transform; H off-diagonal terms the same way
   (on a flat element dr/dn = 0 and N_b vanishes at the node, so the integrand is 1/r);
-* diagonal blocks of H (free term + strongly singular part) from the rigid-body identity:
-  a rigid translation produces no traction, so every block row of H sums to zero.
+* own element of a point inside it: G by Duffy on the three sub-triangles at the point; H
+  as N_a(x) S + ∫ T* (N_a(y) - N_a(x)) dS, the second (weakly singular) by the same rule;
+* diagonal blocks of H (free term + strongly singular part; S above) from the rigid-body
+  identity: a rigid translation produces no traction, so every block row of H sums to zero.
 
 Quadrature errors of these settings are ~1e-5 relative to a much finer reference (measured
 on icospheres), far below the discretisation error of flat linear elements.
@@ -34,6 +38,7 @@ from scipy.spatial import cKDTree
 from .geometry import closest_point_barycentric, face_normals_areas
 from .kernels import U_PAIRS, kelvin_stack
 from .quadrature import duffy_rule, subdivided_rule, triangle_rule
+from .sharp import TractionLayout, offnode_bary, traction_layout
 
 #: (max distance / element size, subdivision level, rule degree) of the near classes,
 #: nearest first; pairs beyond the last limit use the far rule of degree FAR_DEGREE
@@ -51,79 +56,89 @@ def settings() -> tuple:
     return (FAR_DEGREE, NEAR_CLASSES, DUFFY_ORDER)
 
 
-def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float) -> tuple[np.ndarray, np.ndarray]:
-    """Assemble H (3n, 3n) [-] and G (3n, 3n) [m/Pa for E = 1 Pa] for a closed surface.
+def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
+             layout: TractionLayout | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Assemble H (3m, 3n) [-] and G (3m, 3m) [m/Pa for E = 1 Pa] for a closed surface.
 
-    Both are returned Fortran-ordered (row 3i+k: collocation node i, component k).
+    Both are returned Fortran-ordered (row 3i+k: collocation point i, component k).
 
     Args:
         vertices: (n, 3) node coordinates [m], validated by :func:`.geometry.as_mesh`.
         faces: (F, 3) int64 outward counter-clockwise triangles.
         nu: Poisson's ratio.
+        layout: the traction copies; None is the nodal layout (m = n, continuous tractions).
     """
     v, f = vertices, faces
-    n = len(v)
+    if layout is None:
+        layout = traction_layout(v, f, sharp_angle=np.pi)
+    n, m = len(v), layout.m
     normals, areas = face_normals_areas(v, f)
     # filled as their C-ordered transposes, returned as Fortran-ordered views: LAPACK
     # factorises them (and takes G as right-hand sides) without transposing copies
-    ht = np.zeros((3 * n, 3 * n))
-    gt = np.zeros((3 * n, 3 * n))
-    _far_pass(v, f, normals, areas, nu, ht, gt)
-    rows, cols, gvals, hvals = _correction_terms(v, f, normals, areas, nu)
-    size = 9 * n * n
-    flat = cols * (3 * n) + rows
-    gt += np.bincount(flat, weights=gvals, minlength=size).reshape(3 * n, 3 * n)
-    ht += np.bincount(flat, weights=hvals, minlength=size).reshape(3 * n, 3 * n)
-    _rigid_body_diagonal(ht, n)
+    ht = np.zeros((3 * n, 3 * m))
+    gt = np.zeros((3 * m, 3 * m))
+    _far_pass(v, f, normals, areas, nu, layout, ht, gt)
+    rows, gcols, hcols, gvals, hvals = _correction_terms(v, f, normals, areas, nu, layout)
+    gt += np.bincount(gcols * (3 * m) + rows, weights=gvals,
+                      minlength=9 * m * m).reshape(3 * m, 3 * m)
+    ht += np.bincount(hcols * (3 * m) + rows, weights=hvals,
+                      minlength=9 * n * m).reshape(3 * n, 3 * m)
+    _rigid_body_diagonal(ht, f, layout)
     return ht.T, gt.T
 
 
-def _far_pass(v, f, normals, areas, nu, ht, gt) -> None:
-    """Every (node, element) pair with the far rule, in blocks of consecutive source nodes.
+def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
+    """Every (collocation point, element) pair with the far rule, in blocks of consecutive
+    points.
 
     Kernel arrays are (source, quadrature point) with the long point axis innermost; points
     are ordered (q, face) so the corner weights are one small batched matmul; corner values
-    (corner a, face e) go to node f[e, a] by a sparse product.
+    (corner a, face e) go to vertex f[e, a] (H) and copy corner_copy[e, a] (G) by sparse
+    products.
     """
-    n, nf = len(v), len(f)
+    n, nf, m = len(v), len(f), layout.m
+    x = layout.points
     bary, w = triangle_rule(FAR_DEGREE)
     q = len(w)
     y = np.einsum("qa,fad->dqf", bary, v[f]).reshape(3, 1, q * nf)    # (3, 1, Q)
     nrm = np.tile(normals.T, (1, q))[:, None, :]                        # (3, 1, Q)
     wj = (w[:, None] * areas[None, :]).reshape(1, q * nf)               # (1, Q)
-    scatter = sp.csr_matrix((np.ones(3 * nf), (f.T.ravel(), np.arange(3 * nf))),
-                            shape=(n, 3 * nf))                          # (n, 3F)
-    g4 = gt.reshape(n, 3, n, 3)          # [j, l, i, k] = G[3i+k, 3j+l]
-    h4 = ht.reshape(n, 3, n, 3)
+    hscatter = sp.csr_matrix((np.ones(3 * nf), (f.T.ravel(), np.arange(3 * nf))),
+                             shape=(n, 3 * nf))                         # (n, 3F)
+    gscatter = sp.csr_matrix((np.ones(3 * nf), (layout.corner_copy.T.ravel(), np.arange(3 * nf))),
+                             shape=(m, 3 * nf))                         # (m, 3F)
+    g4 = gt.reshape(m, 3, m, 3)          # [c, l, i, k] = G[3i+k, 3c+l]
+    h4 = ht.reshape(n, 3, m, 3)          # [j, l, i, k] = H[3i+k, 3j+l]
     step = max(1, _CHUNK_POINTS // (nf * q))
     symmetric = q == 3 and np.allclose(bary, np.where(np.eye(3, dtype=bool), 2 / 3, 1 / 6))
 
     def block(s: int) -> None:
-        """Columns of source nodes s .. s + step into ``gt`` and ``ht``."""
-        e = min(n, s + step)
-        m = e - s
-        dx = y - v[s:e].T[:, :, None]                                   # (3, m, Q)
-        k = kelvin_stack(dx, nrm, wj, nu).reshape(15 * m, q, nf)
-        corner = np.empty((3, nf, 15 * m))                              # (corner, F, 15 m)
+        """Columns of collocation points s .. s + step into ``gt`` and ``ht``."""
+        e = min(m, s + step)
+        mm = e - s
+        dx = y - x[s:e].T[:, :, None]                                   # (3, mm, Q)
+        k = kelvin_stack(dx, nrm, wj, nu).reshape(15 * mm, q, nf)
+        corner = np.empty((3, nf, 15 * mm))                             # (corner, F, 15 mm)
         if symmetric:
             # 3-point rule: corner weight 2/3 at its own point, 1/6 at the others
-            ksum = k.sum(axis=1) * (1.0 / 6.0)                          # (15 m, F)
+            ksum = k.sum(axis=1) * (1.0 / 6.0)                          # (15 mm, F)
             for a in range(3):
                 np.add(ksum, 0.5 * k[:, a, :], out=corner[a].T)
         else:
             for a in range(3):
                 np.einsum("q,rqf->fr", bary[:, a], k, out=corner[a])
-        corner = corner.reshape(3 * nf, 15 * m)                         # (3F, 15 m)
-        nodal = (scatter @ corner).reshape(n, 15, m)
+        corner = corner.reshape(3 * nf, 15 * mm)                        # (3F, 15 mm)
+        gnodal = (gscatter @ corner[:, :6 * mm]).reshape(m, 6, mm)
+        hnodal = (hscatter @ corner[:, 6 * mm:]).reshape(n, 9, mm)
         for row, (a, b) in enumerate(U_PAIRS):
-            g4[:, b, s:e, a] = nodal[:, row, :]
+            g4[:, b, s:e, a] = gnodal[:, row, :]
             if a != b:
-                g4[:, a, s:e, b] = nodal[:, row, :]
+                g4[:, a, s:e, b] = gnodal[:, row, :]
         for a in range(3):
             for b in range(3):
-                h4[:, b, s:e, a] = nodal[:, 6 + 3 * a + b, :]
+                h4[:, b, s:e, a] = hnodal[:, 3 * a + b, :]
 
-    _run_blocks(block, range(0, n, step))
+    _run_blocks(block, range(0, m, step))
 
 
 def _run_blocks(fn, starts) -> list:
@@ -136,11 +151,17 @@ def _run_blocks(fn, starts) -> list:
         return list(pool.map(fn, starts))
 
 
-def near_pairs(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(node, face, class) of the pairs needing better than the far rule (touching excluded).
+def near_pairs(v: np.ndarray, f: np.ndarray, layout: TractionLayout | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(point, face, class) of the pairs needing better than the far rule (touching excluded:
+    a point at a vertex touches that vertex's faces, a point inside a face touches that face).
 
-    Returns node (P,), face (P,) int64 and cls (P,) int index into :data:`NEAR_CLASSES`.
+    Returns point (P,), face (P,) int64 and cls (P,) int index into :data:`NEAR_CLASSES`;
+    points are those of ``layout`` (None: the vertices).
     """
+    if layout is None:
+        layout = traction_layout(v, f, sharp_angle=np.pi)
+    x = layout.points
     edges = np.stack([v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 1]],
                       v[f[:, 0]] - v[f[:, 2]]], axis=1)
     size = np.linalg.norm(edges, axis=2).max(axis=1)                    # (F,)
@@ -149,7 +170,7 @@ def near_pairs(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     # do not widen the search for all (closest distance >= centroid distance - size)
     edges_q = np.quantile(size, list(SIZE_QUANTILES))
     bucket = np.searchsorted(edges_q, size)
-    node_tree = cKDTree(v)
+    node_tree = cKDTree(x)
     nodes_l, faces_l = [], []
     for b in range(len(edges_q) + 1):
         members = np.flatnonzero(bucket == b)
@@ -163,11 +184,13 @@ def near_pairs(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     node, face = np.concatenate(nodes_l), np.concatenate(faces_l)
     order = np.lexsort((face, node))
     node, face = node[order], face[order]
-    touching = np.any(f[face] == node[:, None], axis=1)
+    own = layout.face[node]
+    touching = np.where(own < 0, np.any(f[face] == layout.vertex[node][:, None], axis=1),
+                        face == own)
     node, face = node[~touching], face[~touching]
     tri = v[f[face]]
-    bc = closest_point_barycentric(v[node], tri[:, 0], tri[:, 1], tri[:, 2])
-    dist = np.linalg.norm(np.einsum("pa,pad->pd", bc, tri) - v[node], axis=1)
+    bc = closest_point_barycentric(x[node], tri[:, 0], tri[:, 1], tri[:, 2])
+    dist = np.linalg.norm(np.einsum("pa,pad->pd", bc, tri) - x[node], axis=1)
     ratio = dist / size[face]
     limits = np.array([c[0] for c in NEAR_CLASSES])
     cls = np.searchsorted(limits, ratio, side="right")
@@ -175,44 +198,64 @@ def near_pairs(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     return node[keep], face[keep], cls[keep]
 
 
-def _pair_terms(v, f, normals, areas, nu, node, face, bary, w):
-    """G and H contributions of a rule (bary (q, 3), w (q,)) on pairs (node, face).
+def _pair_terms(v, f, normals, areas, nu, layout, node, face, bary, w, shapes=None):
+    """G and H contributions of a rule (bary (q, 3), w (q,)) on pairs (point, face).
 
-    Returns rows, cols (int64) and G, H values, each flattened from (9, P, 3) (blocks of
-    pairs are evaluated in turn to keep the kernel arrays in cache).
+    ``shapes`` is None (the shape functions are ``bary``) or (G shapes, H shapes), each
+    (q, 3): the factors multiplying the kernels. Returns rows, G cols, H cols (int64) and G,
+    H values, each flattened from (9, P, 3) (blocks of pairs are evaluated in turn to keep
+    the kernel arrays in cache).
     """
+    gs, hs = (bary, bary) if shapes is None else shapes
     step = max(1, _CHUNK_POINTS // len(w))
-    parts = _run_blocks(lambda s: _pair_block(v, f, normals, areas, nu, node[s:s + step],
-                                              face[s:s + step], bary, w),
+    parts = _run_blocks(lambda s: _pair_block(v, f, normals, areas, nu, layout, node[s:s + step],
+                                              face[s:s + step], bary, w, gs, hs),
                         range(0, len(node), step))
-    return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
 
 
-def _pair_block(v, f, normals, areas, nu, node, face, bary, w):
-    """One block of :func:`_pair_terms`: P pairs (node (P,), face (P,)) -> rows, cols, G, H
-    values, each (9 P 3,) (G [m/Pa for E = 1 Pa], H [-])."""
+def _pair_block(v, f, normals, areas, nu, layout, node, face, bary, w, gs, hs):
+    """One block of :func:`_pair_terms`: P pairs (point (P,), face (P,)) -> rows, G cols, H
+    cols, G, H values, each (9 P 3,) (G [m/Pa for E = 1 Pa], H [-])."""
     tri = v[f[face]]                                                    # (P, 3, 3)
     y = np.matmul(bary, tri)                                           # (P, q, 3)
-    dx = (y - v[node][:, None, :]).transpose(2, 0, 1)                  # (3, P, q)
+    dx = (y - layout.points[node][:, None, :]).transpose(2, 0, 1)      # (3, P, q)
     k = kelvin_stack(dx, normals[face].T[:, :, None], areas[face][:, None] * w[None, :], nu)
-    corner = k @ bary                                                   # (15, P, 3)
+    gcorner = k[:6] @ gs                                                # (6, P, 3)
+    hcorner = k[6:] @ hs                                                # (9, P, 3)
     p = len(node)
     gfull = np.empty((9, p, 3))
     for row, (a, b) in enumerate(U_PAIRS):
-        gfull[3 * a + b] = corner[row]
-        gfull[3 * b + a] = corner[row]
+        gfull[3 * a + b] = gcorner[row]
+        gfull[3 * b + a] = gcorner[row]
     kk = np.arange(9)
     rows = 3 * node[None, :, None] + (kk // 3)[:, None, None]
-    cols = 3 * f[face][None, :, :] + (kk % 3)[:, None, None]
+    gcols = 3 * layout.corner_copy[face][None, :, :] + (kk % 3)[:, None, None]
+    hcols = 3 * f[face][None, :, :] + (kk % 3)[:, None, None]
     rows = np.broadcast_to(rows, (9, p, 3))
-    return rows.ravel(), cols.ravel(), gfull.ravel(), corner[6:].ravel()
+    return rows.ravel(), gcols.ravel(), hcols.ravel(), gfull.ravel(), hcorner.ravel()
 
 
-def _correction_terms(v, f, normals, areas, nu):
-    """Near and touching corrections: accurate rule minus the far rule already added."""
+def _offnode_rule(c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Duffy rule on the three sub-triangles of a face at the collocation point of corner c:
+    (bary (3q, 3), weights (3q,), H shapes N_a(y) - N_a(x) (3q, 3))."""
+    db, dw = duffy_rule(DUFFY_ORDER)
+    b = offnode_bary(c)
+    eye = np.eye(3)
+    bary, w = [], []
+    for a0 in range(3):
+        a1, a2 = (a0 + 1) % 3, (a0 + 2) % 3
+        bary.append(db[:, :1] * b + db[:, 1:2] * eye[a1] + db[:, 2:3] * eye[a2])
+        w.append(dw * b[a0])                  # the sub-triangle is b[a0] of the face
+    bary = np.concatenate(bary)
+    return bary, np.concatenate(w), bary - b
+
+
+def _correction_terms(v, f, normals, areas, nu, layout):
+    """Near, touching and own-face corrections: accurate rule minus the far rule already added."""
     fb, fw = triangle_rule(FAR_DEGREE)
     parts = []
-    node, face, cls = near_pairs(v, f)
+    node, face, cls = near_pairs(v, f, layout)
     for c, (_, level, degree) in enumerate(NEAR_CLASSES):
         sel = cls == c
         if not np.any(sel):
@@ -220,25 +263,44 @@ def _correction_terms(v, f, normals, areas, nu):
         sb, sw = subdivided_rule(level, degree)
         bary = np.concatenate([sb, fb])
         w = np.concatenate([sw, -fw])
-        parts.append(_pair_terms(v, f, normals, areas, nu, node[sel], face[sel], bary, w))
+        parts.append(_pair_terms(v, f, normals, areas, nu, layout, node[sel], face[sel], bary, w))
     db, dw = duffy_rule(DUFFY_ORDER)
     allf = np.arange(len(f))
     for a in range(3):
         perm = [(j - a) % 3 for j in range(3)]
         bary = np.concatenate([db[:, perm], fb])
         w = np.concatenate([dw, -fw])
-        parts.append(_pair_terms(v, f, normals, areas, nu, f[:, a], allf, bary, w))
-    rows = np.concatenate([p[0] for p in parts])
-    cols = np.concatenate([p[1] for p in parts])
-    return rows, cols, np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts])
+        nodal = layout.face[f[:, a]] < 0          # the vertex is its own collocation point
+        parts.append(_pair_terms(v, f, normals, areas, nu, layout, f[nodal, a], allf[nodal],
+                                 bary, w))
+    for c in range(3):
+        src = np.flatnonzero(layout.corner == c)
+        if len(src) == 0:
+            continue
+        ob, ow, oh = _offnode_rule(c)
+        bary = np.concatenate([ob, fb])
+        shapes = (bary, np.concatenate([oh, fb]))
+        parts.append(_pair_terms(v, f, normals, areas, nu, layout, src, layout.face[src], bary,
+                                 np.concatenate([ow, -fw]), shapes))
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
 
 
-def _rigid_body_diagonal(ht: np.ndarray, n: int) -> None:
-    """Set each diagonal 3x3 block of H to minus the sum of the off-diagonal blocks of its row.
+def _rigid_body_diagonal(ht: np.ndarray, f: np.ndarray, layout: TractionLayout) -> None:
+    """Complete each block row of H so it sums to zero (rigid translations carry no traction).
 
-    ``ht`` is H transposed (C order): block row i of H is block column i of ht.
+    The missing 3x3 block S of row i (free term and strongly singular part) multiplies u(x_i):
+    at a vertex it is the diagonal block; inside a face it is spread over the face's corners
+    by the shape functions at the point. ``ht`` is H transposed (C order, (3n, 3m)).
     """
-    h4 = ht.reshape(n, 3, n, 3)          # [j, l, i, k]
-    ar = np.arange(n)
-    h4[ar, :, ar, :] = 0.0
-    h4[ar, :, ar, :] = -h4.sum(axis=0).transpose(1, 0, 2)
+    n, m = layout.n, layout.m
+    h4 = ht.reshape(n, 3, m, 3)          # [j, l, i, k]
+    nodal = np.flatnonzero(layout.face < 0)
+    jv = layout.vertex[nodal]
+    h4[jv, :, nodal, :] = 0.0
+    missing = -h4.sum(axis=0)            # (l, i, k)
+    h4[jv, :, nodal, :] = missing[:, nodal, :].transpose(1, 0, 2)
+    off = np.flatnonzero(layout.face >= 0)
+    for a in range(3):
+        weight = np.where(layout.corner[off] == a, offnode_bary(0)[0], offnode_bary(0)[1])
+        h4[f[layout.face[off], a], :, off, :] += (
+            weight[:, None, None] * missing[:, off, :].transpose(1, 0, 2))

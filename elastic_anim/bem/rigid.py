@@ -64,7 +64,7 @@ class RigidBody:
         self.vertex_normals = vertex_normals(v, f)          # (n, 3)
         normals, areas = face_normals_areas(v, f)
         # g[e, b] = sum_a M^e_ab x_a  (consistent mass of a linear triangle: A/12 (1 + d_ab))
-        g = (areas[:, None, None] / 12.0) * (x[f].sum(axis=1)[:, None, :] + x[f])  # (F, 3, 3)
+        g = corner_first_moments(x, f, areas)                                      # (F, 3, 3)
         self.first_moment = _to_nodes(f, n, g[:, :, :, None])[:, :, 0]  # ∫ N_b x dS (n, 3)
         trans = g[:, :, :, None] * normals[:, None, None, :]                       # (F,3,i,j)
         rot = (areas / 3.0)[:, None, None, None] * _cross_matrix(normals)[:, None]
@@ -85,36 +85,57 @@ class RigidBody:
 
     def load_operator(self) -> np.ndarray:
         """(6, 3n) map from nodal tractions [Pa] to (b0, beta) of the balancing body force."""
-        n = self.n
-        force = np.kron(self.nodal_area[None, :], np.eye(3))          # (3, 3n): F = ∫ t dS
-        moment = _cross_matrix(self.first_moment).transpose(1, 0, 2).reshape(3, 3 * n)
-        jinv = np.linalg.inv(self.inertia)
-        return np.concatenate([-force / self.volume, -jinv @ moment])
+        return balancing_load(self.nodal_area, self.first_moment, self.volume, self.inertia)
 
     def particular_fields(self, nu: float) -> tuple[np.ndarray, np.ndarray]:
         """Nodal displacement [m] and traction [Pa] (each (3n, 6)) of the particular solutions
         for unit b0 (columns 0-2) and unit beta (columns 3-5), E = 1 Pa."""
-        mu = 1.0 / (2.0 * (1.0 + nu))
-        lam = nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
-        x, nrm = self.x, self.vertex_normals
-        r2 = np.einsum("ij,ij->i", x, x)
-        up = np.zeros((self.n, 3, 6))
-        tp = np.zeros((self.n, 3, 6))
-        alpha = -1.0 / (8.0 * mu + 2.0 * lam)
-        cr = -1.0 / (10.0 * mu)
-        xn = np.einsum("ij,ij->i", x, nrm)
-        for k in range(3):
-            b = np.zeros(3)
-            b[k] = 1.0
-            up[:, :, k] = alpha * r2[:, None] * b
-            # sigma = 2 lam alpha (b.x) I + 2 mu alpha (b x^T + x b^T)
-            tp[:, :, k] = (2 * lam * alpha * x[:, k])[:, None] * nrm \
-                + 2 * mu * alpha * (b[None, :] * xn[:, None] + x * nrm[:, k:k + 1])
-            w = np.cross(b, x)                                            # beta × x
-            up[:, :, 3 + k] = cr * r2[:, None] * w
-            wn = np.einsum("ij,ij->i", w, nrm)
-            tp[:, :, 3 + k] = 2 * mu * cr * (w * xn[:, None] + x * wn[:, None])
-        return up.reshape(3 * self.n, 6), tp.reshape(3 * self.n, 6)
+        return particular_solutions(self.x, self.vertex_normals, nu)
+
+
+def balancing_load(area: np.ndarray, first_moment: np.ndarray, volume: float,
+                   inertia: np.ndarray) -> np.ndarray:
+    """(6, 3m) map from m traction nodes [Pa] to (b0, beta) of the balancing body force.
+
+    Args: area (m,) [m^2] = ∫ N_c dS of each traction node, first_moment (m, 3) [m^3] =
+    ∫ N_c (x - centre) dS, volume [m^3], inertia (3, 3) [m^5] per unit density.
+    """
+    m = len(area)
+    force = np.kron(area[None, :], np.eye(3))                      # (3, 3m): F = ∫ t dS
+    moment = _cross_matrix(first_moment).transpose(1, 0, 2).reshape(3, 3 * m)
+    return np.concatenate([-force / volume, -np.linalg.inv(inertia) @ moment])
+
+
+def corner_first_moments(x: np.ndarray, f: np.ndarray, areas: np.ndarray) -> np.ndarray:
+    """(F, 3 corners, 3) ∫_e N_a x dS of each face corner (consistent mass A/12 (1 + d_ab))."""
+    return (areas[:, None, None] / 12.0) * (x[f].sum(axis=1)[:, None, :] + x[f])
+
+
+def particular_solutions(x: np.ndarray, nrm: np.ndarray, nu: float) -> tuple[np.ndarray, np.ndarray]:
+    """Displacement [m] and traction [Pa] (each (3p, 6)) at points x (p, 3) (relative to the
+    centroid) with normals nrm (p, 3) of the particular solutions for unit b0 (columns 0-2)
+    and unit beta (columns 3-5), E = 1 Pa (see the module doc)."""
+    p = len(x)
+    mu = 1.0 / (2.0 * (1.0 + nu))
+    lam = nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+    r2 = np.einsum("ij,ij->i", x, x)
+    up = np.zeros((p, 3, 6))
+    tp = np.zeros((p, 3, 6))
+    alpha = -1.0 / (8.0 * mu + 2.0 * lam)
+    cr = -1.0 / (10.0 * mu)
+    xn = np.einsum("ij,ij->i", x, nrm)
+    for k in range(3):
+        b = np.zeros(3)
+        b[k] = 1.0
+        up[:, :, k] = alpha * r2[:, None] * b
+        # sigma = 2 lam alpha (b.x) I + 2 mu alpha (b x^T + x b^T)
+        tp[:, :, k] = (2 * lam * alpha * x[:, k])[:, None] * nrm \
+            + 2 * mu * alpha * (b[None, :] * xn[:, None] + x * nrm[:, k:k + 1])
+        w = np.cross(b, x)                                            # beta × x
+        up[:, :, 3 + k] = cr * r2[:, None] * w
+        wn = np.einsum("ij,ij->i", w, nrm)
+        tp[:, :, 3 + k] = 2 * mu * cr * (w * xn[:, None] + x * wn[:, None])
+    return up.reshape(3 * p, 6), tp.reshape(3 * p, 6)
 
 
 def rigid_modes(x: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ from .assembly import assemble
 from .geometry import as_mesh
 from .material import check_material
 from .rigid import RigidBody
+from .sharp import traction_layout
 
 
 def check_field(values, n: int, name: str) -> np.ndarray:
@@ -25,6 +26,14 @@ def check_field(values, n: int, name: str) -> np.ndarray:
 class ElastostaticBEM:
     """Collocation BEM of a homogeneous isotropic linear-elastic solid bounded by a closed surface.
 
+    Displacements are continuous and linear per triangle (one vector per vertex); tractions
+    are linear per triangle and may jump across sharp edges and corners (a vertex there
+    carries one traction copy per group of faces, see :mod:`.sharp`), so a linear field is
+    reproduced exactly on any polyhedron. The public fields stay per vertex: tractions
+    returned per vertex are the area-weighted mean of a vertex's copies
+    (:meth:`copy_tractions_from_displacements` gives the copies), and tractions given per
+    vertex load all copies of a vertex alike (or pass one value per copy).
+
     Args:
         vertices: (n, 3) node positions [m]; the nodes carry the unknowns.
         faces: (F, 3) outward (counter-clockwise) triangles, closed and manifold.
@@ -32,8 +41,9 @@ class ElastostaticBEM:
         poisson_ratio: nu in [0, NU_MAX] (see :mod:`.material`).
 
     Attributes:
-        H: (3n, 3n) double-layer matrix [-]; G1: (3n, 3n) single-layer matrix for E = 1 Pa
-        [m/Pa]; ``H u = (G1 / E) t`` (both Fortran-ordered). body: :class:`RigidBody`
+        layout: :class:`.sharp.TractionLayout` (m copies; m = n on a smooth surface).
+        H: (3m, 3n) double-layer matrix [-]; G1: (3m, 3m) single-layer matrix for E = 1 Pa
+        [m/Pa]; ``H u = (G1 / E) t_copies`` (both Fortran-ordered). body: :class:`RigidBody`
         (volume, centroid, rigid modes).
     """
 
@@ -41,74 +51,109 @@ class ElastostaticBEM:
         self.youngs_modulus, self.poisson_ratio = check_material(youngs_modulus, poisson_ratio)
         self.vertices, self.faces = as_mesh(vertices, faces)
         self.n = len(self.vertices)
-        self.H, self.G1 = assemble(self.vertices, self.faces, self.poisson_ratio)
+        self.layout = traction_layout(self.vertices, self.faces)
+        self.m = self.layout.m
+        self._expansion = self.layout.expansion()      # P (3m, 3n): copies take their vertex's value
+        self.H, self.G1 = assemble(self.vertices, self.faces, self.poisson_ratio, self.layout)
         self.body = RigidBody(self.vertices, self.faces)
         self._g_lu = None
         self._aug_lu = None
 
     # -- Dirichlet ---------------------------------------------------------------------
-    def tractions_from_displacements(self, u) -> np.ndarray:
-        """Surface tractions t (n, 3) [Pa] for prescribed nodal displacements u (n, 3) [m]."""
+    def copy_tractions_from_displacements(self, u) -> np.ndarray:
+        """Tractions (m, 3) [Pa] of every traction copy for nodal displacements u (n, 3) [m]
+        (copy c belongs to vertex ``layout.vertex[c]``; copy j < n is vertex j's first)."""
         u = check_field(u, self.n, "u")
         if self._g_lu is None:
             self._g_lu = sla.lu_factor(self.G1, check_finite=False)
         t = sla.lu_solve(self._g_lu, self.H @ u.ravel(), check_finite=False)
-        return (self.youngs_modulus * t).reshape(self.n, 3)
+        return (self.youngs_modulus * t).reshape(self.m, 3)
+
+    def tractions_from_displacements(self, u) -> np.ndarray:
+        """Surface tractions t (n, 3) [Pa] for prescribed nodal displacements u (n, 3) [m]
+        (at a vertex with several copies: their area-weighted mean)."""
+        tc = self.copy_tractions_from_displacements(u)
+        return self.layout.gather(tc) if self.layout.split else tc
 
     # -- free body (Neumann) -------------------------------------------------------------
+    def _rows(self, a: np.ndarray) -> np.ndarray:
+        """Sum the equations (rows, 3m) of each vertex's copies: (3m, k) -> (3n, k)."""
+        return self._expansion.T @ a if self.layout.split else a
+
     def _augmented(self) -> np.ndarray:
-        """[[H, R], [R^T, 0]] (3n+6, 3n+6): H bordered by scaled rigid modes (fixes the gauge)."""
+        """[[H, R], [R^T, 0]] (3n+6, 3n+6): H (its rows summed per vertex) bordered by scaled
+        rigid modes (fixes the gauge)."""
         n3 = 3 * self.n
         modes = self.body.modes / np.sqrt(self.n)
         modes = modes / np.linalg.norm(modes, axis=0)
         aug = np.zeros((n3 + 6, n3 + 6), order="F")
-        aug[:n3, :n3] = self.H
+        aug[:n3, :n3] = self._rows(self.H)
         aug[:n3, n3:] = modes
         aug[n3:, :n3] = modes.T
         return aug
 
+    def _copies(self, t) -> np.ndarray:
+        """Copy tractions (3m,) from (n, 3) per-vertex or (m, 3) per-copy tractions [Pa]."""
+        a = np.asarray(t, dtype=np.float64)
+        if self.layout.split and a.shape == (self.m, 3):
+            return check_field(a, self.m, "t").ravel()
+        t = check_field(a, self.n, "t")
+        return t[self.layout.vertex].ravel() if self.layout.split else t.ravel()
+
     def displacements_from_tractions(self, t, inertia_relief: bool = True) -> np.ndarray:
-        """Displacements u (n, 3) [m] of the free body under surface tractions t (n, 3) [Pa].
+        """Displacements u (n, 3) [m] of the free body under surface tractions t [Pa]: (n, 3)
+        per vertex (every copy of a vertex takes its value) or (m, 3) per traction copy.
 
         Rigid modes are removed (enclosed-volume centroid and mean rotation kept). With
         ``inertia_relief`` an unbalanced load is balanced by the d'Alembert body force of
         the rigid acceleration it causes; for a balanced load this changes nothing.
         """
-        t = check_field(t, self.n, "t").ravel()
+        tc = self._copies(t)
         if self._aug_lu is None:
             self._aug_lu = sla.lu_factor(self._augmented(), overwrite_a=True, check_finite=False)
-        q = self.body.load_operator() @ t if inertia_relief else np.zeros(6)
-        up, tp = self.body.particular_fields(self.poisson_ratio)
-        rhs = np.concatenate([self.G1 @ (t - tp @ q), np.zeros(6)])
+        lay = self.layout
+        q = lay.load_operator(self.body) @ tc if inertia_relief else np.zeros(6)
+        up = self.body.particular_fields(self.poisson_ratio)[0]
+        tp = lay.particular_tractions(self.body, self.poisson_ratio)
+        rhs = np.concatenate([self._rows(self.G1 @ (tc - tp @ q)), np.zeros(6)])
         u = sla.lu_solve(self._aug_lu, rhs, check_finite=False)[:3 * self.n] + up @ q
         return (self.body.remove_rigid(u) / self.youngs_modulus).reshape(self.n, 3)
 
     def compliance(self) -> np.ndarray:
         """Free-body compliance with inertia relief, for E = 1 Pa: (3n, 3n) [m/Pa].
 
-        ``u = compliance() @ t.ravel() / E`` equals ``displacements_from_tractions(t)``; column
-        3j+l is the displacement field of a unit nodal traction l at node j. One dense LU
-        and 3n back-substitutions. (A Fortran-ordered view of :meth:`compliance_transposed`.)
+        ``u = compliance() @ t.ravel() / E`` equals ``displacements_from_tractions(t)`` for
+        per-vertex t (n, 3); column 3j+l is the displacement field of a unit nodal traction l
+        at vertex j (on all its copies). One dense LU and 3n back-substitutions. (A
+        Fortran-ordered view of :meth:`compliance_transposed`.)
         """
         return self.compliance_transposed().T
 
     def compliance_transposed(self) -> np.ndarray:
         """The transpose of :meth:`compliance`, C-contiguous: row 3j+l is the nodal displacement
-        field (3n,) of a unit traction l at node j [m/Pa, E = 1 Pa]."""
+        field (3n,) of a unit traction l at vertex j [m/Pa, E = 1 Pa]."""
         n3 = 3 * self.n
-        rhs = np.zeros((n3 + 6, n3), order="F")
-        rhs[:n3] = self.G1
+        lay, body = self.layout, self.body
+        tp = lay.particular_tractions(body, self.poisson_ratio)          # (3m, 6)
+        q = lay.load_operator(body)                                       # (6, 3m)
+        if lay.split:
+            pmat = self._expansion
+            gp = pmat.T @ (pmat.T @ self.G1.T).T                          # P^T G P (3n, 3n)
+            q = (pmat.T @ q.T).T                                          # (6, 3n)
+        else:
+            gp = self.G1
+        rhs = np.zeros((n3 + 6, n3 + 6), order="F")
+        rhs[:n3, :n3] = gp
+        rhs[:n3, n3:] = self._rows(self.G1 @ tp)
         if self._aug_lu is not None:
             x = sla.lu_solve(self._aug_lu, rhs, check_finite=False, overwrite_b=True)
         else:
             x = sla.solve(self._augmented(), rhs, overwrite_a=True, overwrite_b=True,
                           check_finite=False)
-        c = x[:n3]                                   # H-bordered solve of H u = G t
+        c = x[:n3, :n3]                              # H-bordered solve of H u = G t
         # A = Pi (C + D Q), D = u_p - C t_p, Pi = I - R (L R)^-1 L: a rank-12 update of C
-        body = self.body
-        q = body.load_operator()
-        up, tp = body.particular_fields(self.poisson_ratio)
-        d = up - c @ tp
+        up = body.particular_fields(self.poisson_ratio)[0]
+        d = up - x[:n3, n3:]
         lc = body.functionals @ c + (body.functionals @ d) @ q
         left = np.concatenate([d, -body.modes], axis=1)                     # (3n, 12)
         right = np.concatenate([q, np.linalg.solve(body.mode_functionals, lc)], axis=0)  # (12, 3n)
