@@ -38,13 +38,17 @@ from scipy.spatial import cKDTree
 from .geometry import closest_point_barycentric, face_normals_areas
 from .kernels import U_PAIRS, kelvin_stack
 from .quadrature import duffy_rule, subdivided_rule, triangle_rule
-from .sharp import TractionLayout, offnode_bary, traction_layout
+from .sharp import COLLOCATION_SHIFT, SHARP_ANGLE, TractionLayout, offnode_bary, traction_layout
 
 #: (max distance / element size, subdivision level, rule degree) of the near classes,
 #: nearest first; pairs beyond the last limit use the far rule of degree FAR_DEGREE
 NEAR_CLASSES = ((0.35, 2, 5), (0.9, 1, 5), (2.0, 0, 5))
 FAR_DEGREE = 2
 DUFFY_ORDER = 7
+#: Gauss points per direction of the Duffy rule on the three sub-triangles around a
+#: collocation point inside a face: two of them are slivers (the point is 0.2 of a height
+#: from two edges); at 7 the patch test misses by up to 9 % at edge copies, at 14 by 0.1 %
+OFFNODE_DUFFY_ORDER = 14
 _CHUNK_POINTS = 32_000  # (source, quadrature point) pairs per kernel block: stays in cache
 WORKERS = min(2, os.cpu_count() or 1)
 #: near-pair search: faces bucketed by size at these quantiles of the face size
@@ -52,8 +56,9 @@ SIZE_QUANTILES = (0.5, 0.9, 0.99)
 
 
 def settings() -> tuple:
-    """The quadrature settings (part of the compliance cache key)."""
-    return (FAR_DEGREE, NEAR_CLASSES, DUFFY_ORDER)
+    """The quadrature and traction-copy settings (part of the compliance cache key)."""
+    return (FAR_DEGREE, NEAR_CLASSES, DUFFY_ORDER, OFFNODE_DUFFY_ORDER, float(SHARP_ANGLE),
+            COLLOCATION_SHIFT)
 
 
 def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
@@ -239,7 +244,7 @@ def _pair_block(v, f, normals, areas, nu, layout, node, face, bary, w, gs, hs):
 def _offnode_rule(c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Duffy rule on the three sub-triangles of a face at the collocation point of corner c:
     (bary (3q, 3), weights (3q,), H shapes N_a(y) - N_a(x) (3q, 3))."""
-    db, dw = duffy_rule(DUFFY_ORDER)
+    db, dw = duffy_rule(OFFNODE_DUFFY_ORDER)
     b = offnode_bary(c)
     eye = np.eye(3)
     bary, w = [], []

@@ -25,7 +25,9 @@ import numpy as np
 
 from . import assembly
 
-FORMAT_VERSION = 1
+#: 2: compliances of faceted bodies with tractions that jump across sharp edges (entries of
+#: version 1 are recomputed)
+FORMAT_VERSION = 2
 MEMORY_ENTRIES = 4
 MEMORY_BYTES = 1 << 30          # the newest entry is always kept, even if larger
 _memory: "OrderedDict[str, np.ndarray]" = OrderedDict()

@@ -28,7 +28,8 @@ from .rigid import RigidBody, balancing_load, corner_first_moments, particular_s
 #: (an icosphere of 42 nodes bends by ~24 degrees per edge and stays smooth; a box is split)
 SHARP_ANGLE = np.radians(30.0)
 #: how far the collocation point of a split copy moves from its vertex towards the centroid
-#: of its face (0: at the vertex, 1: at the centroid)
+#: of its face (0: at the vertex, 1: at the centroid); not 0.5, whose point (2/3, 1/6, 1/6)
+#: is a point of the 3-point far rule (the kernel would be evaluated at r = 0)
 COLLOCATION_SHIFT = 0.6
 
 
