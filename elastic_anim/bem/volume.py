@@ -38,6 +38,16 @@ JACOBIAN_STEP = 1e-7
 MAX_CORRECTION = 0.9
 
 
+def _volume_centroid(x: np.ndarray, f: np.ndarray) -> tuple[float, np.ndarray]:
+    """Enclosed volume [m^3] and its centroid (3,) [m] of a closed surface (signed tetrahedra,
+    as :func:`elastic_anim.mesh.mass_properties` without the second moments)."""
+    origin = x[0]
+    a, b, c = x[f[:, 0]] - origin, x[f[:, 1]] - origin, x[f[:, 2]] - origin
+    det = np.einsum("ij,ij->i", a, np.cross(b, c))
+    vol = det.sum() / 6.0
+    return float(vol), (det @ (a + b + c)) / 24.0 / vol + origin
+
+
 def _check_points(values, n: int, name: str) -> np.ndarray:
     a = np.asarray(values, dtype=np.float64)
     if a.shape != (n, 3):
@@ -108,7 +118,7 @@ def keep_volume(rest_vertices, faces, displaced_vertices, plane_point, plane_nor
     w2 = (h / big)[:, None] ** 2 * nrm
 
     def residual(ab: np.ndarray) -> np.ndarray:
-        vol, c, _ = mass_properties(x + big * (ab[0] * w1 + ab[1] * w2), f)
+        vol, c = _volume_centroid(x + big * (ab[0] * w1 + ab[1] * w2), f)
         return np.array([vol / v0, float(c @ axis) / big]) - target
 
     ab = np.zeros(2)
@@ -131,7 +141,7 @@ def keep_volume(rest_vertices, faces, displaced_vertices, plane_point, plane_nor
         raise SimulationError("the volume of the squashed surface cannot be restored by a "
                               "small correction (squash too deep?)")
     corrected = x + big * (ab[0] * w1 + ab[1] * w2)
-    _, c, _ = mass_properties(corrected, f)
+    c = _volume_centroid(corrected, f)[1]
     shift = c0 - c
     # translate only along the floor: remove the components along every plane normal
     basis, sing, _ = np.linalg.svd(normals.T)
