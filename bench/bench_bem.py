@@ -1,7 +1,8 @@
 """Benchmark of the BEM: accuracy against closed forms, Hertz contact, and speed.
 
-Prints one JSON object to stdout. Run: ``python bench/bench_bem.py [--quick]`` from the repo
-root (``--quick`` skips the 2562-node runs, about a minute instead of four).
+Prints one JSON object to stdout. Run: ``python bench/bench_bem.py [--quick | --faceted]``
+from the repo root (``--quick`` skips the 2562-node runs, about a minute instead of four;
+``--faceted`` prints only the ``faceted`` and ``volume`` sections, about a minute).
 
 * ``accuracy``: icospheres of radius R = 0.5 with 162, 642 and 2562 nodes, for
   nu = 0, 0.3, 0.49, 0.499 (see ``definitions`` in the output for every error measure).
@@ -10,6 +11,11 @@ root (``--quick`` skips the 2562-node runs, about a minute instead of four).
 * ``performance``: precompute (cold, no cache) of proxies of 400, 800 and 1600 nodes built
   from a 10242-vertex icosphere, ms per contact frame of ContactDeformer.deform and of
   Squash.displacement. Times are the minimum over ``repeats`` runs (the machine is shared).
+* ``faceted``: the patch test (u = eps x, t = sigma n) on a 602-node cube and a 226-node L
+  prism with continuous tractions (the nodal layout) and with traction copies; the cube's
+  squash at 296 and 602 nodes (nu = 0.49).
+* ``volume``: the 642-node ball (nu = 0.49) pressed by 0.1 .. 0.5 R, volume change of the
+  linear squash and after ``keep_volume``.
 """
 
 from __future__ import annotations
@@ -25,7 +31,15 @@ import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from elastic_anim.bem import ContactDeformer, ElastostaticBEM, Squash, assemble, build_proxy, clear_memory_cache  # noqa: E402
+from elastic_anim.bem import (  # noqa: E402
+    ContactDeformer,
+    ElastostaticBEM,
+    Squash,
+    assemble,
+    build_proxy,
+    clear_memory_cache,
+    keep_volume,
+)
 from elastic_anim.dynamics import PlaneCollider  # noqa: E402
 from elastic_anim.mesh import ElasticBody  # noqa: E402
 
@@ -217,7 +231,113 @@ def squash_frame_ms(fine: trimesh.Trimesh, budget: int = 800, frames: int = 20) 
             "ms_per_contact_frame": round(1e3 * float(min(means)), 3)}
 
 
+def voxel_surface(cells, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Closed outward surface of a union of unit cubes (k x k squares per face, two triangles
+    each), centred on the origin (the same construction as tests/engine/test_bem_faceted.py)."""
+    cells, quads = set(map(tuple, cells)), []
+    for c in cells:
+        for ax in range(3):
+            for s in (-1, 1):
+                nb = list(c)
+                nb[ax] += s
+                if tuple(nb) in cells:
+                    continue
+                a1, a2 = ((ax + 1) % 3, (ax + 2) % 3) if s > 0 else ((ax + 2) % 3, (ax + 1) % 3)
+                base = np.array(c, float)
+                base[ax] += s > 0
+                for i in range(k):
+                    for j in range(k):
+                        quad = []
+                        for di, dj in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                            p = base.copy()
+                            p[a1] += (i + di) / k
+                            p[a2] += (j + dj) / k
+                            quad.append(p)
+                        quads.append(quad)
+    pts = np.array(quads).reshape(-1, 3)
+    _, idx, inv = np.unique(np.round(pts * 2 * k).astype(np.int64), axis=0,
+                            return_index=True, return_inverse=True)
+    q, v = inv.reshape(-1, 4), pts[idx]
+    return v - v.mean(axis=0), np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+
+
+def patch_errors(v, f, nu) -> dict:
+    """Patch-test errors max |t - sigma n| / |sigma n| (face-interior nodes, every copy) and
+    the Neumann error max |u - u_exact| / max |u_exact|, nodal layout vs traction copies."""
+    lam, mu = lame(nu)
+    sig = lam * np.trace(EPS) * np.eye(3) + 2 * mu * EPS
+    t0 = time.perf_counter()
+    bem = ElastostaticBEM(v, f, E, nu)
+    t_asm = time.perf_counter() - t0
+    cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    nrm = np.zeros((bem.m, 3))
+    nrm[bem.layout.corner_copy.ravel()] = np.repeat(cr / np.linalg.norm(cr, axis=1)[:, None], 3, 0)
+    exact = nrm @ sig.T
+    u = v @ EPS.T
+    whole = np.bincount(bem.layout.vertex)[:bem.n] == 1
+    err = np.linalg.norm(bem.copy_tractions_from_displacements(u) - exact, axis=1) \
+        / np.linalg.norm(exact, axis=1)
+    h, g = assemble(bem.vertices, bem.faces, nu)
+    tn = E * np.linalg.solve(g, h @ u.ravel()).reshape(-1, 3)
+    err_n = np.linalg.norm(tn - exact[:bem.n], axis=1) / np.linalg.norm(exact[:bem.n], axis=1)
+    ue = bem.body.remove_rigid(u.ravel()).reshape(-1, 3)
+    un = bem.displacements_from_tractions(exact)
+    return {"nodes": bem.n, "traction_copies": bem.m, "assembly_s": round(t_asm, 3),
+            "dirichlet_face_interior_nodal_layout": _round(err_n[whole].max()),
+            "dirichlet_face_interior": _round(err[:bem.n][whole].max()),
+            "dirichlet_every_copy": _round(err.max()),
+            "neumann": _round(np.abs(un - ue).max() / np.abs(ue).max())}
+
+
+def cube_squash(k: int, nu: float = 0.49, depth: float = 0.02) -> dict:
+    """Unit cube pressed by ``depth`` on a floor: side-face centre bulge, largest side bulge,
+    top approach."""
+    v, f = voxel_surface([(0, 0, 0)], k)
+    clear_memory_cache()
+    cd = ContactDeformer(v, f, 1.0e6, nu)
+    world = v + [0.0, 0.0, 1.0]
+    floor = world[:, 2].min() + depth
+    u = cd.deform(world, [0.0, 0.0, floor], [0.0, 0.0, 1.0])
+    side = (np.abs(np.abs(v[:, 0]) - 0.5) < 1e-9) & np.all(np.abs(v[:, 1:]) < 0.5 - 1e-9, axis=1)
+    out = u[:, 0] * np.sign(v[:, 0])
+    centre = side & np.all(np.abs(v[:, 1:]) < 0.5 / k + 1e-9, axis=1)
+    top = np.argmin(np.linalg.norm(v - [0.0, 0.0, 0.5], axis=1))
+    return {"nodes": len(v), "bulge_side_centre": _round(out[centre].mean()),
+            "bulge_side_max": _round(out[side].max()), "top_dz": _round(u[top, 2])}
+
+
+def faceted() -> dict:
+    cube = voxel_surface([(0, 0, 0)], 10)
+    prism = voxel_surface([(0, 0, 0), (1, 0, 0), (0, 1, 0)], 4)
+    return {"patch_cube_602": {str(nu): patch_errors(*cube, nu) for nu in (0.3, 0.45)},
+            "patch_L_prism_226": {str(nu): patch_errors(*prism, nu) for nu in (0.3, 0.45)},
+            "cube_squash_nu_0.49": [cube_squash(7), cube_squash(10)]}
+
+
+def volume_by_depth() -> dict:
+    m = sphere(3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    clear_memory_cache()
+    cd = ContactDeformer(v, f, 1.0e5, 0.49)
+    v0 = m.volume
+    out = {}
+    for depth in (0.1, 0.2, 0.3, 0.4, 0.47, 0.5):
+        floor = [0.0, 0.0, v[:, 2].min() + depth * R]
+        squashed = v + cd.deform(v, floor, [0.0, 0.0, 1.0])
+        t0 = time.perf_counter()
+        fixed = v + keep_volume(v, f, squashed, floor, [0.0, 0.0, 1.0])
+        t_fix = time.perf_counter() - t0
+        out[str(depth)] = {
+            "linear": _round(trimesh.Trimesh(squashed, f, process=False).volume / v0 - 1),
+            "kept": _round(trimesh.Trimesh(fixed, f, process=False).volume / v0 - 1),
+            "keep_volume_ms": round(1e3 * t_fix, 2)}
+    return out
+
+
 def main() -> None:
+    if "--faceted" in sys.argv[1:]:
+        print(json.dumps({"faceted": faceted(), "volume": volume_by_depth()}, indent=1))
+        return
     quick = "--quick" in sys.argv[1:]
     load_before = os.getloadavg()[0]
     t_all = time.perf_counter()
@@ -243,7 +363,8 @@ def main() -> None:
                                                   round(os.getloadavg()[0], 2)],
                "total_s": round(time.perf_counter() - t_all, 1)}
     print(json.dumps({"machine": machine, "definitions": DEFINITIONS,
-                      "accuracy": acc, "hertz": hz,
+                      "accuracy": acc, "hertz": hz, "faceted": faceted(),
+                      "volume": volume_by_depth(),
                       "performance": {"proxy_build_10242_to_800_s": round(t_proxy, 3),
                                       "icosphere_642_bem_plus_compliance_s": round(min(t642), 3),
                                       "proxies": perf, "squash_displacement": sq}},
