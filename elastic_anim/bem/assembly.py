@@ -212,6 +212,8 @@ def _pair_terms(v, f, normals, areas, nu, layout, node, face, bary, w, shapes=No
     the kernel arrays in cache).
     """
     gs, hs = (bary, bary) if shapes is None else shapes
+    if len(node) == 0:
+        return (np.zeros(0, dtype=np.int64),) * 3 + (np.zeros(0),) * 2
     step = max(1, _CHUNK_POINTS // len(w))
     parts = _run_blocks(lambda s: _pair_block(v, f, normals, areas, nu, layout, node[s:s + step],
                                               face[s:s + step], bary, w, gs, hs),

@@ -178,3 +178,19 @@ def test_cube_squash_converges():
     coarse, fine = squash_measures(7, 0.49), squash_measures(10, 0.49)   # 296, 602 nodes
     assert np.all(coarse[:2] > 0) and fine[2] < 0               # bulges out, the top comes down
     assert np.abs(coarse / fine - 1).max() < 0.05               # measured 0.1, 4.1, 0.5 %
+
+
+@pytest.mark.parametrize("name", ["icosahedron", "box"])
+def test_patch_test_when_every_vertex_is_split(name):
+    """Coarsest polyhedra: every vertex is a corner (5 or 3 copies), no nodal collocation."""
+    m = getattr(trimesh.creation, name)()
+    for nu in (0.3, 0.45):
+        bem = ElastostaticBEM(m.vertices, m.faces, E, nu)
+        assert bem.m == 3 * len(m.faces)
+        exact = face_normal_of_copies(bem) @ stress(nu).T
+        u = bem.vertices @ EPS.T
+        err = rel_error(bem.copy_tractions_from_displacements(u), exact)
+        assert err.max() < 0.01                                  # measured 0.03 - 0.43 %
+        ue = bem.body.remove_rigid(u.ravel()).reshape(-1, 3)
+        un = bem.displacements_from_tractions(exact)
+        assert np.abs(un - ue).max() < 0.01 * np.abs(ue).max()   # measured 0.03 - 0.21 %
