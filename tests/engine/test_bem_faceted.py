@@ -180,13 +180,13 @@ def test_cube_squash_converges():
     assert np.abs(coarse / fine - 1).max() < 0.05               # measured 0.1, 4.1, 0.5 %
 
 
-@pytest.mark.parametrize("name", ["icosahedron", "box"])
-def test_patch_test_when_every_vertex_is_split(name):
+@pytest.mark.parametrize("name, copies", [("icosahedron", 60), ("box", 24)])
+def test_patch_test_when_every_vertex_is_split(name, copies):
     """Coarsest polyhedra: every vertex is a corner (5 or 3 copies), no nodal collocation."""
     m = getattr(trimesh.creation, name)()
     for nu in (0.3, 0.45):
         bem = ElastostaticBEM(m.vertices, m.faces, E, nu)
-        assert bem.m == 3 * len(m.faces)
+        assert bem.m == copies                                   # 5 or 3 per vertex
         exact = face_normal_of_copies(bem) @ stress(nu).T
         u = bem.vertices @ EPS.T
         err = rel_error(bem.copy_tractions_from_displacements(u), exact)
