@@ -5,9 +5,11 @@ material check and the squash driver.
 Public API (outside code imports these names from ``elastic_anim.bem``, nothing else)::
 
     bem = ElastostaticBEM(vertices, faces, youngs_modulus=E, poisson_ratio=nu)
-    t = bem.tractions_from_displacements(u)      # (n, 3) m -> (n, 3) Pa
-    u = bem.displacements_from_tractions(t)      # (n, 3) Pa -> (n, 3) m, rigid modes removed
-    H, G = assemble(vertices, faces, nu)         # (3n, 3n) BEM matrices (E = 1 Pa)
+    t = bem.tractions_from_displacements(u)      # (n, 3) m -> (n, 3) Pa (mean of a vertex's copies)
+    tc = bem.copy_tractions_from_displacements(u)   # (n, 3) m -> (m, 3) Pa, one per traction copy
+    u = bem.displacements_from_tractions(t)      # (n, 3) or (m, 3) Pa -> (n, 3) m, rigid modes removed
+    H, G = assemble(vertices, faces, nu)         # (3n, 3n) nodal-layout BEM matrices (E = 1 Pa)
+    # bem.layout: tractions may jump across sharp edges (bem.H (3m, 3n), bem.G1 (3m, 3m))
     deformer = ContactDeformer(proxy_v, proxy_f, E, nu, cache_dir=None)
     du = deformer.deform(world_vertices, plane_point, plane_normal)   # (n, 3) m, world frame
     pv, pf = build_proxy(vertices, faces, node_budget=800)
