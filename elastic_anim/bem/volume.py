@@ -13,8 +13,9 @@ The two scalars (a, b) are found by Newton's method so that the enclosed volume 
 rest volume and the centroid's height above the floor equals that of the rest shape; ``s``
 then puts the centroid's position along the floor back (moving every vertex along the floor
 keeps the patch on it). The result keeps the centre of mass of the rigid phase and the
-contact patch exactly; the rest of the surface swells a little (no vertex is moved below the
-floor).
+contact patch exactly, and the orientation (a field along the normals plus a translation has
+no volume-mean rotation, (1 / 2V) ∫ n × delta dS = 0); the rest of the surface swells a
+little (no vertex is moved below the floor).
 """
 
 from __future__ import annotations

@@ -60,6 +60,10 @@ def test_volume_kept_at_depth(ball, depth):
     cn = cd.contact_nodes
     assert np.abs(h[cn]).max() < 1e-12 * R            # the patch stays on it
     assert np.abs(out - squashed).max() < 0.2 * R     # a correction, not a new shape
+    # orientation: the volume-mean rotation (1 / 2V) ∫ n × d dS of the correction is zero
+    d = out - squashed
+    an = np.cross(squashed[f[:, 1]] - squashed[f[:, 0]], squashed[f[:, 2]] - squashed[f[:, 0]]) / 2
+    assert np.linalg.norm(np.cross(an, d[f].mean(axis=1)).sum(axis=0)) / (2 * v0) < 1e-9
 
 
 def test_nothing_to_correct_gives_back_the_input(ball):
