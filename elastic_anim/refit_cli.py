@@ -8,11 +8,15 @@ TARGETS.json::
      "max_deflection_deg": 0, "fit_friction": false}
 
 OUT.json is the simulate output with the fitted ``segments``, plus ``targets`` (every marker
-after redistribution), ``residuals`` and ``fit`` (mode, iterations, seconds, messages).
+after redistribution), ``residuals``, ``fit`` (mode, iterations, seconds, messages) and
+``scene``: the input SCENE.json with the fitted segments and launch, which ``simulate`` runs
+again to the same motion (mesh paths made absolute, so it can be saved anywhere).
 """
 
 from __future__ import annotations
 
+import copy
+import os
 import time
 
 import numpy as np
@@ -81,6 +85,7 @@ def cmd_refit(args) -> int:
     """``refit``: SCENE.json + TARGETS.json -> OUT.json (module docstring); exit code 0."""
     t0 = time.perf_counter()
     scene = load_scene(args.scene)
+    data = read_json(args.scene, "scene")
     moved, pinned, red, options = parse_targets(read_json(args.targets, "targets"))
     if ("launch", -1) in moved:
         # A moved launch point moves the initial position itself.
@@ -91,7 +96,9 @@ def cmd_refit(args) -> int:
     original = run(model, start, scene.contact, scene.segments, scene.duration)
     targets = targets_from_moves(original, moved, pinned, red, options.fit_launch_velocity)
     result = refit(model, start, scene.contact, scene.segments, scene.duration, original, targets, options)
-    write_json(refit_to_json(scene, result), args.output)
+    out = refit_to_json(scene, result)
+    out["scene"] = rerun_scene(data, os.path.dirname(os.path.abspath(args.scene)), scene, result)
+    write_json(out, args.output)
     if not args.quiet:
         worst = max((r["error"] or 0.0) for r in result.residuals) if result.residuals else 0.0
         print(f"elastic_anim: refit {len(result.segments)} bounces ({result.mode}) in "
@@ -105,15 +112,35 @@ def refit_to_json(scene, result) -> dict:
     ``segments`` (tilt in degrees), ``launch_velocity`` m/s, ``targets``, ``residuals`` and
     ``fit``."""
     out = trajectory_to_json(scene, result.trajectory)
-    out["segments"] = [{"kappa": p.kappa, "damping": p.damping, "friction": p.friction,
-                        "tilt_deg": list(np.degrees(p.tilt))}
-                       for p in result.segments]
+    out["segments"] = [segment_json(p) for p in result.segments]
     out["launch_velocity"] = [float(v) for v in result.launch_velocity]
     out["targets"] = [{"contact": j, "kind": k, "position": [float(v) for v in pos]}
                       for (k, j), pos in sorted(result.targets.items(), key=lambda kv: marker_order(kv[0]))]
     out["residuals"] = result.residuals
     out["fit"] = {"mode": result.mode, "iterations": result.iterations, "seconds": result.seconds,
                   "bounce_length": result.bounce_length, "messages": result.messages}
+    return out
+
+
+def segment_json(p) -> dict:
+    """One fitted ``ContactParams`` as a SCENE.json segment (tilt in degrees)."""
+    return {"kappa": p.kappa, "damping": p.damping, "friction": p.friction,
+            "tilt_deg": [float(a) for a in np.degrees(p.tilt)]}
+
+
+def rerun_scene(data: dict, base_dir: str, scene, result) -> dict:
+    """SCENE.json (a new dict) that simulates the refit motion: ``data`` (the decoded input
+    scene) with the fitted ``segments`` (tilt in degrees), the launch point and velocity the
+    refit used, and every relative mesh path made absolute against ``base_dir``."""
+    out = copy.deepcopy(data)
+    out["segments"] = [segment_json(p) for p in result.segments]
+    initial = out.setdefault("initial", {})
+    initial["position"] = [float(v) for v in scene.position]
+    initial["velocity"] = [float(v) for v in result.launch_velocity]
+    holders = [out.get("body", {})] + [c for c in out.get("colliders", []) if isinstance(c, dict)]
+    for holder in holders:
+        if isinstance(holder.get("mesh"), str):
+            holder["mesh"] = os.path.join(base_dir, holder["mesh"])
     return out
 
 

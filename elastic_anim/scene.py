@@ -25,6 +25,8 @@ SCENE_VERSION = 1
 DEFAULT_DURATION = 3.0
 DEFAULT_FPS = 24.0
 DEFAULT_RTOL = 1e-6
+#: A segment's tilt_deg must stay below this (degrees): at 90 the push would lie in the floor.
+MAX_TILT_DEG = 90.0
 
 #: Largest icosphere subdivision a scene may ask for (level 7: 163842 vertices).
 MAX_SUBDIVISIONS = 7
@@ -108,14 +110,21 @@ def json_vector(value, path: str, size: int = 3) -> np.ndarray:
 
 
 def _params(value, path: str) -> ContactParams:
-    """``{"kappa": N/m^3, "damping": N s/m, "friction": mu}`` at ``path`` (friction: RIGID
-    model only, default ``DEFAULT_FRICTION``)."""
+    """``{"kappa": N/m^3, "damping": N s/m, "friction": mu, "tilt_deg": [a, b]}`` at ``path``
+    (friction: RIGID model only, default ``DEFAULT_FRICTION``; tilt_deg: the refit's
+    deflection of the push about the collider's two tangents, degrees, default none), so a
+    refit's ``segments`` can be simulated again as they are."""
     d = json_object(value, path)
-    check_keys(d, path, {"kappa", "damping", "friction"})
+    check_keys(d, path, {"kappa", "damping", "friction", "tilt_deg"})
     if "kappa" not in d:
         raise SceneError(f"{path}.kappa", "is required (contact stiffness, N/m^3)")
+    tilt = json_vector(d.get("tilt_deg", [0.0, 0.0]), f"{path}.tilt_deg", 2)
+    if np.abs(tilt).max() >= MAX_TILT_DEG:
+        raise SceneError(f"{path}.tilt_deg", f"must be two angles within +-{MAX_TILT_DEG:g} degrees, "
+                                              f"got {list(tilt)}")
     return ContactParams(json_number(d["kappa"], f"{path}.kappa", positive=True),
                          json_number(d.get("damping", 0.0), f"{path}.damping", non_negative=True),
+                         tilt=tuple(np.radians(tilt)),
                          friction=json_number(d.get("friction", DEFAULT_FRICTION), f"{path}.friction",
                                               non_negative=True))
 

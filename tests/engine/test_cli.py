@@ -76,6 +76,8 @@ def test_mesh_file_relative_to_the_scene(tmp_path):
     ({"contact": {"kappa": 1e5, "friction": -0.1}}, "contact.friction"),
     ({"segments": [{"kappa": 1e5, "friction": "high"}]}, "segments[0].friction"),
     ({"contact": {"kappa": 1e5, "mu": 0.3}}, "contact.mu"),
+    ({"segments": [{"kappa": 1e5, "tilt_deg": [95, 0]}]}, "segments[0].tilt_deg"),
+    ({"segments": [{"kappa": 1e5, "tilt_deg": 5}]}, "segments[0].tilt_deg"),
 ])
 def test_bad_input_exits_2_with_one_line_naming_the_field(tmp_path, patch, field):
     (tmp_path / "s.json").write_text(json.dumps(scene(**patch)))

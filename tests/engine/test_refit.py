@@ -5,6 +5,7 @@ import sys
 
 import numpy as np
 import pytest
+import trimesh
 
 from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run
 from elastic_anim.errors import CancelledError
@@ -188,3 +189,36 @@ def test_fit_friction_reaches_markers_moved_along_the_floor(setup):
           f"mu_0 = {res.segments[0].friction:.3f}")
     assert max(errs) < 1e-3 * res.bounce_length, res.messages
     assert res.segments[0].friction == pytest.approx(0.15, abs=0.02)
+
+
+def test_cli_refit_output_simulates_again_to_the_reported_residuals(tmp_path):
+    """The refit's ``scene`` (fitted segments with tilt and friction, its launch velocity) run
+    by ``simulate`` reaches the targets with the residuals the refit reported."""
+    scene = {"version": 1, "body": {"mesh": "ball.obj", "mass": 1.0},
+             "initial": {"position": [0, 0, 1.2], "velocity": [1, 0, 0]},
+             "contact": {"kappa": 2.5e5, "damping": 0.5}, "time": {"duration": 1.5, "fps": 24}}
+    v, f = icosphere(0.5, 2)
+    trimesh.Trimesh(v, f).export(tmp_path / "ball.obj")
+    (tmp_path / "scene.json").write_text(json.dumps(scene))
+    (tmp_path / "t.json").write_text(json.dumps(
+        {"markers": [{"contact": 1, "kind": "end", "position": [2.3, 0.05, 0.5]}],
+         "fit_launch_velocity": True, "max_deflection_deg": 8, "fit_friction": True}))
+    cmd = [sys.executable, "-m", "elastic_anim", "refit", str(tmp_path / "scene.json"),
+           "--targets", str(tmp_path / "t.json"), "-o", str(tmp_path / "out.json"), "-q"]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    out = json.loads((tmp_path / "out.json").read_text())
+    assert any(any(a != 0.0 for a in s["tilt_deg"]) for s in out["segments"])   # the tilt is used
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "again.json").write_text(json.dumps(out["scene"]))
+    p = subprocess.run([sys.executable, "-m", "elastic_anim", "simulate", str(elsewhere / "again.json"),
+                        "-o", str(elsewhere / "o.json"), "-q"], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    again = json.loads((elsewhere / "o.json").read_text())
+    got = {("start", c["index"]): c["start_position"] for c in again["contacts"]}
+    got.update({("end", c["index"]): c["end_position"] for c in again["contacts"]})
+    for r, t in zip(out["residuals"], out["targets"]):
+        assert (r["kind"], r["contact"]) == (t["kind"], t["contact"])
+        err = np.linalg.norm(np.subtract(got[(t["kind"], t["contact"])], t["position"]))
+        assert err == pytest.approx(r["error"], abs=1e-9)
