@@ -48,6 +48,12 @@ FINAL_RUN_AT = 0.9
 #: fraction (not for a change in the last digits).
 JOINT_MIN_GAIN = 1e-9
 
+#: ``auto`` runs the joint fit only when the sequential fit leaves a marker outside this
+#: fraction of the tolerance (i.e. a marker the report would call unreached): inside it the
+#: result is what the artist asked for, and the joint fit's Jacobian costs more than the
+#: whole sequential fit.
+AUTO_ENOUGH = 1.0
+
 
 def refit(model: BounceModel, start: State, contact: ContactParams, segments: list,
           duration: float, original, targets: dict, options: RefitOptions | None = None,
@@ -110,7 +116,8 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
     seq = fit_sequential(seg, layout, first, seg_targets, reg, opt, tick)
     iterations += seq.iterations
     chosen, mode = seq.z, "sequential"
-    seq_done = reached(None, opt.tolerance)(np.concatenate(seq.parts)) if opt.mode == "auto" else False
+    seq_done = (opt.mode == "auto"
+                and reached(None, opt.tolerance, AUTO_ENOUGH)(np.concatenate(seq.parts)))
     if opt.mode == "joint" or (opt.mode == "auto" and not seq_done):
         z_joint, it, e_seq, e_joint = fit_joint(seg, layout, first, seg_targets, reg, opt, seq)
         iterations += it

@@ -51,13 +51,13 @@ LAUNCH_ITERATIONS = 30
 MIN_LAUNCH_SCALE = 1e-3
 
 
-def reached(n_marker_residuals: int | None, tolerance: float):
+def reached(n_marker_residuals: int | None, tolerance: float, fraction: float = STOP_FRACTION):
     """Stop test: every marker (3 scaled residuals each, the first ``n_marker_residuals``
-    of the residual vector; None: all of it) within ``STOP_FRACTION`` of the tolerance."""
+    of the residual vector; None: all of it) within ``fraction`` of the tolerance."""
 
     def done(r):
         m = r[:n_marker_residuals].reshape(-1, 3)
-        return len(m) == 0 or float(np.linalg.norm(m, axis=1).max()) < STOP_FRACTION * tolerance
+        return len(m) == 0 or float(np.linalg.norm(m, axis=1).max()) < fraction * tolerance
 
     return done
 
