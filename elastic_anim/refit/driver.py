@@ -53,6 +53,10 @@ JOINT_MIN_GAIN = 1e-9
 #: result is what the artist asked for, and the joint fit's Jacobian costs more than the
 #: whole sequential fit.
 AUTO_ENOUGH = 1.0
+#: ... and only when every marker is within this many tolerances: a marker the sequential fit
+#: leaves farther off needs another freedom (a floor tilt, the launch velocity, a smaller
+#: move), which coupling the bounces does not give; the report says so at once.
+AUTO_JOINT_REACH = 10.0
 
 
 def refit(model: BounceModel, start: State, contact: ContactParams, segments: list,
@@ -116,9 +120,10 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
     seq = fit_sequential(seg, layout, first, seg_targets, reg, opt, tick)
     iterations += seq.iterations
     chosen, mode = seq.z, "sequential"
-    seq_done = (opt.mode == "auto"
-                and reached(None, opt.tolerance, AUTO_ENOUGH)(np.concatenate(seq.parts)))
-    if opt.mode == "joint" or (opt.mode == "auto" and not seq_done):
+    seq_parts = np.concatenate(seq.parts)
+    joint_helps = (not reached(None, opt.tolerance, AUTO_ENOUGH)(seq_parts)
+                   and reached(None, opt.tolerance, AUTO_JOINT_REACH)(seq_parts))
+    if opt.mode == "joint" or (opt.mode == "auto" and joint_helps):
         z_joint, it, e_seq, e_joint = fit_joint(seg, layout, first, seg_targets, reg, opt, seq)
         iterations += it
         if opt.mode == "joint" or e_joint < e_seq * (1 - JOINT_MIN_GAIN):

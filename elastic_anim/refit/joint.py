@@ -13,6 +13,10 @@ import numpy as np
 
 from ..dynamics import State
 from .fits import NORM_TOLERANCE, SequentialFit, reached
+
+#: Damped steps the joint fit tries per iteration: each is a run of every segment, and when
+#: four in a row fail from a fresh Jacobian the markers are out of reach of the constants.
+JOINT_MAX_TRIALS = 4
 from .lsq import levenberg_marquardt
 from .options import RefitOptions
 from .segments import EPS, SegmentLayout, SegmentRunner, SegmentTargets, state_members, state_vector
@@ -161,5 +165,5 @@ def fit_joint(seg: SegmentRunner, layout: SegmentLayout, first: State | None,
     z, r, it, _ = levenberg_marquardt(fun, jac, z0, lo, hi, reached(nres, opt.tolerance),
                                       opt.max_iterations, broyden=True,
                                       norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                      trust_updates=True)
+                                      trust_updates=True, max_trials=JOINT_MAX_TRIALS)
     return split(z), it, e_start, float(r[:nres] @ r[:nres])

@@ -23,7 +23,8 @@ TINY_COST = 1e-300
 
 def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
                         min_relative_decrease: float = 1e-3, broyden: bool = False,
-                        norm_tolerance: float = 0.0, jac0=None, trust_updates: bool = False):
+                        norm_tolerance: float = 0.0, jac0=None, trust_updates: bool = False,
+                        max_trials: int = MAX_TRIALS):
     """Minimise |fun(z)|^2 over the box lo <= z <= hi.
 
     Args:
@@ -42,6 +43,8 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         trust_updates: with ``broyden`` and ``norm_tolerance``, a Broyden-updated Jacobian
             that just gave a successful step may also end the fit (predicted decrease too
             small) without being recomputed first.
+        max_trials: damped steps tried per iteration before giving up on it (each costs a
+            residual evaluation).
     Returns (z, residuals, iterations, residual evaluations).
 
     One loop on purpose (longer than our usual function): lambda, the Broyden state
@@ -74,7 +77,7 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         improved = False
         converged = False
         cost_before = cost
-        for _ in range(MAX_TRIALS):
+        for _ in range(max_trials):
             dz = np.zeros_like(z)
             dz[free] = np.linalg.solve(A + lam * np.diag(scale), -g[free])
             zn = np.clip(z + dz, lo, hi)

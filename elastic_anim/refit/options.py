@@ -44,7 +44,7 @@ class RefitOptions:
     fit_launch_velocity: bool = False
     max_deflection_deg: float = 0.0
     kappa_range: float = 20.0
-    damping_range: float = 40.0
+    damping_range: float = 4.0
     regularization: float = 1e-6
     tolerance: float = 1e-3
     max_iterations: int = 15
