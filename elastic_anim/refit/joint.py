@@ -13,13 +13,13 @@ import numpy as np
 
 from ..dynamics import State
 from .fits import NORM_TOLERANCE, SequentialFit, reached
+from .lsq import levenberg_marquardt
+from .options import RefitOptions
+from .segments import EPS, SegmentLayout, SegmentRunner, SegmentTargets, state_members, state_vector
 
 #: Damped steps the joint fit tries per iteration: each is a run of every segment, and when
 #: four in a row fail from a fresh Jacobian the markers are out of reach of the constants.
 JOINT_MAX_TRIALS = 4
-from .lsq import levenberg_marquardt
-from .options import RefitOptions
-from .segments import EPS, SegmentLayout, SegmentRunner, SegmentTargets, state_members, state_vector
 
 #: Floor (m/s) of the velocity scale of the start-state perturbations (zero gravity).
 MIN_VSCALE = 1e-6
