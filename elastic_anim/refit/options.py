@@ -44,6 +44,9 @@ class RefitOptions:
     fit_launch_velocity: bool = False
     max_deflection_deg: float = 0.0
     kappa_range: float = 20.0
+    # A contact of duration T_c is critically damped near R = 2 pi m / T_c: beyond that a
+    # trial contact sticks (no lift-off, thousands of steps). 4 m / T_c is about 0.64 of
+    # critical, a restitution of about 0.07: enough to all but stop a bounce.
     damping_range: float = 4.0
     regularization: float = 1e-6
     tolerance: float = 1e-3
