@@ -4,7 +4,8 @@
 outward wound closed mesh with its volume, centre of mass and inertia. ``validate_mesh`` is
 the one mesh check of the engine (the BEM calls it too, stricter: ``orient="reject"``,
 ``allow_loose=False``); ``mass_properties`` the one volume integral; ``edges_of`` /
-``edge_index`` the one undirected-edge table.
+``edge_index`` the one undirected-edge table; ``FollowerBody`` the user's vertices riding on a
+closed physics proxy of a mesh that is not a closed solid itself.
 """
 
 from __future__ import annotations
@@ -108,6 +109,13 @@ def _arrays(vertices, faces, allow_loose: bool) -> tuple[np.ndarray, np.ndarray]
     return v, f
 
 
+def check_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    """The checks of :func:`validate_mesh` that any mesh must pass, closed or not: shapes,
+    at least ``MIN_ELEMENTS`` vertices and triangles, integer in-range indices, finite
+    coordinates. Returns float64 (n, 3) and int64 (F, 3) arrays; raises like it."""
+    return _arrays(vertices, faces, allow_loose=True)
+
+
 def _check_edges(f: np.ndarray, n: int) -> None:
     """Raise MeshError on the first of: boundary, non-manifold, flipped edges."""
     found = edge_problems(f, n)
@@ -166,6 +174,8 @@ def validate_mesh(vertices, faces, orient: str = "fix",
                             "faces are wound clockwise (normals point inwards); flip the normals")
         f = f[:, [0, 2, 1]].copy()
     return v, f
+
+
 def mass_properties(vertices: np.ndarray, faces: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Volume integrals of a closed, outward-wound mesh: the one implementation in the engine.
 
@@ -223,6 +233,36 @@ class ElasticBody:
         self.density = self.mass / self.volume
         self.inertia = self.density * (np.trace(second_moment) * np.eye(3) - second_moment)
         self.local_vertices = self.vertices - self.center_of_mass
+        self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
+
+
+class FollowerBody:
+    """The user's own vertices riding on a physics body (a closed proxy of an open mesh).
+
+    What the squash displaces: the ``Squash`` takes it in place of the ``ElasticBody``, with
+    the proxy's BEM surface given explicitly (it has no ``faces``: the render mesh is not a
+    surface the BEM may solve on).
+
+    Args:
+        body: the ``ElasticBody`` of the proxy (the dynamics' body).
+        vertices: (n, 3) render vertices [m], in the frame of ``body.vertices``.
+
+    Attributes:
+        body, vertices (n, 3), mass kg, center_of_mass (3,) m (the proxy's),
+        local_vertices (n, 3) relative to it, bounding_radius m (of the render vertices).
+    """
+
+    def __init__(self, body: ElasticBody, vertices):
+        v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64))
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+            raise ParameterError("vertices", f"expected an (n, 3) array, got shape {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ParameterError("vertices", "contains NaN or infinite coordinates")
+        self.body = body
+        self.vertices = v
+        self.mass = body.mass
+        self.center_of_mass = body.center_of_mass
+        self.local_vertices = v - body.center_of_mass
         self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
 
 

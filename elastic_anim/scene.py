@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .dynamics import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, DEFAULT_FRICTION, ContactParams, PlaneCollider
-from .errors import MeshError, SceneError
+from .errors import MeshError, ParameterError, SceneError
 from .limits import check_scene
-from .mesh import ElasticBody, icosphere
+from .mesh import ElasticBody, FollowerBody, check_arrays, icosphere
 
 SCENE_VERSION = 1
 
@@ -55,6 +55,7 @@ class Scene:
     fps: float = DEFAULT_FPS
     rtol: float = DEFAULT_RTOL
     contact_model: str = DEFAULT_CONTACT_MODEL
+    follower: FollowerBody | None = None    # body.mesh's vertices when body.proxy is the body
 
     def simulate_kwargs(self) -> dict:
         """Keyword arguments of ``dynamics.simulate`` (after the body) for this scene."""
@@ -173,10 +174,18 @@ def _mesh(value, path: str, base_dir: str):
     raise SceneError(f"{path}.primitive", f"must be 'icosphere' or 'box', got {kind!r}")
 
 
-def _body(d: dict, base_dir: str) -> ElasticBody:
-    """The scene's ``body`` (mesh and mass or density)."""
+#: MeshError problems a closed proxy (``body.proxy``) gets round
+PROXY_PROBLEMS = ("open", "non_manifold", "inconsistent_winding", "degenerate_faces")
+#: what to do about them, after the validator's message
+PROXY_HINT = ('; or give "body": {"mesh": ..., "proxy": CLOSED_MESH}, a closed surface around '
+              "it that is the physics body (the mesh follows it)")
+
+
+def _body(d: dict, base_dir: str) -> tuple[ElasticBody, FollowerBody | None]:
+    """The scene's ``body`` (mesh, optional closed proxy, and mass or density), and the mesh's
+    vertices following the proxy (None without ``body.proxy``)."""
     body_d = json_object(d.get("body"), "body")
-    check_keys(body_d, "body", {"mesh", "mass", "density"})
+    check_keys(body_d, "body", {"mesh", "proxy", "mass", "density"})
     if ("mass" in body_d) == ("density" in body_d):
         raise SceneError("body.mass", "give exactly one of body.mass (kg) or body.density (kg/m^3)")
     mass = json_number(body_d["mass"], "body.mass", positive=True) if "mass" in body_d else None
@@ -184,11 +193,27 @@ def _body(d: dict, base_dir: str) -> ElasticBody:
     if "mesh" not in body_d:
         raise SceneError("body.mesh", "is required (a file path or {\"primitive\": ...})")
     verts, faces = _mesh(body_d["mesh"], "body.mesh", base_dir)
+    if "proxy" not in body_d:
+        try:
+            return ElasticBody(verts, faces, mass=mass, density=density), None
+        except MeshError as exc:
+            hint = PROXY_HINT if exc.problem in PROXY_PROBLEMS else ""
+            raise SceneError("body.mesh", f"{exc}{hint}") from None
     try:
-        body = ElasticBody(verts, faces, mass=mass, density=density)
-    except MeshError as exc:
+        verts, _ = check_arrays(verts, faces)
+    except (MeshError, ParameterError) as exc:
         raise SceneError("body.mesh", str(exc)) from None
-    return body
+    proxy_v, proxy_f = _mesh(body_d["proxy"], "body.proxy", base_dir)
+    try:
+        body = ElasticBody(proxy_v, proxy_f, mass=mass, density=density)
+    except MeshError as exc:
+        raise SceneError("body.proxy", f"{exc} (the proxy must be a closed solid)") from None
+    from .physics_proxy import check_fit  # here: the BEM and scipy it imports are slow to load
+    try:
+        check_fit(body.vertices, body.faces, verts)
+    except MeshError as exc:
+        raise SceneError("body.proxy", str(exc)) from None
+    return body, FollowerBody(body, verts)
 
 
 def _colliders(d: dict) -> list:
@@ -216,7 +241,7 @@ def parse_scene(data, base_dir: str = ".") -> Scene:
                         "contact_model", "segments", "air_drag", "time", "tolerance"})
     if d.get("version") != SCENE_VERSION:
         raise SceneError("version", f"must be {SCENE_VERSION}, got {d.get('version')!r}")
-    body = _body(d, base_dir)
+    body, follower = _body(d, base_dir)
     colliders = _colliders(d)
     init = json_object(d.get("initial", {}), "initial")
     check_keys(init, "initial", {"position", "velocity", "orientation", "angular_velocity"})
@@ -243,6 +268,7 @@ def parse_scene(data, base_dir: str = ".") -> Scene:
         fps=json_number(time_d.get("fps", DEFAULT_FPS), "time.fps", positive=True),
         rtol=json_number(d.get("tolerance", DEFAULT_RTOL), "tolerance", positive=True),
         contact_model=_contact_model(d.get("contact_model", DEFAULT_CONTACT_MODEL)),
+        follower=follower,
     )
 
 
@@ -278,10 +304,14 @@ def trajectory_to_json(scene: Scene, traj) -> dict:
     pos, ori, contact = traj.sample(times)
     vel, omega = traj.sample_velocities(times)
     b = scene.body
+    body = {"mass": b.mass, "volume": b.volume, "center_of_mass": _list(b.center_of_mass),
+            "inertia": [_list(r) for r in b.inertia]}
+    if scene.follower is not None:    # the physics body is body.proxy; the mesh follows it
+        body["proxy_vertices"] = len(b.vertices)
+        body["mesh_vertices"] = len(scene.follower.vertices)
     return {
         "version": SCENE_VERSION,
-        "body": {"mass": b.mass, "volume": b.volume, "center_of_mass": _list(b.center_of_mass),
-                 "inertia": [_list(r) for r in b.inertia]},
+        "body": body,
         "contacts": [{"index": c.index, "start_time": c.start_time, "end_time": c.end_time,
                       "start_position": _list(c.start_position), "end_position": _list(c.end_position),
                       "peak_volume": c.peak_volume, "collider": c.collider}
