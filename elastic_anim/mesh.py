@@ -24,6 +24,8 @@ ZERO_VOLUME = 1e-9
 REPORTED_EDGES = 3
 #: ``validate_mesh(orient=...)``: flip an inward-wound mesh, or raise on it
 ORIENTS = ("fix", "reject")
+#: MeshError problems that a closed physics proxy of the mesh gets round
+PROXY_PROBLEMS = ("open", "non_manifold", "inconsistent_winding", "degenerate_faces")
 
 
 def face_edges(faces: np.ndarray) -> np.ndarray:

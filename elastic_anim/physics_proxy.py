@@ -8,9 +8,10 @@ or a closed mesh given in SCENE.json):
 * ``parts`` / ``struts``: loose parts of a proxy and closed prisms joining them, so that the
   loose parts become one connected body (the BEM's free-body solve needs one connected
   surface: each extra part would add six unconstrained rigid modes);
-* ``outside_distance`` / ``enclose``: how far render vertices lie outside the proxy, and the
-  proxy grown along its normals until none does (a render vertex below the floor then means
-  the proxy touches it, so the squash, which lifts every render vertex onto the floor, runs);
+* ``outside_distance`` / ``hull_excess`` / ``enclose``: how far render vertices lie outside the
+  proxy or its convex hull, and the proxy grown along its normals until its hull holds them
+  all (a render vertex below the floor then means the proxy touches it, so the squash, which
+  lifts every render vertex onto the floor, runs);
 * ``check_fit``: a proxy given by hand lies on its mesh (same units, same placement).
 
 All coordinates in metres, one frame for proxy and render vertices.
@@ -21,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, cKDTree
 
 from .bem import interpolation_matrix
 from .errors import MeshError
@@ -33,8 +34,13 @@ STRUT_SIDES = 8
 STRUT_OVERLAP = 2.0
 #: most loose parts joined into one body (each pair distance is computed)
 MAX_PARTS = 64
-#: ``enclose`` grows the proxy at most this many times
-ENCLOSE_ROUNDS = 4
+#: points per block of the convex-hull test (a block holds points x hull faces floats)
+HULL_CHUNK = 2048
+#: ``enclose`` grows the proxy at most this many times ...
+ENCLOSE_ROUNDS = 8
+#: ... within this many mean edge lengths (or its excesses, if more) of each mesh vertex
+#: outside its hull
+GROW_REACH = 3.0
 #: ... until no render vertex is outside by more than this fraction of the proxy's size
 ENCLOSE_TOLERANCE = 1e-5
 #: ... adding this fraction of the size to each growth, so rounding cannot leave one out
@@ -140,27 +146,54 @@ def outside_distance(proxy_vertices, proxy_faces, points) -> np.ndarray:
     return np.einsum("ij,ij->i", p - w @ pv, normal)
 
 
-def enclose(proxy_vertices, proxy_faces, points) -> tuple[np.ndarray, float]:
-    """The proxy vertices (p, 3) [m] grown along their normals until every one of the (m, 3)
-    ``points`` is inside or within ``ENCLOSE_TOLERANCE`` of the size; and the total growth [m].
+def hull_excess(proxy_vertices, points) -> np.ndarray:
+    """How far (m,) [m] each of the (m, 3) ``points`` lies outside the convex hull of the (p, 3)
+    proxy vertices, along the hull face plane it violates most (<= 0: inside the hull)."""
+    eq = ConvexHull(np.asarray(proxy_vertices, dtype=np.float64)).equations    # unit normals
+    p = np.asarray(points, dtype=np.float64)
+    out = np.empty(len(p))
+    for start in range(0, len(p), HULL_CHUNK):
+        part = p[start:start + HULL_CHUNK]
+        out[start:start + HULL_CHUNK] = (part @ eq[:, :3].T + eq[:, 3]).max(axis=1)
+    return out
 
-    Each round moves every proxy vertex out by the largest outside distance plus
-    ``ENCLOSE_MARGIN`` of the size (a uniform offset: the shape and its faces are kept). Raises
-    MeshError ``"proxy_misfit"`` when ``ENCLOSE_ROUNDS`` rounds do not do it.
+
+def enclose(proxy_vertices, proxy_faces, points) -> tuple[np.ndarray, float]:
+    """The proxy vertices (p, 3) [m] grown along their normals, where needed, until their
+    convex hull holds every one of the (m, 3) ``points`` to ``ENCLOSE_TOLERANCE`` of the size;
+    and the largest growth of a vertex [m].
+
+    The hull is what matters for contact with a plane: a point below a plane means a hull
+    vertex, a proxy vertex, below it, so the proxy touches no later than the mesh does. Each
+    round lifts the proxy near every point still outside: a vertex within ``GROW_REACH`` mean
+    edges (or excesses, if more) of such a point moves out by its excess (plus ``ENCLOSE_MARGIN`` of the size) times
+    a hat falling to 0 at that reach; the rest of the proxy does not move. Raises MeshError
+    ``"proxy_misfit"`` when ``ENCLOSE_ROUNDS`` rounds do not do it.
     """
     pv = np.array(proxy_vertices, dtype=np.float64)
     pf = np.asarray(proxy_faces, dtype=np.int64)
+    p = np.asarray(points, dtype=np.float64)
     size = float(np.ptp(pv, axis=0).max())
-    grown = 0.0
+    edges = edges_of(pf, len(pv))
+    reach = GROW_REACH * float(np.linalg.norm(pv[edges[:, 0]] - pv[edges[:, 1]], axis=1).mean())
+    total = np.zeros(len(pv))
     for _ in range(ENCLOSE_ROUNDS):
-        worst = float(outside_distance(pv, pf, points).max(initial=0.0))
-        if worst <= ENCLOSE_TOLERANCE * size:
-            return pv, grown
-        step = worst + ENCLOSE_MARGIN * size
-        pv += step * vertex_normals(pv, pf)
-        grown += step
-    raise MeshError("proxy_misfit", f"the proxy still leaves mesh vertices {worst:.3g} m outside "
-                    f"after growing it by {grown:.3g} m; use a finer proxy")
+        excess = hull_excess(pv, p)
+        out = np.flatnonzero(excess > ENCLOSE_TOLERANCE * size)
+        if len(out) == 0:
+            return pv, float(total.max())
+        bump = np.zeros(len(pv))
+        tree = cKDTree(pv)
+        radius = np.maximum(reach, GROW_REACH * excess[out])
+        for k, r, near in zip(out, radius, tree.query_ball_point(p[out], radius)):
+            near = np.asarray(near, dtype=np.int64)
+            hat = 1.0 - np.linalg.norm(pv[near] - p[k], axis=1) / r
+            bump[near] = np.maximum(bump[near], (excess[k] + ENCLOSE_MARGIN * size) * hat)
+        pv += bump[:, None] * vertex_normals(pv, pf)
+        total += bump
+    raise MeshError("proxy_misfit", f"the proxy's hull still leaves mesh vertices "
+                    f"{float(excess.max()):.3g} m outside after {ENCLOSE_ROUNDS} rounds of "
+                    "growth; use a finer proxy")
 
 
 def check_fit(proxy_vertices, proxy_faces, points) -> float:

@@ -16,7 +16,7 @@ import numpy as np
 from .dynamics import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, DEFAULT_FRICTION, ContactParams, PlaneCollider
 from .errors import MeshError, ParameterError, SceneError
 from .limits import check_scene
-from .mesh import ElasticBody, FollowerBody, check_arrays, icosphere
+from .mesh import PROXY_PROBLEMS, ElasticBody, FollowerBody, check_arrays, icosphere
 
 SCENE_VERSION = 1
 
@@ -174,9 +174,7 @@ def _mesh(value, path: str, base_dir: str):
     raise SceneError(f"{path}.primitive", f"must be 'icosphere' or 'box', got {kind!r}")
 
 
-#: MeshError problems a closed proxy (``body.proxy``) gets round
-PROXY_PROBLEMS = ("open", "non_manifold", "inconsistent_winding", "degenerate_faces")
-#: what to do about them, after the validator's message
+#: what to do about the mesh problems a closed proxy (``body.proxy``) gets round, after the validator's message
 PROXY_HINT = ('; or give "body": {"mesh": ..., "proxy": CLOSED_MESH}, a closed surface around '
               "it that is the physics body (the mesh follows it)")
 

@@ -228,6 +228,15 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         name="BEM Nodes", default=800, min=20, max=4000, soft_min=100, soft_max=2000,
         description="Node budget of the surface the elasticity is solved on (finer meshes get "
                     "a coarser proxy); more is finer and slower")
+    # The physics body of a mesh that is not a closed solid (open, holed, loose parts).
+    physics_proxy: EnumProperty(
+        name="Physics Body", default='AUTO',
+        items=(('AUTO', "Auto", "The mesh itself when it is a closed solid, else a watertight "
+                "voxel proxy of it"),
+               ('MESH', "Mesh", "The mesh itself; an open mesh is refused"),
+               ('VOXEL', "Voxel Proxy", "Always a watertight voxel proxy of the mesh")),
+        description="What the bounce and the squash are computed on; the mesh's own vertices "
+                    "(topology, UVs, groups) follow it")
 
     def frame_range(self, scene) -> tuple[int, int]:
         """(first, last) frame of the bake, inclusive."""

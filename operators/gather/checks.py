@@ -23,6 +23,7 @@ from ...elastic_anim.limits import (
     check_speed,
     impact_speed,
 )
+from ...elastic_anim.mesh import PROXY_PROBLEMS
 from .errors import BakeInputError, MeshInputError
 
 #: Meshes with more vertices than this are refused (the squash and the proxy would take hours
@@ -118,8 +119,13 @@ def check_settings(obj) -> None:
             bad("Poisson's Ratio", s.poisson_ratio, f"within 0 .. {NU_MAX}", "Elastic > Squash")
 
 
-def mesh_error(obj, err) -> MeshInputError:
-    """The engine's MeshError as a message saying what to do in Blender."""
+#: what else to do about a mesh a physics proxy gets round, when Physics Body is Mesh
+PROXY_HINT = "; or set Physics Body (Elastic > Physics) to Auto to bake it on a watertight proxy"
+
+
+def mesh_error(obj, err, proxy_hint: bool = False) -> MeshInputError:
+    """The engine's MeshError as a message saying what to do in Blender (with ``proxy_hint``
+    also that a physics proxy would get round it, where one would)."""
     problem, count = getattr(err, "problem", ""), int(getattr(err, "count", 0))
     select = ("click Select Problem Edges (sidebar, Elastic) to select them, then fix them in "
               "Edit Mode")
@@ -139,6 +145,8 @@ def mesh_error(obj, err) -> MeshInputError:
                       "in Edit Mode",
         "empty": "the mesh has fewer than 4 faces; a closed solid needs at least a tetrahedron",
     }.get(problem, str(err))
+    if proxy_hint and problem in PROXY_PROBLEMS:
+        text += PROXY_HINT
     return MeshInputError(f"'{obj.name}': {text}", problem or "mesh", count)
 
 

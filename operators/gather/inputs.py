@@ -16,10 +16,11 @@ import bpy
 
 from ...elastic_anim.dynamics import ContactParams
 from ...elastic_anim.errors import MeshError
-from ...elastic_anim.mesh import ElasticBody
+from ...elastic_anim.mesh import PROXY_PROBLEMS, ElasticBody
+from ...elastic_anim.physics_proxy import parts
 from .. import bpy_io, transform
 from ..bake import record
-from . import checks, collider
+from . import checks, collider, proxy
 from .errors import BakeInputError
 
 #: A body may start touching the floor, but not sunk deeper than this fraction of its radius.
@@ -48,6 +49,9 @@ class BakeInputs:
     air_drag: float
     segments: list = dataclasses.field(default_factory=list)   # ContactParams per contact
     contact_model: str = "rigid"  # the engine's 'rigid' or 'paper' (Object.elastic_anim.contact_model)
+    # (n, 3) world vertices of the user's mesh at M0 when ``body`` is a physics proxy of it
+    # (Physics Body: Auto on a mesh that is not one closed solid, or Voxel Proxy), else None
+    render_vertices: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -106,17 +110,30 @@ def start_matrices(context, obj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return basis0, parent, m0
 
 
-def world_body(obj, m0: np.ndarray, mass: float) -> ElasticBody:
-    """The rest mesh placed by ``M0`` (world space), checked to be a closed solid."""
+def world_body(context, obj, m0: np.ndarray, mass: float) -> tuple[ElasticBody, np.ndarray | None]:
+    """The physics body placed by ``M0`` (world space) and, when it is a proxy, the (n, 3)
+    world vertices of the mesh that follow it (else None).
+
+    Physics Body (``physics_proxy``): 'MESH' is the mesh itself, refused unless it is a closed
+    solid; 'AUTO' the mesh itself when it is one closed, connected solid, else a voxel proxy
+    (``gather.proxy``); 'VOXEL' always the proxy. A flat mesh is refused in every mode.
+    """
     local = bpy_io.mesh_vertices(obj.data)
     checks.check_vertices(obj, local)
     vertices = bpy_io.transform_points(m0, local)
     checks.check_flat(obj, vertices)
     faces = bpy_io.mesh_triangles(obj.data)
-    try:
-        return ElasticBody(vertices, faces, mass=mass)
-    except MeshError as err:
-        raise checks.mesh_error(obj, err) from None
+    mode = obj.elastic_anim.physics_proxy
+    if mode != 'VOXEL':
+        try:
+            body = ElasticBody(vertices, faces, mass=mass)
+        except MeshError as err:
+            if mode == 'MESH' or err.problem not in PROXY_PROBLEMS:
+                raise checks.mesh_error(obj, err, proxy_hint=mode == 'MESH') from None
+        else:
+            if mode == 'MESH' or len(np.unique(parts(body.faces, len(vertices))[np.unique(body.faces)])) == 1:
+                return body, None
+    return proxy.proxy_body(context, obj, m0, mass, vertices, faces), vertices
 
 
 def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> BakeInputs:
@@ -134,7 +151,7 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
     times = (frames - first) / fps
     checks.check_scene_transform(obj, scene)
     basis0, parent, m0 = start_matrices(context, obj)
-    body = world_body(obj, m0, float(settings.mass))
+    body, render = world_body(context, obj, m0, float(settings.mass))
     point, normal = collider.floor_plane(settings, body.center_of_mass, obj, scene, warnings)
     depth = -float(((body.vertices - point) @ normal).min())
     if depth > START_DEPTH_LIMIT * body.bounding_radius:
@@ -151,4 +168,5 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
         velocity=np.array(settings.initial_velocity, dtype=np.float64),
         angular_velocity=np.array(settings.initial_angular_velocity, dtype=np.float64),
         contact=base_params(settings), air_drag=float(settings.air_drag),
-        segments=engine_segments(settings), contact_model=settings.contact_model.lower())
+        segments=engine_segments(settings), contact_model=settings.contact_model.lower(),
+        render_vertices=render)

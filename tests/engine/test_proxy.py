@@ -23,6 +23,7 @@ from elastic_anim.physics_proxy import (
     STRUT_SIDES,
     check_fit,
     enclose,
+    hull_excess,
     outside_distance,
     parts,
     struts,
@@ -153,7 +154,7 @@ def test_struts_join_loose_parts_along_a_spanning_tree():
 
 def test_outside_distance_and_enclose_on_a_sphere():
     """Points on a sphere of radius 1 lie 0.2 outside a 0.8 sphere (to the facet error);
-    ``enclose`` grows the small one until none is outside, by about that distance."""
+    ``enclose`` grows the small one until its hull holds them, by about that distance."""
     pv, pf = icosphere(0.8, 4)
     rv, _ = icosphere(1.0, 3)
     d = outside_distance(pv, pf, rv)
@@ -161,12 +162,27 @@ def test_outside_distance_and_enclose_on_a_sphere():
     assert np.all(np.abs(d - 0.2) <= facet)
     inner = outside_distance(pv, pf, 0.5 * rv)
     assert np.all(np.abs(inner + 0.3) <= facet)
+    assert np.all(np.abs(hull_excess(pv, rv) - 0.2) <= facet)
     grown, by = enclose(pv, pf, rv)
     size = np.ptp(pv, axis=0).max()
-    assert outside_distance(grown, pf, rv).max() <= ENCLOSE_TOLERANCE * np.ptp(grown, axis=0).max()
-    assert 0.2 - facet <= by <= 0.2 + facet + 2 * ENCLOSE_MARGIN * size + 1e-3
+    assert hull_excess(grown, rv).max() <= ENCLOSE_TOLERANCE * np.ptp(grown, axis=0).max()
+    assert 0.2 - facet <= by <= 0.2 + facet + 2 * ENCLOSE_MARGIN * size + 0.02
     same, none = enclose(rv, _, rv * 0.9)
     assert none == 0.0 and np.array_equal(same, rv)
+
+
+def test_enclose_grows_the_proxy_only_where_the_mesh_sticks_out():
+    """One point 0.1 above the top of a unit sphere: the top grows until the hull holds it,
+    the far side does not move at all."""
+    pv, pf = icosphere(1.0, 4)
+    points = np.concatenate([pv, [[0.0, 0.0, 1.1]]])
+    grown, by = enclose(pv, pf, points)
+    assert hull_excess(grown, points).max() <= ENCLOSE_TOLERANCE * 2.2
+    assert 0.1 <= by <= 0.2
+    far = pv[:, 2] < 0.5
+    assert np.array_equal(grown[far], pv[far])
+    moved = np.linalg.norm(grown - pv, axis=1)
+    assert moved[np.argmax(pv[:, 2])] >= 0.1
 
 
 def test_check_fit_and_check_arrays():
