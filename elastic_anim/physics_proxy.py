@@ -5,6 +5,7 @@ mesh) follow it: rigidly in flight, and through ``bem.interpolation_matrix`` in 
 This module holds the numpy side of it, whoever built the surface (Blender's voxel remesher,
 or a closed mesh given in SCENE.json):
 
+* ``cap_holes``: every hole closed by a fan (so a voxel remesher sees an inside);
 * ``parts`` / ``struts``: loose parts of a proxy and closed prisms joining them, so that the
   loose parts become one connected body (the BEM's free-body solve needs one connected
   surface: each extra part would add six unconstrained rigid modes);
@@ -22,11 +23,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
-from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from .bem import interpolation_matrix
 from .errors import MeshError
-from .mesh import edges_of
+from .mesh import edge_keys, edges_of, face_edges
 
 #: sides of the prism that joins two loose parts
 STRUT_SIDES = 8
@@ -68,6 +69,32 @@ def parts(faces: np.ndarray, n: int) -> np.ndarray:
     e = edges_of(np.asarray(faces, dtype=np.int64), n)
     graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
     return connected_components(graph, directed=False)[1]
+
+
+def cap_holes(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    """(n + h, 3) vertices and (F + b, 3) triangles: every hole of (n, 3) vertices and (F, 3)
+    triangles closed by a fan from the centroid of its boundary (b boundary edges, h holes:
+    the connected groups of boundary edges). Enough for a voxel remesher to tell inside from
+    outside; the fans' winding is not made consistent (the remesher does not need it)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    n = len(v)
+    directed = face_edges(f)
+    key = edge_keys(directed, n)
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    boundary = directed[counts[inverse] == 1]
+    if len(boundary) == 0:
+        return v, f
+    graph = sp.coo_matrix((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), shape=(n, n))
+    label = connected_components(graph, directed=False)[1]
+    holes, hole_of_edge = np.unique(label[boundary[:, 0]], return_inverse=True)
+    on_rim = np.unique(boundary.ravel())
+    hole_of_vertex = np.searchsorted(holes, label[on_rim])
+    centre = np.zeros((len(holes), 3))
+    np.add.at(centre, hole_of_vertex, v[on_rim])
+    centre /= np.bincount(hole_of_vertex, minlength=len(holes))[:, None]
+    fans = np.stack([boundary[:, 1], boundary[:, 0], n + hole_of_edge], axis=1)
+    return np.concatenate([v, centre]), np.concatenate([f, fans])
 
 
 def _prism(a: np.ndarray, b: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
@@ -158,13 +185,24 @@ def hull_excess(proxy_vertices, points) -> np.ndarray:
     return out
 
 
+def hull_points(points) -> np.ndarray:
+    """The (k, 3) points of (m, 3) ``points`` on their own convex hull (all of them when they
+    span no volume): a hull holds every point when it holds these."""
+    p = np.asarray(points, dtype=np.float64)
+    try:
+        return p[ConvexHull(p).vertices]
+    except QhullError:           # flat or too few points: keep them all
+        return p
+
+
 def enclose(proxy_vertices, proxy_faces, points) -> tuple[np.ndarray, float]:
     """The proxy vertices (p, 3) [m] grown along their normals, where needed, until their
     convex hull holds every one of the (m, 3) ``points`` to ``ENCLOSE_TOLERANCE`` of the size;
     and the largest growth of a vertex [m].
 
     The hull is what matters for contact with a plane: a point below a plane means a hull
-    vertex, a proxy vertex, below it, so the proxy touches no later than the mesh does. Each
+    vertex, a proxy vertex, below it, so the proxy touches no later than the mesh does. Only
+    the points on their own hull are tested (``hull_points``). Each
     round lifts the proxy near every point still outside: a vertex within ``GROW_REACH`` mean
     edges (or excesses, if more) of such a point moves out by its excess (plus ``ENCLOSE_MARGIN`` of the size) times
     a hat falling to 0 at that reach; the rest of the proxy does not move. Raises MeshError
@@ -172,7 +210,7 @@ def enclose(proxy_vertices, proxy_faces, points) -> tuple[np.ndarray, float]:
     """
     pv = np.array(proxy_vertices, dtype=np.float64)
     pf = np.asarray(proxy_faces, dtype=np.int64)
-    p = np.asarray(points, dtype=np.float64)
+    p = hull_points(points)
     size = float(np.ptp(pv, axis=0).max())
     edges = edges_of(pf, len(pv))
     reach = GROW_REACH * float(np.linalg.norm(pv[edges[:, 0]] - pv[edges[:, 1]], axis=1).mean())

@@ -5,10 +5,10 @@ voxel remesher (changes nothing the user owns, leaves no datablock behind).
 ``proxy_body`` turns the object's rest mesh (placed by the start matrix M0) into the closed
 ``ElasticBody`` the dynamics clip and the BEM solves on:
 
-1. a temporary mesh of the triangles in world orientation (so voxels are metres whatever the
-   object's scale), its holes filled and normals recalculated (``bmesh``): a hole would let
-   the remesher's inside/outside flood through and leave a thin shell;
-2. a temporary object with a Remesh modifier in VOXEL mode, evaluated through the depsgraph;
+1. the triangles in world orientation (so voxels are metres whatever the object's scale),
+   every hole capped by a fan (``physics_proxy.cap_holes``): a hole would let the
+   remesher's inside/outside flood through and leave a thin shell;
+2. a temporary mesh and object with a Remesh modifier in VOXEL mode, evaluated through the depsgraph;
    the voxel size is chosen from ``PROXY_NODES`` (a marching-cubes surface has about
    area / voxel^2 vertices) and corrected once from the count it gave;
 3. loose parts that the voxels did not fuse are joined by thin struts
@@ -28,11 +28,9 @@ import numpy as np
 
 import bpy
 
-import bmesh
-
 from ...elastic_anim.errors import MeshError
 from ...elastic_anim.mesh import ElasticBody
-from ...elastic_anim.physics_proxy import enclose, parts, struts
+from ...elastic_anim.physics_proxy import cap_holes, enclose, parts, struts
 from .. import bpy_io
 from .errors import MeshInputError
 
@@ -64,24 +62,6 @@ def _temp_mesh(vertices: np.ndarray, faces: np.ndarray) -> bpy.types.Mesh:
     mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(faces), 3, dtype=np.int32))
     mesh.update()
     return mesh
-
-
-def filled(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 3) vertices and (F, 3) triangles with every hole filled and the normals made
-    consistent (bmesh ``holes_fill`` and ``recalc_face_normals`` on a temporary mesh)."""
-    mesh = _temp_mesh(vertices, faces)
-    try:
-        bm = bmesh.new()
-        try:
-            bm.from_mesh(mesh)
-            bmesh.ops.holes_fill(bm, edges=bm.edges[:], sides=0)
-            bmesh.ops.recalc_face_normals(bm, faces=bm.faces[:])
-            bm.to_mesh(mesh)
-        finally:
-            bm.free()
-        return bpy_io.mesh_vertices(mesh), bpy_io.mesh_triangles(mesh)
-    finally:
-        bpy.data.meshes.remove(mesh)
 
 
 def remeshed(context, vertices: np.ndarray, faces: np.ndarray, voxel: float
@@ -127,7 +107,7 @@ def voxel_proxy(context, vertices: np.ndarray, faces: np.ndarray, nodes: int = P
         MeshError: ``"zero_volume"`` when the remesher gives nothing (a flat sheet),
             ``"too_many_parts"`` when the parts cannot be joined.
     """
-    v, f = filled(vertices, faces)
+    v, f = cap_holes(vertices, faces)
     voxel = voxel_size(v, f, nodes)
     pv, pf = remeshed(context, v, f, voxel)
     for _ in range(VOXEL_RETRIES):

@@ -15,12 +15,13 @@ import trimesh
 from elastic_anim.bem import Squash, build_proxy
 from elastic_anim.dynamics import PlaneCollider
 from elastic_anim.errors import MeshError, ParameterError
-from elastic_anim.mesh import ElasticBody, FollowerBody, check_arrays, icosphere, mass_properties
+from elastic_anim.mesh import ElasticBody, FollowerBody, check_arrays, icosphere, mass_properties, validate_mesh
 from elastic_anim.physics_proxy import (
     ENCLOSE_MARGIN,
     ENCLOSE_TOLERANCE,
     STRUT_OVERLAP,
     STRUT_SIDES,
+    cap_holes,
     check_fit,
     enclose,
     hull_excess,
@@ -122,6 +123,21 @@ def test_cli_flat_sheet_is_refused_with_why(tmp_path):
     grid.export(tmp_path / "flat.obj")
     p, _ = run(tmp_path, {"mesh": "flat.obj", "proxy": "flat.obj", "mass": 1.0})
     assert p.returncode == 2 and "body.proxy" in p.stderr and "closed solid" in p.stderr, p.stderr
+
+
+def test_cap_holes_closes_each_hole_with_a_consistent_fan():
+    """Two single-triangle holes far apart: two fans (one new vertex each, three triangles),
+    the mesh closed and consistently wound, and (a planar fan in the removed face's plane) the
+    volume exactly that of the closed mesh."""
+    v, f = icosphere(0.5, 2)
+    far = int(np.argmin(v[f].mean(axis=1) @ v[f[0]].mean(axis=0)))
+    holed = np.delete(f, [0, far], axis=0)
+    cv, cf = cap_holes(v, holed)
+    assert len(cv) == len(v) + 2 and len(cf) == len(holed) + 6
+    validate_mesh(cv, cf, orient="reject")           # closed, outward, consistently wound
+    assert mass_properties(cv, cf)[0] == pytest.approx(mass_properties(v, f)[0], rel=1e-12)
+    same_v, same_f = cap_holes(v, f)
+    assert np.array_equal(same_v, v) and np.array_equal(same_f, f)
 
 
 def test_struts_join_loose_parts_along_a_spanning_tree():
