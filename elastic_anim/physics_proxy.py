@@ -205,7 +205,8 @@ def enclose(proxy_vertices, proxy_faces, points) -> tuple[np.ndarray, float]:
     the points on their own hull are tested (``hull_points``). Each
     round lifts the proxy near every point still outside: a vertex within ``GROW_REACH`` mean
     edges (or excesses, if more) of such a point moves out by its excess (plus ``ENCLOSE_MARGIN`` of the size) times
-    a hat falling to 0 at that reach; the rest of the proxy does not move. Raises MeshError
+    a hat falling to 0 at that reach; the rest of the proxy does not move. Later rounds test
+    the points still outside, and all points once more when none is. Raises MeshError
     ``"proxy_misfit"`` when ``ENCLOSE_ROUNDS`` rounds do not do it.
     """
     pv = np.array(proxy_vertices, dtype=np.float64)
@@ -215,22 +216,32 @@ def enclose(proxy_vertices, proxy_faces, points) -> tuple[np.ndarray, float]:
     edges = edges_of(pf, len(pv))
     reach = GROW_REACH * float(np.linalg.norm(pv[edges[:, 0]] - pv[edges[:, 1]], axis=1).mean())
     total = np.zeros(len(pv))
-    for _ in range(ENCLOSE_ROUNDS):
-        excess = hull_excess(pv, p)
-        out = np.flatnonzero(excess > ENCLOSE_TOLERANCE * size)
-        if len(out) == 0:
-            return pv, float(total.max())
+    everyone = np.arange(len(p))
+    test, growths, worst = everyone, 0, 0.0
+    while True:
+        excess = hull_excess(pv, p[test])
+        outside = excess > ENCLOSE_TOLERANCE * size
+        if not np.any(outside):
+            if len(test) == len(p):
+                return pv, float(total.max())
+            test = everyone                   # the points fixed so far: check them all once
+            continue
+        if growths == ENCLOSE_ROUNDS:
+            worst = float(excess.max())
+            break
+        out, excess = test[outside], excess[outside]
         bump = np.zeros(len(pv))
-        tree = cKDTree(pv)
-        radius = np.maximum(reach, GROW_REACH * excess[out])
-        for k, r, near in zip(out, radius, tree.query_ball_point(p[out], radius)):
+        radius = np.maximum(reach, GROW_REACH * excess)
+        for k, e, r, near in zip(out, excess, radius, cKDTree(pv).query_ball_point(p[out], radius)):
             near = np.asarray(near, dtype=np.int64)
             hat = 1.0 - np.linalg.norm(pv[near] - p[k], axis=1) / r
-            bump[near] = np.maximum(bump[near], (excess[k] + ENCLOSE_MARGIN * size) * hat)
+            bump[near] = np.maximum(bump[near], (e + ENCLOSE_MARGIN * size) * hat)
         pv += bump[:, None] * vertex_normals(pv, pf)
         total += bump
+        growths += 1
+        test = out                            # growing elsewhere does not shrink the hull here
     raise MeshError("proxy_misfit", f"the proxy's hull still leaves mesh vertices "
-                    f"{float(excess.max()):.3g} m outside after {ENCLOSE_ROUNDS} rounds of "
+                    f"{worst:.3g} m outside after {ENCLOSE_ROUNDS} rounds of "
                     "growth; use a finer proxy")
 
 
