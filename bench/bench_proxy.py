@@ -82,7 +82,7 @@ def measure(mods, engine, obj, repeats: int, budget: int) -> dict:
             "proxy_vertices": len(body.vertices), "proxy_volume_m3": body.volume,
             "largest_growth_of_size": grown / size,
             "proxy_body_s": {"min": min(times), "median": float(np.median(times)), "runs": times},
-            "stages_s": {"cap_holes": t1 - t0, "voxel_remesh_and_struts_incl_fill": t2 - t1,
+            "stages_s": {"cap_holes": t1 - t0, "caps_voxel_remesh_struts": t2 - t1,
                          "grow_until_hull_holds_mesh": t3 - t2},
             "bem_decimation_s": t4 - t3, "bem_nodes": len(bem_v),
             "gather_with_proxy_in_memory_s": warm}
