@@ -3,8 +3,9 @@
 
 Public API (everything else in this package is internal to it):
 
-* ``PlaneCollider``, ``ClippingMesh``, ``Penetration``: colliders and exact clipping of the
-  rest mesh (the penetrating volume V and its centroid).
+* ``PlaneCollider``, ``MeshCollider``, ``ClippingMesh``, ``Penetration``: colliders (planes
+  and any static mesh) and exact clipping of the rest mesh (the penetrating volume V and its
+  centroid).
 * ``ContactParams``, ``State``, ``FlightPhase``, ``ContactPhase``: parameters and states.
 * ``BounceModel``: one body against its colliders under ``contact_model`` 'rigid' (default)
   or 'paper' (``CONTACT_MODELS``): contact integration, flight, event location.
@@ -14,6 +15,7 @@ Public API (everything else in this package is internal to it):
 
 from ..rotation import tangent_basis
 from .contact import CLIP_BAND, EVENT_TOL
+from .mesh_collider import MeshCollider
 from .model import BounceModel
 from .penetration import ClippingMesh, Penetration, PlaneCollider
 from .simulation import initial_state, params_for_contact, run, simulate
@@ -32,6 +34,6 @@ from .trajectory import Contact, Trajectory
 __all__ = [
     "CLIP_BAND", "CONTACT_MODELS", "DEFAULT_CONTACT_MODEL", "DEFAULT_FRICTION", "EVENT_TOL",
     "MAX_PHASES", "BounceModel", "ClippingMesh", "Contact", "ContactParams", "ContactPhase",
-    "FlightPhase", "Penetration", "PlaneCollider", "State", "Trajectory", "initial_state",
+    "FlightPhase", "MeshCollider", "Penetration", "PlaneCollider", "State", "Trajectory", "initial_state",
     "params_for_contact", "run", "simulate", "tangent_basis",
 ]

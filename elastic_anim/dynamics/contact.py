@@ -86,10 +86,11 @@ def lowest_through(clippers):
     return lowest
 
 
-def check_not_sunk(colliders, x: np.ndarray, t: float):
-    """Refuse a centre of mass (3,) m below any collider at time t (s): kappa too low."""
-    for i, c in enumerate(colliders):
-        if float((x - c.point) @ c.normal) <= 0.0:
+def check_not_sunk(model, x: np.ndarray, t: float):
+    """Refuse a centre of mass (3,) m below any plane or inside any mesh collider's solid at
+    time t (s): kappa too low."""
+    for i, (c, plane) in enumerate(zip(model.colliders, model.is_plane)):
+        if (float((x - c.point) @ c.normal) <= 0.0) if plane else c.contains(x):
             raise SimulationError(
                 f"the body sank through collider {i} at t = {t:.4f} s: kappa is too low "
                 f"for this mass and speed; raise kappa or lower the drop height")
@@ -111,7 +112,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     _, dominant = model.lowest_height(x0, q0)
     r0 = rot.to_matrix(q0)
     # Only faces near each collider are clipped (rebuilt if the body goes deeper or turns).
-    clippers = [model.mesh.local(r0, x0, c, CLIP_BAND * model.size) for c in model.colliders]
+    clippers = [model.clipper(i, r0, x0, CLIP_BAND * model.size) for i in range(len(model.colliders))]
     rhs = contact_force(model, params, dominant, clippers)
     lowest = lowest_through(clippers)
     t = t0
@@ -156,7 +157,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
             break
         if g_new < 0.0:
             penetrated = True
-            check_not_sunk(model.colliders, Y_new[0, 0:3], t_new)
+            check_not_sunk(model, Y_new[0, 0:3], t_new)
         run.peak_volume = max(run.peak_volume, float(rhs.volume[0]))
         if record:
             run.ts.append(t_new), run.ys.append(Y_new[0]), run.fs.append(F_new[0])

@@ -105,7 +105,9 @@ def next_contact(model, s, t_end: float) -> float | None:
     t = max(s.t, safe_time(model, s, t_end))
     spin = model.spin_bound(s) * model.size
     accel = float(np.linalg.norm(model.gravity))
-    normals = np.array([c.normal for c in model.colliders])
+    normals = np.array([c.normal for c, plane in zip(model.colliders, model.is_plane) if plane])
+    # A mesh collider can be met from any direction: bound the approach by the full speed.
+    any_way = model.has_mesh
     g, _ = flight_height(model, s, t)
     # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
     min_dt = MIN_ADVANCE * model.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * model.size) + 1e-12)
@@ -117,7 +119,7 @@ def next_contact(model, s, t_end: float) -> float | None:
             return None
         _, v, _ = flight(model, s, t)
         speed = float(np.linalg.norm(v[0]))
-        rate = float(np.abs(normals @ v[0]).max()) + spin + 1e-12
+        rate = (speed if any_way else float(np.abs(normals @ v[0]).max())) + spin + 1e-12
         dt = max(g, 0.0) / rate
         rate += (accel + model.drag_rate * speed) * dt          # the speed can grow over the step
         dt = max(max(g, 0.0) / rate, min_dt)
@@ -142,8 +144,8 @@ def safe_time(model, s, t_end: float, t: float | None = None) -> float:
     default ``s.t``); no contact is possible while it exceeds the bounding radius.
     """
     t = s.t if t is None else t
-    if model.drag_rate != 0.0:
-        return t
+    if model.drag_rate != 0.0 or model.has_mesh:
+        return t            # a mesh collider: no jump, the advancement's clearance covers it
     if t != s.t:
         x, v, _ = flight(model, s, t)
         x, v = x[0], v[0]

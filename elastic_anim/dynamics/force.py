@@ -106,12 +106,19 @@ class ContactForce:
         self.floor = LENGTH_FLOOR * model.size
         self.dominant = dominant
         self.clippers = clippers
-        self.normals = np.array([c.normal for c in model.colliders])
-        self.points = np.array([c.point for c in model.colliders])
+        self.is_plane = list(model.is_plane)
+        #: Any mesh collider takes the general path (``_mesh_call``); planes alone keep
+        #: the published arithmetic, bit for bit.
+        self.general = not all(self.is_plane)
+        unused = np.zeros(3)
+        self.normals = np.array([c.normal if p else unused for c, p in zip(model.colliders, self.is_plane)])
+        self.points = np.array([c.point if p else unused for c, p in zip(model.colliders, self.is_plane)])
         n0 = self.normals[0]
         #: V @ cross_normal = n0 x V for rows V (B,3): the rolling axis on a single collider.
         self.cross_normal = np.array([[0.0, -n0[2], n0[1]], [n0[2], 0.0, -n0[0]], [-n0[1], n0[0], 0.0]]).T
-        self.tilts = [self._tilt_matrices(c.normal, params) for c in model.colliders]
+        self.tilts = [self._tilt_matrices(c.normal, params) if p else None
+                      for c, p in zip(model.colliders, self.is_plane)]
+        self.tilt = tilt_vectors(params)
         self.volume = np.zeros(len(params))
 
     @staticmethod
@@ -135,6 +142,8 @@ class ContactForce:
         Q = Q / np.sqrt((Q * Q).sum(axis=1))[:, None]
         # One member (a plain simulation) takes the scalar-float matrix: cheaper than arrays.
         R = rot.to_matrix(Q[0].tolist())[None] if B == 1 else rot.to_matrices(Q)
+        if self.general:
+            return self._mesh_call(R, X, V, Q, touching)
         force, volume, best, centroid = self._push(R, X)
         self.volume = volume
         if touching is None:
@@ -155,6 +164,63 @@ class ContactForce:
         out[:, 3:6] = self.gravity + force * self.inv_mass - drag * V
         # omega = n x v_t / rho = n x v / rho; dq/dt = [0, omega] q / 2 (both linear maps).
         omega = (V @ self.cross_normal if best is None else _rows_cross(n, V)) / rho[:, None]
+        out[:, 6:10] = (omega[:, :, None] * Q[:, None, :]).reshape(B, 12) @ QDOT_TABLE
+        return out
+
+    def _mesh_call(self, R, X, V, Q, touching) -> np.ndarray:
+        """dY/dt (B,10) with mesh colliders among the colliders (poses R (B,3,3), X (B,3)).
+
+        The push of every collider is kappa V F_hat, F_hat from the centroid of its volume to
+        the centre of mass, as in equation (1); a tilt turns it about the tangents of the
+        collider's normal (for a mesh: the clip's area-weighted normal of its surface inside
+        the body). The rolling uses the collider holding the most volume (the contact's first
+        collider while none holds any): omega = n x v / rho with n its normal and rho the
+        distance from the centre of mass to the contact patch: for a plane the centroid
+        projected on it (as above), for a mesh the centroid itself (a mesh has no single
+        plane to project on); out of contact rho is the height of the centre of mass above
+        the plane, or above the mesh's nearest face (the body's radius).
+        """
+        B = len(X)
+        force, volume = np.zeros((B, 3)), np.zeros(B)
+        best_v, best = np.full(B, -1.0), np.full(B, self.dominant)
+        normals, patches, heights = [], [], []
+        for i, clipper in enumerate(self.clippers):
+            clip = clipper.clip_batch(R, X)
+            vol, cen = clip[0], clip[1]
+            push = self._kappa_v_f_hat(i, vol, cen, X)
+            if self.is_plane[i]:
+                n = np.broadcast_to(self.normals[i], (B, 3))
+                d = X - cen + _dot(cen - self.points[i], n)[:, None] * n
+                heights.append(_dot(X - self.points[i], n))
+            else:
+                n = clip[2]
+                if self.tilt is not None:
+                    push = turn(push, self.tilt, n)
+                d = X - cen
+                heights.append(_dot(d, n))
+            force += push
+            volume += vol
+            normals.append(n)
+            patches.append(d)
+            better = (vol > 0.0) & (vol > best_v)
+            best_v = np.where(better, vol, best_v)
+            best = np.where(better, i, best)
+        self.volume = volume
+        pick = (best, np.arange(B))
+        n, d, height = np.stack(normals)[pick], np.stack(patches)[pick], np.stack(heights)[pick]
+        if touching is None:
+            touching = bool(volume[0] > 0.0)
+        lift = np.maximum(height, self.floor)
+        if touching:
+            drag = self.contact_drag
+            rho = np.sqrt((d * d).sum(axis=1))
+            rho = np.where(rho > self.floor, rho, lift)
+        else:
+            drag, rho = self.air_drag_rate, lift
+        out = np.empty((B, 10))
+        out[:, 0:3] = V
+        out[:, 3:6] = self.gravity + force * self.inv_mass - drag * V
+        omega = _rows_cross(n, V) / rho[:, None]
         out[:, 6:10] = (omega[:, :, None] * Q[:, None, :]).reshape(B, 12) @ QDOT_TABLE
         return out
 
@@ -218,11 +284,13 @@ class RigidContactForce:
         self.inv_inertia = np.linalg.inv(model.body.inertia)
         self.dominant = dominant
         self.clippers = clippers
-        #: Per collider the normal (3,), or each member's tilted normal (B,3).
+        #: Per collider the normal (3,), or each member's tilted normal (B,3); None for a
+        #: mesh collider (its normal comes with each clip, turned by ``self.tilt``).
         self.normals = []
-        for c in model.colliders:
-            tilt = ContactForce._tilt_matrices(c.normal, params)
-            self.normals.append(c.normal if tilt is None else tilt @ c.normal)
+        for c, plane in zip(model.colliders, model.is_plane):
+            tilt = ContactForce._tilt_matrices(c.normal, params) if plane else None
+            self.normals.append(None if not plane else c.normal if tilt is None else tilt @ c.normal)
+        self.tilt = tilt_vectors(params)
         self.volume = np.zeros(len(params))
 
     def __call__(self, Y: np.ndarray, touching: bool | None = None) -> np.ndarray:
@@ -243,10 +311,13 @@ class RigidContactForce:
         force = np.zeros((B, 3))
         torque = np.zeros((B, 3))
         clips = [c.clip_batch(R, X) for c in self.clippers]
-        self.volume = sum(vol for vol, _ in clips)
+        self.volume = sum(clip[0] for clip in clips)
         if touching is None:
             touching = bool(self.volume[0] > 0.0)
-        for n, (vol, cen) in zip(self.normals, clips):
+        for n, clip in zip(self.normals, clips):
+            vol, cen = clip[0], clip[1]
+            if n is None:                       # a mesh collider: the clip's own normal
+                n = clip[2] if self.tilt is None else turn(clip[2], self.tilt, clip[2])
             arm = cen - X
             on = touching and (len(clips) == 1 or vol[0] > 0.0)
             push = self._push(n, vol, arm, V, omega, on, inv_world)
@@ -283,6 +354,25 @@ class RigidContactForce:
         relaxed = self.relax_rate * speed / (self.inv_mass + turn)
         grip = np.minimum(self.friction * np.maximum(normal, 0.0), relaxed)
         return normal[:, None] * n - grip[:, None] * t_hat
+
+
+def tilt_vectors(params) -> np.ndarray | None:
+    """(B,2) tilts (rad) of the members' ``ContactParams``, or None when none is tilted."""
+    if all(p.tilt == (0.0, 0.0) for p in params):
+        return None
+    return np.array([p.tilt for p in params], dtype=np.float64)
+
+
+def turn(vectors: np.ndarray, tilt: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """``vectors`` (B,3) each turned by its member's tilt (B,2) rad about the two tangents
+    (``rotation.tangent_basis``) of its unit normal (B,3): the mesh colliders' form of the
+    plane's fixed tilt matrices (the normal varies with the pose there)."""
+    out = np.empty_like(vectors)
+    for b in range(len(vectors)):
+        e1, e2 = rot.tangent_basis(normals[b])
+        axis = tilt[b, 0] * e1 + tilt[b, 1] * e2
+        out[b] = rot.to_matrix(rot.from_rotation_vector(axis)) @ vectors[b]
+    return out
 
 
 def contact_force(model, params: Sequence[ContactParams], dominant: int, clippers):

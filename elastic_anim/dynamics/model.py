@@ -26,6 +26,7 @@ from . import flight as closed_form
 from .contact import integrate_contact, place_member_ends
 from .force import PAPER_STATE, RIGID_STATE
 from .free_rotation import FreeRotation, is_isotropic
+from .mesh_collider import MeshCollider
 from .penetration import ClippingMesh, PlaneCollider
 from .state import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, ContactParams, ContactPhase, State
 
@@ -36,11 +37,11 @@ FREE_ROTATION_MEMO = 64
 
 
 class BounceModel:
-    """One rigid body against plane colliders under ``contact_model``.
+    """One rigid body against plane and mesh colliders under ``contact_model``.
 
     Args:
         body: an ``ElasticBody`` (its rest vertices define V).
-        colliders: list of ``PlaneCollider``.
+        colliders: list of ``PlaneCollider`` and ``MeshCollider`` (any mix).
         gravity: (3,) m/s^2.
         air_drag: linear drag c_air, N s/m (flight and contact; never refit).
         rtol: relative accuracy of contact integration (lengths scaled by the body size).
@@ -48,8 +49,8 @@ class BounceModel:
             it gives up with a SimulationError (None: no limit).
         contact_model: 'rigid' (default) or 'paper'.
 
-    Colliders are used through ``normal``, ``point`` and the clipping mesh's
-    ``local``/``lowest_height`` only, so other collider types can join the loop.
+    Colliders are used through ``clipper`` (one per collider per contact) and
+    ``lowest_height`` / ``height_rate``; ``is_plane`` tells the two kinds apart.
     """
 
     def __init__(self, body, colliders, gravity=(0.0, 0.0, -9.81), air_drag: float = 0.0,
@@ -66,8 +67,11 @@ class BounceModel:
         if not self.colliders:
             raise ParameterError("colliders", "at least one collider is needed")
         for c in self.colliders:
-            if not isinstance(c, PlaneCollider):
-                raise ParameterError("colliders", f"only plane colliders are supported, got {type(c).__name__}")
+            if not isinstance(c, (PlaneCollider, MeshCollider)):
+                raise ParameterError("colliders", f"must be PlaneCollider or MeshCollider, got {type(c).__name__}")
+        #: Per collider: a plane (True) or a mesh (False).
+        self.is_plane = [isinstance(c, PlaneCollider) for c in self.colliders]
+        self.has_mesh = not all(self.is_plane)
         self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3)
         if not np.isfinite(self.gravity).all():
             raise ParameterError("gravity", f"must be 3 finite numbers, got {gravity!r}")
@@ -89,6 +93,8 @@ class BounceModel:
         #: RIGID flight keeps omega constant (closed form) only for an isotropic body.
         self.wobbles = contact_model == "rigid" and not is_isotropic(body.inertia)
         self._rotations = {}
+        #: Per mesh collider, the clipper the flight search measures with near it.
+        self._search_clips = {}
 
     # ------------------------------------------------------------------ states
     def row(self, s: State) -> np.ndarray:
@@ -134,21 +140,51 @@ class BounceModel:
         return float(np.linalg.norm(free.momentum)) / float(np.linalg.eigvalsh(self.body.inertia)[0])
 
     # ------------------------------------------------------------------ geometry
+    def clipper(self, i: int, r: np.ndarray, x: np.ndarray, margin: float):
+        """The clipper of collider i near the pose (r (3,3), x (3,) m), faces within margin m:
+        a ``LocalClip`` (plane: clip_batch -> volume, centroid) or a ``MeshClip`` (mesh:
+        clip_batch -> volume, centroid, normal); both have lowest_height(R, X)."""
+        c = self.colliders[i]
+        if self.is_plane[i]:
+            return self.mesh.local(r, x, c, margin)
+        return c.local(self.mesh, r, x, margin)
+
+    def _mesh_height(self, i: int, r: np.ndarray, x: np.ndarray) -> float:
+        """Signed separation (m) of the body from mesh collider i: the bounding sphere's exact
+        clearance while it is clear, else the clipper's (``MeshClip.lowest_height``)."""
+        c = self.colliders[i]
+        gap = c.clearance(x, self.size)
+        if gap > 0.0:
+            return gap
+        clip = self._search_clips.get(i)
+        if clip is None:
+            clip = self._search_clips[i] = c.local(self.mesh, r, x, 0.0)
+        return clip.lowest_height(r, x)
+
     def lowest_height(self, x: np.ndarray, q: np.ndarray) -> tuple[float, int]:
-        """Smallest signed height (m) of the rest mesh above any collider, and that collider."""
+        """Smallest signed height (m) of the rest mesh above any collider, and that collider
+        (for a mesh collider a lower bound on the gap when clear, minus the mean depth V / A
+        when penetrating: ``MeshClip.lowest_height``)."""
         r = rot.to_matrix(np.asarray(q, dtype=np.float64).tolist())
         best, which = np.inf, 0
         for i, c in enumerate(self.colliders):
-            h = self.mesh.lowest_height(r, x, c)
+            h = self.mesh.lowest_height(r, x, c) if self.is_plane[i] else self._mesh_height(i, r, x)
             if h < best:
                 best, which = h, i
         return best, which
 
     def height_rate(self, x, v, q, omega) -> float:
-        """d/dt (m/s) of the lowest height (that vertex moving with v + omega x r)."""
+        """d/dt (m/s) of the lowest height (that vertex moving with v + omega x r; for a mesh
+        collider the rate of its separation, ``MeshClip.height_rate``)."""
         r = rot.to_matrix((np.asarray(q) / np.linalg.norm(q)).tolist())
         best, rate = np.inf, 0.0
-        for c in self.colliders:
+        for k, c in enumerate(self.colliders):
+            if not self.is_plane[k]:
+                h = self._mesh_height(k, r, x)
+                if h < best:
+                    best = h
+                    rate = self._search_clips[k].height_rate(r, x, v, omega) if k in self._search_clips else 0.0
+                continue
             heights = self.mesh.local_vertices @ (c.normal @ r)
             i = int(np.argmin(heights))
             h = float((x - c.point) @ c.normal) + float(heights[i])
@@ -156,6 +192,16 @@ class BounceModel:
                 arm = r @ self.mesh.local_vertices[i]
                 best, rate = h, float(c.normal @ (v + np.cross(omega, arm)))
         return rate
+
+    def contact_normal(self, x: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Unit normal (3,) of the collider nearest the body at pose (x (3,) m, q (4,)): a
+        plane's normal, or a mesh's area-weighted normal of its surface inside the body
+        (its nearest face's normal when none is inside)."""
+        _, which = self.lowest_height(x, q)
+        if self.is_plane[which]:
+            return self.colliders[which].normal.copy()
+        r = rot.to_matrix((np.asarray(q) / np.linalg.norm(q)).tolist())
+        return self.clipper(which, r, np.asarray(x, dtype=np.float64), 0.0).clip(r, x)[2]
 
     # ------------------------------------------------------------------ flight
     def flight(self, s: State, t):
