@@ -13,8 +13,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, DEFAULT_FRICTION, ContactParams, PlaneCollider
-from .errors import MeshError, SceneError
+from .dynamics import (
+    CONTACT_MODELS,
+    DEFAULT_CONTACT_MODEL,
+    DEFAULT_FRICTION,
+    ContactParams,
+    MeshCollider,
+    PlaneCollider,
+)
+from .errors import MeshError, ParameterError, SceneError
 from .limits import check_scene
 from .mesh import ElasticBody, icosphere
 
@@ -191,22 +198,57 @@ def _body(d: dict, base_dir: str) -> ElasticBody:
     return body
 
 
-def _colliders(d: dict) -> list:
-    """The scene's ``colliders`` (planes; default: the floor z = 0)."""
+def _colliders(d: dict, base_dir: str = ".") -> list:
+    """The scene's ``colliders``: planes {"type": "plane", "point", "normal"} and static
+    meshes {"type": "mesh", "mesh": PATH} (a file trimesh reads: OBJ, PLY, STL, glTF; world
+    coordinates, m; relative to ``base_dir``) or {"type": "mesh", "vertices", "faces"}.
+    Default: the floor z = 0."""
+    raw = d.get("colliders", [{"type": "plane"}])
+    if not isinstance(raw, list) or not raw:
+        raise SceneError("colliders", "must be a non-empty list")
     colliders = []
-    for i, c in enumerate(d.get("colliders", [{"type": "plane"}])):
+    for i, c in enumerate(raw):
         path = f"colliders[{i}]"
         c = json_object(c, path)
+        kind = c.get("type", "plane")
+        if kind == "mesh":
+            colliders.append(_mesh_collider(c, path, base_dir))
+            continue
         check_keys(c, path, {"type", "point", "normal"})
-        if c.get("type", "plane") != "plane":
-            raise SceneError(f"{path}.type", f"only 'plane' is supported, got {c.get('type')!r}")
+        if kind != "plane":
+            raise SceneError(f"{path}.type", f"must be 'plane' or 'mesh', got {kind!r}")
         normal = json_vector(c.get("normal", [0, 0, 1]), f"{path}.normal")
         if np.linalg.norm(normal) < ZERO_LENGTH:
             raise SceneError(f"{path}.normal", "must not be the zero vector")
         colliders.append(PlaneCollider(json_vector(c.get("point", [0, 0, 0]), f"{path}.point"), normal))
-    if not isinstance(d.get("colliders", []), list) or not colliders:
-        raise SceneError("colliders", "must be a non-empty list")
     return colliders
+
+
+def _mesh_collider(c: dict, path: str, base_dir: str) -> MeshCollider:
+    """A ``MeshCollider`` from {"type": "mesh", "mesh": PATH} or {"type": "mesh",
+    "vertices": [[x, y, z], ...] m, "faces": [[i, j, k], ...]}; SceneError names the field."""
+    if "mesh" in c:
+        check_keys(c, path, {"type", "mesh"})
+        if not isinstance(c["mesh"], str) or not c["mesh"]:
+            raise SceneError(f"{path}.mesh", "must be the path of a mesh file (OBJ, PLY, STL, glTF)")
+        field = f"{path}.mesh"
+        vertices, faces = _mesh(c["mesh"], field, base_dir)
+    else:
+        check_keys(c, path, {"type", "vertices", "faces"})
+        for key in ("vertices", "faces"):
+            if not isinstance(c.get(key), list):
+                raise SceneError(f"{path}.{key}", "is required: a list of [x, y, z] vertices (m) "
+                                                  "and of [i, j, k] faces, or give \"mesh\": PATH")
+        field, vertices, faces = path, c["vertices"], c["faces"]
+        if any(isinstance(x, bool) for row in faces if isinstance(row, list) for x in row):
+            raise SceneError(f"{path}.faces", "must be integer vertex indices")
+    try:
+        return MeshCollider(vertices, faces)
+    except ParameterError as exc:
+        where = exc.field.replace("collider", path, 1) if field == path else field
+        raise SceneError(where, str(exc).split(": ", 1)[-1]) from None
+    except MeshError as exc:
+        raise SceneError(field, str(exc)) from None
 
 
 def parse_scene(data, base_dir: str = ".") -> Scene:
@@ -217,7 +259,7 @@ def parse_scene(data, base_dir: str = ".") -> Scene:
     if d.get("version") != SCENE_VERSION:
         raise SceneError("version", f"must be {SCENE_VERSION}, got {d.get('version')!r}")
     body = _body(d, base_dir)
-    colliders = _colliders(d)
+    colliders = _colliders(d, base_dir)
     init = json_object(d.get("initial", {}), "initial")
     check_keys(init, "initial", {"position", "velocity", "orientation", "angular_velocity"})
     q = json_vector(init.get("orientation", [1, 0, 0, 0]), "initial.orientation", 4)

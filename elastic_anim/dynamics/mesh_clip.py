@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh_geometry import inside_count, overlap_integrals, point_triangle_distance
+from .mesh_geometry import inside_count, overlap_integrals, point_triangle_distance, segment_distance
 
 #: Volumes below this fraction of the body's bounding cube are rounding (a cancelled column).
 VOLUME_ROUNDING = 1e-13
@@ -33,6 +33,8 @@ VOLUME_ROUNDING = 1e-13
 SPREAD_FACTOR = 4.0
 #: ``height_rate`` differences the separation over this fraction of the body radius of motion.
 RATE_STEP = 1e-6
+#: Cost of a column face in ``MeshClip._columns`` beside its pairs (its bookkeeping).
+FACE_COST = 0.01
 #: Body vertices are measured against the collider in chunks of this many (memory).
 VERTEX_CHUNK = 512
 
@@ -176,19 +178,36 @@ class MeshClip:
         self.origin = origin.copy()
         self.sheets = []
         for sheet in self.collider.sheets:
-            up = sheet.frames[0]
-            faces = sheet.query(np.array([origin @ up.e1, origin @ up.e2]), reach)
-            h = float(origin @ up.d)
-            above = faces[sheet.h_range[faces, 1] > h - reach]
-            frame, chosen = up, above
-            if sheet.closed:
-                below = faces[sheet.h_range[faces, 0] < h + reach]
-                if len(below) < len(above):
-                    frame, chosen = sheet.frames[1], below
+            views = self.collider.views if sheet.closed and self.collider.views else [sheet]
+            options = [option for view in views for option in self._columns(view, origin, reach)]
+            _, frame, chosen = min(options, key=lambda option: option[0])
             self.sheets.append(LocalSheet(frame, chosen, origin))
         near = self.collider.near_faces(origin, reach)
         self.near = self.collider.corners[near] - origin  # (F,3,3)
         self.rebuilds += 1
+
+    def _columns(self, sheet, origin: np.ndarray, reach: float) -> list:
+        """(cost, frame, faces) of each way ``sheet`` can be seen over the body at ``origin``
+        (its axis, and for a closed sheet also the opposite one). The cost estimates the
+        face pairs of a clip: each column face counts the fraction of the body below its
+        top times its projected area over the body's disc (at most 1), plus a little."""
+        up = sheet.frames[0]
+        faces = sheet.query(np.array([origin @ up.e1, origin @ up.e2]), reach)
+        h = float(origin @ up.d)
+        disc = np.pi * self.radius**2
+        out = []
+        for k, frame in enumerate(sheet.frames):
+            if k == 0:
+                chosen = faces[sheet.h_range[faces, 1] > h - reach]
+                top, level = sheet.h_range[chosen, 1], h
+            else:
+                chosen = faces[sheet.h_range[faces, 0] < h + reach]
+                top, level = -sheet.h_range[chosen, 0], -h
+            below = np.clip((top - (level - self.radius)) / (2.0 * self.radius), 0.0, 1.0)
+            shadow = np.minimum(sheet.area[chosen] * np.abs(sheet.unit_normal[chosen] @ frame.d) / disc, 1.0)
+            cost = float((below * shadow).sum()) + FACE_COST * len(chosen)
+            out.append((cost, frame, chosen))
+        return out
 
     def _follow(self, position: np.ndarray):
         """Rebuild the face set if any centre of mass (B,3) has left it."""
@@ -285,8 +304,8 @@ class MeshClip:
         2. Otherwise the exact volume: V > 0 (any penetration, by vertices, edges or faces of
            either mesh: a thin wall or a sharp edge into a face included) gives minus the
            mean depth V / (area of collider surface inside the body).
-        3. Otherwise (clear but inside the sphere's reach) the gap of the nearest body
-           vertex minus the longest body edge, a lower bound on the true gap, floored at 0.
+        3. Otherwise (clear but inside the sphere's reach) the exact distance between the
+           two surfaces (``_surface_gap``), so the flight search closes in geometrically.
         """
         x = np.asarray(position, dtype=np.float64).reshape(3)
         if float(np.linalg.norm(x - self.origin)) >= self.margin:
@@ -297,18 +316,40 @@ class MeshClip:
         total = self.integrals(np.asarray(rotation)[None], x[None])[0]
         if total[0] > 0.0:
             return -total[0] / total[7] if total[7] > 0.0 else -float(np.cbrt(total[0]))
-        return max(self._vertex_gap(rotation, x) - self.face_reach, 0.0)
+        return self._surface_gap(rotation, x)
 
-    def _vertex_gap(self, rotation: np.ndarray, x: np.ndarray) -> float:
-        """Smallest distance (m) from a body vertex at the pose to the near faces."""
+    def _surface_gap(self, rotation: np.ndarray, x: np.ndarray) -> float:
+        """Exact distance (m) between the body's surface at the pose and the near collider
+        faces, for surfaces that do not cross: the least of body vertex -> collider face,
+        collider vertex -> body face and edge -> edge distances. Each stage only keeps the
+        features that can beat the best so far (a body face is within ``face_reach`` of
+        its vertices)."""
         c = self.near
         if len(c) == 0:
             return self.radius + self.margin
         rel = self.vertices @ np.asarray(rotation).T + (x - self.origin)
-        best = np.inf
-        for start in range(0, len(rel), VERTEX_CHUNK):
-            part = rel[start : start + VERTEX_CHUNK]
-            best = min(best, float(point_triangle_distance(part, c[:, 0], c[:, 1], c[:, 2]).min()))
+        per_vertex = np.concatenate([
+            point_triangle_distance(rel[k : k + VERTEX_CHUNK], c[:, 0], c[:, 1], c[:, 2]).min(axis=1)
+            for k in range(0, len(rel), VERTEX_CHUNK)])
+        best = float(per_vertex.min())
+        # Body faces with a vertex within best + face_reach of the collider.
+        close = per_vertex <= best + self.face_reach
+        faces = self.faces[close[self.faces].any(axis=1)]
+        # Collider triangles that meet the body's bounding sphere grown by best.
+        centre = (x - self.origin)[None]
+        tris = c[point_triangle_distance(centre, c[:, 0], c[:, 1], c[:, 2])[0] <= self.radius + best]
+        if len(tris) == 0 or len(faces) == 0:
+            return best
+        points = tris.reshape(-1, 3)
+        body = rel[faces]
+        best = min(best, float(point_triangle_distance(points, body[:, 0], body[:, 1], body[:, 2]).min()))
+        pairs = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        edges = np.unique(np.sort(pairs, axis=1), axis=0)
+        p0, p1 = rel[edges[:, 0]], rel[edges[:, 1]]
+        q0 = tris.reshape(-1, 3)
+        q1 = np.roll(tris, -1, axis=1).reshape(-1, 3)
+        for k in range(0, len(p0), VERTEX_CHUNK):
+            best = min(best, float(segment_distance(p0[k : k + VERTEX_CHUNK], p1[k : k + VERTEX_CHUNK], q0, q1).min()))
         return best
 
     def height_rate(
@@ -316,8 +357,9 @@ class MeshClip:
     ) -> float:
         """d/dt (m/s) of ``lowest_height`` in contact (minus the mean depth V / area) for the
         body moving rigidly with velocity (3,) m/s and angular velocity omega (3,) rad/s
-        (world), by a central difference over RATE_STEP of the radius of motion (two clips).
-        Zero when the body is not penetrating or not moving."""
+        (world), by a central difference over RATE_STEP of the radius of motion, or a
+        backward one where the later pose is clear (the end of a contact; one batch of three
+        clips). Zero when the body is not penetrating or not moving."""
         v = np.asarray(velocity, dtype=np.float64)
         w = np.asarray(omega, dtype=np.float64)
         speed = float(np.linalg.norm(v)) + float(np.linalg.norm(w)) * self.radius
@@ -325,15 +367,16 @@ class MeshClip:
             return 0.0
         dt = RATE_STEP * self.radius / speed
         x = np.asarray(position, dtype=np.float64).reshape(3)
-        poses = []
-        for sign in (-1.0, 1.0):
-            angle = sign * dt * w
-            poses.append(_rotation_matrix(angle) @ np.asarray(rotation, dtype=np.float64))
-        total = self.integrals(np.array(poses), np.array([x - dt * v, x + dt * v]))
-        if (total[:, 0] <= 0.0).any() or (total[:, 7] <= 0.0).any():
-            return 0.0
-        depth = total[:, 0] / total[:, 7]
-        return float(-(depth[1] - depth[0]) / (2.0 * dt))
+        steps = (-2.0, -1.0, 1.0)
+        poses = [_rotation_matrix(k * dt * w) @ np.asarray(rotation, dtype=np.float64) for k in steps]
+        total = self.integrals(np.array(poses), np.array([x + k * dt * v for k in steps]))
+        live = (total[:, 0] > 0.0) & (total[:, 7] > 0.0)
+        depth = total[:, 0] / np.where(live, total[:, 7], 1.0)
+        if live[1] and live[2]:
+            return float(-(depth[2] - depth[1]) / (2.0 * dt))
+        if live[0] and live[1]:
+            return float(-(depth[1] - depth[0]) / dt)
+        return 0.0
 
 
 def _rotation_matrix(vector: np.ndarray) -> np.ndarray:

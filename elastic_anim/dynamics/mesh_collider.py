@@ -32,6 +32,10 @@ MIN_SIDEDNESS = 1e-3
 SAME_AXIS = 1e-12
 #: ``local`` keeps the faces within at least this fraction of the body radius of the pose.
 LOCAL_MARGIN_FRACTION = 0.25
+#: Besides the closed sheet's own axis (tilted from z), axes tilted from x and from y
+#: (rows: the tilt's two tangents, then the base): a wall is cheapest seen along x or y.
+VIEW_FRAMES = (((0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (1.0, 0.0, 0.0)),
+               ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)))
 
 
 class MeshCollider:
@@ -51,6 +55,8 @@ class MeshCollider:
         self.vertices, self.faces = _validated(vertices, faces)
         self.corners = self.vertices[self.faces]  # (f,3,3)
         self.sheets = _sheets(self.vertices, self.faces)
+        #: The closed sheet along several axes (``MeshClip`` picks one per contact).
+        self.views = _closed_views(self.vertices, self.faces, self.sheets)
         self._index()
 
     def _index(self):
@@ -272,3 +278,13 @@ def _sheets(v: np.ndarray, f: np.ndarray) -> list:
         sheets.append(Sheet(v, f, members, pick_axis(normals), closed=True))
     sheets += [Sheet(v, f, np.concatenate(g), d, closed=False) for d, g in zip(axes, groups)]
     return sheets
+
+
+def _closed_views(v: np.ndarray, f: np.ndarray, sheets: list) -> list:
+    """The closed sheet (if any) seen along axes near z, x and y (``VIEW_FRAMES``): any axis
+    gives the same solid, and a clip looks along the one that pairs the fewest faces."""
+    if not sheets or not sheets[0].closed:
+        return []
+    first = sheets[0]
+    return [first] + [Sheet(v, f, first.faces, pick_axis(first.unit_normal, frame), closed=True)
+                      for frame in VIEW_FRAMES]

@@ -3,7 +3,8 @@
 * ``clip_polygons``: one Sutherland-Hodgman step on P convex polygons at once.
 * ``overlap_integrals``: exact integrals over P projected triangle-pair overlaps of the
   polynomials the volume, first moment and area of a mesh collider clip need.
-* ``point_triangle_distance``: exact distances (N,T) from points to triangles.
+* ``point_triangle_distance``: exact distances (N,T) from points to triangles;
+  ``segment_distance``: exact distances (N,M) between segments.
 * ``inside_count``: how many times points lie behind (below, along the projection axis)
   projected triangles, signed: the winding count of a solid along one direction.
 
@@ -105,7 +106,7 @@ def point_triangle_distance(
 
     Inside the triangle's prism the distance is to its plane, else to the nearest edge.
     """
-    n = np.cross(b - a, c - a)
+    n = cross_rows(b - a, c - a)
     n_len = np.sqrt((n * n).sum(axis=1))
     unit = n / np.where(n_len > 0.0, n_len, 1.0)[:, None]
     pa = p[:, None, :] - a[None]
@@ -114,7 +115,7 @@ def point_triangle_distance(
     for start, end in ((a, b), (b, c), (c, a)):
         edge = end - start
         rel = p[:, None, :] - start[None]
-        inside &= np.einsum("ntc,tc->nt", rel, np.cross(unit, edge)) >= 0.0
+        inside &= np.einsum("ntc,tc->nt", rel, cross_rows(unit, edge)) >= 0.0
         t = np.clip(
             np.einsum("ntc,tc->nt", rel, edge) / np.maximum((edge * edge).sum(axis=1), 1e-300),
             0.0,
@@ -125,6 +126,38 @@ def point_triangle_distance(
     plane = np.einsum("ntc,tc->nt", pa, unit)
     inside &= n_len[None] > 0.0
     return np.sqrt(np.where(inside, plane * plane, best))
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (k,3) arrays (np.cross costs more per call on small ones)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """Exact distances (N,M) m between segments p0-p1 (N,3) and q0-q1 (M,3): the closest
+    parameters of the two lines, clamped to [0, 1] one after the other (Ericson's rule,
+    exact for parallel and degenerate segments too)."""
+    d1 = (p1 - p0)[:, None, :]
+    d2 = (q1 - q0)[None, :, :]
+    r = p0[:, None, :] - q0[None, :, :]
+    a = (d1 * d1).sum(axis=2)
+    e = (d2 * d2).sum(axis=2)
+    f = (d2 * r).sum(axis=2)
+    c = (d1 * r).sum(axis=2)
+    b = (d1 * d2).sum(axis=2)
+    denom = a * e - b * b
+    tiny = 1e-300
+    s = np.where(denom > 1e-12 * a * e, np.clip((b * f - c * e) / np.maximum(denom, tiny), 0.0, 1.0), 0.0)
+    t = (b * s + f) / np.maximum(e, tiny)
+    s = np.where(t < 0.0, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0),
+                 np.where(t > 1.0, np.clip((b - c) / np.maximum(a, tiny), 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    gap = r + s[:, :, None] * d1 - t[:, :, None] * d2
+    return np.sqrt((gap * gap).sum(axis=2))
 
 
 def inside_count(

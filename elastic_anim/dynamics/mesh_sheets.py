@@ -37,13 +37,16 @@ AXIS_MIN_COSINE = 0.1
 LARGE_FACE_FACTOR = 8.0
 
 
-def pick_axis(unit_normals: np.ndarray) -> np.ndarray:
-    """The axis (3,) a closed sheet of faces (unit normals (F,3)) is seen along (see AXIS_TILTS)."""
-    best, best_score = np.array([0.0, 0.0, 1.0]), -1.0
+def pick_axis(unit_normals: np.ndarray, frame=None) -> np.ndarray:
+    """The axis (3,) a closed sheet of faces (unit normals (F,3)) is seen along (see
+    AXIS_TILTS), tilted away from the base direction of ``frame`` (three orthonormal rows
+    (3,3): the tilt's two tangents and the base; default x, y, z)."""
+    basis = np.eye(3) if frame is None else np.asarray(frame, dtype=np.float64)
+    best, best_score = basis[2].copy(), -1.0
     for tilt in AXIS_TILTS:
         for k in range(AXIS_AZIMUTHS if tilt else 1):
             phi = 2.0 * np.pi * (k + 0.5) / AXIS_AZIMUTHS
-            d = np.array([np.sin(tilt) * np.cos(phi), np.sin(tilt) * np.sin(phi), np.cos(tilt)])
+            d = np.array([np.sin(tilt) * np.cos(phi), np.sin(tilt) * np.sin(phi), np.cos(tilt)]) @ basis
             score = float(np.abs(unit_normals @ d).min())
             if score >= AXIS_MIN_COSINE:
                 return d
@@ -91,7 +94,8 @@ class Sheet:
         area = 0.5 * np.cross(
             self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0]
         )
-        self.unit_normal = area / np.linalg.norm(area, axis=1)[:, None]
+        self.area = np.linalg.norm(area, axis=1)  # (F,) m^2
+        self.unit_normal = area / self.area[:, None]
         self.frames = [self._frame(d, *rot.tangent_basis(d))]
         if closed:
             e1, e2 = self.frames[0].e1, self.frames[0].e2
