@@ -16,8 +16,11 @@ g m/s^2, omega rad/s, q w,x,y,z; t s.
 * ``next_contact``: the first time in (s.t, t_end] at which the lowest vertex of the rest
   mesh reaches a collider, or None. ``safe_time`` first jumps in closed form (no drag) to
   when the centre of mass can come within the bounding radius of a plane (``positive_roots``
-  of its height quadratic); then conservative advancement steps by the lowest height (m)
-  over a bound on how fast it can fall (m/s), so no contact is stepped over; the crossing is
+  of its height quadratic; no jump with a mesh collider); then conservative advancement
+  steps by the lowest height (m; for a mesh collider the exact gap, ``model.lowest_height``)
+  over a bound on how fast it can fall (m/s: the speed along the planes' normals, or the
+  whole speed when a mesh collider, which can be met from any side, is present; plus the
+  spin times the radius), so no contact is stepped over at any speed; the crossing is
   bracketed by ``bracket_flight`` to ``EVENT_TOL`` s and its early end returned (V = 0 there).
 
 ``BounceModel.flight`` / ``next_contact`` delegate here. This module does not import the

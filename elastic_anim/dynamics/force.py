@@ -27,6 +27,13 @@ removes energy). Rotation is dynamic: the state carries the world angular moment
 kg m^2/s, omega = R I^-1 R^T L with I the rest mesh's inertia about its centre of mass, and
 dL/dt is the torque. State y = [x (3), v (3), q (4), L (3)], a batch Y (B,13).
 
+Mesh colliders (``mesh_collider.MeshCollider``; their clip gives volume, centroid and the
+area-weighted outward normal of the collider surface inside the body): RIGID pushes along
+that normal at the centroid (the plane's law with a per-pose normal; exactly conservative
+where the surface inside the body is flat, as on a plane); PAPER keeps kappa V F_hat toward
+the centre of mass and rolls about that normal (``ContactForce._mesh_call``). The colliders'
+pushes add up, each with its own damping and friction (RIGID).
+
 A single simulation is a batch of one; the refit's derivatives integrate a reference member
 and its perturbations together (``contact.integrate_contact``). Flight (V = 0) is in closed
 form in ``flight``.

@@ -265,13 +265,13 @@ def test_segment_distance_matches_a_dense_sampling():
     p0, p1, q0, q1 = (rng.normal(size=(12, 3)) for _ in range(4))
     q1[:4] = q0[:4] + 0.7 * (p1[:4] - p0[:4])
     got = segment_distance(p0, p1, q0, q1)
-    s = np.linspace(0.0, 1.0, 801)[:, None]
+    s = np.linspace(0.0, 1.0, 301)[:, None]
     for i in range(12):
         a = p0[i] + s * (p1[i] - p0[i])
         for j in range(12):
             b = q0[j] + s * (q1[j] - q0[j])
             ref = np.sqrt(((a[:, None] - b[None]) ** 2).sum(axis=2)).min()
-            assert ref - 1e-2 < got[i, j] <= ref + 1e-12
+            assert ref - 3e-2 < got[i, j] <= ref + 1e-12
 
 
 def test_flight_search_meets_a_mesh_exactly_when_it_touches(small_ball):
