@@ -1,4 +1,4 @@
-"""A 2562-vertex ball bouncing down a ~10k-triangle staircase mesh (RIGID model).
+"""A 2562-vertex ball bouncing down a ~10k-triangle staircase mesh (RIGID model, mu = 0).
 
 Wall time of the simulation, its contacts (which tread each lands on) and the mesh clips
 it evaluated (every pose of every ``MeshClip.integrals`` call) per second. Prints one JSON
@@ -59,7 +59,7 @@ def main() -> dict:
     start = [STEPS * DEPTH - 0.12, 0.0, STEPS * RISE + RADIUS + 0.05]
     t0 = time.perf_counter()
     traj = simulate(body, [collider], (0, 0, -9.81), position=start, velocity=[-1.0, 0.0, 0.0],
-                    contact=ContactParams(5e6, 40.0, friction=0.5), duration=DURATION)
+                    contact=ContactParams(5e6, 40.0, friction=0.0), duration=DURATION)
     wall = time.perf_counter() - t0
     MeshClip.integrals = original
     low = float(body.local_vertices[:, 2].min())

@@ -220,6 +220,24 @@ def retry_end(model, b: float, t1: float, g_e: float, y_e: np.ndarray, f_e: np.n
     return min(b + step, t1)
 
 
+def tangent_heights(model, run: ContactRun):
+    """Members' lowest heights (B,) m over the tangent plane of the mesh collider where
+    member 0 leaves it (its clip normal n, through member 0's lowest vertex along n), and
+    the rate (m/s) of member 0's: one signed measure for every member, as a plane gives
+    (the mesh's own separation changes measure at V = 0)."""
+    Y, F = run.Y, run.F
+    R = rot.to_matrices(Y[:, 6:10])
+    clip = run.rhs.clippers[run.collider].clip_batch(R[:1], Y[:1, 0:3])
+    n = clip[2][0]
+    heights = np.einsum("bij,nj->bni", R, model.mesh.local_vertices) @ n      # (B,n)
+    low = np.argmin(heights[0])
+    gs = Y[:, 0:3] @ n + heights.min(axis=1)
+    gs = gs - gs[0]
+    arm = R[0] @ model.mesh.local_vertices[low]
+    omega = rot.omega_from_qdot(Y[0, 6:10], F[0, 6:10])
+    return gs, float(n @ (Y[0, 3:6] + np.cross(omega, arm)))
+
+
 def place_member_ends(model, run: ContactRun) -> np.ndarray:
     """Move each perturbed member from member 0's end to its own lift-off (first order).
 
@@ -232,8 +250,11 @@ def place_member_ends(model, run: ContactRun) -> np.ndarray:
     times = np.full(B, t)
     if not run.ended or B == 1:
         return times
-    gs = np.array([run.lowest(Y[b, 0:3], Y[b, 6:10]) for b in range(B)])
-    rate = model.height_rate(Y[0, 0:3], Y[0, 3:6], Y[0, 6:10], rot.omega_from_qdot(Y[0, 6:10], F[0, 6:10]))
+    if model.is_plane[run.collider]:
+        gs = np.array([run.lowest(Y[b, 0:3], Y[b, 6:10]) for b in range(B)])
+        rate = model.height_rate(Y[0, 0:3], Y[0, 3:6], Y[0, 6:10], rot.omega_from_qdot(Y[0, 6:10], F[0, 6:10]))
+    else:
+        gs, rate = tangent_heights(model, run)
     if rate <= 0.0:
         return times
     dt = -(gs - gs[0]) / rate

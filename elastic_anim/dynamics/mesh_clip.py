@@ -234,11 +234,13 @@ class MeshClip:
         """Volume (B,) m^3, centroid (B,3) m and unit normal (B,3) for poses (B,3,3), (B,3).
 
         The normal is the area-weighted outward normal of the collider surface inside the
-        body (the direction the collider pushes). Where nothing is inside, the centroid is
-        the point of the bounding sphere towards the nearest collider face and the normal
-        that face's normal (zero volume: nothing uses them for a force).
+        body (the direction the collider pushes). Where nothing is inside, the normal is
+        the nearest collider face's normal and the centroid the body's lowest vertex along
+        it (the centroid's limit as V -> 0 for a contact starting at a vertex, as the plane
+        clip gives: the damping of a member that has just left acts there).
         """
         position = np.asarray(position, dtype=np.float64).reshape(-1, 3)
+        rotation = np.asarray(rotation, dtype=np.float64).reshape(-1, 3, 3)
         total = self.integrals(rotation, position)
         volume = total[:, 0]
         inside = volume > 0.0
@@ -251,7 +253,8 @@ class MeshClip:
         for b in np.flatnonzero(~inside | (length == 0.0)):
             normal[b] = self._nearest_normal(position[b])
             if not inside[b]:
-                centroid[b] = position[b] - self.radius * normal[b]
+                turned = self.vertices @ (rotation[b].T @ normal[b])
+                centroid[b] = position[b] + rotation[b] @ self.vertices[int(np.argmin(turned))]
         return np.where(inside, volume, 0.0), centroid, normal
 
     def clip(self, rotation: np.ndarray, position: np.ndarray):
@@ -304,8 +307,10 @@ class MeshClip:
         2. Otherwise the exact volume: V > 0 (any penetration, by vertices, edges or faces of
            either mesh: a thin wall or a sharp edge into a face included) gives minus the
            mean depth V / (area of collider surface inside the body).
-        3. Otherwise (clear but inside the sphere's reach) the exact distance between the
-           two surfaces (``_surface_gap``), so the flight search closes in geometrically.
+        3. Otherwise (inside the sphere's reach, V = 0) the exact distance between the two
+           surfaces (``_surface_gap``), so the flight search closes in geometrically; minus
+           the depth of the nearest body vertex when it is inside (a crossing shallower than
+           V's rounding floor, ``VOLUME_ROUNDING``), so the sign always tells contact.
         """
         x = np.asarray(position, dtype=np.float64).reshape(3)
         if float(np.linalg.norm(x - self.origin)) >= self.margin:
@@ -331,7 +336,11 @@ class MeshClip:
         per_vertex = np.concatenate([
             point_triangle_distance(rel[k : k + VERTEX_CHUNK], c[:, 0], c[:, 1], c[:, 2]).min(axis=1)
             for k in range(0, len(rel), VERTEX_CHUNK)])
-        best = float(per_vertex.min())
+        nearest = int(np.argmin(per_vertex))
+        best = float(per_vertex[nearest])
+        if self._inside(rel[nearest] + self.origin):
+            # Crossing by less than the volume's rounding floor: minus that vertex's depth.
+            return -best
         # Body faces with a vertex within best + face_reach of the collider.
         close = per_vertex <= best + self.face_reach
         faces = self.faces[close[self.faces].any(axis=1)]

@@ -32,6 +32,8 @@ from .state import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, ContactParams, Contact
 
 #: Accepted range of the relative accuracy of contact integration.
 RTOL_RANGE = (1e-12, 1e-2)
+#: A mesh collider's separation rate differences over this fraction of the body size.
+RATE_STEP = 1e-6
 #: Flight rotations kept per model (one per flight start; the refit revisits a few).
 FREE_ROTATION_MEMO = 64
 
@@ -182,8 +184,7 @@ class BounceModel:
             if not self.is_plane[k]:
                 h = self._mesh_height(k, r, x)
                 if h < best:
-                    best = h
-                    rate = self._search_clips[k].height_rate(r, x, v, omega) if k in self._search_clips else 0.0
+                    best, rate = h, self._mesh_rate(k, r, x, v, omega)
                 continue
             heights = self.mesh.local_vertices @ (c.normal @ r)
             i = int(np.argmin(heights))
@@ -192,6 +193,20 @@ class BounceModel:
                 arm = r @ self.mesh.local_vertices[i]
                 best, rate = h, float(c.normal @ (v + np.cross(omega, arm)))
         return rate
+
+    def _mesh_rate(self, k: int, r, x, v, omega) -> float:
+        """d/dt (m/s) of mesh collider k's separation (``_mesh_height``) for the body moving
+        rigidly with v (3,) m/s and omega (3,) rad/s: a central difference over
+        ``RATE_STEP`` of the body size of motion (the same signed measure on both sides of
+        zero, which the members' end placement and the end's Newton retries need)."""
+        v, omega = np.asarray(v, dtype=np.float64), np.asarray(omega, dtype=np.float64)
+        speed = float(np.linalg.norm(v)) + float(np.linalg.norm(omega)) * self.size
+        if speed == 0.0:
+            return 0.0
+        dt = RATE_STEP * self.size / speed
+        h = [self._mesh_height(k, rot.to_matrix(rot.from_rotation_vector(sign * dt * omega)) @ r,
+                               np.asarray(x, dtype=np.float64) + sign * dt * v) for sign in (-1.0, 1.0)]
+        return (h[1] - h[0]) / (2.0 * dt)
 
     def contact_normal(self, x: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Unit normal (3,) of the collider nearest the body at pose (x (3,) m, q (4,)): a
