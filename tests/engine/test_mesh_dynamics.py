@@ -282,6 +282,8 @@ def test_flight_search_meets_a_mesh_exactly_when_it_touches(small_ball):
                     contact=ContactParams(5e6, 40.0), duration=0.5)
     low = -small_ball.local_vertices[:, 2].min()
     assert traj.contacts[0].start_time == pytest.approx(np.sqrt(2 * (0.8 - low) / 9.81), abs=1e-6)
+    phase = traj.phases[1]
+    assert traj.model.contact_normal(phase.x[0], phase.q[0]) == pytest.approx([0.0, 0.0, 1.0], abs=1e-12)
 
 
 # ------------------------------------------------------------------ scene + CLI
