@@ -122,10 +122,10 @@ def test_mirror_reflection_off_a_ramp_mesh_without_gravity(ball, shape):
 @pytest.mark.parametrize("model", ["rigid", "paper"])
 def test_ramp_mesh_gives_the_plane_colliders_trajectory(ball, model):
     """A ball bouncing down a tilted ramp with friction: the ramp as a mesh and as a plane
-    give the same path (different clip formulas). The only difference is the onset: a
-    vertex-first touch is seen by the mesh clip once V exceeds its rounding floor
-    (``mesh_clip.VOLUME_ROUNDING`` of r^3: a depth of ~1e-5 r, a few microseconds at these
-    speeds), and the bounces after it carry that shift: the paths agree to 1e-3 r."""
+    give the same path (different clip formulas). RIGID agrees to rounding; PAPER's rolling
+    about a mesh uses rho = |centre - centroid| instead of the centroid projected on the
+    plane, so the ball turns slightly differently and its faceting shifts the path by up to
+    1e-3 of its radius."""
     n = np.array([0.0, np.sin(0.3), np.cos(0.3)])
     kw = dict(position=[0.0, 0.0, 1.2], velocity=[0.5, 0.0, 0.0], duration=1.5,
               contact=ContactParams(2.5e5, 2.0, friction=0.5), contact_model=model)
@@ -137,8 +137,10 @@ def test_ramp_mesh_gives_the_plane_colliders_trajectory(ball, model):
     worst = float(np.abs(xp - xm).max())
     starts = max(abs(a.start_time - b.start_time) for a, b in zip(plane.contacts, mesh.contacts))
     print(f"{model}: largest path difference {worst:.2e} m, contact starts within {starts:.2e} s")
-    assert worst < 1e-3 * 0.5
-    assert starts < 1e-4
+    if model == "rigid":
+        assert worst < 1e-8 and starts < 1e-9
+    else:
+        assert worst < 1e-3 * 0.5 and starts < 1e-4
 
 
 # ------------------------------------------------------------------ staircase
