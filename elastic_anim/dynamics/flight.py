@@ -16,8 +16,11 @@ g m/s^2, omega rad/s, q w,x,y,z; t s.
 * ``next_contact``: the first time in (s.t, t_end] at which the lowest vertex of the rest
   mesh reaches a collider, or None. ``safe_time`` first jumps in closed form (no drag) to
   when the centre of mass can come within the bounding radius of a plane (``positive_roots``
-  of its height quadratic); then conservative advancement steps by the lowest height (m)
-  over a bound on how fast it can fall (m/s), so no contact is stepped over; the crossing is
+  of its height quadratic; no jump with a mesh collider); then conservative advancement
+  steps by the lowest height (m; for a mesh collider the exact gap, ``model.lowest_height``)
+  over a bound on how fast it can fall (m/s: the speed along the planes' normals, or the
+  whole speed when a mesh collider, which can be met from any side, is present; plus the
+  spin times the radius), so no contact is stepped over at any speed; the crossing is
   bracketed by ``bracket_flight`` to ``EVENT_TOL`` s and its early end returned (V = 0 there).
 
 ``BounceModel.flight`` / ``next_contact`` delegate here. This module does not import the
@@ -105,7 +108,9 @@ def next_contact(model, s, t_end: float) -> float | None:
     t = max(s.t, safe_time(model, s, t_end))
     spin = model.spin_bound(s) * model.size
     accel = float(np.linalg.norm(model.gravity))
-    normals = np.array([c.normal for c in model.colliders])
+    normals = np.array([c.normal for c, plane in zip(model.colliders, model.is_plane) if plane])
+    # A mesh collider can be met from any direction: bound the approach by the full speed.
+    any_way = model.has_mesh
     g, _ = flight_height(model, s, t)
     # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
     min_dt = MIN_ADVANCE * model.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * model.size) + 1e-12)
@@ -117,7 +122,7 @@ def next_contact(model, s, t_end: float) -> float | None:
             return None
         _, v, _ = flight(model, s, t)
         speed = float(np.linalg.norm(v[0]))
-        rate = float(np.abs(normals @ v[0]).max()) + spin + 1e-12
+        rate = (speed if any_way else float(np.abs(normals @ v[0]).max())) + spin + 1e-12
         dt = max(g, 0.0) / rate
         rate += (accel + model.drag_rate * speed) * dt          # the speed can grow over the step
         dt = max(max(g, 0.0) / rate, min_dt)
@@ -142,8 +147,8 @@ def safe_time(model, s, t_end: float, t: float | None = None) -> float:
     default ``s.t``); no contact is possible while it exceeds the bounding radius.
     """
     t = s.t if t is None else t
-    if model.drag_rate != 0.0:
-        return t
+    if model.drag_rate != 0.0 or model.has_mesh:
+        return t            # a mesh collider: no jump, the advancement's clearance covers it
     if t != s.t:
         x, v, _ = flight(model, s, t)
         x, v = x[0], v[0]
