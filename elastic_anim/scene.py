@@ -13,9 +13,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-<<<<<<< HEAD
-from .dynamics import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, DEFAULT_FRICTION, ContactParams, PlaneCollider
-=======
 from .dynamics import (
     CONTACT_MODELS,
     DEFAULT_CONTACT_MODEL,
@@ -24,7 +21,6 @@ from .dynamics import (
     MeshCollider,
     PlaneCollider,
 )
->>>>>>> wt-md
 from .errors import MeshError, ParameterError, SceneError
 from .limits import check_scene
 from .mesh import PROXY_PROBLEMS, ElasticBody, FollowerBody, check_arrays, icosphere
@@ -294,13 +290,8 @@ def parse_scene(data, base_dir: str = ".") -> Scene:
                         "contact_model", "segments", "air_drag", "time", "tolerance"})
     if d.get("version") != SCENE_VERSION:
         raise SceneError("version", f"must be {SCENE_VERSION}, got {d.get('version')!r}")
-<<<<<<< HEAD
     body, follower = _body(d, base_dir)
-    colliders = _colliders(d)
-=======
-    body = _body(d, base_dir)
     colliders = _colliders(d, base_dir)
->>>>>>> wt-md
     init = json_object(d.get("initial", {}), "initial")
     check_keys(init, "initial", {"position", "velocity", "orientation", "angular_velocity"})
     q = json_vector(init.get("orientation", [1, 0, 0, 0]), "initial.orientation", 4)
