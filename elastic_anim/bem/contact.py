@@ -108,51 +108,75 @@ class ContactDeformer:
                                  f"(misfit {misfit:.3g} m)")
         return rot, c
 
-    def deform(self, world_vertices, plane_point, plane_normal) -> np.ndarray:
+    def deform(self, world_vertices, plane_point, plane_normal, node_planes=None) -> np.ndarray:
         """Displacements (n, 3) [m, world frame] squashing the body onto the plane(s).
 
         Args:
             world_vertices: (n, 3) proxy vertices at the current rigid pose [m].
-            plane_point, plane_normal: (3,) or (k, 3); normals point out of the collider.
+            plane_point, plane_normal: (3,) or (k, 3) (k may be 0); normals point out of the
+                collider. Every node is held in front of every plane.
+            node_planes: optional ``(nodes (m,) int, points (m, 3), normals (m, 3))``: plane
+                j holds only node ``nodes[j]`` (a mesh collider's tangent plane nearest to
+                it); a node may have several.
         """
         rot, _ = self.rigid_pose(world_vertices)
         w = np.asarray(world_vertices, dtype=np.float64)
         points, normals = _planes(plane_point, plane_normal)
         k = len(points)
         depth = np.einsum("pd,pd->p", points, normals)[None, :] - w @ normals.T   # (n, k)
-        extent = np.ptp(depth, axis=0)
-        if np.any(depth.max(axis=0) > MAX_DEPTH_FRACTION * extent):
+        extent = np.ptp(depth, axis=0) if len(depth) else np.zeros(k)
+        too_deep = bool(np.any(depth.max(axis=0) > MAX_DEPTH_FRACTION * extent)) if k else False
+        nodes, extra_depth, extra_normals = self._node_planes(w, node_planes)
+        if len(nodes):
+            extent = np.ptp(w @ extra_normals.T, axis=0)
+            too_deep = too_deep or bool(np.any(extra_depth > MAX_DEPTH_FRACTION * extent))
+        if too_deep:
             raise SimulationError(
                 "the body penetrates a collider by more than half its size; a linear squash "
                 "cannot resolve that (reduce the time step or raise the contact stiffness)")
         nb = normals @ rot                                  # plane normals in the body frame
-        u, p, active, its = self._solve(depth, nb)
+        pairs = _Pairs(self.n, k, nb, nodes, extra_normals @ rot)
+        flat = depth.ravel() if len(nodes) == 0 else np.concatenate([depth.ravel(), extra_depth])
+        u, p, active, its = self._solve(flat, pairs)
         self.iterations = its
-        pres = np.zeros(self.n * k)
+        pres = np.zeros(pairs.count)
         pres[active] = p * self.youngs_modulus
-        self.pressures = pres.reshape(self.n, k).sum(axis=1)
-        self.contact_nodes = np.unique(active // k)
+        self.pressures = pres[:self.n * k].reshape(self.n, k).sum(axis=1)
+        if len(nodes):
+            self.pressures += np.bincount(nodes, weights=pres[self.n * k:], minlength=self.n)
+        self.contact_nodes = np.unique(pairs.node[active])
         self.peak_pressure = float(self.pressures.max()) if len(active) else 0.0
         return u.reshape(self.n, 3) @ rot.T
 
-    def _solve(self, depth: np.ndarray, nb: np.ndarray):
-        """Active-set solve of the contact LCP; depth (n, k) [m], nb (k, 3) body normals.
+    def _node_planes(self, w: np.ndarray, node_planes):
+        """Checked per-node planes: nodes (m,) int64, depths (m,) [m], unit normals (m, 3)."""
+        if node_planes is None:
+            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 3))
+        nodes, points, normals = node_planes
+        nodes = np.asarray(nodes, dtype=np.int64).reshape(-1)
+        points, normals = _planes(np.reshape(points, (-1, 3)), np.reshape(normals, (-1, 3)))
+        if len(points) != len(nodes) or (len(nodes) and (nodes.min() < 0 or nodes.max() >= self.n)):
+            raise ParameterError("node_planes", f"needs one point and normal per node index in [0, {self.n})")
+        depth = np.einsum("md,md->m", points - w[nodes], normals)
+        return nodes, depth, normals
+
+    def _solve(self, flat_depth: np.ndarray, pairs: "_Pairs"):
+        """Active-set solve of the contact LCP; flat_depth (P,) [m] of the (node, plane) pairs.
 
         Gaps are checked on the pairs within ``CANDIDATE_MARGIN * max depth`` of their plane (only those can
         be pushed through it); the full field is checked once at the end and the candidate
         margin widened if anything else went through.
         """
-        n, k = depth.shape
-        flat_depth = depth.ravel()
+        n = self.n
         tol = GAP_TOL * self.size
         active = np.flatnonzero(flat_depth > 0.0)
         if len(active) == 0:
             return np.zeros(3 * n), np.zeros(0), active, 0
-        if self._response is None or self._response.shape[0] != n * k:
-            self._response = np.empty((n * k, 3 * n))      # rows computed on demand
+        if self._response is None or self._response.shape[0] < pairs.count:
+            self._response = np.empty((pairs.count, 3 * n))    # rows computed on demand
             self._response.fill(0.0)                        # fault the pages in once, now
         response = self._response
-        have = np.zeros(n * k, dtype=bool)
+        have = np.zeros(pairs.count, dtype=bool)
         margin = CANDIDATE_MARGIN * flat_depth.max()
         cand = np.flatnonzero(flat_depth > -margin)
         p = np.zeros(0)
@@ -162,13 +186,13 @@ class ContactDeformer:
             if len(need):
                 # response of a unit normal pressure at (node, plane): n . rows(node) -> (m, 3n)
                 # as a sparse (m, 3n) selector times the dense rows: reads 3 rows per pair
-                sel = sp.csr_matrix((nb[need % k].ravel(),
+                sel = sp.csr_matrix((pairs.normal[need].ravel(),
                                      (np.repeat(np.arange(len(need)), 3),
-                                      (3 * (need // k)[:, None] + np.arange(3)).ravel())),
+                                      (3 * pairs.node[need][:, None] + np.arange(3)).ravel())),
                                     shape=(len(need), 3 * n))
                 response[need] = sel @ self.compliance_t
                 have[need] = True
-            p = sla.lu_solve(sla.lu_factor(self._normal_block(response, active, active, nb, k).T,
+            p = sla.lu_solve(sla.lu_factor(_normal_block(response, active, active, pairs).T,
                                            check_finite=False),
                              flat_depth[active], check_finite=False)
             solved = active
@@ -179,12 +203,12 @@ class ContactDeformer:
                 if len(active) == 0:
                     return np.zeros(3 * n), np.zeros(0), active, its
                 continue
-            gap = flat_depth[cand] - p @ self._normal_block(response, active, cand, nb, k)
+            gap = flat_depth[cand] - p @ _normal_block(response, active, cand, pairs)
             gap[np.isin(cand, active)] = 0.0
             add = cand[gap > tol]
             if len(add) == 0:
                 u = np.einsum("s,sc->c", p, response[active])
-                full = flat_depth - (u.reshape(n, 3) @ nb.T).ravel()
+                full = flat_depth - pairs.normal_displacement(u.reshape(n, 3))
                 full[active] = 0.0
                 add = np.flatnonzero(full > tol)
                 if len(add) == 0:
@@ -196,10 +220,32 @@ class ContactDeformer:
         p = np.maximum(p, 0.0)
         return np.einsum("s,sc->c", p, response[solved]), p, solved, its
 
-    @staticmethod
-    def _normal_block(response, src, dst, nb, k):
-        """(len(src), len(dst)) normal displacement at pairs dst due to unit pressure at src."""
-        nodes = dst // k
-        cols = (3 * nodes[:, None] + np.arange(3)).ravel()
-        sub = response[np.ix_(src, cols)].reshape(len(src), len(dst), 3)
-        return np.einsum("std,td->st", sub, nb[dst % k])
+
+class _Pairs:
+    """The (node, plane) pairs of a contact solve: first every node with each of the k
+    planes (pair ``node * k + plane``), then the m per-node planes.
+
+    ``node`` (P,) int64 and ``normal`` (P, 3) body-frame unit normals of every pair.
+    """
+
+    def __init__(self, n: int, k: int, nb: np.ndarray, nodes: np.ndarray, extra_nb: np.ndarray):
+        self.n, self.k, self.nb = n, k, nb
+        self.extra_nodes, self.extra_nb = nodes, extra_nb
+        self.node = np.concatenate([np.repeat(np.arange(n), k), nodes]).astype(np.int64)
+        self.normal = np.concatenate([np.tile(nb, (n, 1)), extra_nb]) if len(nodes) else np.tile(nb, (n, 1))
+        self.count = n * k + len(nodes)
+
+    def normal_displacement(self, u: np.ndarray) -> np.ndarray:
+        """(P,) displacement along each pair's normal for node displacements u (n, 3)."""
+        grid = (u @ self.nb.T).ravel()
+        if len(self.extra_nodes) == 0:
+            return grid
+        return np.concatenate([grid, np.einsum("md,md->m", u[self.extra_nodes], self.extra_nb)])
+
+
+def _normal_block(response, src, dst, pairs: _Pairs):
+    """(len(src), len(dst)) normal displacement at pairs dst due to unit pressure at src."""
+    nodes = pairs.node[dst]
+    cols = (3 * nodes[:, None] + np.arange(3)).ravel()
+    sub = response[np.ix_(src, cols)].reshape(len(src), len(dst), 3)
+    return np.einsum("std,td->st", sub, pairs.normal[dst])

@@ -5,6 +5,10 @@ nodes carries the BEM (``bem.ContactDeformer``: one precomputed compliance per p
 Poisson's ratio, then a contact-set-sized solve per frame); its displacements reach every
 render vertex through a sparse barycentric interpolation matrix. Render vertices still below
 a collider after interpolation are clamped onto it, so nothing ever sinks into the floor.
+Mesh colliders (``vertices`` (k, 3) and ``faces`` (f, 3), e.g. the dynamics' ``MeshCollider``)
+press each BEM node against their tangent plane nearest to it (``collider_planes``), re-taken
+at the squashed nodes until no node is inside; render vertices inside one after the
+interpolation are moved to their closest point on it. Planes alone take the plane-only path.
 Displacements are returned in the body frame (the frame of the mesh at t = 0), so they do
 not depend on the pose and can be stored as shape keys of the rest mesh.
 """
@@ -15,12 +19,27 @@ import numpy as np
 
 from .. import rotation as rot
 from ..errors import CancelledError
+from .collider_planes import TriangleSurface
 from .contact import ContactDeformer
 from .proxy import build_proxy, interpolation_matrix
 
 #: clamp candidates: render vertices within this times the largest proxy displacement
 #: along the normal (a hair over 1, so rounding cannot leave one out)
 CLAMP_REACH = 1.0000001
+#: rounds of re-taking the mesh tangent planes at the squashed nodes (each round adds the
+#: planes of the nodes still inside; flat faces need one)
+MAX_PLANE_ROUNDS = 8
+#: nodes within this times the deepest render-vertex penetration of a mesh get its plane
+#: at the start (only those can be pushed through it by the squash of the others)
+CANDIDATE_MARGIN_NODES = 2.0
+#: a squashed node is inside a mesh collider when deeper than this times the body size
+NODE_INSIDE_TOL = 1e-9
+#: a node's new tangent plane replaces its old one when their normals' cosine exceeds this
+#: (two nearly parallel planes on one node would make the contact system singular)
+SAME_PLANE_COSINE = 0.999
+#: rounds of clamping render vertices onto planes and meshes (a vertex moved onto one
+#: collider may end inside another at a corner)
+CLAMP_ROUNDS = 4
 
 
 class Squash:
@@ -28,12 +47,16 @@ class Squash:
 
     Args:
         body: ``ElasticBody`` (its vertices are the render vertices).
-        colliders: list of ``PlaneCollider``.
+        colliders: list of ``PlaneCollider`` (``point``, ``normal``) and mesh colliders
+            (``vertices`` (k, 3) m, ``faces`` (f, 3)).
         youngs_modulus: Pa (only scales reported pressures: displacements are prescribed).
         poisson_ratio: 0 .. NU_MAX (0.4999); near 0.5 the volume is kept (the bulge).
         node_budget: proxy size when the mesh is larger (or badly shaped).
         cache_dir: folder for the compliance cache (None: memory only).
         proxy: optional (vertices (p,3), faces (q,3)) in the frame of ``body.vertices``.
+
+    After :meth:`displacement` in contact, ``squashed_nodes`` holds the squashed BEM nodes
+    (p, 3) in world space [m].
     """
 
     def __init__(self, body, colliders, youngs_modulus: float = 1e5, poisson_ratio: float = 0.45,
@@ -47,7 +70,21 @@ class Squash:
                                         poisson_ratio, cache_dir)
         self.weights = interpolation_matrix(pv, self.proxy_faces, body.vertices)
         self.render_local = body.local_vertices
+        self.size = float(np.linalg.norm(np.ptp(self.render_local, axis=0)))
         self.peak_pressure = 0.0
+        self.squashed_nodes = None
+
+    @property
+    def colliders(self) -> list:
+        """The colliders (planes and meshes); setting them indexes the meshes once."""
+        return self._colliders
+
+    @colliders.setter
+    def colliders(self, colliders) -> None:
+        self._colliders = list(colliders)
+        self.planes = [c for c in self._colliders if not hasattr(c, "faces")]
+        self.surfaces = [TriangleSurface(c.vertices, c.faces) for c in self._colliders
+                         if hasattr(c, "faces")]
 
     @property
     def proxy_nodes(self) -> int:
@@ -60,14 +97,14 @@ class Squash:
         when the body touches no collider.
 
         Everything per render vertex is done in the body frame (the colliders are moved
-        into it): one height per vertex and collider, one sparse interpolation product and
-        the clamp. ``out`` is an optional (n, 3) array to write the result
+        into it): one height per vertex and plane (a signed distance per vertex and mesh),
+        one sparse interpolation product and the clamp. ``out`` is an optional (n, 3) array to write the result
         into (cast to its dtype).
         """
         r = rot.to_matrix(rot.normalize(np.asarray(q, dtype=np.float64)))
         x = np.asarray(x, dtype=np.float64)
         touching = []
-        for c in self.colliders:
+        for c in self.planes:
             nb = r.T @ c.normal                              # collider normal, body frame
             # einsum, not matmul: no BLAS thread pool for these long matrix-vector products
             # (on a loaded machine its spinning threads cost more than they gain)
@@ -75,18 +112,48 @@ class Squash:
             h0 += float((x - c.point) @ c.normal)
             if float(h0.min()) < 0.0:
                 touching.append((c, nb, h0))
-        if not touching:
+        meshes = []
+        if self.surfaces:
+            world = self.render_local @ r.T + x
+            for surface in self.surfaces:
+                signed = surface.nearest(world, self.size)[3]
+                if float(signed.min()) < 0.0:
+                    meshes.append((surface, signed))
+        if not touching and not meshes:
             return None
         proxy_world = self.proxy_local @ r.T + x
-        du = self.deformer.deform(proxy_world, np.array([c.point for c, _, _ in touching]),
-                                  np.array([c.normal for c, _, _ in touching]))
+        points = np.array([c.point for c, _, _ in touching]).reshape(-1, 3)
+        normals = np.array([c.normal for c, _, _ in touching]).reshape(-1, 3)
+        if meshes:
+            du = self._mesh_deform(proxy_world, points, normals, meshes)
+        else:
+            du = self.deformer.deform(proxy_world, points, normals)
         self.peak_pressure = max(self.peak_pressure, self.deformer.peak_pressure)
+        self.squashed_nodes = proxy_world + du
         du_body = du @ r
         d = self.weights @ du_body                           # body frame (n, 3)
-        # clamp: a render vertex moves by a convex combination of proxy displacements, so
-        # only those with h0 below the largest proxy displacement along the normal (and
-        # those already clamped onto another collider) can end below
-        clamped = np.zeros(0, dtype=np.int64)
+        clamped = self._clamp_planes(d, touching, du_body, np.zeros(0, dtype=np.int64))
+        if meshes:
+            reach = CLAMP_REACH * float(np.linalg.norm(du_body, axis=1).max())
+            for _ in range(CLAMP_ROUNDS):
+                moved = self._clamp_meshes(d, r, x, meshes, reach)
+                if not moved or not touching:
+                    break
+                clamped = self._clamp_planes(d, touching, du_body, clamped)
+        if out is not None:
+            out[...] = d
+            return out
+        return d
+
+    @staticmethod
+    def _clamp_planes(d, touching, du_body, clamped):
+        """Move render vertices below a touching plane onto it (d (n, 3) body frame, in
+        place); returns the indices clamped so far.
+
+        A render vertex moves by a convex combination of proxy displacements, so only those
+        with h0 below the largest proxy displacement along the normal (and those already
+        clamped onto another collider) can end below.
+        """
         for _, nb, h0 in touching:
             reach = CLAMP_REACH * float(np.abs(du_body @ nb).max())
             cand = np.union1d(np.flatnonzero(h0 < reach), clamped)
@@ -96,10 +163,59 @@ class Squash:
             if len(below):
                 d[below] -= h[low, None] * nb
                 clamped = np.union1d(clamped, below)
-        if out is not None:
-            out[...] = d
-            return out
-        return d
+        return clamped
+
+    def _clamp_meshes(self, d, r, x, meshes, reach) -> bool:
+        """Move render vertices inside a mesh collider to their closest point on it (d in
+        place); only vertices whose rest signed distance is below ``reach`` (the largest
+        displacement, m) can be inside. Returns whether any moved."""
+        moved = False
+        for surface, signed0 in meshes:
+            cand = np.flatnonzero(signed0 < reach)
+            world = (self.render_local[cand] + d[cand]) @ r.T + x
+            found, closest, _, signed = surface.nearest(world, self.size)
+            inside = found & (signed < 0.0)
+            if np.any(inside):
+                d[cand[inside]] += (closest[inside] - world[inside]) @ r
+                moved = True
+        return moved
+
+    def _mesh_deform(self, proxy_world, points, normals, meshes) -> np.ndarray:
+        """World displacements (p, 3) of the proxy nodes against the planes and meshes.
+
+        Each node near a mesh gets the tangent plane of its closest point; after a solve the
+        squashed nodes still inside a mesh get the tangent plane at their new closest point
+        (replacing a nearly parallel one of theirs), up to ``MAX_PLANE_ROUNDS`` solves.
+        """
+        deepest = max(float(-signed.min()) for _, signed in meshes)
+        margin = CANDIDATE_MARGIN_NODES * deepest
+        nodes, pts, nrms = [], [], []
+        for surface, _ in meshes:
+            found, closest, normal, signed = surface.nearest(proxy_world, self.size)
+            near = np.flatnonzero(found & (signed < margin))
+            nodes.append(near)
+            pts.append(closest[near])
+            nrms.append(normal[near])
+        nodes, pts, nrms = np.concatenate(nodes), np.concatenate(pts), np.concatenate(nrms)
+        tol = NODE_INSIDE_TOL * self.size
+        du = None
+        for _ in range(MAX_PLANE_ROUNDS):
+            du = self.deformer.deform(proxy_world, points, normals, node_planes=(nodes, pts, nrms))
+            squashed = proxy_world + du
+            added = False
+            for surface, _ in meshes:
+                found, closest, normal, signed = surface.nearest(squashed, self.size)
+                for i in np.flatnonzero(found & (signed < -tol)):
+                    same = np.flatnonzero((nodes == i) & (nrms @ normal[i] > SAME_PLANE_COSINE))
+                    if len(same):
+                        pts[same[0]], nrms[same[0]] = closest[i], normal[i]
+                    else:
+                        nodes = np.append(nodes, i)
+                        pts, nrms = np.vstack([pts, closest[i]]), np.vstack([nrms, normal[i]])
+                    added = True
+            if not added:
+                break
+        return du
 
     def frames(self, trajectory, times, progress=None, dtype=np.float64):
         """Squash of every sampled time in contact.
