@@ -98,6 +98,7 @@ class VIEW3D_PT_elastic_anim_physics(ElasticPanel, bpy.types.Panel):
         row.prop(settings, "friction")
         col.prop(settings, "air_drag")
         col.prop(settings, "collider")
+        col.prop(settings, "collider_collection")
         scene = context.scene
         if scene.use_gravity:
             g = scene.gravity

@@ -169,6 +169,12 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
     collider: PointerProperty(
         type=bpy.types.Object, name="Floor", poll=_collider_poll,
         description="Flat mesh the body bounces on (e.g. a plane); empty = the world floor z = 0")
+    collider_collection: PointerProperty(
+        type=bpy.types.Collection, name="Colliders",
+        description="Collection of static colliders: every mesh object in it (and in its child "
+                    "collections) is a solid or one-sided surface the body bounces off, as it "
+                    "is at the first frame; used together with the Floor. With neither, the "
+                    "world floor z = 0")
     use_scene_range: BoolProperty(
         name="Scene Range", default=True,
         description="Bake the scene's frame range; off: use the start and end below")

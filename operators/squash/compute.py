@@ -139,7 +139,9 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
         raise CancelledError("squash cancelled")
     t0 = time.perf_counter()
     squash, t1 = _squash(body, youngs, nu, budget, folder)
-    squash.colliders = [PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)]
+    # the bake's colliders (planes and meshes); inputs gathered without them: their plane
+    squash.colliders = list(getattr(inputs, "colliders", None) or [
+        PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)])
     squash.peak_pressure = 0.0
     t2 = time.perf_counter()
     # float32 from the start and mapped to mesh-local in place, frame by frame: a 100k-vertex,

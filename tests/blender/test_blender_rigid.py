@@ -62,7 +62,7 @@ def test_settings_reach_the_engine_and_the_panel(scene):
     log = []
     panel = type("P", (), {"layout": RecordingLayout(log)})()
     panels.VIEW3D_PT_elastic_anim_physics.draw(panel, bpy.context)
-    assert {"contact_model", "friction"} <= set(log)
+    assert {"contact_model", "friction", "collider", "collider_collection"} <= set(log)
 
 
 def test_old_files_keep_the_paper_model(scene, tmp_path):
