@@ -30,6 +30,11 @@ SIZE_CLASS_FACTOR = 2.0
 DEGENERATE_AREA = 1e-14
 #: a barycentric coordinate below this is zero (the closest point is on an edge or corner)
 BARY_ZERO = 1e-12
+#: a size class with at most this many (point, face) pairs is searched without its k-d tree
+BRUTE_FORCE_PAIRS = 400_000
+#: the distance bound is widened by this factor (and ``ON_SURFACE`` of the size) so that
+#: rounding cannot drop the closest face
+BOUND_SLACK = 1.0 + 1e-9
 #: a point closer than this fraction of the mesh size to the surface uses its pseudo-normal
 ON_SURFACE = 1e-12
 
@@ -109,6 +114,8 @@ class TriangleSurface:
         smallest = max(float(radius.min()), 1e-300)
         label = np.floor(np.log(np.maximum(radius, smallest) / smallest)
                          / np.log(SIZE_CLASS_FACTOR)).astype(np.int64)
+        self.lo, self.hi = self.corners.min(axis=1), self.corners.max(axis=1)
+        self.tiny = ON_SURFACE * max(self.size, 1e-300)
         self.classes = []
         for value in np.unique(label):
             members = np.flatnonzero(label == value)
@@ -168,13 +175,22 @@ class TriangleSurface:
         bound = np.minimum(upper, reach)
         point_ids, face_ids = [], []
         for members, radius, tree in self.classes:
-            lists = tree.query_ball_point(x, bound + radius)
-            counts = np.fromiter((len(item) for item in lists), dtype=np.int64, count=len(x))
-            if counts.sum() == 0:
-                continue
-            point_ids.append(np.repeat(np.arange(len(x)), counts))
-            face_ids.append(members[np.concatenate([np.asarray(item, dtype=np.int64)
-                                                    for item in lists if len(item)])])
+            if len(members) * len(x) <= BRUTE_FORCE_PAIRS:
+                pts, fcs = np.divmod(np.arange(len(members) * len(x)), len(members))
+                fcs = members[fcs]
+            else:
+                lists = tree.query_ball_point(x, bound + radius)
+                counts = np.fromiter((len(item) for item in lists), dtype=np.int64, count=len(x))
+                if counts.sum() == 0:
+                    continue
+                pts = np.repeat(np.arange(len(x)), counts)
+                fcs = members[np.concatenate([np.asarray(item, dtype=np.int64)
+                                              for item in lists if len(item)])]
+            # a face farther than the bound even from its bounding box cannot be the closest
+            gap = np.maximum(np.maximum(self.lo[fcs] - x[pts], x[pts] - self.hi[fcs]), 0.0)
+            keep = np.einsum("ij,ij->i", gap, gap) <= (bound[pts] * BOUND_SLACK + self.tiny) ** 2
+            point_ids.append(pts[keep])
+            face_ids.append(fcs[keep])
         if not point_ids:
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
         return np.concatenate(point_ids), np.concatenate(face_ids)

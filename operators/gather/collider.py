@@ -283,10 +283,14 @@ def reference_plane(colliders, body_com: np.ndarray) -> tuple[np.ndarray, np.nda
 def start_depth(colliders, vertices: np.ndarray) -> float:
     """Deepest (m) a vertex of (n, 3) world ``vertices`` starts inside a collider (0 if none)."""
     depth = 0.0
+    centre = vertices.mean(axis=0)
+    radius = float(np.linalg.norm(vertices - centre, axis=1).max())
     for c in colliders:
         if isinstance(c, PlaneCollider):
             depth = max(depth, -float(((vertices - c.point) @ np.asarray(c.normal)).min()))
             continue
+        if c.clearance(centre, radius) > 0.0:
+            continue                          # the body's bounding sphere is clear of it
         lo, hi = c.vertices.min(axis=0), c.vertices.max(axis=0)
         near = np.flatnonzero(((vertices >= lo) & (vertices <= hi)).all(axis=1))
         for v in vertices[near]:
