@@ -234,13 +234,19 @@ def _no_faces(scene, obj):
     return r"Collider 'Dots' \(collection 'Colliders'\) has no faces"
 
 
+def _starts_inside(scene, obj):
+    obj.elastic_anim.collider_collection = course(scene)
+    obj.location = (0.5, 0.0, TOP + RADIUS - 0.1)           # 10 cm into the top step
+    return r"'Ball' starts 0.1\d* m inside"
+
+
 def _self_floor(scene, obj):
     obj.elastic_anim.collider = obj
     return r"'Ball' is its own Floor"
 
 
 @pytest.mark.parametrize("case", [_empty_collection, _non_mesh_member, _body_in_collection,
-                                  _nan_transform, _no_faces, _self_floor])
+                                  _nan_transform, _no_faces, _starts_inside, _self_floor])
 def test_bad_colliders_are_refused_naming_the_object(ext, scene, case):
     obj = add_icosphere(location=(-1.5, 0.0, TOP + 0.9), radius=RADIUS, name="Ball")
     message = case(scene, obj)
@@ -250,3 +256,27 @@ def test_bad_colliders_are_refused_naming_the_object(ext, scene, case):
         bpy.ops.elastic_anim.bake()
     assert obj.animation_data is None and obj.data.shape_keys is None
     assert not obj.elastic_anim.bake.baked
+
+
+def test_moving_a_collider_invalidates_the_bake_cache(ext, scene, monkeypatch):
+    pipeline = importlib.import_module(ext.__name__ + ".operators.pipeline")
+    group = bpy.data.collections.new("Colliders")
+    scene.collection.children.link(group)
+    bpy.ops.mesh.primitive_cube_add(size=2.0, location=(0.0, 0.0, -1.0))
+    cube = bpy.context.active_object
+    for coll in list(cube.users_collection):
+        coll.objects.unlink(cube)
+    group.objects.link(cube)
+    scene.frame_end = 24
+    obj = add_icosphere(location=(0.0, 0.0, 1.5), radius=RADIUS, subdivisions=1, name="Ball")
+    obj.elastic_anim.deform = False
+    obj.elastic_anim.collider_collection = group
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    calls = []
+    real = pipeline.engine_simulate
+    monkeypatch.setattr(pipeline, "engine_simulate", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert calls == []                                      # same colliders: the cached path
+    cube.location.x += 0.1                                  # (same distance below the ball)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert calls == [1]                                     # a moved collider simulates again
