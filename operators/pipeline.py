@@ -20,7 +20,6 @@ import numpy as np
 
 import bpy
 
-from ..elastic_anim.dynamics import PlaneCollider
 from ..elastic_anim.dynamics import simulate as engine_simulate
 from ..elastic_anim.errors import CancelledError
 from ..ui.properties import stamp_contact_model
@@ -56,7 +55,7 @@ def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
         return _sampled(traj, inputs)
     traj = engine_simulate(
         inputs.body,
-        colliders=[PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)],
+        colliders=list(inputs.colliders),
         gravity=inputs.gravity,
         position=inputs.body.center_of_mass,
         velocity=inputs.velocity,

@@ -168,7 +168,8 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         description="Angular velocity at the first frame (rad/s, world axes)")
     collider: PointerProperty(
         type=bpy.types.Object, name="Floor", poll=_collider_poll,
-        description="Flat mesh the body bounces on (e.g. a plane); empty = the world floor z = 0")
+        description="Mesh the body bounces on: a flat one is an infinite plane, any other a mesh "
+                    "collider; with no Floor and no Colliders, the world floor z = 0")
     collider_collection: PointerProperty(
         type=bpy.types.Collection, name="Colliders",
         description="Collection of static colliders: every mesh object in it (and in its child "

@@ -22,6 +22,7 @@ from ..errors import CancelledError
 from .collider_planes import TriangleSurface
 from .contact import ContactDeformer
 from .proxy import build_proxy, interpolation_matrix
+from .volume import VOLUME_NU_MIN, keep_volume
 
 #: clamp candidates: render vertices within this times the largest proxy displacement
 #: along the normal (a hair over 1, so rounding cannot leave one out)
@@ -128,6 +129,12 @@ class Squash:
             du = self._mesh_deform(proxy_world, points, normals, meshes)
         else:
             du = self.deformer.deform(proxy_world, points, normals)
+            if self.deformer.poisson_ratio >= VOLUME_NU_MIN:
+                # nearly incompressible: the linear squash loses volume like depth cubed
+                contact = np.zeros(len(proxy_world), dtype=bool)
+                contact[self.deformer.contact_nodes] = True
+                du = keep_volume(proxy_world, self.proxy_faces, proxy_world + du, points, normals,
+                                 contact=contact)
         self.peak_pressure = max(self.peak_pressure, self.deformer.peak_pressure)
         self.squashed_nodes = proxy_world + du
         du_body = du @ r

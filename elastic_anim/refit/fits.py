@@ -106,11 +106,10 @@ def fit_launch(model: BounceModel, start: State, target: np.ndarray, length: flo
         if model.drag_rate != 0.0 or s is None or s.t <= start.t:
             return jac_fd(z)
         tau = s.t - start.t
-        _, which = model.lowest_height(s.x, s.q)
         rate = model.height_rate(s.x, s.v, s.q, s.omega)
         if rate >= 0.0:
             return jac_fd(z)
-        dtau = -tau * model.colliders[which].normal / rate
+        dtau = -tau * model.contact_normal(s.x, s.q) / rate
         J = (tau * np.eye(3) + np.outer(s.v, dtau)) * (scale / length)
         return np.vstack([J, LAUNCH_PULL * reg * np.eye(3)])
 

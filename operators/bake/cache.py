@@ -12,6 +12,8 @@ import hashlib
 
 import numpy as np
 
+from ..gather import collider
+
 #: {object name: (inputs fingerprint, trajectory)} of the last bake.
 _LAST_BAKE: dict = {}
 
@@ -24,6 +26,7 @@ def fingerprint(inputs) -> str:
         h.update(np.ascontiguousarray(arr).tobytes())
     params = [inputs.contact] + list(inputs.segments)
     h.update(repr([(p.kappa, p.damping, tuple(p.tilt), p.friction) for p in params]).encode())
+    h.update(collider.fingerprint(inputs.colliders))
     h.update(repr((inputs.body.mass, inputs.air_drag, len(inputs.segments), inputs.contact_model)).encode())
     return h.hexdigest()
 

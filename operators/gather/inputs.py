@@ -42,6 +42,7 @@ class BakeInputs:
     body: ElasticBody
     plane_point: np.ndarray      # (3,)
     plane_normal: np.ndarray     # (3,) unit
+    colliders: list              # PlaneCollider | MeshCollider, world (gather.collider)
     gravity: np.ndarray          # (3,) m/s^2
     velocity: np.ndarray         # (3,) m/s
     angular_velocity: np.ndarray  # (3,) rad/s
@@ -152,8 +153,9 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
     checks.check_scene_transform(obj, scene)
     basis0, parent, m0 = start_matrices(context, obj)
     body, render = world_body(context, obj, m0, float(settings.mass))
-    point, normal = collider.floor_plane(settings, body.center_of_mass, obj, scene, warnings)
-    depth = -float(((body.vertices - point) @ normal).min())
+    colliders = collider.scene_colliders(settings, body.center_of_mass, obj, scene, warnings, first)
+    point, normal = collider.reference_plane(colliders, body.center_of_mass)
+    depth = collider.start_depth(colliders, body.vertices)
     if depth > START_DEPTH_LIMIT * body.bounding_radius:
         raise BakeInputError(
             f"'{obj.name}' starts {depth:.3g} m inside the floor; move it above the floor "
@@ -164,7 +166,7 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
     return BakeInputs(
         object_name=obj.name, frames=frames, times=times, fps=fps, matrix_world=m0,
         parent=parent, scale=np.array(obj.scale, dtype=np.float64), reference_quat=reference,
-        body=body, plane_point=point, plane_normal=normal, gravity=gravity,
+        body=body, plane_point=point, plane_normal=normal, colliders=colliders, gravity=gravity,
         velocity=np.array(settings.initial_velocity, dtype=np.float64),
         angular_velocity=np.array(settings.initial_angular_velocity, dtype=np.float64),
         contact=base_params(settings), air_drag=float(settings.air_drag),

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...elastic_anim.dynamics import BounceModel, PlaneCollider, initial_state, run
+from ...elastic_anim.dynamics import BounceModel, initial_state, run
 from ...elastic_anim.refit import RefitOptions, extract_markers, refit, targets_from_moves
 from ...ui import idnames
 from ..bake import cache, record
@@ -39,8 +39,7 @@ def last_result(name: str):
 
 def engine_setup(inputs):
     """(BounceModel, initial State) exactly as ``pipeline.simulate`` builds them."""
-    model = BounceModel(inputs.body, [PlaneCollider(point=inputs.plane_point,
-                                                    normal=inputs.plane_normal)],
+    model = BounceModel(inputs.body, list(inputs.colliders),
                         inputs.gravity, inputs.air_drag, RTOL, contact_model=inputs.contact_model)
     start = initial_state(inputs.body.center_of_mass, inputs.velocity, (1.0, 0.0, 0.0, 0.0),
                           inputs.angular_velocity)

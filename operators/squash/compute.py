@@ -24,9 +24,8 @@ import numpy as np
 import bpy
 
 from ...elastic_anim.bem import Squash, build_proxy, cached_proxy, check_material, proxy_key
-from ...elastic_anim.dynamics import PlaneCollider
 from ...elastic_anim.errors import CancelledError
-from ...elastic_anim.mesh import ElasticBody
+from ...elastic_anim.mesh import ElasticBody, FollowerBody
 from .. import bpy_io
 from ..gather.errors import BakeInputError
 from . import disk_cache
@@ -94,18 +93,20 @@ def unshifted_body(obj, inputs) -> ElasticBody:
     return body
 
 
-def _squash(body, youngs: float, nu: float, budget: int, folder) -> tuple[Squash, float]:
+def _squash(body, youngs: float, nu: float, budget: int, folder, render=None) -> tuple[Squash, float]:
     """The engine ``Squash`` of this body and material (from memory when there), and the
-    ``perf_counter`` time when its proxy was ready."""
-    memo = (proxy_key(body.vertices, body.faces, budget), youngs, nu)
+    ``perf_counter`` time when its proxy was ready. ``render``: the (n, 3) vertices of the
+    user's mesh when ``body`` is a physics proxy of it (they follow it), else None."""
+    memo = (proxy_key(body.vertices, body.faces, budget), youngs, nu,
+            None if render is None else proxy_key(render, body.faces, 0))
     squash = _SQUASH_MEMORY.get(memo)
     if squash is not None:
         _SQUASH_MEMORY.move_to_end(memo)
         return squash, time.perf_counter()
     proxy = cached_proxy(body.vertices, body.faces, budget, build_proxy, folder)
     proxy_ready = time.perf_counter()
-    squash = Squash(body, [], youngs_modulus=youngs, poisson_ratio=nu, node_budget=budget,
-                    cache_dir=folder, proxy=proxy)
+    squash = Squash(body if render is None else FollowerBody(body, render), [], youngs_modulus=youngs,
+                    poisson_ratio=nu, node_budget=budget, cache_dir=folder, proxy=proxy)
     _SQUASH_MEMORY[memo] = squash
     while len(_SQUASH_MEMORY) > 1 and (len(_SQUASH_MEMORY) > SQUASH_MEMORY_ENTRIES or sum(
             q.deformer.compliance_t.nbytes for q in _SQUASH_MEMORY.values())
@@ -129,19 +130,18 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     check_mesh(obj)
     youngs, nu = float(settings.youngs_modulus), float(settings.poisson_ratio)
     check_material(youngs, nu)
-    if len(inputs.body.vertices) != len(obj.data.vertices):
+    render = inputs.render_vertices
+    if len(inputs.body.vertices if render is None else render) != len(obj.data.vertices):
         raise BakeInputError(f"'{obj.name}': the mesh changed during the bake; bake again")
-    body = unshifted_body(obj, inputs)
+    body = unshifted_body(obj, inputs) if render is None else inputs.body
     folder = disk_cache.cache_folder()
     budget = int(settings.bem_nodes)
     # Blender data read: from here on only the engine (the modal bake's worker thread).
     if progress is not None and progress(0.0):
         raise CancelledError("squash cancelled")
     t0 = time.perf_counter()
-    squash, t1 = _squash(body, youngs, nu, budget, folder)
-    # the bake's colliders (planes and meshes); inputs gathered without them: their plane
-    squash.colliders = list(getattr(inputs, "colliders", None) or [
-        PlaneCollider(point=inputs.plane_point, normal=inputs.plane_normal)])
+    squash, t1 = _squash(body, youngs, nu, budget, folder, render)
+    squash.colliders = list(inputs.colliders)        # the bake's planes and meshes
     squash.peak_pressure = 0.0
     t2 = time.perf_counter()
     # float32 from the start and mapped to mesh-local in place, frame by frame: a 100k-vertex,

@@ -46,13 +46,16 @@ def _empty_mesh():
 
 def _open_mesh():
     obj = open_icosphere()
+    obj.elastic_anim.physics_proxy = 'MESH'     # Auto would bake it on a voxel proxy
     n = len(boundary_edges(obj))
     assert n >= 6
     return obj, rf"'Open': the mesh is open: {n} boundary edges.*Select Problem Edges"
 
 
 def _non_manifold():
-    return two_tetrahedra(), r"'Bowtie': the mesh is non-manifold: 1 edges.*Select Problem Edges"
+    obj = two_tetrahedra()
+    obj.elastic_anim.physics_proxy = 'MESH'     # Auto would bake it on a voxel proxy
+    return obj, r"'Bowtie': the mesh is non-manifold: 1 edges.*Select Problem Edges"
 
 
 def _flat():

@@ -207,6 +207,7 @@ def _open_icosphere():
 
 def test_open_mesh_is_refused_and_object_unchanged(ext, scene):
     obj = _open_icosphere()
+    obj.elastic_anim.physics_proxy = 'MESH'     # Auto would bake it on a voxel proxy
     before = _snapshot(obj)
     with pytest.raises(RuntimeError, match="(?i)open|boundary"):
         bpy.ops.elastic_anim.bake()
@@ -253,14 +254,14 @@ def test_tilted_plane_collider(ext, scene):
     assert baked_com[-1, 0] > 0.05  # slid/bounced downhill along +x
 
 
-def test_non_flat_collider_is_refused(ext, scene):
+def test_non_flat_collider_is_a_mesh_collider(ext, scene):
     bpy.ops.mesh.primitive_cube_add(location=(0, 0, -1))
     cube = bpy.context.active_object
     obj = add_icosphere(location=(0.0, 0.0, 2.0))
     obj.elastic_anim.collider = cube
-    with pytest.raises(RuntimeError, match="not flat"):
-        bpy.ops.elastic_anim.bake()
-    assert obj.animation_data is None
+    obj.elastic_anim.deform = False
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert obj.elastic_anim.bake.contacts >= 1
 
 
 def test_gravity_off_and_named_object(ext, scene):

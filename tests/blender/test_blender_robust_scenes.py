@@ -53,6 +53,7 @@ def test_multi_object_bad_input_writes_nothing(ext, scene):
     bad = open_icosphere("Holey")
     bad.location.x = 4.0
     bad.elastic_anim.enabled = True
+    bad.elastic_anim.physics_proxy = 'MESH'     # Auto would bake it on a voxel proxy
     select_only(a, bad, active=a)
     before = scene_state()
     with pytest.raises(RuntimeError, match=r"'Holey'.*open"):
