@@ -126,15 +126,11 @@ class Squash:
         points = np.array([c.point for c, _, _ in touching]).reshape(-1, 3)
         normals = np.array([c.normal for c, _, _ in touching]).reshape(-1, 3)
         if meshes:
-            du = self._mesh_deform(proxy_world, points, normals, meshes)
+            du, node_planes = self._mesh_deform(proxy_world, points, normals, meshes)
         else:
-            du = self.deformer.deform(proxy_world, points, normals)
-            if self.deformer.poisson_ratio >= VOLUME_NU_MIN:
-                # nearly incompressible: the linear squash loses volume like depth cubed
-                contact = np.zeros(len(proxy_world), dtype=bool)
-                contact[self.deformer.contact_nodes] = True
-                du = keep_volume(proxy_world, self.proxy_faces, proxy_world + du, points, normals,
-                                 contact=contact)
+            du, node_planes = self.deformer.deform(proxy_world, points, normals), None
+        if self.deformer.poisson_ratio >= VOLUME_NU_MIN:
+            du = self._keep_volume(proxy_world, du, points, normals, node_planes)
         self.peak_pressure = max(self.peak_pressure, self.deformer.peak_pressure)
         self.squashed_nodes = proxy_world + du
         du_body = du @ r
@@ -222,7 +218,23 @@ class Squash:
                     added = True
             if not added:
                 break
-        return du
+        return du, (nodes, pts, nrms)
+
+    def _keep_volume(self, proxy_world, du, points, normals, node_planes) -> np.ndarray:
+        """``du`` (p, 3) corrected to the rest volume (nearly incompressible bodies: the linear
+        squash loses volume like the depth cubed). The contact patch stays where the solve put
+        it; the planes are the colliders' (k, 3) and, against meshes, the tangent planes of the
+        nodes in contact (``node_planes``: nodes, points, normals)."""
+        contact = np.zeros(len(proxy_world), dtype=bool)
+        contact[self.deformer.contact_nodes] = True
+        if node_planes is not None:
+            nodes, pts, nrms = node_planes
+            held = contact[nodes]
+            points, normals = np.vstack([points, pts[held]]), np.vstack([normals, nrms[held]])
+        if not len(points):
+            return du
+        return keep_volume(proxy_world, self.proxy_faces, proxy_world + du, points, normals,
+                           contact=contact)
 
     def frames(self, trajectory, times, progress=None, dtype=np.float64):
         """Squash of every sampled time in contact.

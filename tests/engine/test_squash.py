@@ -50,12 +50,17 @@ def test_frames_out_of_contact_are_the_rest_shape(bounce):
         assert sq.displacement(p[i], q[i]) is None
 
 
+#: The squash of a nearly incompressible body keeps the volume (the proxy's exactly; the render
+#: mesh follows by interpolation).
+VOLUME_TOLERANCE = 5e-4                 # measured 2.7e-4 (3.5e-3 before the correction)
+
+
 def test_volume_kept_and_squash_visible_near_incompressible(bounce):
     ball, traj, sq, times, idx, disp = bounce
     deepest = int(np.argmax(np.abs(disp).max(axis=(1, 2))))
-    for d in disp:
-        vol = mass_properties(ball.local_vertices + d, ball.faces)[0]
-        assert vol == pytest.approx(ball.volume, rel=5e-3)      # measured 3.5e-3
+    errors = [mass_properties(ball.local_vertices + d, ball.faces)[0] / ball.volume - 1.0 for d in disp]
+    print(f"render-mesh volume error at nu = 0.49: at most {np.abs(errors).max():.2e}")
+    assert np.abs(errors).max() < VOLUME_TOLERANCE
     d = disp[deepest]
     w = world(ball, traj, times[idx[deepest]], d)
     flat = w[:, 2] < 1e-9
