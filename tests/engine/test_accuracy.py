@@ -1,0 +1,105 @@
+"""Accuracy by default: contact start and end times of a damped, sliding ball over ten
+bounces against ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-12) on the same equation.
+
+The reference integrates the whole run with solve_ivp: the engine's force law evaluated with
+an exact clip of the whole mesh (no face band, no closed-form flight), the contact terms
+switched on between the located start and end events, each phase restarted at its event so
+no step crosses the switch.
+"""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from elastic_anim import rotation as rot
+from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run
+from elastic_anim.dynamics.force import contact_force
+from elastic_anim.mesh import ElasticBody, icosphere
+
+G = (0.0, 0.0, -9.81)
+#: The product's defaults (Blender's Stiffness and Damping fields).
+DEFAULT_CONTACT = ContactParams(1.0e4, 1.0)
+BOUNCES = 10
+REFERENCE_SECONDS = 8.0                # s simulated: 10 bounces of the damped ball and a few more
+#: The tolerance the README gives for contact times within ``TIME_TOLERANCE`` over ten bounces.
+ACCURATE_RTOL = 3e-9
+TIME_TOLERANCE = 1e-5                  # s (measured 4.6e-6 RIGID sliding, 5.5e-7 PAPER)
+#: The default tolerance's figure, s (measured 2.9e-3 RIGID sliding, 1.2e-3 PAPER).
+DEFAULT_TIME_TOLERANCE = 5e-3
+
+
+class WholeMeshClip:
+    """The contact loop's clipper interface over the exact clip of the whole mesh."""
+
+    def __init__(self, mesh, plane):
+        self.mesh, self.plane = mesh, plane
+
+    def clip_batch(self, rotations, positions):
+        p = self.mesh.clip(rotations[0], positions[0], self.plane)
+        return np.array([p.volume]), p.centroid[None]
+
+
+def reference_times(model, start, params, duration):
+    """[(start, end)] contact times (s) by solve_ivp of the same force law, phase by phase."""
+    plane = model.colliders[0]
+    force = contact_force(model, [params], 0, [WholeMeshClip(model.mesh, plane)])
+    verts = model.body.local_vertices
+
+    def lowest(_, y):
+        q = y[6:10] / np.linalg.norm(y[6:10])
+        return float((verts @ rot.to_matrix(q).T + y[0:3])[:, 2].min() - plane.point[2])
+
+    y, t, times, touching = model.row(start), 0.0, [], False
+    while t < duration:
+        lowest.terminal, lowest.direction = True, (1.0 if touching else -1.0)
+        sol = solve_ivp(lambda _, yy, on=touching: force(yy[None], on)[0], (t, duration), y,
+                        method="DOP853", rtol=1e-12, atol=1e-14, events=lowest)
+        if not sol.t_events[0].size:
+            break
+        t, y = float(sol.t_events[0][0]), sol.y_events[0][0]
+        if touching:
+            times[-1].append(t)
+        else:
+            times.append([t])
+        touching = not touching
+    return np.array([c for c in times if len(c) == 2])
+
+
+# PAPER's flight turns at the rolling rate its last contact imposed, which its state rows do
+# not hold: the reference covers PAPER on a straight drop (no rolling) and RIGID sliding.
+CASES = {"rigid": 1.0, "paper": 0.0}
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def reference(request):
+    """(contact model, launch State, reference contact times (k, 2) s) of one case."""
+    model = make_model(request.param)
+    start = initial_state([0, 0, 1.5], [CASES[request.param], 0, 0], [1, 0, 0, 0], [0, 0, 0])
+    return request.param, start, reference_times(model, start, DEFAULT_CONTACT, REFERENCE_SECONDS)
+
+
+def make_model(contact_model: str, **kw) -> BounceModel:
+    v, f = icosphere(0.5, 2)
+    return BounceModel(ElasticBody(v, f, mass=1.0), [PlaneCollider()], G, contact_model=contact_model, **kw)
+
+
+def worst_time_error(reference, **kw) -> float:
+    """Largest contact start/end time difference (s) over the first ``BOUNCES`` bounces."""
+    contact_model, start, ref = reference
+    traj = run(make_model(contact_model, **kw), start, DEFAULT_CONTACT, [], REFERENCE_SECONDS)
+    got = np.array([[c.start_time, c.end_time] for c in traj.contacts if c.end_time is not None])
+    assert len(ref) >= BOUNCES and len(got) >= BOUNCES
+    return float(np.abs(got[:BOUNCES] - ref[:BOUNCES]).max())
+
+
+def test_contact_times_at_the_accurate_tolerance_match_a_tight_reference(reference):
+    error = worst_time_error(reference, rtol=ACCURATE_RTOL)
+    print(f"{reference[0]}: worst contact time error over {BOUNCES} bounces {error:.2e} s at rtol {ACCURATE_RTOL:g}")
+    assert error < TIME_TOLERANCE
+
+
+def test_contact_times_at_the_default_tolerance(reference):
+    """The default trades accuracy for speed: the figure the README states."""
+    error = worst_time_error(reference)
+    print(f"{reference[0]}: worst contact time error over {BOUNCES} bounces {error:.2e} s at the default rtol")
+    assert error < DEFAULT_TIME_TOLERANCE
