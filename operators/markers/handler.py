@@ -8,7 +8,9 @@
   of its object is scheduled (``scheduler``).
 * ``on_bounce_edited`` (the ``ui.hooks.BOUNCE_EDITED`` callback): kappa, R or tilt of a
   bounce edited by hand; the bounce gets its own constants and a rebake is scheduled.
-* Undo, redo or loading a file drops what was scheduled.
+* Undo, redo or loading a file drops what was scheduled, and the marker positions it restored
+  are remembered as seen (``on_undo_or_load``): a restored state, even one holding a dragged
+  marker whose refit never ran, is not a new drag, so it neither re-pins nor refits.
 
 Writes of the extension itself (``guard.writing()``) are ignored by all of them.
 """
@@ -22,6 +24,7 @@ from ...ui.segments import find_pin
 from . import guard, objects, scheduler
 
 _in_handler = [False]     # re-entry guard of the depsgraph handler
+_restored: dict = {}      # marker name -> location tuple an undo, redo or load put it at
 
 
 def note_moved_marker(marker: bpy.types.Object) -> str | None:
@@ -36,6 +39,9 @@ def note_moved_marker(marker: bpy.types.Object) -> str | None:
     if kind == "launch":
         return None            # locked: the launch is the object's own start
     here = objects.marker_location(marker)
+    if _restored.get(marker.name) == here:
+        return None            # where an undo, redo or load put it: not the artist's drag
+    _restored.pop(marker.name, None)
     simulated = marker.get(objects.SIM_PROP)
     if simulated is not None and not objects.differs(here, simulated):
         return None            # our own write, or put back exactly
@@ -72,15 +78,17 @@ def _moved_owners(depsgraph) -> set:
 
 @bpy.app.handlers.persistent
 def on_depsgraph_update(scene, depsgraph):
-    """``depsgraph_update_post``: pin dragged markers and schedule the auto refit."""
+    """``depsgraph_update_post``: pin dragged markers and schedule the auto refit (noting
+    whether the Move tool moved them, so the refit can join its undo step)."""
     if _in_handler[0] or guard.is_writing():
         return
     _in_handler[0] = True
     try:
+        by_move = scheduler.move_running()
         for name in _moved_owners(depsgraph):
             owner = bpy.data.objects.get(name)
             if owner is not None and owner.elastic_anim.auto_refit:
-                scheduler.schedule_refit(name)
+                scheduler.schedule_refit(name, by_move=by_move)
     except ReferenceError:
         pass                                            # data went away under us (undo)
     finally:
@@ -99,8 +107,16 @@ def on_bounce_edited(segment) -> None:
 
 @bpy.app.handlers.persistent
 def on_undo_or_load(*_args):
-    """Undo, redo or a new file: what was scheduled belongs to a state that is gone."""
+    """Undo, redo or a new file: what was scheduled belongs to a state that is gone; the
+    markers' restored positions are seen (not drags)."""
     scheduler.clear_pending()
+    _restored.clear()
+    try:
+        for o in bpy.data.objects:
+            if o.type == 'EMPTY' and o.get(objects.MARKER_PROP) in objects.KINDS:
+                _restored[o.name] = objects.marker_location(o)
+    except ReferenceError:
+        pass                                            # data went away under us
 
 
 # --------------------------------------------------------------------------- (un)register

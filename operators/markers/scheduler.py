@@ -4,8 +4,12 @@
 Scheduled work runs from a ``bpy.app.timers`` callback (``on_timer``), debounced (``DEBOUNCE``
 s after the last change) and never while a transform (the Move tool) is still running, so a
 drag gives one refit when it ends. Each one runs through its operator (by idname) and is one
-undo step. In background mode (``blender -b``, the ``bpy`` module) timers do not run by
-themselves: scripts call ``bpy.ops.elastic_anim.refit()`` themselves, or ``run_pending()``.
+undo step. A refit that follows a drag with the Move tool joins the drag's own undo step: it
+runs through ``DRAG_REFIT``, an operator whose undo is grouped with the Move tool's step
+(``bl_undo_group``; Blender replaces the active step of that name with one holding the drag and
+the refit), so one Ctrl+Z takes back both and Ctrl+Shift+Z redoes both. In background mode
+(``blender -b``, the ``bpy`` module) timers do not run by themselves: scripts call
+``bpy.ops.elastic_anim.refit()`` themselves, or ``run_pending()``.
 
 Only object *names* are kept between calls (undo and reload invalidate Python references).
 """
@@ -25,7 +29,14 @@ DEBOUNCE = 0.3
 TRANSFORM_POLL = 0.1
 MIN_WAIT = 0.05
 
+#: Blender's Move tool (the modal G / the Move gizmo) and the name of the undo step it pushes.
+TRANSLATE = "TRANSFORM_OT_translate"
+MOVE_UNDO_NAME = "Move"
+#: The refit that joins the Move tool's undo step (internal: only this scheduler calls it).
+DRAG_REFIT = "elastic_anim.refit_drag"
+
 _pending_refit: dict = {}  # object name -> monotonic deadline
+_after_move: set = set()   # names whose pending refit follows a marker moved by the Move tool
 _pending_bake: dict = {}   # object name -> monotonic deadline
 
 
@@ -41,9 +52,14 @@ def _ensure_timer() -> None:
         bpy.app.timers.register(on_timer, first_interval=DEBOUNCE)
 
 
-def schedule_refit(name: str) -> None:
-    """Refit and rebake object ``name`` once things are calm (drag ended + ``DEBOUNCE``)."""
+def schedule_refit(name: str, by_move: bool = False) -> None:
+    """Refit and rebake object ``name`` once things are calm (drag ended + ``DEBOUNCE``).
+
+    ``by_move``: a marker of ``name`` moved while the Move tool ran (the refit may then join
+    the Move tool's undo step, see ``joins_move``)."""
     _pending_refit[name] = time.monotonic() + DEBOUNCE
+    if by_move:
+        _after_move.add(name)
     _pending_bake.pop(name, None)
     _ensure_timer()
 
@@ -59,6 +75,7 @@ def schedule_rebake(name: str) -> None:
 def drop_refit(name: str) -> None:
     """Forget the scheduled refit of ``name`` (an operator is doing the work now)."""
     _pending_refit.pop(name, None)
+    _after_move.discard(name)
 
 
 def drop_rebake(name: str) -> None:
@@ -66,16 +83,39 @@ def drop_rebake(name: str) -> None:
     _pending_bake.pop(name, None)
 
 
-def transform_running() -> bool:
-    """True while a modal transform (Move/Rotate/Scale tool, G/R/S) runs in some window."""
+def running_transforms() -> list:
+    """``bl_idname`` of every modal transform (Move/Rotate/Scale tool, G/R/S) running in some
+    window."""
     wm = getattr(bpy.context, "window_manager", None)
     if wm is None:
-        return False
-    for window in wm.windows:
-        for op in getattr(window, "modal_operators", ()):
-            if op.bl_idname.startswith("TRANSFORM_OT"):
-                return True
-    return False
+        return []
+    return [op.bl_idname for window in wm.windows
+            for op in getattr(window, "modal_operators", ()) if op.bl_idname.startswith("TRANSFORM_OT")]
+
+
+def transform_running() -> bool:
+    """True while a modal transform (Move/Rotate/Scale tool, G/R/S) runs in some window."""
+    return bool(running_transforms())
+
+
+def move_running() -> bool:
+    """True while the Move tool (``TRANSLATE``, modal) runs in some window."""
+    return TRANSLATE in running_transforms()
+
+
+def last_registered_operator() -> str | None:
+    """``bl_idname`` of the last operator Blender registered (the Info log's), or None."""
+    wm = getattr(bpy.context, "window_manager", None)
+    ops = getattr(wm, "operators", None)
+    return ops[-1].bl_idname if ops else None
+
+
+def joins_move(name: str) -> bool:
+    """Whether the pending refit of ``name`` should join the Move tool's undo step: a marker of
+    ``name`` moved under the Move tool, and the Move tool is still the last registered
+    operator (nothing that registers itself, a selection for one, came after it: undo clears
+    the list too). Otherwise the refit is a step of its own."""
+    return name in _after_move and last_registered_operator() == TRANSLATE
 
 
 def on_timer():
@@ -113,13 +153,18 @@ _WORK = {"refit": (idnames.REFIT, "Elastic Refit"), "rebake": (idnames.BAKE, "El
 
 def _run_one(kind: str, name: str) -> set:
     idname, undo_name = _WORK[kind]
+    grouped = kind == "refit" and joins_move(name)
+    _after_move.discard(name)
     with _window_override():
         try:
-            result = idnames.operator(idname)(object_name=name)
+            if grouped:       # undo=True: the operator's own grouped push replaces "Move"
+                result = idnames.operator(DRAG_REFIT)('EXEC_DEFAULT', True, object_name=name)
+            else:
+                result = idnames.operator(idname)(object_name=name)
         except RuntimeError as err:       # reported as an error by the operator
             print(f"elastic_anim: {kind} of '{name}' failed: {err}")
             result = {'CANCELLED'}
-        if 'FINISHED' in result:
+        if 'FINISHED' in result and not grouped:
             _undo_push(undo_name)
     return result
 
@@ -127,7 +172,8 @@ def _run_one(kind: str, name: str) -> set:
 def run_pending(now: float | None = None) -> list:
     """Run the scheduled refits/rebakes that are due (all of them when ``now`` is None).
 
-    Each one runs through its operator and is pushed as one undo step. Returns
+    Each one runs through its operator and is one undo step (a refit after a Move joins the
+    Move's step, ``joins_move``). Returns
     [(kind, object name, operator result)].
     """
     done = []
@@ -145,6 +191,7 @@ def run_pending(now: float | None = None) -> list:
 
 def clear_pending() -> None:
     _pending_refit.clear()
+    _after_move.clear()
     _pending_bake.clear()
 
 

@@ -1,5 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""``elastic_anim.refit``: fit every bounce to the dragged markers, then rebake (``refit.run``)."""
+"""``elastic_anim.refit``: fit every bounce to the dragged markers, then rebake (``refit.run``).
+
+``elastic_anim.refit_drag`` is the same work for the scheduler's auto refit after a drag with
+the Move tool: its undo is grouped with the Move tool's step, so the drag and its refit are one
+undo step (internal; scripts and panels use ``elastic_anim.refit``)."""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ import bpy
 from ...elastic_anim.errors import CancelledError, ElasticAnimError
 from ...ui import idnames
 from ..gather.errors import BakeInputError
+from ..markers import scheduler
 from ..progress import Progress
 from .base import ObjectOperator
 from .run import refit_object
@@ -24,12 +29,8 @@ def emit(op, reports: list) -> set:
     return {'FINISHED'}
 
 
-class ELASTIC_ANIM_OT_refit(ObjectOperator, bpy.types.Operator):
-    """Fit the constants of every bounce so the motion passes through the dragged markers, then rebake"""
-
-    bl_idname = idnames.REFIT
-    bl_label = "Refit Bounces"
-    bl_options = {'REGISTER', 'UNDO'}
+class RefitAct(ObjectOperator):
+    """The refit of the target object, reported on the operator (both refit operators)."""
 
     def act(self, context, obj):
         reports = []
@@ -52,4 +53,23 @@ class ELASTIC_ANIM_OT_refit(ObjectOperator, bpy.types.Operator):
         return result if done or 'CANCELLED' in result else {'CANCELLED'}
 
 
-CLASSES = (ELASTIC_ANIM_OT_refit,)
+class ELASTIC_ANIM_OT_refit(RefitAct, bpy.types.Operator):
+    """Fit the constants of every bounce so the motion passes through the dragged markers, then rebake"""
+
+    bl_idname = idnames.REFIT
+    bl_label = "Refit Bounces"
+    bl_options = {'REGISTER', 'UNDO'}
+
+
+class ELASTIC_ANIM_OT_refit_drag(RefitAct, bpy.types.Operator):
+    """Refit after a drag with the Move tool, in the drag's own undo step"""
+
+    bl_idname = scheduler.DRAG_REFIT
+    bl_label = "Refit After Drag"
+    # Grouped undo: when the active undo step is the Move tool's, Blender replaces it by one
+    # holding the drag and this refit (called with undo=True; without it nothing is pushed).
+    bl_options = {'INTERNAL', 'UNDO_GROUPED'}
+    bl_undo_group = scheduler.MOVE_UNDO_NAME
+
+
+CLASSES = (ELASTIC_ANIM_OT_refit, ELASTIC_ANIM_OT_refit_drag)

@@ -10,6 +10,7 @@ import bpy
 
 from marker_helpers import (
     TOL,
+    activate,
     baked_trajectory,
     ball,
     clean,  # noqa: F401  (autouse fixture)
@@ -117,6 +118,85 @@ def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, cap
     bpy.ops.ed.redo()                              # undo/redo drop what was scheduled
     assert scheduler.pending()["refit"] == []
     assert bpy.data.objects["Ball"].elastic_anim.segments[0].custom   # the refit is back
+
+
+def move_tool_drag(obj, monkeypatch, factor=1.1):
+    """The last marker moved by Blender's Move tool (``transform.translate`` with undo, which
+    pushes the tool's "Move" step), seen by the depsgraph handler as under the modal tool
+    (background mode runs no modal operator: ``move_running`` says what the window would)."""
+    scheduler = mod("operators.markers.scheduler")
+    m = empties(obj)
+    key = last_key(m)
+    dx = (factor - 1.0) * (m[key].location.x - m[("launch", -1)].location.x)
+    activate(m[key])
+    with monkeypatch.context() as patch:
+        patch.setattr(scheduler, "move_running", lambda: True)
+        assert bpy.ops.transform.translate('EXEC_DEFAULT', True, value=(dx, 0.0, 0.0)) == {'FINISHED'}
+        bpy.context.view_layer.update()
+    return key, tuple(empties(obj)[key].location)
+
+
+def test_move_tool_drag_and_its_auto_refit_are_one_undo_step(ext, scene, monkeypatch):
+    """Ctrl+Z after a Move-tool drag and its auto refit gives back the bake before the drag
+    (marker, pins, keys, constants); Ctrl+Shift+Z gives back the drag with its refit; neither
+    schedules a refit."""
+    scheduler = mod("operators.markers.scheduler")
+    obj = ball(subdivisions=2)
+    obj.elastic_anim.refit_mode = 'SEQUENTIAL'
+    bpy.ops.elastic_anim.bake()
+    activate(obj)
+    bpy.ops.ed.undo_push(message="Bake")
+    keys_before = location_keys(obj)
+    sim_before = {k: tuple(o.location) for k, o in empties(obj).items()}
+    key, where = move_tool_drag(obj, monkeypatch)
+    assert where != sim_before[key]
+    assert scheduler.pending()["refit"] == ["Ball"] and scheduler.joins_move("Ball")
+    assert scheduler.run_pending() == [("refit", "Ball", {'FINISHED'})]
+    obj = bpy.data.objects["Ball"]
+    keys_refit = location_keys(obj)
+    refit_marker = tuple(empties(obj)[key].location)
+    assert not all(np.array_equal(keys_before[k], keys_refit[k]) for k in keys_before)
+    assert refit_marker != sim_before[key]                    # the rebake followed the drag
+    assert bpy.ops.ed.undo() == {'FINISHED'}                 # one step: drag and refit
+    obj = bpy.data.objects["Ball"]
+    assert all(np.array_equal(keys_before[k], v) for k, v in location_keys(obj).items())
+    assert {k: tuple(o.location) for k, o in empties(obj).items()} == sim_before
+    assert len(obj.elastic_anim.pins) == 0
+    assert not any(seg.custom for seg in obj.elastic_anim.segments)
+    assert "Ball.path.original" not in bpy.data.objects
+    bpy.context.view_layer.update()
+    assert scheduler.pending()["refit"] == []
+    assert bpy.ops.ed.redo() == {'FINISHED'}                 # one step: drag and refit again
+    obj = bpy.data.objects["Ball"]
+    assert all(np.array_equal(keys_refit[k], v) for k, v in location_keys(obj).items())
+    assert tuple(empties(obj)[key].location) == refit_marker
+    assert [(p.kind, p.contact) for p in obj.elastic_anim.pins] == [key]
+    assert all(seg.custom for seg in obj.elastic_anim.segments)
+    assert not bpy.ops.ed.redo.poll()                        # no drag-only step left over
+    bpy.context.view_layer.update()
+    assert scheduler.pending()["refit"] == []
+
+
+def test_a_refit_after_another_registered_operator_is_its_own_undo_step(ext, scene, monkeypatch):
+    """A selection between the drag and the refit: the Move step is no longer the active one,
+    so the refit is a step of its own (undoing it keeps the drag and the selection)."""
+    scheduler = mod("operators.markers.scheduler")
+    obj = ball(subdivisions=2)
+    obj.elastic_anim.refit_mode = 'SEQUENTIAL'
+    bpy.ops.elastic_anim.bake()
+    activate(obj)
+    bpy.ops.ed.undo_push(message="Bake")
+    key, where = move_tool_drag(obj, monkeypatch)
+    assert bpy.ops.object.select_all('EXEC_DEFAULT', True, action='DESELECT') == {'FINISHED'}
+    assert not scheduler.joins_move("Ball")
+    assert scheduler.run_pending() == [("refit", "Ball", {'FINISHED'})]
+    assert bpy.ops.ed.undo() == {'FINISHED'}
+    obj = bpy.data.objects["Ball"]
+    assert tuple(empties(obj)[key].location) == where        # the drag stays
+    assert not any(seg.custom for seg in obj.elastic_anim.segments)
+    assert not bpy.context.selected_objects
+    bpy.context.view_layer.update()
+    assert scheduler.pending()["refit"] == []                # the restored drag is not new
 
 
 def test_unreachable_sideways_drag_warns_and_changes_nothing_else(ext, scene, capfd):

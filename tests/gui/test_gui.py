@@ -13,7 +13,6 @@ import math
 import os
 import time
 
-import pytest
 from conftest import CATEGORY, OUT, open_tab
 
 #: A marker smaller than this on screen (radius, px) is not readable at the default zoom.
@@ -240,10 +239,6 @@ def test_esc_during_a_modal_bake_changes_nothing(window):
     assert not markers(s)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known defect: the auto refit pushes its own undo step after the Move, so one Ctrl+Z takes "
-    "back only the refit, the marker stays dragged and a new refit is scheduled; strict: this "
-    "test must pass (and lose this mark) once the refit joins the drag's undo step"))
 def test_ctrl_z_undoes_drag_and_refit_in_one_step_and_ctrl_shift_z_redoes(window):
     w = window
     s = bake(w)
