@@ -84,7 +84,7 @@ def on_depsgraph_update(scene, depsgraph):
         return
     _in_handler[0] = True
     try:
-        by_move = scheduler.move_running()
+        by_move = scheduler.move_running() or scheduler.move_not_joined()
         for name in _moved_owners(depsgraph):
             owner = bpy.data.objects.get(name)
             if owner is not None and owner.elastic_anim.auto_refit:

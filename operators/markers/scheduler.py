@@ -37,6 +37,7 @@ DRAG_REFIT = "elastic_anim.refit_drag"
 
 _pending_refit: dict = {}  # object name -> monotonic deadline
 _after_move: set = set()   # names whose pending refit follows a marker moved by the Move tool
+_joined_moves: set = set()  # last_move() keys of the Move steps a refit joined
 _pending_bake: dict = {}   # object name -> monotonic deadline
 
 
@@ -103,19 +104,32 @@ def move_running() -> bool:
     return TRANSLATE in running_transforms()
 
 
-def last_registered_operator() -> str | None:
-    """``bl_idname`` of the last operator Blender registered (the Info log's), or None."""
+def last_move():
+    """A key of the last operator Blender registered (the Info log's) when it is the Move
+    tool, else None: its address and its translation (an address alone may be reused)."""
     wm = getattr(bpy.context, "window_manager", None)
     ops = getattr(wm, "operators", None)
-    return ops[-1].bl_idname if ops else None
+    if not ops or ops[-1].bl_idname != TRANSLATE:
+        return None
+    op = ops[-1]
+    return op.as_pointer(), tuple(getattr(op.properties, "value", ()))
+
+
+def move_not_joined() -> bool:
+    """True when the last registered operator is a Move whose undo step no refit joined yet
+    (a marker moved now was moved by it: the depsgraph may see the move only once the modal
+    Move has ended, on a loaded machine)."""
+    key = last_move()
+    return key is not None and key not in _joined_moves
 
 
 def joins_move(name: str) -> bool:
     """Whether the pending refit of ``name`` should join the Move tool's undo step: a marker of
-    ``name`` moved under the Move tool, and the Move tool is still the last registered
-    operator (nothing that registers itself, a selection for one, came after it: undo clears
-    the list too). Otherwise the refit is a step of its own."""
-    return name in _after_move and last_registered_operator() == TRANSLATE
+    ``name`` moved by the Move tool (``schedule_refit(by_move=True)``), the Move is still the
+    last registered operator (nothing that registers itself, a selection for one, came after
+    it; undo clears the list too) and no refit joined its step yet. Otherwise the refit is a
+    step of its own."""
+    return name in _after_move and move_not_joined()
 
 
 def on_timer():
@@ -155,6 +169,8 @@ def _run_one(kind: str, name: str) -> set:
     idname, undo_name = _WORK[kind]
     grouped = kind == "refit" and joins_move(name)
     _after_move.discard(name)
+    if grouped:
+        _joined_moves.add(last_move())
     with _window_override():
         try:
             if grouped:       # undo=True: the operator's own grouped push replaces "Move"
@@ -190,8 +206,12 @@ def run_pending(now: float | None = None) -> list:
 
 
 def clear_pending() -> None:
+    """Forget everything scheduled (undo, redo, load: the state it was for is gone; an undo
+    also empties the registered operators, and a redo keeps none that pushes a step, so no
+    Move seen so far can be the last one again)."""
     _pending_refit.clear()
     _after_move.clear()
+    _joined_moves.clear()
     _pending_bake.clear()
 
 

@@ -120,23 +120,20 @@ def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, cap
     assert bpy.data.objects["Ball"].elastic_anim.segments[0].custom   # the refit is back
 
 
-def move_tool_drag(obj, monkeypatch, factor=1.1):
+def move_tool_drag(obj, factor=1.1):
     """The last marker moved by Blender's Move tool (``transform.translate`` with undo, which
-    pushes the tool's "Move" step), seen by the depsgraph handler as under the modal tool
-    (background mode runs no modal operator: ``move_running`` says what the window would)."""
-    scheduler = mod("operators.markers.scheduler")
+    pushes the tool's "Move" step and registers the operator, as the modal tool does when it
+    ends), then the depsgraph update that shows the move to the handler."""
     m = empties(obj)
     key = last_key(m)
     dx = (factor - 1.0) * (m[key].location.x - m[("launch", -1)].location.x)
     activate(m[key])
-    with monkeypatch.context() as patch:
-        patch.setattr(scheduler, "move_running", lambda: True)
-        assert bpy.ops.transform.translate('EXEC_DEFAULT', True, value=(dx, 0.0, 0.0)) == {'FINISHED'}
-        bpy.context.view_layer.update()
+    assert bpy.ops.transform.translate('EXEC_DEFAULT', True, value=(dx, 0.0, 0.0)) == {'FINISHED'}
+    bpy.context.view_layer.update()
     return key, tuple(empties(obj)[key].location)
 
 
-def test_move_tool_drag_and_its_auto_refit_are_one_undo_step(ext, scene, monkeypatch):
+def test_move_tool_drag_and_its_auto_refit_are_one_undo_step(ext, scene):
     """Ctrl+Z after a Move-tool drag and its auto refit gives back the bake before the drag
     (marker, pins, keys, constants); Ctrl+Shift+Z gives back the drag with its refit; neither
     schedules a refit."""
@@ -148,7 +145,7 @@ def test_move_tool_drag_and_its_auto_refit_are_one_undo_step(ext, scene, monkeyp
     bpy.ops.ed.undo_push(message="Bake")
     keys_before = location_keys(obj)
     sim_before = {k: tuple(o.location) for k, o in empties(obj).items()}
-    key, where = move_tool_drag(obj, monkeypatch)
+    key, where = move_tool_drag(obj)
     assert where != sim_before[key]
     assert scheduler.pending()["refit"] == ["Ball"] and scheduler.joins_move("Ball")
     assert scheduler.run_pending() == [("refit", "Ball", {'FINISHED'})]
@@ -177,7 +174,7 @@ def test_move_tool_drag_and_its_auto_refit_are_one_undo_step(ext, scene, monkeyp
     assert scheduler.pending()["refit"] == []
 
 
-def test_a_refit_after_another_registered_operator_is_its_own_undo_step(ext, scene, monkeypatch):
+def test_a_refit_after_another_registered_operator_is_its_own_undo_step(ext, scene):
     """A selection between the drag and the refit: the Move step is no longer the active one,
     so the refit is a step of its own (undoing it keeps the drag and the selection)."""
     scheduler = mod("operators.markers.scheduler")
@@ -186,7 +183,7 @@ def test_a_refit_after_another_registered_operator_is_its_own_undo_step(ext, sce
     bpy.ops.elastic_anim.bake()
     activate(obj)
     bpy.ops.ed.undo_push(message="Bake")
-    key, where = move_tool_drag(obj, monkeypatch)
+    key, where = move_tool_drag(obj)
     assert bpy.ops.object.select_all('EXEC_DEFAULT', True, action='DESELECT') == {'FINISHED'}
     assert not scheduler.joins_move("Ball")
     assert scheduler.run_pending() == [("refit", "Ball", {'FINISHED'})]

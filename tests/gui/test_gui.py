@@ -17,8 +17,9 @@ from conftest import CATEGORY, OUT, open_tab
 
 #: A marker smaller than this on screen (radius, px) is not readable at the default zoom.
 MIN_MARKER_PX = 8.0
-#: Seconds the auto refit + rebake may take after a drag (about 5 s measured; a loaded CI).
-REFIT_TIMEOUT = 90.0
+#: Seconds the auto refit + rebake may take after a drag (3-7 s measured on a calm machine,
+#: 90 s seen with the two cores shared by eight busy processes).
+REFIT_TIMEOUT = 300.0
 #: Pixels each text needs besides its glyphs inside a list column (padding of the widgets).
 TEXT_PAD_PX = 8.0
 #: Pixels of the sidebar that a list row cannot use (tabs, panel and list margins, scrollbar).
