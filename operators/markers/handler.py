@@ -21,7 +21,7 @@ import bpy
 
 from ...ui import hooks
 from ...ui.segments import find_pin
-from . import guard, objects, scheduler
+from . import guard, objects, overlay, scheduler
 
 _in_handler = [False]     # re-entry guard of the depsgraph handler
 _restored: dict = {}      # marker name -> location tuple an undo, redo or load put it at
@@ -126,7 +126,8 @@ _HANDLERS = (("depsgraph_update_post", on_depsgraph_update), ("undo_post", on_un
 
 
 def register() -> None:
-    """Append the handlers (replacing those of a previous install) and set the ui hook."""
+    """Append the handlers (replacing those of a previous install), set the ui hook and add
+    the markers' outline drawing (``overlay``)."""
     for list_name, fn in _HANDLERS:
         handlers = getattr(bpy.app.handlers, list_name)
         for old in list(handlers):     # left by a previous install of the extension
@@ -135,9 +136,11 @@ def register() -> None:
                 handlers.remove(old)
         handlers.append(fn)
     hooks.set_hook(hooks.BOUNCE_EDITED, on_bounce_edited)
+    overlay.register()
 
 
 def unregister() -> None:
+    overlay.unregister()
     hooks.remove_hook(hooks.BOUNCE_EDITED)
     for list_name, fn in _HANDLERS:
         handlers = getattr(bpy.app.handlers, list_name)

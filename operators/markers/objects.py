@@ -7,11 +7,12 @@ never rendered):
 * one Empty per marker: ``<object>.launch``, ``<object>.start.<j>``, ``<object>.end.<j>``
   with custom properties ``elastic_anim_marker`` ("launch"/"start"/"end"),
   ``elastic_anim_contact`` (j, -1 for the launch), ``elastic_anim_owner`` (the baked object)
-  and ``elastic_anim_simulated`` (where the bake put it, world). Spheres are simulated
-  markers, cones markers the last refit relocated (the paper's circles and triangles).
-  Looks (``MARKER_SIZES``, ``set_look``): sizes relative to the body (launch < start < end),
-  pinned markers show their name, and a pinned marker whose
-  contact left the frame range is kept where the artist put it as a cube (unreachable,
+  and ``elastic_anim_simulated`` (where the bake put it, world). Looks (``look``,
+  ``set_look``; sizes ``MARKER_SIZES`` relative to the body, launch < start < end): a start is
+  a sphere, an end a cube, the launch axes; a pinned one (the artist's) also shows its name
+  and axes; one the last refit relocated is a cone (the paper's triangles) pointing up at a
+  start and down at an end; a pinned marker whose contact left the frame range is kept where
+  the artist put it as a plain cross with its name (unreachable,
   ``elastic_anim_unreachable``) rather than deleted. The launch marker is not selectable
   (``hide_select``; it is locked anyway), so a click on the body selects the body;
 * a poly curve ``<object>.path`` of the centre-of-mass path, and after the first refit
@@ -43,6 +44,13 @@ COLLECTION_PROP = "elastic_anim_markers"
 KINDS = ("launch", "start", "end")
 #: Empty display size (its radius) of each kind, as a fraction of the body's bounding radius.
 MARKER_SIZES = {"launch": 0.2, "start": 0.25, "end": 0.4}
+#: Empty display type of each kind (``look``), and of relocated and unreachable markers.
+SHAPES = {"launch": 'ARROWS', "start": 'SPHERE', "end": 'CUBE'}
+RELOCATED_SHAPE = 'CONE'
+UNREACHABLE_SHAPE = 'PLAIN_AXES'
+#: Rotation about x (rad) of a relocated marker's cone: Blender draws an Empty's cone from its
+#: origin along local +y, so +90 deg points it up (a start), -90 deg down (an end).
+RELOCATED_TILT = {"start": 0.5 * np.pi, "end": -0.5 * np.pi}
 #: Path samples per second of simulated time (plus every marker).
 PATH_RATE = 240.0
 #: A marker counts as moved when it is farther than this from where the bake put it (m).
@@ -276,7 +284,6 @@ def write(obj, inputs, result) -> None:
             if not (old is not None and differs(o.location, old)):
                 o.location = tuple(map(float, m.position))
             # else: dragged and not refit yet (auto refit off): it stays where the artist put it
-            o.rotation_euler = (0.0, 0.0, 0.0)
             o.scale = (1.0, 1.0, 1.0)
             o.lock_location = (m.kind == "launch",) * 3
             o[SIM_PROP] = _as_float32(m.position)   # what an Empty at the marker reads back
@@ -286,17 +293,36 @@ def write(obj, inputs, result) -> None:
                      coll)
 
 
+def look(kind: str, pinned: bool = False, relocated: bool = False,
+         unreachable: bool = False) -> tuple:
+    """(Empty display type, rotation about x in rad, show_name, show_axis) of a marker.
+
+    The kind by its shape (``SHAPES``), a pinned one named and with axes, a relocated one a
+    cone (``RELOCATED_TILT``: up at a start, down at an end), an unreachable one
+    ``UNREACHABLE_SHAPE`` with its name. Pinned wins over relocated (a pin is never
+    relocated), unreachable over both."""
+    if unreachable:
+        return UNREACHABLE_SHAPE, 0.0, True, False
+    if kind != "launch" and pinned:
+        return SHAPES[kind], 0.0, True, True
+    if kind != "launch" and relocated:
+        return RELOCATED_SHAPE, RELOCATED_TILT[kind], False, False
+    return SHAPES[kind], 0.0, False, False
+
+
 def set_look(o, relocated: bool) -> None:
-    """Display type and decorations of marker Empty ``o`` from its kind, its pin (of its
-    owner), ``relocated`` and its unreachable flag; the size is left as it is."""
+    """Display type, rotation and decorations of marker Empty ``o`` (``look``) from its kind,
+    its pin (of its owner), ``relocated`` and its unreachable flag; the size is left as it
+    is."""
     info = marker_info(o)
     if info is None:
         return
     owner, kind, j = info
-    unreachable = bool(o.get(UNREACHABLE_PROP, False))
     pinned = kind != "launch" and find_pin(owner.elastic_anim, kind, j) is not None
-    o.empty_display_type = 'CUBE' if unreachable else 'CONE' if relocated else 'SPHERE'
-    o.show_name = pinned or unreachable
+    shape, tilt, named, axes = look(kind, pinned, relocated, bool(o.get(UNREACHABLE_PROP, False)))
+    o.empty_display_type = shape
+    o.rotation_euler = (tilt, 0.0, 0.0)
+    o.show_name, o.show_axis = named, axes
     o.show_in_front = True
     o.hide_select = kind == "launch"
 

@@ -10,6 +10,8 @@ import bpy
 from blender_helpers import EXT_MODULE, add_icosphere
 
 TOL = 1e-3           # of the bounce length
+#: The Empty display type of a marker that is neither pinned, relocated nor unreachable.
+SHAPE = {"launch": 'ARROWS', "start": 'SPHERE', "end": 'CUBE'}
 
 
 def mod(name):

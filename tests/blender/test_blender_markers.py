@@ -5,11 +5,13 @@ Scenes are small (icospheres of subdivision 2 or 3, 48 frames at 24 fps, two con
 """
 
 import numpy as np
+import pytest
 
 import bpy
 
 from blender_helpers import EXT_MODULE, RecordingLayout
 from marker_helpers import (
+    SHAPE,
     TreeLayout,
     activate,
     baked_trajectory,
@@ -52,7 +54,8 @@ def test_bake_writes_markers_with_names_and_properties(ext, scene):
         assert o.name == ("Ball.launch" if kind == "launch" else f"Ball.{kind}.{j}")
         assert o["elastic_anim_marker"] == kind and o["elastic_anim_contact"] == j
         assert o["elastic_anim_owner"] == obj
-        assert o.type == 'EMPTY' and o.empty_display_type == 'SPHERE'
+        assert o.type == 'EMPTY' and o.empty_display_type == SHAPE[kind]
+        assert not o.show_name and not o.show_axis and tuple(o.rotation_euler) == (0.0, 0.0, 0.0)
         assert 0.02 * radius < o.empty_display_size < 0.5 * radius
         assert o.hide_render and list(o.users_collection) == [coll]
         np.testing.assert_allclose(o.location, expected[(kind, j)], atol=1e-6)
@@ -277,6 +280,50 @@ def test_launch_marker_gives_way_and_kinds_look_distinct(ext, scene):
     obj.elastic_anim.auto_refit = False
     key, _ = drag_last_farther(obj)
     assert [k for k, o in empties(obj).items() if o.show_name] == [key]   # pinned: named
+    assert [k for k, o in empties(obj).items() if o.show_axis] == [key]   # and with axes
+    assert empties(obj)[key].empty_display_type == SHAPE[key[0]]          # its kind's shape
+
+
+def test_start_end_pinned_relocated_unreachable_look_distinct(ext):
+    """Apart from size: start and end differ in every state; plain, pinned, relocated and
+    unreachable differ for each kind; a relocated cone points up at a start, down at an end."""
+    look = mod("operators.markers.objects").look
+    states = {"plain": {}, "pinned": {"pinned": True}, "relocated": {"relocated": True},
+              "unreachable": {"unreachable": True, "pinned": True}}
+    looks = {(kind, st): look(kind, **kw) for kind in ("start", "end") for st, kw in states.items()}
+    for st in ("plain", "pinned", "relocated"):
+        assert looks[("start", st)] != looks[("end", st)], st
+    for kind in ("start", "end"):
+        assert len({looks[(kind, st)] for st in states}) == len(states), kind
+    assert look("launch") not in looks.values()
+    assert looks[("start", "plain")][0] == 'SPHERE' and looks[("end", "plain")][0] == 'CUBE'
+    assert looks[("start", "relocated")][:2] == ('CONE', pytest.approx(0.5 * np.pi))
+    assert looks[("end", "relocated")][:2] == ('CONE', pytest.approx(-0.5 * np.pi))
+    assert looks[("end", "unreachable")][2] and looks[("end", "pinned")][2:] == (True, True)
+
+
+def test_minimum_size_outlines_follow_the_marker_shapes(ext):
+    """The outline of a too small marker, in region pixels (y up) around c = (100, 50), r = 8:
+    a circle, a square, a triangle pointing as the cone does, an X; none for the launch."""
+    glyph = mod("operators.markers.overlay").glyph
+    c, r = np.array([100.0, 50.0]), 8.0
+    circle = glyph('SPHERE', 0.0, c, r)
+    assert circle.shape[1:] == (2, 2) and len(circle) >= 12
+    np.testing.assert_allclose(np.linalg.norm(circle - c, axis=2), r)
+    np.testing.assert_allclose(circle[:, 1], np.roll(circle[:, 0], -1, axis=0))   # closed
+    square = glyph('CUBE', 0.0, c, r)
+    np.testing.assert_allclose(np.sort(np.abs(square[:, 0] - c).ravel()), [r] * 8)
+    for tilt, sign in ((0.5 * np.pi, 1.0), (-0.5 * np.pi, -1.0)):
+        tri = glyph('CONE', tilt, c, r)[:, 0]
+        assert len(tri) == 3
+        apex = tri[np.argmax(sign * tri[:, 1])]
+        np.testing.assert_allclose(apex, c + (0.0, sign * r), atol=1e-9)
+        np.testing.assert_allclose(tri.mean(axis=0), c, atol=1e-9)
+    cross = glyph('PLAIN_AXES', 0.0, c, r)
+    assert len(cross) == 2
+    np.testing.assert_allclose(cross.mean(axis=1), [c, c])
+    np.testing.assert_allclose(np.linalg.norm(cross[:, 1] - cross[:, 0], axis=1), 2 * np.sqrt(2) * r)
+    assert glyph('ARROWS', 0.0, c, r).shape == (0, 2, 2)
 
 
 def test_pinned_marker_of_a_contact_out_of_range_is_kept_as_unreachable(ext, scene):
@@ -292,15 +339,16 @@ def test_pinned_marker_of_a_contact_out_of_range_is_kept_as_unreachable(ext, sce
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     m = empties(obj)
     assert key in m and m[key] == marker and ("start", key[1]) not in m
-    assert marker["elastic_anim_unreachable"] and marker.empty_display_type == 'CUBE'
-    assert marker.show_name
+    assert marker["elastic_anim_unreachable"] and marker.empty_display_type == 'PLAIN_AXES'
+    assert marker.show_name and not marker.show_axis
     np.testing.assert_allclose(marker.location, where, atol=1e-6)
     assert bpy.context.view_layer.objects.active == marker and marker.select_get()
     assert not any(o.get("elastic_anim_unreachable") for k, o in m.items() if k != key)
     s.use_scene_range = True                                # the contact is back
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     marker = empties(obj)[key]
-    assert not marker["elastic_anim_unreachable"] and marker.empty_display_type == 'SPHERE'
+    assert not marker["elastic_anim_unreachable"] and marker.empty_display_type == SHAPE[key[0]]
+    assert marker.show_name and marker.show_axis                 # still pinned
 
 
 def test_scene_range_shows_the_range_it_uses(ext, scene):

@@ -9,6 +9,7 @@ import numpy as np
 import bpy
 
 from marker_helpers import (
+    SHAPE,
     TOL,
     activate,
     baked_trajectory,
@@ -53,7 +54,7 @@ def test_refit_reaches_reachable_targets(ext, scene):
     seg = obj.elastic_anim.segments
     assert abs(seg[0].kappa / 7000.0 - 1) < 0.01 and abs(seg[0].damping - 1.6) < 0.02
     assert all(s.custom for s in seg) and all(0 <= s.residual < TOL * length for s in seg)
-    assert all(o.empty_display_type == 'SPHERE' for o in m.values())   # all moved: none relocated
+    assert all(o.empty_display_type == SHAPE[k[0]] for k, o in m.items())   # all moved: none relocated
     assert "Ball.path.original" in bpy.data.objects                    # the ghost, before/after
 
 
@@ -94,10 +95,12 @@ def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, cap
     np.testing.assert_allclose(s.initial_velocity, res.launch_velocity, rtol=1e-6)
     assert np.linalg.norm(np.array(s.base_velocity) - (1.5, 0.0, 0.0)) < 1e-7
     assert s.launch_fitted and all(seg.custom for seg in s.segments)
-    # Relocated markers are cones, the dragged one (pinned) a sphere, the launch a sphere.
-    assert m[key].empty_display_type == 'SPHERE'
-    assert m[("end", 0)].empty_display_type == 'CONE'
-    assert m[("launch", -1)].empty_display_type == 'SPHERE'
+    # Relocated markers are cones (an end's pointing down), the dragged one (pinned) keeps
+    # its kind's shape with its name and axes, the launch shows axes.
+    assert m[key].empty_display_type == SHAPE[key[0]] and m[key].show_name and m[key].show_axis
+    assert m[("end", 0)].empty_display_type == 'CONE' and not m[("end", 0)].show_name
+    np.testing.assert_allclose(m[("end", 0)].rotation_euler, (-0.5 * np.pi, 0.0, 0.0), atol=1e-6)
+    assert m[("launch", -1)].empty_display_type == 'ARROWS'
     assert location_keys(obj)[("location", 0)][-1, 1] > keys_before[("location", 0)][-1, 1] + 0.3
     assert "Ball.path.original" in bpy.data.objects
     # One undo step gives back the previous bake (the dragged, pinned marker stays).
@@ -238,7 +241,8 @@ def test_reset_markers_and_reset_parameters(ext, scene):
     drag(empties(obj)[("end", 0)], dx=0.3)                 # a new drag, not refit yet
     assert bpy.ops.elastic_anim.reset_markers() == {'FINISHED'}
     m = empties(obj)
-    assert not s.pins and all(o.empty_display_type == 'SPHERE' for o in m.values())
+    assert not s.pins and all(o.empty_display_type == SHAPE[k[0]] for k, o in m.items())
+    assert not any(o.show_name or o.show_axis for o in m.values())
     assert all(tuple(o.location) == tuple(o["elastic_anim_simulated"]) for o in m.values())
     assert all(seg.custom for seg in s.segments)           # the fit itself is kept
     assert bpy.ops.elastic_anim.reset_parameters() == {'FINISHED'}

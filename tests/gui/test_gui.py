@@ -117,10 +117,29 @@ def test_install_bake_shows_path_and_readable_markers(window):
         assert o["screen_radius"] >= MIN_MARKER_PX, (name, o["screen_radius"])
     ends, starts = markers(s, "end"), markers(s, "start")
     assert min(o["size"] for o in ends.values()) > max(o["size"] for o in starts.values())
+    assert {o["display"] for o in starts.values()} == {"SPHERE"}     # not only by size
+    assert {o["display"] for o in ends.values()} == {"CUBE"}
     assert s["objects"]["Ball.launch"]["hide_select"]
     w.command("redraw")
     w.fresh_state()
     w.screenshot("viewport_path_markers")
+
+
+def test_markers_zoomed_out_keep_a_minimum_size(window):
+    """Far out the Empties shrink with the body; every start/end marker drawn smaller than
+    MIN_MARKER_PX gets an outline of that size (the launch, inside the body, none)."""
+    w = window
+    s = bake(w)
+    assert s["outlines"] == 0                            # the default zoom: big enough
+    w.command("view", distance=150.0)
+    s = w.fresh_state()
+    small = [n for n, o in markers(s).items()
+             if n != "Ball.launch" and o["screen_radius"] < MIN_MARKER_PX]
+    assert small and s["outlines"] == len(small), (small, s["outlines"])
+    w.command("redraw")
+    w.fresh_state()
+    w.screenshot("zoomed_out_outlines")
+    w.command("view")
 
 
 def test_click_on_the_ball_selects_the_ball(window):
@@ -216,7 +235,7 @@ def test_long_numeric_drag_keeps_the_dragged_marker(window):
     assert after["active"] == end and end in after["selected"]
     o = after["objects"][end]
     assert abs(o["location"][0] - (s["objects"][end]["location"][0] + 3.0)) < 0.5 \
-        or o["display"] == "CUBE"
+        or o["display"] == "PLAIN_AXES"                   # reached, or shown as unreachable
     w.timings["long_drag_report"] = after["ball"]["report"]
     w.screenshot("after_long_drag")
 

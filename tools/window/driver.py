@@ -12,7 +12,8 @@ extension from ``EXCHANGE_DIR/extension.zip`` and then, from a ``bpy.app.timers`
   scene with its world location, its window position (x, y in X screen pixels, origin top
   left) and radius in pixels, the ball's motion (location at a few frames), the sidebar's
   category and width, which of our panels poll true, the layout of the bounce list, the
-  status bar's rectangle, how many undos and redos Blender ran (counted by ``undo_post`` /
+  status bar's rectangle, how many markers get a minimum-size outline (``outlines``), how
+  many undos and redos Blender ran (counted by ``undo_post`` /
   ``redo_post`` handlers) and the progress of our running modal operators (read from the
   operator's ``Progress``: fraction, calls, whether it drives the window manager's).
 
@@ -165,6 +166,10 @@ def state() -> dict:
         s["sidebar"] = {"width": ui.width, "x": ui.x, "top": win.height - (ui.y + ui.height),
                         "height": ui.height, "category": getattr(ui, "active_panel_category", None),
                         "panels": _panels(win, area, ui), "list": _list_layout(ui)}
+    overlay = sys.modules.get(EXT + ".operators.markers.overlay")
+    if overlay is not None and region is not None:
+        with bpy.context.temp_override(window=win, area=area, region=region):
+            s["outlines"] = len(overlay.outlines(bpy.context))
     guard = sys.modules.get(EXT + ".operators.markers.guard")
     sched = sys.modules.get(EXT + ".operators.markers.scheduler")
     s["extension"] = {
