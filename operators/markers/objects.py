@@ -9,10 +9,10 @@ never rendered):
   ``elastic_anim_contact`` (j, -1 for the launch), ``elastic_anim_owner`` (the baked object)
   and ``elastic_anim_simulated`` (where the bake put it, world). Looks (``look``,
   ``set_look``; sizes ``MARKER_SIZES`` relative to the body, launch < start < end): a start is
-  a sphere, an end a cube, the launch axes; a pinned one (the artist's) also shows its name
+  a sphere, an end a plain cross, the launch axes; a pinned one (the artist's) also shows its name
   and axes; one the last refit relocated is a cone (the paper's triangles) pointing up at a
   start and down at an end; a pinned marker whose contact left the frame range is kept where
-  the artist put it as a plain cross with its name (unreachable,
+  the artist put it as a cube with its name (unreachable,
   ``elastic_anim_unreachable``) rather than deleted. The launch marker is not selectable
   (``hide_select``; it is locked anyway), so a click on the body selects the body;
 * a poly curve ``<object>.path`` of the centre-of-mass path, and after the first refit
@@ -45,9 +45,11 @@ KINDS = ("launch", "start", "end")
 #: Empty display size (its radius) of each kind, as a fraction of the body's bounding radius.
 MARKER_SIZES = {"launch": 0.2, "start": 0.25, "end": 0.4}
 #: Empty display type of each kind (``look``), and of relocated and unreachable markers.
-SHAPES = {"launch": 'ARROWS', "start": 'SPHERE', "end": 'CUBE'}
+#: Each has lines through the marker's centre in the axis views (a click on the centre picks
+#: it; a cube's edges would not be hit there): sphere, plain cross, cone (its base edge-on).
+SHAPES = {"launch": 'ARROWS', "start": 'SPHERE', "end": 'PLAIN_AXES'}
 RELOCATED_SHAPE = 'CONE'
-UNREACHABLE_SHAPE = 'PLAIN_AXES'
+UNREACHABLE_SHAPE = 'CUBE'
 #: Rotation about x (rad) of a relocated marker's cone: Blender draws an Empty's cone from its
 #: origin along local +y, so +90 deg points it up (a start), -90 deg down (an end).
 RELOCATED_TILT = {"start": 0.5 * np.pi, "end": -0.5 * np.pi}

@@ -5,8 +5,8 @@ A marker Empty's size is relative to the body (``objects.MARKER_SIZES``), so zoo
 shrinks to a few pixels. A ``SpaceView3D`` draw callback (``POST_PIXEL``, drawing only, it
 writes no data) draws, around every visible marker whose drawn radius is under
 ``MIN_RADIUS_PX``, an outline of that radius in the shape of its look: a circle for a sphere
-(start), a square for a cube (end), a triangle for a cone (relocated; pointing up or down as
-the cone does), an X for a plain cross (unreachable). Nothing runs in background mode (no
+(start), an X for a plain cross (end), a triangle for a cone (relocated; pointing up or down
+as the cone does), a square for a cube (unreachable). Nothing runs in background mode (no
 drawing there); ``glyph`` is plain numpy and testable anywhere.
 """
 

@@ -11,7 +11,7 @@ from blender_helpers import EXT_MODULE, add_icosphere
 
 TOL = 1e-3           # of the bounce length
 #: The Empty display type of a marker that is neither pinned, relocated nor unreachable.
-SHAPE = {"launch": 'ARROWS', "start": 'SPHERE', "end": 'CUBE'}
+SHAPE = {"launch": 'ARROWS', "start": 'SPHERE', "end": 'PLAIN_AXES'}
 
 
 def mod(name):

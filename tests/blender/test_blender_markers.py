@@ -296,7 +296,8 @@ def test_start_end_pinned_relocated_unreachable_look_distinct(ext):
     for kind in ("start", "end"):
         assert len({looks[(kind, st)] for st in states}) == len(states), kind
     assert look("launch") not in looks.values()
-    assert looks[("start", "plain")][0] == 'SPHERE' and looks[("end", "plain")][0] == 'CUBE'
+    assert looks[("start", "plain")][0] == 'SPHERE' and looks[("end", "plain")][0] == 'PLAIN_AXES'
+    assert looks[("end", "unreachable")][0] == 'CUBE'
     assert looks[("start", "relocated")][:2] == ('CONE', pytest.approx(0.5 * np.pi))
     assert looks[("end", "relocated")][:2] == ('CONE', pytest.approx(-0.5 * np.pi))
     assert looks[("end", "unreachable")][2] and looks[("end", "pinned")][2:] == (True, True)
@@ -339,7 +340,7 @@ def test_pinned_marker_of_a_contact_out_of_range_is_kept_as_unreachable(ext, sce
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     m = empties(obj)
     assert key in m and m[key] == marker and ("start", key[1]) not in m
-    assert marker["elastic_anim_unreachable"] and marker.empty_display_type == 'PLAIN_AXES'
+    assert marker["elastic_anim_unreachable"] and marker.empty_display_type == 'CUBE'
     assert marker.show_name and not marker.show_axis
     np.testing.assert_allclose(marker.location, where, atol=1e-6)
     assert bpy.context.view_layer.objects.active == marker and marker.select_get()

@@ -118,7 +118,7 @@ def test_install_bake_shows_path_and_readable_markers(window):
     ends, starts = markers(s, "end"), markers(s, "start")
     assert min(o["size"] for o in ends.values()) > max(o["size"] for o in starts.values())
     assert {o["display"] for o in starts.values()} == {"SPHERE"}     # not only by size
-    assert {o["display"] for o in ends.values()} == {"CUBE"}
+    assert {o["display"] for o in ends.values()} == {"PLAIN_AXES"}
     assert s["objects"]["Ball.launch"]["hide_select"]
     w.command("redraw")
     w.fresh_state()
@@ -235,7 +235,7 @@ def test_long_numeric_drag_keeps_the_dragged_marker(window):
     assert after["active"] == end and end in after["selected"]
     o = after["objects"][end]
     assert abs(o["location"][0] - (s["objects"][end]["location"][0] + 3.0)) < 0.5 \
-        or o["display"] == "PLAIN_AXES"                   # reached, or shown as unreachable
+        or o["display"] == "CUBE"                         # reached, or shown as unreachable
     w.timings["long_drag_report"] = after["ball"]["report"]
     w.screenshot("after_long_drag")
 
