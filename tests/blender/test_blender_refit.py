@@ -9,7 +9,9 @@ import numpy as np
 import bpy
 
 from marker_helpers import (
+    SHAPE,
     TOL,
+    activate,
     baked_trajectory,
     ball,
     clean,  # noqa: F401  (autouse fixture)
@@ -52,7 +54,7 @@ def test_refit_reaches_reachable_targets(ext, scene):
     seg = obj.elastic_anim.segments
     assert abs(seg[0].kappa / 7000.0 - 1) < 0.01 and abs(seg[0].damping - 1.6) < 0.02
     assert all(s.custom for s in seg) and all(0 <= s.residual < TOL * length for s in seg)
-    assert all(o.empty_display_type == 'SPHERE' for o in m.values())   # all moved: none relocated
+    assert all(o.empty_display_type == SHAPE[k[0]] for k, o in m.items())   # all moved: none relocated
     assert "Ball.path.original" in bpy.data.objects                    # the ghost, before/after
 
 
@@ -93,10 +95,12 @@ def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, cap
     np.testing.assert_allclose(s.initial_velocity, res.launch_velocity, rtol=1e-6)
     assert np.linalg.norm(np.array(s.base_velocity) - (1.5, 0.0, 0.0)) < 1e-7
     assert s.launch_fitted and all(seg.custom for seg in s.segments)
-    # Relocated markers are cones, the dragged one (pinned) a sphere, the launch a sphere.
-    assert m[key].empty_display_type == 'SPHERE'
-    assert m[("end", 0)].empty_display_type == 'CONE'
-    assert m[("launch", -1)].empty_display_type == 'SPHERE'
+    # Relocated markers are cones (an end's pointing down), the dragged one (pinned) keeps
+    # its kind's shape with its name and axes, the launch shows axes.
+    assert m[key].empty_display_type == SHAPE[key[0]] and m[key].show_name and m[key].show_axis
+    assert m[("end", 0)].empty_display_type == 'CONE' and not m[("end", 0)].show_name
+    np.testing.assert_allclose(m[("end", 0)].rotation_euler, (-0.5 * np.pi, 0.0, 0.0), atol=1e-6)
+    assert m[("launch", -1)].empty_display_type == 'ARROWS'
     assert location_keys(obj)[("location", 0)][-1, 1] > keys_before[("location", 0)][-1, 1] + 0.3
     assert "Ball.path.original" in bpy.data.objects
     # One undo step gives back the previous bake (the dragged, pinned marker stays).
@@ -117,6 +121,82 @@ def test_drag_last_marker_farther_refit_rebake_and_one_undo_step(ext, scene, cap
     bpy.ops.ed.redo()                              # undo/redo drop what was scheduled
     assert scheduler.pending()["refit"] == []
     assert bpy.data.objects["Ball"].elastic_anim.segments[0].custom   # the refit is back
+
+
+def move_tool_drag(obj, factor=1.1):
+    """The last marker moved by Blender's Move tool (``transform.translate`` with undo, which
+    pushes the tool's "Move" step and registers the operator, as the modal tool does when it
+    ends), then the depsgraph update that shows the move to the handler."""
+    m = empties(obj)
+    key = last_key(m)
+    dx = (factor - 1.0) * (m[key].location.x - m[("launch", -1)].location.x)
+    activate(m[key])
+    assert bpy.ops.transform.translate('EXEC_DEFAULT', True, value=(dx, 0.0, 0.0)) == {'FINISHED'}
+    bpy.context.view_layer.update()
+    return key, tuple(empties(obj)[key].location)
+
+
+def test_move_tool_drag_and_its_auto_refit_are_one_undo_step(ext, scene):
+    """Ctrl+Z after a Move-tool drag and its auto refit gives back the bake before the drag
+    (marker, pins, keys, constants); Ctrl+Shift+Z gives back the drag with its refit; neither
+    schedules a refit."""
+    scheduler = mod("operators.markers.scheduler")
+    obj = ball(subdivisions=2)
+    obj.elastic_anim.refit_mode = 'SEQUENTIAL'
+    bpy.ops.elastic_anim.bake()
+    activate(obj)
+    bpy.ops.ed.undo_push(message="Bake")
+    keys_before = location_keys(obj)
+    sim_before = {k: tuple(o.location) for k, o in empties(obj).items()}
+    key, where = move_tool_drag(obj)
+    assert where != sim_before[key]
+    assert scheduler.pending()["refit"] == ["Ball"] and scheduler.joins_move("Ball")
+    assert scheduler.run_pending() == [("refit", "Ball", {'FINISHED'})]
+    obj = bpy.data.objects["Ball"]
+    keys_refit = location_keys(obj)
+    refit_marker = tuple(empties(obj)[key].location)
+    assert not all(np.array_equal(keys_before[k], keys_refit[k]) for k in keys_before)
+    assert refit_marker != sim_before[key]                    # the rebake followed the drag
+    assert bpy.ops.ed.undo() == {'FINISHED'}                 # one step: drag and refit
+    obj = bpy.data.objects["Ball"]
+    assert all(np.array_equal(keys_before[k], v) for k, v in location_keys(obj).items())
+    assert {k: tuple(o.location) for k, o in empties(obj).items()} == sim_before
+    assert len(obj.elastic_anim.pins) == 0
+    assert not any(seg.custom for seg in obj.elastic_anim.segments)
+    assert "Ball.path.original" not in bpy.data.objects
+    bpy.context.view_layer.update()
+    assert scheduler.pending()["refit"] == []
+    assert bpy.ops.ed.redo() == {'FINISHED'}                 # one step: drag and refit again
+    obj = bpy.data.objects["Ball"]
+    assert all(np.array_equal(keys_refit[k], v) for k, v in location_keys(obj).items())
+    assert tuple(empties(obj)[key].location) == refit_marker
+    assert [(p.kind, p.contact) for p in obj.elastic_anim.pins] == [key]
+    assert all(seg.custom for seg in obj.elastic_anim.segments)
+    assert not bpy.ops.ed.redo.poll()                        # no drag-only step left over
+    bpy.context.view_layer.update()
+    assert scheduler.pending()["refit"] == []
+
+
+def test_a_refit_after_another_registered_operator_is_its_own_undo_step(ext, scene):
+    """A selection between the drag and the refit: the Move step is no longer the active one,
+    so the refit is a step of its own (undoing it keeps the drag and the selection)."""
+    scheduler = mod("operators.markers.scheduler")
+    obj = ball(subdivisions=2)
+    obj.elastic_anim.refit_mode = 'SEQUENTIAL'
+    bpy.ops.elastic_anim.bake()
+    activate(obj)
+    bpy.ops.ed.undo_push(message="Bake")
+    key, where = move_tool_drag(obj)
+    assert bpy.ops.object.select_all('EXEC_DEFAULT', True, action='DESELECT') == {'FINISHED'}
+    assert not scheduler.joins_move("Ball")
+    assert scheduler.run_pending() == [("refit", "Ball", {'FINISHED'})]
+    assert bpy.ops.ed.undo() == {'FINISHED'}
+    obj = bpy.data.objects["Ball"]
+    assert tuple(empties(obj)[key].location) == where        # the drag stays
+    assert not any(seg.custom for seg in obj.elastic_anim.segments)
+    assert not bpy.context.selected_objects
+    bpy.context.view_layer.update()
+    assert scheduler.pending()["refit"] == []                # the restored drag is not new
 
 
 def test_unreachable_sideways_drag_warns_and_changes_nothing_else(ext, scene, capfd):
@@ -161,7 +241,8 @@ def test_reset_markers_and_reset_parameters(ext, scene):
     drag(empties(obj)[("end", 0)], dx=0.3)                 # a new drag, not refit yet
     assert bpy.ops.elastic_anim.reset_markers() == {'FINISHED'}
     m = empties(obj)
-    assert not s.pins and all(o.empty_display_type == 'SPHERE' for o in m.values())
+    assert not s.pins and all(o.empty_display_type == SHAPE[k[0]] for k, o in m.items())
+    assert not any(o.show_name or o.show_axis for o in m.values())
     assert all(tuple(o.location) == tuple(o["elastic_anim_simulated"]) for o in m.values())
     assert all(seg.custom for seg in s.segments)           # the fit itself is kept
     assert bpy.ops.elastic_anim.reset_parameters() == {'FINISHED'}

@@ -13,13 +13,13 @@ import math
 import os
 import time
 
-import pytest
 from conftest import CATEGORY, OUT, open_tab
 
 #: A marker smaller than this on screen (radius, px) is not readable at the default zoom.
 MIN_MARKER_PX = 8.0
-#: Seconds the auto refit + rebake may take after a drag (about 5 s measured; a loaded CI).
-REFIT_TIMEOUT = 90.0
+#: Seconds the auto refit + rebake may take after a drag (3-7 s measured on a calm machine,
+#: 90 s seen with the two cores shared by eight busy processes).
+REFIT_TIMEOUT = 300.0
 #: Pixels each text needs besides its glyphs inside a list column (padding of the widgets).
 TEXT_PAD_PX = 8.0
 #: Pixels of the sidebar that a list row cannot use (tabs, panel and list margins, scrollbar).
@@ -117,10 +117,29 @@ def test_install_bake_shows_path_and_readable_markers(window):
         assert o["screen_radius"] >= MIN_MARKER_PX, (name, o["screen_radius"])
     ends, starts = markers(s, "end"), markers(s, "start")
     assert min(o["size"] for o in ends.values()) > max(o["size"] for o in starts.values())
+    assert {o["display"] for o in starts.values()} == {"SPHERE"}     # not only by size
+    assert {o["display"] for o in ends.values()} == {"PLAIN_AXES"}
     assert s["objects"]["Ball.launch"]["hide_select"]
     w.command("redraw")
     w.fresh_state()
     w.screenshot("viewport_path_markers")
+
+
+def test_markers_zoomed_out_keep_a_minimum_size(window):
+    """Far out the Empties shrink with the body; every start/end marker drawn smaller than
+    MIN_MARKER_PX gets an outline of that size (the launch, inside the body, none)."""
+    w = window
+    s = bake(w)
+    assert s["outlines"] == 0                            # the default zoom: big enough
+    w.command("view", distance=150.0)
+    s = w.fresh_state()
+    small = [n for n, o in markers(s).items()
+             if n != "Ball.launch" and o["screen_radius"] < MIN_MARKER_PX]
+    assert small and s["outlines"] == len(small), (small, s["outlines"])
+    w.command("redraw")
+    w.fresh_state()
+    w.screenshot("zoomed_out_outlines")
+    w.command("view")
 
 
 def test_click_on_the_ball_selects_the_ball(window):
@@ -216,7 +235,7 @@ def test_long_numeric_drag_keeps_the_dragged_marker(window):
     assert after["active"] == end and end in after["selected"]
     o = after["objects"][end]
     assert abs(o["location"][0] - (s["objects"][end]["location"][0] + 3.0)) < 0.5 \
-        or o["display"] == "CUBE"
+        or o["display"] == "CUBE"                         # reached, or shown as unreachable
     w.timings["long_drag_report"] = after["ball"]["report"]
     w.screenshot("after_long_drag")
 
@@ -240,10 +259,6 @@ def test_esc_during_a_modal_bake_changes_nothing(window):
     assert not markers(s)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known defect: the auto refit pushes its own undo step after the Move, so one Ctrl+Z takes "
-    "back only the refit, the marker stays dragged and a new refit is scheduled; strict: this "
-    "test must pass (and lose this mark) once the refit joins the drag's undo step"))
 def test_ctrl_z_undoes_drag_and_refit_in_one_step_and_ctrl_shift_z_redoes(window):
     w = window
     s = bake(w)
