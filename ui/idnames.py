@@ -11,6 +11,8 @@ import bpy
 BAKE = "elastic_anim.bake"
 CLEAR_BAKE = "elastic_anim.clear_bake"
 REFIT = "elastic_anim.refit"
+#: Internal: the auto refit after a Move-tool drag (its undo is grouped with the Move step).
+REFIT_DRAG = "elastic_anim.refit_drag"
 RESET_MARKERS = "elastic_anim.reset_markers"
 RESET_PARAMETERS = "elastic_anim.reset_parameters"
 TOGGLE_PIN = "elastic_anim.toggle_pin"

@@ -5,7 +5,7 @@ Scheduled work runs from a ``bpy.app.timers`` callback (``on_timer``), debounced
 s after the last change) and never while a transform (the Move tool) is still running, so a
 drag gives one refit when it ends. Each one runs through its operator (by idname) and is one
 undo step. A refit that follows a drag with the Move tool joins the drag's own undo step: it
-runs through ``DRAG_REFIT``, an operator whose undo is grouped with the Move tool's step
+runs through ``idnames.REFIT_DRAG``, an operator whose undo is grouped with the Move tool's step
 (``bl_undo_group``; Blender replaces the active step of that name with one holding the drag and
 the refit), so one Ctrl+Z takes back both and Ctrl+Shift+Z redoes both. In background mode
 (``blender -b``, the ``bpy`` module) timers do not run by themselves: scripts call
@@ -32,8 +32,6 @@ MIN_WAIT = 0.05
 #: Blender's Move tool (the modal G / the Move gizmo) and the name of the undo step it pushes.
 TRANSLATE = "TRANSFORM_OT_translate"
 MOVE_UNDO_NAME = "Move"
-#: The refit that joins the Move tool's undo step (internal: only this scheduler calls it).
-DRAG_REFIT = "elastic_anim.refit_drag"
 
 _pending_refit: dict = {}  # object name -> monotonic deadline
 _after_move: set = set()   # names whose pending refit follows a marker moved by the Move tool
@@ -174,7 +172,7 @@ def _run_one(kind: str, name: str) -> set:
     with _window_override():
         try:
             if grouped:       # undo=True: the operator's own grouped push replaces "Move"
-                result = idnames.operator(DRAG_REFIT)('EXEC_DEFAULT', True, object_name=name)
+                result = idnames.operator(idnames.REFIT_DRAG)('EXEC_DEFAULT', True, object_name=name)
             else:
                 result = idnames.operator(idname)(object_name=name)
         except RuntimeError as err:       # reported as an error by the operator

@@ -64,7 +64,7 @@ class ELASTIC_ANIM_OT_refit(RefitAct, bpy.types.Operator):
 class ELASTIC_ANIM_OT_refit_drag(RefitAct, bpy.types.Operator):
     """Refit after a drag with the Move tool, in the drag's own undo step"""
 
-    bl_idname = scheduler.DRAG_REFIT
+    bl_idname = idnames.REFIT_DRAG
     bl_label = "Refit After Drag"
     # Grouped undo: when the active undo step is the Move tool's, Blender replaces it by one
     # holding the drag and this refit (called with undo=True; without it nothing is pushed).
