@@ -33,12 +33,19 @@ import signal
 import threading
 import warnings
 
+from .bounces import estimate_bounces
 from .errors import ParameterError, SimulationError
 
 #: Most frames one bake (or one OUT.json) may have.
 MAX_FRAMES = 1_000_000
 #: Most integrator steps the estimate may reach (about 4 min at ~900 steps/s on one core).
 MAX_STEPS = 200_000
+#: Most contacts one run may have: the engine refuses more than 2e4 flight + contact phases
+#: (``dynamics.MAX_PHASES``), so a run estimated beyond this is refused before it starts.
+MAX_CONTACTS = 10_000
+#: Accepted integrator steps of one bounce at ``REFERENCE_RTOL`` (measured 14-20 on spheres,
+#: boxes and cylinders, whatever the time scale: the step follows the contact's own period).
+STEPS_PER_CONTACT = 20
 #: Shortest contact or damping time scale (s) that can be integrated: contact ends are
 #: located to 1e-9 s (``dynamics.EVENT_TOL``), so a contact must last a hundred times longer.
 MIN_TIME_SCALE = 1e-7
@@ -126,10 +133,14 @@ def frame_count(duration: float, fps: float) -> float:
     return math.floor(duration * fps) + 1.0
 
 
+def rtol_factor(rtol: float) -> float:
+    """How many times more steps ``rtol`` takes than ``REFERENCE_RTOL`` (never fewer)."""
+    return max(1.0, (REFERENCE_RTOL / rtol) ** (1.0 / RTOL_ORDER))
+
+
 def step_count(duration: float, time_scale: float, rtol: float = REFERENCE_RTOL) -> float:
     """Integrator steps (upper bound) of ``duration`` s in contact at ``time_scale`` s."""
-    step = min(LONGEST_STEP, STABILITY * time_scale)
-    return duration / step * max(1.0, (REFERENCE_RTOL / rtol) ** (1.0 / RTOL_ORDER))
+    return duration / min(LONGEST_STEP, STABILITY * time_scale) * rtol_factor(rtol)
 
 
 # ---------------------------------------------------------------- checks
@@ -198,6 +209,60 @@ def check_dynamics(mass: float, radius: float, params, air_drag: float, duration
         f"{_g(MIN_TIME_SCALE)} s): raise the mass, lower kappa or shorten the duration"))
 
 
+def check_bounces(mass: float, radius: float, params, air_drag: float, duration: float,
+                  start, planes, rtol: float = REFERENCE_RTOL, names: dict | None = None) -> float:
+    """Refuse a run with more than ``MAX_CONTACTS`` contacts or ``MAX_STEPS`` steps on any plane.
+
+    Args: as ``check_dynamics``; ``start`` (gravity (3,) m/s^2, position (3,) m of the
+    centre, velocity (3,) m/s); ``planes`` (point (3,) m, normal (3,)) pairs. The count is
+    ``bounces.estimate_bounces`` with the stiffest kappa and the least damping of ``params``
+    (the most contacts); a body that comes to rest is charged its resting steps too.
+    ``names`` maps "duration" to the field the error names. Returns the estimated steps.
+    """
+    field = {"duration": "duration", **(names or {})}["duration"]
+    gravity, position, velocity = start
+    t_c = contact_time(mass, max(p.kappa for p in params), radius)
+    least = min(p.damping for p in params)
+    t_d = damping_time(mass, least, air_drag)
+    scale = min(t_c, damping_time(mass, max(p.damping for p in params), air_drag))
+    worst = 0.0
+    for i, (point, normal) in enumerate(planes):
+        norm = math.sqrt(_along(normal, normal)) or 1.0
+        est = estimate_bounces(duration, (_along(position, normal) - _along(point, normal)) / norm - radius,
+                               -_along(velocity, normal) / norm, -_along(gravity, normal) / norm,
+                               t_c, t_d, air_drag / mass, MAX_CONTACTS)
+        resting = step_count(duration - est.rests_from, scale, rtol) if est.rests_from < duration else 0.0
+        steps = est.contacts * STEPS_PER_CONTACT * rtol_factor(rtol) + resting
+        where = f"colliders[{i}]" if len(planes) > 1 else "the collider"
+        if est.contacts > MAX_CONTACTS:
+            if est.decays:
+                why = (f"damping {_g(least)} N s/m and air drag {_g(air_drag)} N s/m on a "
+                       f"{_g(mass)} kg body let the bounces decay too slowly (the first at "
+                       f"{_g(est.impact_speed)} m/s, {_g(est.cycle)} s apart): {_g(duration)} s is "
+                       f"more than {_g(MAX_CONTACTS)} contacts on {where}")
+                change = "shorten the duration or raise damping or air drag"
+            else:
+                why = (f"without damping or air drag the body keeps bouncing on {where} at "
+                       f"{_g(est.impact_speed)} m/s, one bounce every {_g(est.cycle)} s: "
+                       f"{_g(duration)} s is about {_g(est.contacts)} contacts")
+                change = "shorten the duration, or add damping or air drag"
+            raise ParameterError(field, f"{why} (at most {_g(MAX_CONTACTS)} per run, "
+                                        f"{_g(STEPS_PER_CONTACT)} integrator steps each): {change}")
+        if steps > MAX_STEPS:
+            raise ParameterError(field, (
+                f"the body rests on {where} from {_g(est.rests_from)} s on, with contacts on a "
+                f"{_g(scale)} s time scale: {_g(duration)} s would need about {_g(steps)} "
+                f"integrator steps (at most {_g(MAX_STEPS)}): shorten the duration, raise the "
+                f"mass or lower kappa"))
+        worst = max(worst, steps)
+    return worst
+
+
+def _along(a, b) -> float:
+    """The dot product of two 3-vectors (sequences or arrays)."""
+    return sum(float(x) * float(y) for x, y in zip(a, b))
+
+
 def check_magnitudes(named) -> None:
     """Refuse any number beyond ``MAX_MAGNITUDE`` in ``named``: (field, array-like) pairs."""
     for field, values in named:
@@ -254,6 +319,11 @@ def check_scene(scene) -> None:
                            [scene.contact, *scene.segments], scene.air_drag, scene.duration,
                            scene.rtol, {"mass": "body.mass", "kappa": "contact.kappa",
                                         "damping": "contact.damping"})
+    planes = [(c.point, c.normal) for c in scene.colliders if hasattr(c, "normal")]
+    steps = max(steps, check_bounces(scene.body.mass, scene.body.bounding_radius,
+                                     [scene.contact, *scene.segments], scene.air_drag,
+                                     scene.duration, (scene.gravity, scene.position, scene.velocity),
+                                     planes, scene.rtol, {"duration": "time.duration"}))
     check_memory(steps * BYTES_PER_STEP, "time.duration", f"{_g(steps)} integrator steps",
                  "shorten the duration")
 
@@ -342,9 +412,10 @@ def budget_of(args):
 __all__ = [
     "ADDRESS_HEADROOM", "BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME",
     "BYTES_PER_STEP", "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "KEYED_CHANNELS",
-    "LONGEST_STEP", "MAX_FRAMES", "MAX_MAGNITUDE", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY",
-    "add_budget_arguments", "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames",
-    "check_magnitudes", "check_memory", "check_speed", "check_scene", "contact_time",
+    "LONGEST_STEP", "MAX_CONTACTS", "MAX_FRAMES", "MAX_MAGNITUDE", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY",
+    "STEPS_PER_CONTACT",
+    "add_budget_arguments", "bake_memory", "budget", "budget_of", "check_bounces", "check_dynamics", "check_frames",
+    "check_magnitudes", "check_memory", "check_speed", "check_scene", "contact_time", "rtol_factor",
     "cross_section", "damping_time", "frame_count", "impact_speed", "memory_limit", "round_down",
     "size_text", "step_count",
 ]

@@ -14,7 +14,8 @@ import time
 
 import bpy
 
-from ...elastic_anim.errors import CancelledError, ElasticAnimError, SimulationError
+from ...elastic_anim.errors import CancelledError, ElasticAnimError, ParameterError, SimulationError
+from ...elastic_anim.limits import BYTES_PER_STEP, check_bounces
 from ...ui.preferences import budgets
 from .. import pipeline
 from ..gather import checks
@@ -62,6 +63,19 @@ def within(callback, started: float, limit: float):
     return timed
 
 
+def bounce_steps(obj, inputs) -> float:
+    """The estimated steps of the bounces of ``obj`` (``limits.check_bounces``: more contacts
+    or steps than the limits raise BakeInputError, with the command line's message)."""
+    try:
+        return check_bounces(inputs.body.mass, inputs.body.bounding_radius,
+                             [inputs.contact, *inputs.segments], inputs.air_drag, inputs.duration,
+                             (inputs.gravity, inputs.body.center_of_mass, inputs.velocity),
+                             [(inputs.plane_point, inputs.plane_normal)],
+                             names={"duration": "Frame range"})
+    except ParameterError as err:
+        raise BakeInputError(f"'{obj.name}': {err}: set it under Elastic in the sidebar") from None
+
+
 class BakeJob:
     """Bake of several objects: ``prepare`` (main thread), ``compute``, ``commit`` (main)."""
 
@@ -88,6 +102,7 @@ class BakeJob:
             except (ElasticAnimError, BakeInputError) as err:
                 raise _named(name, err) from None
             need += checks.check_cost(obj, inputs, memory_limit)
+            need += bounce_steps(obj, inputs) * BYTES_PER_STEP
             self.items.append(_Item(obj, inputs))
         checks.check_total_memory(len(self.items), need, memory_limit)
 

@@ -46,7 +46,18 @@ def _million_frames(obj):
     return r"'Ball': Frame range: .* frames .*at most 1e\+06 frames per bake"
 
 
-CASES = {"tiny_mass": _tiny_mass, "sticky": _sticky, "million_frames": _million_frames}
+def _undamped_long(obj):
+    obj.elastic_anim.damping = 0.0
+    obj.elastic_anim.air_drag = 0.0
+    obj.elastic_anim.use_scene_range = False
+    obj.elastic_anim["frame_start"], obj.elastic_anim["frame_end"] = 1, 480_001     # 20000 s
+    return (r"'Ball': Frame range: without damping or air drag the body keeps bouncing on the "
+            r"collider at .* m/s, one bounce every .* s: 2e\+04 s is about .* contacts \(at most "
+            r"1e\+04 per run.*add damping or air drag")
+
+
+CASES = {"tiny_mass": _tiny_mass, "sticky": _sticky, "million_frames": _million_frames,
+         "undamped_long": _undamped_long}
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -144,11 +155,18 @@ def test_many_objects_over_the_memory_budget_change_nothing(ext, scene, prefs):
 
 
 # --------------------------------------------------------------------------- settings fuzz
-#: Settings examples in CI; ELASTIC_ANIM_FUZZ_EXAMPLES raises it (e.g. 300).
-SETTINGS_EXAMPLES = max(int(os.environ.get("ELASTIC_ANIM_FUZZ_EXAMPLES", 0)), 16)
+#: Settings examples in CI (the suite runs on five Blenders); ELASTIC_ANIM_FUZZ_EXAMPLES raises
+#: it (e.g. 300).
+CI_SETTINGS_EXAMPLES = 16
+SETTINGS_EXAMPLES = max(int(os.environ.get("ELASTIC_ANIM_FUZZ_EXAMPLES", 0)), CI_SETTINGS_EXAMPLES)
 #: The time budget (s) of the fuzzed bakes: each must end by itself well within the test.
 FUZZ_TIME_LIMIT = 5.0
+#: Share of the examples that must reach the simulation (a flight or contact was computed).
+REACHED_FLOOR = 0.5
 SETTINGS_OUTCOMES = []
+#: Plausible ranges (exponents of ten) of the fuzzed settings: what an artist types; the
+#: other examples take any magnitude from 1e-30 to 1e30.
+PLAUSIBLE = {"mass": (-3, 3), "kappa": (2, 8), "damping": (-3, 2), "air_drag": (-3, 1)}
 
 
 def _magnitude():
@@ -156,21 +174,28 @@ def _magnitude():
                      st.floats(1.0, 9.99), st.integers(-30, 30))
 
 
+def _setting(name):
+    low, high = PLAUSIBLE[name]
+    plausible = st.builds(lambda e: 10.0 ** e, st.floats(low, high))
+    return st.tuples(st.just(name), st.one_of(plausible, plausible, _magnitude()))
+
+
 @settings(max_examples=SETTINGS_EXAMPLES, deadline=None, derandomize=True, database=None,
           suppress_health_check=list(HealthCheck))
-@given(st.dictionaries(st.sampled_from(["mass", "kappa", "damping", "air_drag"]), _magnitude(),
-                       min_size=1, max_size=3),
-       st.lists(st.one_of(st.floats(-5.0, 5.0), _magnitude()), min_size=3, max_size=3),
+@given(st.lists(st.sampled_from(sorted(PLAUSIBLE)).flatmap(_setting), min_size=1, max_size=3),
+       st.lists(st.one_of(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0), _magnitude()), min_size=3,
+                max_size=3),
        st.integers(2, 3000))
 def _fuzzed_settings_bake(values, velocity, frames):
     bpy.context.scene.frame_end = frames
     obj = ball("Fuzz", (0.0, 0.0, 2.0))
-    for name, value in values.items():
+    for name, value in values:
         obj.elastic_anim[name] = value            # ID properties: RNA's ranges are not applied
     obj.elastic_anim["initial_velocity"] = velocity
     select_only(obj)
     before = scene_state()
     t0 = time.perf_counter()
+    REACHED.clear()
     try:
         bpy.ops.elastic_anim.bake()
         ok = True
@@ -179,13 +204,33 @@ def _fuzzed_settings_bake(values, velocity, frames):
         assert_same(before, scene_state())
         ok = False
     assert time.perf_counter() - t0 < REFUSE_SECONDS
-    SETTINGS_OUTCOMES.append(ok)
+    SETTINGS_OUTCOMES.append((ok, ok or bool(REACHED)))
     bpy.data.objects.remove(obj)
 
 
-def test_fuzzed_settings_bake_or_refuse_quickly(ext, scene, prefs):
+#: Set when the engine computes a flight or contact phase (see ``_mark_reached``).
+REACHED = []
+
+
+def _mark_reached(monkeypatch):
+    """Wrap the installed engine's BounceModel phases so an example says it was simulated."""
+    model = mod("elastic_anim.dynamics").BounceModel
+    for name in ("contact", "contact_batch", "next_contact", "flight"):
+        inner = getattr(model, name)
+
+        def marked(self, *args, _inner=inner, **kwargs):
+            REACHED.append(True)
+            return _inner(self, *args, **kwargs)
+        monkeypatch.setattr(model, name, marked)
+
+
+def test_fuzzed_settings_bake_or_refuse_quickly(ext, scene, prefs, monkeypatch):
     prefs.time_limit = FUZZ_TIME_LIMIT
+    _mark_reached(monkeypatch)
     SETTINGS_OUTCOMES.clear()
     _fuzzed_settings_bake()
-    print(f"fuzz settings: {len(SETTINGS_OUTCOMES)} bakes, {sum(SETTINGS_OUTCOMES)} baked")
+    baked = sum(ok for ok, _ in SETTINGS_OUTCOMES)
+    reached = sum(r for _, r in SETTINGS_OUTCOMES)
+    print(f"fuzz settings: {len(SETTINGS_OUTCOMES)} bakes, {reached} reached the simulation, {baked} baked")
     assert len(SETTINGS_OUTCOMES) >= SETTINGS_EXAMPLES // 2
+    assert reached >= REACHED_FLOOR * len(SETTINGS_OUTCOMES)
