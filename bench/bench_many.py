@@ -4,7 +4,9 @@ Each count runs in its own bpy process (a clean peak resident memory, ``ru_maxrs
 icospheres (Blender's primitive, ``--subdivisions``, default 3 = 162 vertices) spread on a
 grid, all selected, one ``bpy.ops.elastic_anim.bake()`` (rigid motion; ``--deform`` adds the
 BEM squash). Prints one JSON object: per count the seconds of the bake call, seconds per
-object, peak memory (MB) of the process, the memory at the start of the bake, and the frames.
+object, peak memory (MB) of the process, the memory at the start of the bake, the resident
+memory after it (what Blender keeps: keyframes, markers, paths) and the transient peak above
+that (what the bake held while it ran), and the frames.
 
 Run: ``.venv/bin/python bench/bench_many.py`` (counts 25, 50, 100, 200; about 2-3 minutes on
 two cores), or ``--counts 10,20``. The zip is built when older than the sources.
@@ -24,6 +26,12 @@ EXT = "bl_ext.user_default.elastic_anim"
 #: Frames of each bake (1..FRAMES at 24 fps) and the grid spacing (m) of the objects.
 FRAMES = 48
 SPACING = 3.0
+
+
+def _resident_mb() -> float:
+    """Resident memory (MB) of this process now (/proc/self/statm)."""
+    with open("/proc/self/statm", encoding="ascii") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1024 ** 2
 
 
 def one(count: int, subdivisions: int, deform: bool) -> dict:
@@ -50,11 +58,14 @@ def one(count: int, subdivisions: int, deform: bool) -> dict:
     t0 = time.perf_counter()
     result = bpy.ops.elastic_anim.bake()
     seconds = time.perf_counter() - t0
+    end_mb = _resident_mb()
     baked = sum(bool(o.elastic_anim.bake.baked) for o in scene.objects if o.type == 'MESH')
     return {"count": count, "result": sorted(result), "baked": baked, "seconds": round(seconds, 3),
             "seconds_per_object": round(seconds / count, 4),
             "peak_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-            "start_peak_mb": round(start_kb / 1024, 1), "frames": FRAMES,
+            "start_peak_mb": round(start_kb / 1024, 1), "end_mb": round(end_mb, 1),
+            "transient_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - end_mb, 1),
+            "frames": FRAMES,
             "vertices": len(scene.objects[0].data.vertices), "deform": deform}
 
 

@@ -4,7 +4,10 @@
 ``BakeJob.prepare`` reads and checks every object, ``compute`` runs the engine for all of them
 under one progress (in a worker thread for the modal bake, reading Blender data only while the
 main thread waits at the ``threads.Gate``), ``commit`` writes them all with Ctrl-C held back
-and takes back what was written if a write fails (``rollback``).
+and takes back what was written if a write fails (``rollback``). ``run`` (the synchronous
+bake) interleaves the two: each object is written as soon as it is computed and its results
+dropped, so a bake of many objects holds one object's results at a time; a later failure,
+cancel or Ctrl-C takes back every object already written.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from ..squash import keys as shape_keys
 from . import record
 from .rollback import ObjectSnapshot
 from .threads import Gate, sigint_deferred
+from .watchdog import Watchdog, budget_message
 
 #: Share of the progress for reading the inputs / writing the results.
 GATHER_SHARE = 0.02
@@ -56,9 +60,7 @@ def within(callback, started: float, limit: float):
     limit) of wall clock have passed since ``started`` (a ``time.perf_counter()``)."""
     def timed(fraction):
         if limit and time.perf_counter() - started > limit:
-            raise SimulationError(f"the bake took longer than the {limit:g} s time budget "
-                                  "(Time Limit in the add-on's preferences): shorten the frame "
-                                  "range, lower the stiffness or raise the time limit")
+            raise SimulationError(budget_message(limit))
         return callback(fraction)
     return timed
 
@@ -87,6 +89,10 @@ class BakeJob:
         self.seconds = 0.0
         self.time_limit = 0.0
         self._started = time.perf_counter()
+        self._snapshots = None
+        self._before = None
+        self._written: list[str] = []
+        self._interrupted = False
 
     def prepare(self, context) -> None:
         """Read and check every object, and its estimated cost against the budgets.
@@ -106,71 +112,119 @@ class BakeJob:
             self.items.append(_Item(obj, inputs))
         checks.check_total_memory(len(self.items), need, memory_limit)
 
-    def compute(self, progress) -> None:
-        """The engine for every object (nothing is written; CancelledError stops it)."""
+    def compute(self, progress, deliver=None) -> None:
+        """The engine for every object; CancelledError stops it, and so does the time budget
+        (``within`` between phases, the ``Watchdog`` inside one). Each computed item is handed
+        to ``deliver`` (``write_item``) at once; without it, all are held for ``commit``."""
         progress(GATHER_SHARE)
         n = max(len(self.items), 1)
         span = (1.0 - GATHER_SHARE - WRITE_SHARE) / n
+        watchdog = Watchdog(self.time_limit, self._started)
         for i, item in enumerate(self.items):
-            base = GATHER_SHARE + i * span
-            with self.gate.open():
-                obj = bpy.data.objects.get(item.name)
-                split = squash.progress_split(obj)
+            watchdog.arm()
             try:
-                item.result = pipeline.simulate(item.inputs, within(
-                    progress.sub(base, base + span * split), self._started, self.time_limit))
-            except ElasticAnimError as err:
+                self._compute_item(item, progress, GATHER_SHARE + i * span, span)
+            finally:
+                watchdog.disarm()
+            if deliver is not None:
+                deliver(item)
+
+    def _compute_item(self, item, progress, base: float, span: float) -> None:
+        """Rigid motion, then the squash, of one object over progress ``base`` .. ``+ span``."""
+        with self.gate.open():
+            obj = bpy.data.objects.get(item.name)
+            split = squash.progress_split(obj)
+        try:
+            item.result = pipeline.simulate(item.inputs, within(
+                progress.sub(base, base + span * split), self._started, self.time_limit))
+        except ElasticAnimError as err:
+            if isinstance(err, CancelledError):
+                raise
+            raise _named(item.name, err) from None
+        if progress.cancelled:     # asked during the engine's last step
+            raise CancelledError("bake cancelled")
+        with self.gate.open() as gate:
+            obj = bpy.data.objects.get(item.name)
+            stage = progress.stage(base + span * split, base + span, "squash")
+
+            def squash_progress(fraction, _stage=stage, _gate=gate):
+                _gate.leave()          # the squash reads Blender data before its first call
+                return within(_stage, self._started, self.time_limit)(fraction)
+            try:
+                item.squash = squash.compute(obj, item.inputs, item.result, squash_progress)
+            except (ElasticAnimError, BakeInputError) as err:
                 if isinstance(err, CancelledError):
                     raise
                 raise _named(item.name, err) from None
-            if progress.cancelled:     # asked during the engine's last step
-                raise CancelledError("bake cancelled")
-            with self.gate.open() as gate:
-                obj = bpy.data.objects.get(item.name)
-                stage = progress.stage(base + span * split, base + span, "squash")
+        if progress.cancelled:
+            raise CancelledError("bake cancelled")
 
-                def squash_progress(fraction, _stage=stage, _gate=gate):
-                    _gate.leave()          # the squash reads Blender data before its first call
-                    return within(_stage, self._started, self.time_limit)(fraction)
-                try:
-                    item.squash = squash.compute(obj, item.inputs, item.result,
-                                                     squash_progress)
-                except (ElasticAnimError, BakeInputError) as err:
-                    if isinstance(err, CancelledError):
-                        raise
-                    raise _named(item.name, err) from None
-            if progress.cancelled:
-                raise CancelledError("bake cancelled")
+    def run(self, progress) -> None:
+        """``compute`` and write object by object (main thread): each object's results are
+        written as soon as they are computed and then dropped, so the memory held is that of
+        one object. A failure, cancel or Ctrl-C takes back every object written so far."""
+        self.begin_writes()
+        try:
+            self.compute(progress, deliver=self.write_item)
+        except BaseException:
+            self.take_back()
+            raise
+        self.finish_writes()
 
     def commit(self) -> None:
-        """Write every object; on failure take back what was written, then re-raise."""
+        """Write every computed object not yet written (``compute`` without ``deliver``);
+        on failure take back what was written, then re-raise."""
+        self.begin_writes()
+        try:
+            for item in self.items:
+                if item.name not in self._written:
+                    self.write_item(item)
+        except BaseException:
+            self.take_back()
+            raise
+        self.finish_writes()
+
+    def begin_writes(self) -> None:
+        """Check that no object was deleted or rebaked meanwhile, and take the snapshots the
+        take-back needs (once, before the first write)."""
         for item in self.items:
             obj = bpy.data.objects.get(item.name)
             if obj is None or obj.elastic_anim.bake.baked != item.was_baked:
                 raise BakeInputError(f"'{item.name}' was deleted or changed while it was "
                                      "being baked; bake again")
-        before = {kind: {idb.as_pointer() for idb in getattr(bpy.data, kind)}
-                  for kind in ("actions", "objects", "curves", "collections")}
-        snapshots = {item.name: ObjectSnapshot(bpy.data.objects[item.name])
-                     for item in self.items}
-        written = []
-        interrupted = False
-        try:
-            with sigint_deferred() as received:
-                for item in self.items:
-                    obj = bpy.data.objects[item.name]
-                    written.append(item.name)
-                    pipeline.write(obj, item.inputs, item.result)
-                    shape_keys.write(obj, item.inputs, item.squash)
-                    obj.elastic_anim.bake.seconds = time.perf_counter() - self._started
-                interrupted = bool(received)
+        if self._snapshots is None:
+            self._before = {kind: {idb.as_pointer() for idb in getattr(bpy.data, kind)}
+                            for kind in ("actions", "objects", "curves", "collections")}
+            self._snapshots = {item.name: ObjectSnapshot(bpy.data.objects[item.name])
+                               for item in self.items}
+
+    def write_item(self, item) -> None:
+        """Write one computed object (main thread), Ctrl-C held back, and drop its results.
+        A Ctrl-C during the write of the last object keeps the bake (it is complete) and is
+        raised by ``finish_writes``; during an earlier one it is raised here."""
+        obj = bpy.data.objects.get(item.name)
+        if obj is None:
+            raise BakeInputError(f"'{item.name}' was deleted while it was being baked; bake again")
+        self._written.append(item.name)
+        with sigint_deferred() as received:
+            pipeline.write(obj, item.inputs, item.result)
+            shape_keys.write(obj, item.inputs, item.squash)
+            obj.elastic_anim.bake.seconds = time.perf_counter() - self._started
+            item.result = item.squash = None
+            if len(self._written) == len(self.items):
+                self._interrupted = bool(received)
                 received.clear()       # complete: keep it, raise the Ctrl-C afterwards
-        except BaseException:
-            self.rollback(written, snapshots, before)
-            raise
+
+    def finish_writes(self) -> None:
         self.seconds = time.perf_counter() - self._started
-        if interrupted:
+        if self._interrupted:
             raise KeyboardInterrupt
+
+    def take_back(self) -> None:
+        """Take back every object written so far (nothing if none was)."""
+        if self._written:
+            self.rollback(self._written, self._snapshots, self._before)
+            self._written = []
 
     def rollback(self, written: list, snapshots: dict, before: dict) -> None:
         """Take back a failed commit (first bakes exactly; a rebake is cleared)."""

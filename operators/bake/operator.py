@@ -72,8 +72,7 @@ class ELASTIC_ANIM_OT_bake(bpy.types.Operator):
         progress = Progress(context)
         try:
             job = self._job(context)
-            job.compute(progress)
-            job.commit()
+            job.run(progress)
             progress(1.0)
         except CancelledError:
             self.report({'WARNING'}, "Bake cancelled; nothing was changed")

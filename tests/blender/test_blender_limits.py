@@ -105,6 +105,44 @@ def test_time_budget_ends_the_bake_and_changes_nothing(ext, scene, prefs):
     assert_same(before, scene_state())
 
 
+#: How long past its budget a bake may take to stop (the engine's numpy call under way ends
+#: first, then the take-back), s.
+STOP_SLACK = 4.0
+
+
+def test_time_budget_ends_one_long_contact(ext, scene, prefs):
+    """A body resting on its floor for 1000 s is one contact phase of ~5e4 steps (a minute):
+    the budget ends it from inside the phase, not at its end."""
+    obj = ball("Ball", (0.0, 0.0, 1.0))                   # touching the floor: it rests
+    obj.elastic_anim.use_scene_range = False
+    obj.elastic_anim["frame_start"], obj.elastic_anim["frame_end"] = 1, 24_000
+    prefs.time_limit = 1.0
+    select_only(obj)
+    before = scene_state()
+    t0 = time.perf_counter()
+    with pytest.raises(RuntimeError, match=r"'Ball': the bake took longer than the 1 s time budget"):
+        bpy.ops.elastic_anim.bake()
+    assert time.perf_counter() - t0 < 1.0 + STOP_SLACK
+    assert_same(before, scene_state())
+
+
+def test_watchdog_raises_in_its_thread_and_disarms():
+    watchdog_mod = mod("operators.bake.watchdog")
+    dog = watchdog_mod.Watchdog(0.2, time.perf_counter())
+    dog.arm()
+    t0 = time.perf_counter()
+    with pytest.raises(mod("elastic_anim.errors").SimulationError, match="0.2 s time budget"):
+        while time.perf_counter() - t0 < 5.0:
+            pass
+    assert time.perf_counter() - t0 < 1.0
+    dog.disarm()
+    calm = watchdog_mod.Watchdog(0.2, time.perf_counter())
+    calm.arm()
+    calm.disarm()
+    time.sleep(0.4)                  # nothing arrives after disarm
+    assert watchdog_mod.Watchdog(0.0, 0.0).arm() is None      # no budget: nothing armed
+
+
 # --------------------------------------------------------------------------- many objects
 #: Objects of the load test (bench/bench_many.py measures 200).
 MANY = 20
@@ -124,6 +162,41 @@ def test_many_objects_bake_in_one_undo_step(ext, scene):
     assert all(bpy.data.objects[o.name].elastic_anim.bake.baked for o in objs)
     assert bpy.ops.ed.undo() == {'FINISHED'}           # one step back: none is baked
     assert_same(before, scene_state())
+
+
+def test_many_objects_are_written_one_by_one(ext, scene, monkeypatch):
+    """Each object's results are dropped once written: at every write one object holds them."""
+    objs = _many()
+    job_cls = mod("operators.bake.job").BakeJob
+    real = job_cls.write_item
+    held = []
+
+    def write_item(self, item):
+        held.append(sum(it.result is not None for it in self.items))
+        real(self, item)
+    monkeypatch.setattr(job_cls, "write_item", write_item)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert held == [1] * MANY
+    assert all(bpy.data.objects[o.name].elastic_anim.bake.baked for o in objs)
+
+
+def test_many_objects_engine_error_late_takes_back_the_written(ext, scene, monkeypatch):
+    """An engine error in the last object: the objects already written are taken back."""
+    objs = _many()
+    pipeline = mod("operators.pipeline")
+    real = pipeline.simulate
+    errors = mod("elastic_anim.errors")
+
+    def simulate(inputs, progress=None):
+        if inputs.object_name == objs[-1].name:
+            raise errors.SimulationError("the body sank through the floor")
+        return real(inputs, progress)
+    monkeypatch.setattr(pipeline, "simulate", simulate)
+    before = scene_state()
+    with pytest.raises(RuntimeError, match=rf"'{objs[-1].name}': the body sank"):
+        bpy.ops.elastic_anim.bake()
+    assert_same(before, scene_state())
+    assert not any(bpy.data.objects[o.name].elastic_anim.bake.baked for o in objs)
 
 
 def test_many_objects_cancel_changes_nothing(ext, scene, monkeypatch):
