@@ -5,9 +5,10 @@
 under one progress (in a worker thread for the modal bake, reading Blender data only while the
 main thread waits at the ``threads.Gate``), ``commit`` writes them all with Ctrl-C held back
 and takes back what was written if a write fails (``rollback``). ``run`` (the synchronous
-bake) interleaves the two: each object is written as soon as it is computed and its results
-dropped, so a bake of many objects holds one object's results at a time; a later failure,
-cancel or Ctrl-C takes back every object already written.
+bake) interleaves the two: an object baked for the first time is written as soon as it is
+computed and its results dropped, so a bake of many objects holds one object's results at a
+time; a later failure, cancel or Ctrl-C takes back every object already written (rebakes are
+computed last and held, see ``run``).
 """
 
 from __future__ import annotations
@@ -120,7 +121,8 @@ class BakeJob:
         n = max(len(self.items), 1)
         span = (1.0 - GATHER_SHARE - WRITE_SHARE) / n
         watchdog = Watchdog(self.time_limit, self._started)
-        for i, item in enumerate(self.items):
+        order = sorted(self.items, key=lambda it: it.was_baked) if deliver else self.items
+        for i, item in enumerate(order):      # first bakes first (see ``run``)
             watchdog.arm()
             try:
                 self._compute_item(item, progress, GATHER_SHARE + i * span, span)
@@ -160,16 +162,27 @@ class BakeJob:
             raise CancelledError("bake cancelled")
 
     def run(self, progress) -> None:
-        """``compute`` and write object by object (main thread): each object's results are
-        written as soon as they are computed and then dropped, so the memory held is that of
-        one object. A failure, cancel or Ctrl-C takes back every object written so far."""
+        """``compute`` and write object by object (main thread). A first bake is written as
+        soon as it is computed and its results dropped, so those hold one object's results
+        at a time; a failure, cancel or Ctrl-C later takes them back exactly. A rebake's
+        write replaces the earlier bake, which a take-back cannot restore: rebakes are
+        computed last and held, and written once nothing can fail but the writes
+        (as ``commit`` does)."""
         self.begin_writes()
         try:
-            self.compute(progress, deliver=self.write_item)
+            self.compute(progress, deliver=self.write_first_bake)
+            for item in self.items:
+                if item.name not in self._written:
+                    self.write_item(item)
         except BaseException:
             self.take_back()
             raise
         self.finish_writes()
+
+    def write_first_bake(self, item) -> None:
+        """``write_item`` for an object baked for the first time; a rebake waits."""
+        if not item.was_baked:
+            self.write_item(item)
 
     def commit(self) -> None:
         """Write every computed object not yet written (``compute`` without ``deliver``);
