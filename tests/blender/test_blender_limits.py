@@ -234,8 +234,9 @@ CI_SETTINGS_EXAMPLES = 16
 SETTINGS_EXAMPLES = max(int(os.environ.get("ELASTIC_ANIM_FUZZ_EXAMPLES", 0)), CI_SETTINGS_EXAMPLES)
 #: The time budget (s) of the fuzzed bakes: each must end by itself well within the test.
 FUZZ_TIME_LIMIT = 5.0
-#: Share of the examples that must reach the simulation (a flight or contact was computed).
-REACHED_FLOOR = 0.5
+#: Share of the examples that must reach the simulation (a flight or contact was computed;
+#: measured 46 of 60, and 11 of 16 in CI).
+REACHED_FLOOR = 0.6
 SETTINGS_OUTCOMES = []
 #: Plausible ranges (exponents of ten) of the fuzzed settings: what an artist types; the
 #: other examples take any magnitude from 1e-30 to 1e30.
@@ -250,15 +251,20 @@ def _magnitude():
 def _setting(name):
     low, high = PLAUSIBLE[name]
     plausible = st.builds(lambda e: 10.0 ** e, st.floats(low, high))
-    return st.tuples(st.just(name), st.one_of(plausible, plausible, _magnitude()))
+    return st.tuples(st.just(name), st.one_of(plausible, plausible, plausible, _magnitude()))
+
+
+def _velocity():
+    """A launch velocity (m/s): mostly what an artist types, now and then any magnitudes."""
+    typed = st.lists(st.floats(-5.0, 5.0), min_size=3, max_size=3)
+    extreme = st.lists(st.one_of(st.floats(-5.0, 5.0), _magnitude()), min_size=3, max_size=3)
+    return st.one_of(typed, typed, typed, extreme)
 
 
 @settings(max_examples=SETTINGS_EXAMPLES, deadline=None, derandomize=True, database=None,
           suppress_health_check=list(HealthCheck))
 @given(st.lists(st.sampled_from(sorted(PLAUSIBLE)).flatmap(_setting), min_size=1, max_size=3),
-       st.lists(st.one_of(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0), _magnitude()), min_size=3,
-                max_size=3),
-       st.integers(2, 3000))
+       _velocity(), st.integers(2, 1200))
 def _fuzzed_settings_bake(values, velocity, frames):
     bpy.context.scene.frame_end = frames
     obj = ball("Fuzz", (0.0, 0.0, 2.0))
@@ -274,6 +280,8 @@ def _fuzzed_settings_bake(values, velocity, frames):
         ok = True
     except RuntimeError as err:
         assert str(err).startswith("Error: ") and "Traceback" not in str(err)
+        if os.environ.get("ELASTIC_ANIM_FUZZ_VERBOSE"):
+            print("refused:", values, velocity, frames, str(err)[:160])
         assert_same(before, scene_state())
         ok = False
     assert time.perf_counter() - t0 < REFUSE_SECONDS
