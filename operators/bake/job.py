@@ -115,12 +115,14 @@ class BakeJob:
 
     def compute(self, progress, deliver=None) -> None:
         """The engine for every object; CancelledError stops it, and so does the time budget
-        (``within`` between phases, the ``Watchdog`` inside one). Each computed item is handed
+        (``within`` between phases, the ``Watchdog`` inside one, synchronous bakes only). Each computed item is handed
         to ``deliver`` (``write_item``) at once; without it, all are held for ``commit``."""
         progress(GATHER_SHARE)
         n = max(len(self.items), 1)
         span = (1.0 - GATHER_SHARE - WRITE_SHARE) / n
-        watchdog = Watchdog(self.time_limit, self._started)
+        # Not in the modal bake's worker: an exception between its Gate requests and their
+        # release would leave the main thread waiting (Esc and ``within`` still stop it).
+        watchdog = Watchdog(0.0 if self.gate.threaded else self.time_limit, self._started)
         order = sorted(self.items, key=lambda it: it.was_baked) if deliver else self.items
         for i, item in enumerate(order):      # first bakes first (see ``run``)
             watchdog.arm()

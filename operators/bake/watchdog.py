@@ -8,7 +8,8 @@ budget's ``SimulationError`` in the thread that armed it once the budget is spen
 (CPython's ``PyThreadState_SetAsyncExc``: it is raised at that thread's next bytecode, so a
 numpy call under way finishes first).
 
-It is armed only while the engine computes, never while Blender data is written: ``disarm``
+``BakeJob.compute`` arms it in synchronous bakes (scripts, ``blender -b``, the farm), only
+while the engine computes, never while Blender data is written: ``disarm``
 (before every write) stops the timer and clears an exception that was set but not yet raised;
 after it returns, none can arrive.
 """
