@@ -21,20 +21,27 @@ The estimates (SI units):
 
 ``budget`` is the caller's wall-clock and memory budget for a whole run (the CLI's
 ``--time-limit`` / ``--memory-limit``; Blender's add-on preferences give the same numbers to
-the checks). It never changes what a run computes, only whether it may run.
+the checks; defined in ``budgets``, re-exported here). It never changes what a run computes,
+only whether it may run.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import signal
-import threading
-import warnings
 
 from .bounces import estimate_bounces
-from .errors import ParameterError, SimulationError
+from .budgets import (
+    ADDRESS_HEADROOM,
+    DEFAULT_MEMORY_LIMIT,
+    DEFAULT_TIME_LIMIT,
+    GB,
+    add_budget_arguments,
+    budget,
+    budget_of,
+    memory_limit,
+    size_text,
+)
+from .errors import ParameterError
 
 #: Most frames one bake (or one OUT.json) may have.
 MAX_FRAMES = 1_000_000
@@ -62,17 +69,6 @@ LONGEST_STEP = 0.05
 REFERENCE_RTOL = 1e-6
 RTOL_ORDER = 5
 
-#: Default wall-clock budget of a run (s) and memory budget (bytes) beyond what the program
-#: holds when the run starts: a 2-core / 24 GB machine stays usable for others.
-DEFAULT_TIME_LIMIT = 600.0
-GB = 1024 ** 3
-DEFAULT_MEMORY_LIMIT = 4 * GB
-
-#: The address-space cap of ``budget`` leaves at least this much (bytes) above what the
-#: process maps when the run starts: libraries loaded later (trimesh, scipy) and thread stacks
-#: map memory too, and a C library denied it may crash instead of raising MemoryError.
-ADDRESS_HEADROOM = GB // 2
-
 #: Bytes per frame of the command line's output (the sampled arrays, the JSON objects).
 BYTES_PER_FRAME_OUTPUT = 1_500
 #: Bytes per recorded integrator step (state, derivative and time kept for dense output).
@@ -89,26 +85,10 @@ def _g(x: float) -> str:
     return f"{x:.3g}"
 
 
-def size_text(n_bytes: float) -> str:
-    """``n_bytes`` as a short human size (MB below a GB, else GB)."""
-    return f"{n_bytes / GB:.3g} GB" if n_bytes >= GB else f"{n_bytes / 1024 ** 2:.3g} MB"
-
-
 def round_down(x: float) -> float:
     """``x`` > 0 rounded down to two significant digits (a bound that stays inside a limit)."""
     unit = 10.0 ** (math.floor(math.log10(x)) - 1)
     return math.floor(x / unit * (1 + 1e-12)) * unit
-
-
-class _Active:
-    """The memory budget (bytes) checks compare estimates with (set by ``budget``)."""
-
-    memory_limit = DEFAULT_MEMORY_LIMIT
-
-
-def memory_limit() -> float:
-    """The memory budget (bytes) in force: ``budget``'s, else ``DEFAULT_MEMORY_LIMIT``."""
-    return _Active.memory_limit
 
 
 # ---------------------------------------------------------------- estimates
@@ -332,81 +312,6 @@ def bake_memory(frames: int, vertices: int, squash: bool, steps: float) -> float
     """Bytes (estimate) a Blender bake writes and holds: keyframes, shape keys, steps."""
     keys = frames * vertices * BYTES_PER_KEY_VERTEX if squash else 0
     return frames * KEYED_CHANNELS * BYTES_PER_KEYFRAME + keys + steps * BYTES_PER_STEP
-
-
-# ---------------------------------------------------------------- budgets
-def _statm_bytes() -> int:
-    """Virtual memory (bytes) the process maps now (0 where /proc is missing)."""
-    try:
-        with open("/proc/self/statm", encoding="ascii") as fh:
-            return int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, IndexError):
-        return 0
-
-
-def _time_up(limit: float):
-    def handler(signum, frame):
-        raise SimulationError(f"the run took longer than the {_g(limit)} s time budget "
-                              f"(--time-limit): shorten the duration, lower fps or kappa, or "
-                              f"raise the time limit")
-    return handler
-
-
-@contextlib.contextmanager
-def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
-           memory_limit: float | None = DEFAULT_MEMORY_LIMIT):
-    """Run the block within ``time_limit`` s of wall clock and ``memory_limit`` bytes of
-    memory for the whole process (None or 0: no limit of that kind).
-
-    The time limit is a SIGALRM timer (main thread, POSIX only). The memory limit is the
-    budget the estimates are checked against, and RLIMIT_AS (Linux): the address space is
-    capped at the limit, but never below what the process maps now plus
-    ``ADDRESS_HEADROOM``. Exceeding either raises ``SimulationError``; both are restored when
-    the block ends. numpy's RuntimeWarnings (overflow, invalid value) are silenced inside: a
-    command line run says one line on stderr, and every result is checked to be finite.
-    """
-    saved_memory = _Active.memory_limit
-    _Active.memory_limit = memory_limit or math.inf
-    restore = []
-    main = threading.current_thread() is threading.main_thread()
-    if time_limit and main and hasattr(signal, "setitimer"):
-        old = signal.signal(signal.SIGALRM, _time_up(time_limit))
-        signal.setitimer(signal.ITIMER_REAL, time_limit)
-        restore.append(lambda: (signal.setitimer(signal.ITIMER_REAL, 0), signal.signal(signal.SIGALRM, old)))
-    if memory_limit and _statm_bytes():
-        import resource  # POSIX only: imported where it is used
-        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-        cap = int(max(memory_limit, _statm_bytes() + ADDRESS_HEADROOM))
-        if hard == resource.RLIM_INFINITY or cap < hard:
-            resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
-            restore.append(lambda: resource.setrlimit(resource.RLIMIT_AS, (soft, hard)))
-    quiet = warnings.catch_warnings()
-    quiet.__enter__()
-    warnings.simplefilter("ignore", RuntimeWarning)
-    restore.append(lambda: quiet.__exit__(None, None, None))
-    try:
-        yield
-    except MemoryError:
-        raise SimulationError(f"the run needed more than the {size_text(memory_limit or 0)} "
-                              f"memory budget (--memory-limit): lower fps, the duration or "
-                              f"the mesh resolution, or raise the memory limit") from None
-    finally:
-        for undo in reversed(restore):
-            undo()
-        _Active.memory_limit = saved_memory
-
-
-def add_budget_arguments(parser) -> None:
-    """``--time-limit SECONDS`` and ``--memory-limit GB`` on an argparse (sub)parser."""
-    parser.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT, metavar="S",
-                        help=f"wall-clock budget in seconds (default {DEFAULT_TIME_LIMIT:g}; 0: none)")
-    parser.add_argument("--memory-limit", type=float, default=DEFAULT_MEMORY_LIMIT / GB, metavar="GB",
-                        help=f"memory budget in GB (default {DEFAULT_MEMORY_LIMIT / GB:g}; 0: none)")
-
-
-def budget_of(args):
-    """``budget`` for parsed ``--time-limit`` / ``--memory-limit`` arguments."""
-    return budget(args.time_limit, args.memory_limit * GB)
 
 
 __all__ = [
