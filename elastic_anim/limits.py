@@ -21,24 +21,38 @@ The estimates (SI units):
 
 ``budget`` is the caller's wall-clock and memory budget for a whole run (the CLI's
 ``--time-limit`` / ``--memory-limit``; Blender's add-on preferences give the same numbers to
-the checks). It never changes what a run computes, only whether it may run.
+the checks; defined in ``budgets``, re-exported here). It never changes what a run computes,
+only whether it may run.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import signal
-import threading
-import warnings
 
-from .errors import ParameterError, SimulationError
+from .bounces import estimate_bounces
+from .budgets import (
+    ADDRESS_HEADROOM,
+    DEFAULT_MEMORY_LIMIT,
+    DEFAULT_TIME_LIMIT,
+    GB,
+    add_budget_arguments,
+    budget,
+    budget_of,
+    memory_limit,
+    size_text,
+)
+from .errors import ParameterError
 
 #: Most frames one bake (or one OUT.json) may have.
 MAX_FRAMES = 1_000_000
 #: Most integrator steps the estimate may reach (about 4 min at ~900 steps/s on one core).
 MAX_STEPS = 200_000
+#: Most contacts one run may have: the engine refuses more than 2e4 flight + contact phases
+#: (``dynamics.MAX_PHASES``), so a run estimated beyond this is refused before it starts.
+MAX_CONTACTS = 10_000
+#: Accepted integrator steps of one bounce at ``REFERENCE_RTOL`` (measured 14-20 on spheres,
+#: boxes and cylinders, whatever the time scale: the step follows the contact's own period).
+STEPS_PER_CONTACT = 20
 #: Shortest contact or damping time scale (s) that can be integrated: contact ends are
 #: located to 1e-9 s (``dynamics.EVENT_TOL``), so a contact must last a hundred times longer.
 MIN_TIME_SCALE = 1e-7
@@ -54,17 +68,6 @@ LONGEST_STEP = 0.05
 #: (a fifth-order method: steps grow as tolerance^(-1/5)).
 REFERENCE_RTOL = 1e-6
 RTOL_ORDER = 5
-
-#: Default wall-clock budget of a run (s) and memory budget (bytes) beyond what the program
-#: holds when the run starts: a 2-core / 24 GB machine stays usable for others.
-DEFAULT_TIME_LIMIT = 600.0
-GB = 1024 ** 3
-DEFAULT_MEMORY_LIMIT = 4 * GB
-
-#: The address-space cap of ``budget`` leaves at least this much (bytes) above what the
-#: process maps when the run starts: libraries loaded later (trimesh, scipy) and thread stacks
-#: map memory too, and a C library denied it may crash instead of raising MemoryError.
-ADDRESS_HEADROOM = GB // 2
 
 #: Bytes per frame of the command line's output (the sampled arrays, the JSON objects).
 BYTES_PER_FRAME_OUTPUT = 1_500
@@ -82,26 +85,10 @@ def _g(x: float) -> str:
     return f"{x:.3g}"
 
 
-def size_text(n_bytes: float) -> str:
-    """``n_bytes`` as a short human size (MB below a GB, else GB)."""
-    return f"{n_bytes / GB:.3g} GB" if n_bytes >= GB else f"{n_bytes / 1024 ** 2:.3g} MB"
-
-
 def round_down(x: float) -> float:
     """``x`` > 0 rounded down to two significant digits (a bound that stays inside a limit)."""
     unit = 10.0 ** (math.floor(math.log10(x)) - 1)
     return math.floor(x / unit * (1 + 1e-12)) * unit
-
-
-class _Active:
-    """The memory budget (bytes) checks compare estimates with (set by ``budget``)."""
-
-    memory_limit = DEFAULT_MEMORY_LIMIT
-
-
-def memory_limit() -> float:
-    """The memory budget (bytes) in force: ``budget``'s, else ``DEFAULT_MEMORY_LIMIT``."""
-    return _Active.memory_limit
 
 
 # ---------------------------------------------------------------- estimates
@@ -126,10 +113,14 @@ def frame_count(duration: float, fps: float) -> float:
     return math.floor(duration * fps) + 1.0
 
 
+def rtol_factor(rtol: float) -> float:
+    """How many times more steps ``rtol`` takes than ``REFERENCE_RTOL`` (never fewer)."""
+    return max(1.0, (REFERENCE_RTOL / rtol) ** (1.0 / RTOL_ORDER))
+
+
 def step_count(duration: float, time_scale: float, rtol: float = REFERENCE_RTOL) -> float:
     """Integrator steps (upper bound) of ``duration`` s in contact at ``time_scale`` s."""
-    step = min(LONGEST_STEP, STABILITY * time_scale)
-    return duration / step * max(1.0, (REFERENCE_RTOL / rtol) ** (1.0 / RTOL_ORDER))
+    return duration / min(LONGEST_STEP, STABILITY * time_scale) * rtol_factor(rtol)
 
 
 # ---------------------------------------------------------------- checks
@@ -198,6 +189,60 @@ def check_dynamics(mass: float, radius: float, params, air_drag: float, duration
         f"{_g(MIN_TIME_SCALE)} s): raise the mass, lower kappa or shorten the duration"))
 
 
+def check_bounces(mass: float, radius: float, params, air_drag: float, duration: float,
+                  start, planes, rtol: float = REFERENCE_RTOL, names: dict | None = None) -> float:
+    """Refuse a run with more than ``MAX_CONTACTS`` contacts or ``MAX_STEPS`` steps on any plane.
+
+    Args: as ``check_dynamics``; ``start`` (gravity (3,) m/s^2, position (3,) m of the
+    centre, velocity (3,) m/s); ``planes`` (point (3,) m, normal (3,)) pairs. The count is
+    ``bounces.estimate_bounces`` with the stiffest kappa and the least damping of ``params``
+    (the most contacts); a body that comes to rest is charged its resting steps too.
+    ``names`` maps "duration" to the field the error names. Returns the estimated steps.
+    """
+    field = {"duration": "duration", **(names or {})}["duration"]
+    gravity, position, velocity = start
+    t_c = contact_time(mass, max(p.kappa for p in params), radius)
+    least = min(p.damping for p in params)
+    t_d = damping_time(mass, least, air_drag)
+    scale = min(t_c, damping_time(mass, max(p.damping for p in params), air_drag))
+    worst = 0.0
+    for i, (point, normal) in enumerate(planes):
+        norm = math.sqrt(_along(normal, normal)) or 1.0
+        est = estimate_bounces(duration, (_along(position, normal) - _along(point, normal)) / norm - radius,
+                               -_along(velocity, normal) / norm, -_along(gravity, normal) / norm,
+                               t_c, t_d, air_drag / mass, MAX_CONTACTS)
+        resting = step_count(duration - est.rests_from, scale, rtol) if est.rests_from < duration else 0.0
+        steps = est.contacts * STEPS_PER_CONTACT * rtol_factor(rtol) + resting
+        where = f"colliders[{i}]" if len(planes) > 1 else "the collider"
+        if est.contacts > MAX_CONTACTS:
+            if est.decays:
+                why = (f"damping {_g(least)} N s/m and air drag {_g(air_drag)} N s/m on a "
+                       f"{_g(mass)} kg body let the bounces decay too slowly (the first at "
+                       f"{_g(est.impact_speed)} m/s, {_g(est.cycle)} s apart): {_g(duration)} s is "
+                       f"more than {_g(MAX_CONTACTS)} contacts on {where}")
+                change = "shorten the duration or raise damping or air drag"
+            else:
+                why = (f"without damping or air drag the body keeps bouncing on {where} at "
+                       f"{_g(est.impact_speed)} m/s, one bounce every {_g(est.cycle)} s: "
+                       f"{_g(duration)} s is about {_g(est.contacts)} contacts")
+                change = "shorten the duration, or add damping or air drag"
+            raise ParameterError(field, f"{why} (at most {_g(MAX_CONTACTS)} per run, "
+                                        f"{_g(STEPS_PER_CONTACT)} integrator steps each): {change}")
+        if steps > MAX_STEPS:
+            raise ParameterError(field, (
+                f"the body rests on {where} from {_g(est.rests_from)} s on, with contacts on a "
+                f"{_g(scale)} s time scale: {_g(duration)} s would need about {_g(steps)} "
+                f"integrator steps (at most {_g(MAX_STEPS)}): shorten the duration, raise the "
+                f"mass or lower kappa"))
+        worst = max(worst, steps)
+    return worst
+
+
+def _along(a, b) -> float:
+    """The dot product of two 3-vectors (sequences or arrays)."""
+    return sum(float(x) * float(y) for x, y in zip(a, b))
+
+
 def check_magnitudes(named) -> None:
     """Refuse any number beyond ``MAX_MAGNITUDE`` in ``named``: (field, array-like) pairs."""
     for field, values in named:
@@ -254,6 +299,11 @@ def check_scene(scene) -> None:
                            [scene.contact, *scene.segments], scene.air_drag, scene.duration,
                            scene.rtol, {"mass": "body.mass", "kappa": "contact.kappa",
                                         "damping": "contact.damping"})
+    planes = [(c.point, c.normal) for c in scene.colliders if hasattr(c, "normal")]
+    steps = max(steps, check_bounces(scene.body.mass, scene.body.bounding_radius,
+                                     [scene.contact, *scene.segments], scene.air_drag,
+                                     scene.duration, (scene.gravity, scene.position, scene.velocity),
+                                     planes, scene.rtol, {"duration": "time.duration"}))
     check_memory(steps * BYTES_PER_STEP, "time.duration", f"{_g(steps)} integrator steps",
                  "shorten the duration")
 
@@ -264,87 +314,13 @@ def bake_memory(frames: int, vertices: int, squash: bool, steps: float) -> float
     return frames * KEYED_CHANNELS * BYTES_PER_KEYFRAME + keys + steps * BYTES_PER_STEP
 
 
-# ---------------------------------------------------------------- budgets
-def _statm_bytes() -> int:
-    """Virtual memory (bytes) the process maps now (0 where /proc is missing)."""
-    try:
-        with open("/proc/self/statm", encoding="ascii") as fh:
-            return int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, IndexError):
-        return 0
-
-
-def _time_up(limit: float):
-    def handler(signum, frame):
-        raise SimulationError(f"the run took longer than the {_g(limit)} s time budget "
-                              f"(--time-limit): shorten the duration, lower fps or kappa, or "
-                              f"raise the time limit")
-    return handler
-
-
-@contextlib.contextmanager
-def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
-           memory_limit: float | None = DEFAULT_MEMORY_LIMIT):
-    """Run the block within ``time_limit`` s of wall clock and ``memory_limit`` bytes of
-    memory for the whole process (None or 0: no limit of that kind).
-
-    The time limit is a SIGALRM timer (main thread, POSIX only). The memory limit is the
-    budget the estimates are checked against, and RLIMIT_AS (Linux): the address space is
-    capped at the limit, but never below what the process maps now plus
-    ``ADDRESS_HEADROOM``. Exceeding either raises ``SimulationError``; both are restored when
-    the block ends. numpy's RuntimeWarnings (overflow, invalid value) are silenced inside: a
-    command line run says one line on stderr, and every result is checked to be finite.
-    """
-    saved_memory = _Active.memory_limit
-    _Active.memory_limit = memory_limit or math.inf
-    restore = []
-    main = threading.current_thread() is threading.main_thread()
-    if time_limit and main and hasattr(signal, "setitimer"):
-        old = signal.signal(signal.SIGALRM, _time_up(time_limit))
-        signal.setitimer(signal.ITIMER_REAL, time_limit)
-        restore.append(lambda: (signal.setitimer(signal.ITIMER_REAL, 0), signal.signal(signal.SIGALRM, old)))
-    if memory_limit and _statm_bytes():
-        import resource  # POSIX only: imported where it is used
-        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-        cap = int(max(memory_limit, _statm_bytes() + ADDRESS_HEADROOM))
-        if hard == resource.RLIM_INFINITY or cap < hard:
-            resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
-            restore.append(lambda: resource.setrlimit(resource.RLIMIT_AS, (soft, hard)))
-    quiet = warnings.catch_warnings()
-    quiet.__enter__()
-    warnings.simplefilter("ignore", RuntimeWarning)
-    restore.append(lambda: quiet.__exit__(None, None, None))
-    try:
-        yield
-    except MemoryError:
-        raise SimulationError(f"the run needed more than the {size_text(memory_limit or 0)} "
-                              f"memory budget (--memory-limit): lower fps, the duration or "
-                              f"the mesh resolution, or raise the memory limit") from None
-    finally:
-        for undo in reversed(restore):
-            undo()
-        _Active.memory_limit = saved_memory
-
-
-def add_budget_arguments(parser) -> None:
-    """``--time-limit SECONDS`` and ``--memory-limit GB`` on an argparse (sub)parser."""
-    parser.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT, metavar="S",
-                        help=f"wall-clock budget in seconds (default {DEFAULT_TIME_LIMIT:g}; 0: none)")
-    parser.add_argument("--memory-limit", type=float, default=DEFAULT_MEMORY_LIMIT / GB, metavar="GB",
-                        help=f"memory budget in GB (default {DEFAULT_MEMORY_LIMIT / GB:g}; 0: none)")
-
-
-def budget_of(args):
-    """``budget`` for parsed ``--time-limit`` / ``--memory-limit`` arguments."""
-    return budget(args.time_limit, args.memory_limit * GB)
-
-
 __all__ = [
     "ADDRESS_HEADROOM", "BYTES_PER_FRAME_OUTPUT", "BYTES_PER_KEY_VERTEX", "BYTES_PER_KEYFRAME",
     "BYTES_PER_STEP", "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "KEYED_CHANNELS",
-    "LONGEST_STEP", "MAX_FRAMES", "MAX_MAGNITUDE", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY",
-    "add_budget_arguments", "bake_memory", "budget", "budget_of", "check_dynamics", "check_frames",
-    "check_magnitudes", "check_memory", "check_speed", "check_scene", "contact_time",
+    "LONGEST_STEP", "MAX_CONTACTS", "MAX_FRAMES", "MAX_MAGNITUDE", "MAX_STEPS", "MIN_TIME_SCALE", "STABILITY",
+    "STEPS_PER_CONTACT",
+    "add_budget_arguments", "bake_memory", "budget", "budget_of", "check_bounces", "check_dynamics", "check_frames",
+    "check_magnitudes", "check_memory", "check_speed", "check_scene", "contact_time", "rtol_factor",
     "cross_section", "damping_time", "frame_count", "impact_speed", "memory_limit", "round_down",
     "size_text", "step_count",
 ]
