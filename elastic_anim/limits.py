@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .bounces import estimate_bounces
 from .budgets import (
     ADDRESS_HEADROOM,
@@ -282,6 +284,24 @@ def check_speed(radius: float, speed: float, field: str = "initial.velocity") ->
                                     f"launch velocity, spin, gravity or drop height")
 
 
+def _collider_extent(i: int, c) -> tuple:
+    """(field, array) of collider i for the magnitude check: a plane's point, a mesh's
+    vertices (duck-typed: importing the collider classes from dynamics would be a circle)."""
+    return (f"colliders[{i}].point", c.point) if hasattr(c, "normal") else (f"colliders[{i}].vertices", c.vertices)
+
+
+def _height_above(scene, c) -> float:
+    """Height (m) of the launch point above collider c: over a plane along its normal; over a
+    mesh, above its lowest vertex along the gravity's up (the largest fall it can give)."""
+    if hasattr(c, "normal"):
+        return float((scene.position - c.point) @ c.normal)
+    g = np.asarray(scene.gravity, dtype=float)
+    norm = float(np.linalg.norm(g))
+    if norm == 0.0:
+        return 0.0
+    return float(((c.vertices - scene.position) @ g).max()) / norm
+
+
 def check_scene(scene) -> None:
     """The command line's checks of a parsed ``scene.Scene``: magnitudes, frames, output
     memory, steps."""
@@ -289,9 +309,9 @@ def check_scene(scene) -> None:
                       ("initial.velocity", scene.velocity),
                       ("initial.angular_velocity", scene.angular_velocity),
                       ("body.mesh", scene.body.bounding_radius)]
-                     + [(f"colliders[{i}].point", c.point) for i, c in enumerate(scene.colliders)])
+                     + [_collider_extent(i, c) for i, c in enumerate(scene.colliders)])
     check_frames(scene.duration, scene.fps)
-    heights = [float((scene.position - c.point) @ c.normal) for c in scene.colliders]
+    heights = [_height_above(scene, c) for c in scene.colliders]
     check_speed(scene.body.bounding_radius, impact_speed(scene.velocity, scene.angular_velocity,
                                                          scene.gravity, scene.body.bounding_radius,
                                                          heights))

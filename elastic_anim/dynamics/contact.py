@@ -116,10 +116,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     rhs = contact_force(model, params, dominant, clippers)
     lowest = lowest_through(clippers)
     t = t0
-    # The contact terms (damping, friction) act from the first instant: at the touching pose
-    # V is 0 and the force law alone would leave them off in the first stage, an O(h R v / m)
-    # error of every contact's first step (it doubled the exit-velocity error).
-    F = rhs(Y, True)
+    F = rhs(Y)
     vscale = max(float(np.linalg.norm(Y[0, 3:6])), np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-6)
     tol = model.rtol * np.concatenate([np.full(3, model.size), np.full(3, vscale), np.full(4, 1.0)])
     rigid = None

@@ -245,15 +245,18 @@ class LocalClip:
 
         The band is rebuilt around pose 0 (widened to cover the others) when any pose has
         moved too far from where it was built. One pose takes the single-pose ``clip`` (half
-        the cost); its "centroid" where nothing is inside is then the origin, unused by
-        anything (a member alone has no volume exactly when it is not touching).
+        the cost). Where nothing is inside, the "centroid" is the lowest vertex: the limit of
+        the centroid of a vanishing cap, where the contact terms act at touching (V = 0).
         """
-        if len(position) == 1:
-            p = self.clip(rotation[0], position[0])
-            return np.array([p.volume]), p.centroid[None]
         plane = self.plane
         h = (position - plane.point) @ plane.normal
         nb = plane.normal @ rotation                                # (B,3)
+        if len(position) == 1:
+            p = self.clip(rotation[0], position[0])
+            if p.volume > 0.0:
+                return np.array([p.volume]), p.centroid[None]
+            s = nb @ self.mesh.local_vertices.T + h[:, None]
+            return np.zeros(1), _lowest_points(s, self.mesh.local_vertices, rotation, position)
         dn = nb - self.nb_ref
         shift = np.abs(h - self.h_ref) + self.mesh.bounding_radius * np.sqrt((dn * dn).sum(axis=1))
         if float(shift.max()) >= self.margin:

@@ -9,7 +9,7 @@ import numpy as np
 
 from .. import rotation as rot
 from ..errors import CancelledError, ParameterError, SimulationError
-from ..limits import check_dynamics
+from ..limits import check_bounces, check_dynamics
 from .model import BounceModel
 from .state import DEFAULT_CONTACT_MODEL, MAX_PHASES, ContactParams, FlightPhase, State
 from .trajectory import Trajectory
@@ -50,7 +50,7 @@ def simulate(body, colliders, gravity=(0.0, 0.0, -9.81), position=None, velocity
     Args:
         body: ``ElasticBody``; ``position`` (3,) is where its centre of mass starts
             (default: where it is), orientation (4,) w,x,y,z relative to the mesh as given.
-        colliders: list of ``PlaneCollider``.
+        colliders: list of ``PlaneCollider`` and ``MeshCollider``.
         contact: constants used by every contact without a segment override.
         segments: entry j applies from contact j on (a later entry overrides it).
         progress: called with the simulated fraction in [0, 1]; return True to cancel
@@ -65,6 +65,9 @@ def simulate(body, colliders, gravity=(0.0, 0.0, -9.81), position=None, velocity
     model = BounceModel(body, colliders, gravity, air_drag, rtol, contact_model=contact_model)
     start = initial_state(body.center_of_mass if position is None else position,
                           velocity, orientation, angular_velocity)
+    check_bounces(body.mass, body.bounding_radius, [contact, *segments], air_drag, duration,
+                  (model.gravity, start.x, start.v),
+                  [(c.point, c.normal) for c in model.colliders if hasattr(c, "normal")], rtol)
     return run(model, start, contact, list(segments), duration, progress)
 
 

@@ -314,8 +314,6 @@ def test_scene_reads_mesh_colliders_and_names_bad_fields(tmp_path):
         assert err.value.field == field, (collider, str(err.value))
 
 
-@pytest.mark.xfail(strict=True, reason="limits.check_scene still reads collider.point and "
-                   "collider.normal of every collider (plane-only); passes once it handles meshes")
 def test_cli_simulates_on_a_mesh_collider_file(tmp_path):
     """python -m elastic_anim simulate with an OBJ floor written by trimesh: the ball lands
     where ballistic flight says (the floor's top at z = 0)."""
