@@ -30,6 +30,10 @@ import numpy as np
 import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+# the faceted test bodies (unions of unit cubes) are the tests' own, not a second copy
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests", "engine"))
+
+from shapes import voxel_surface  # noqa: E402
 
 from elastic_anim.bem import (  # noqa: E402
     ContactDeformer,
@@ -229,36 +233,6 @@ def squash_frame_ms(fine: trimesh.Trimesh, budget: int = 800, frames: int = 20) 
         means.append(np.mean(times))
     return {"render_vertices": len(fine.vertices), "proxy_nodes": sq.proxy_nodes,
             "ms_per_contact_frame": round(1e3 * float(min(means)), 3)}
-
-
-def voxel_surface(cells, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Closed outward surface of a union of unit cubes (k x k squares per face, two triangles
-    each), centred on the origin (the same construction as tests/engine/test_bem_faceted.py)."""
-    cells, quads = set(map(tuple, cells)), []
-    for c in cells:
-        for ax in range(3):
-            for s in (-1, 1):
-                nb = list(c)
-                nb[ax] += s
-                if tuple(nb) in cells:
-                    continue
-                a1, a2 = ((ax + 1) % 3, (ax + 2) % 3) if s > 0 else ((ax + 2) % 3, (ax + 1) % 3)
-                base = np.array(c, float)
-                base[ax] += s > 0
-                for i in range(k):
-                    for j in range(k):
-                        quad = []
-                        for di, dj in ((0, 0), (1, 0), (1, 1), (0, 1)):
-                            p = base.copy()
-                            p[a1] += (i + di) / k
-                            p[a2] += (j + dj) / k
-                            quad.append(p)
-                        quads.append(quad)
-    pts = np.array(quads).reshape(-1, 3)
-    _, idx, inv = np.unique(np.round(pts * 2 * k).astype(np.int64), axis=0,
-                            return_index=True, return_inverse=True)
-    q, v = inv.reshape(-1, 4), pts[idx]
-    return v - v.mean(axis=0), np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
 
 
 def patch_errors(v, f, nu) -> dict:

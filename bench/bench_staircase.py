@@ -13,33 +13,20 @@ import sys
 import time
 
 import numpy as np
-import trimesh
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+# the same ~10k-triangle staircase as the mesh-collider bench (tread k at z = (k + 1) RISE
+# over x in [k DEPTH, (k + 1) DEPTH], rising along +x)
+from bench_mesh_collider import DEPTH, RISE, STEPS, staircase  # noqa: E402
 
 from elastic_anim.dynamics import ContactParams, MeshCollider, simulate  # noqa: E402
 from elastic_anim.dynamics.mesh_clip import MeshClip  # noqa: E402
 from elastic_anim.mesh import ElasticBody, icosphere  # noqa: E402
 
 RADIUS = 0.1
-STEPS, DEPTH, RISE, WIDTH = 20, 0.3, 0.15, 1.2
-TARGET_TRIANGLES = 10_000
 DURATION = 1.2
-
-
-def staircase() -> trimesh.Trimesh:
-    """Closed stairs rising along +x (tread k at z = (k + 1) RISE over x in [k DEPTH, (k + 1)
-    DEPTH]), uniformly subdivided to about TARGET_TRIANGLES triangles."""
-    boxes = []
-    for k in range(STEPS):
-        b = trimesh.creation.box(extents=[DEPTH * (STEPS - k), WIDTH, RISE * (k + 1)])
-        b.apply_translation([DEPTH * k + DEPTH * (STEPS - k) / 2, 0.0, RISE * (k + 1) / 2])
-        boxes.append(b)
-    m = trimesh.boolean.union(boxes, engine="manifold")
-    v, f = m.vertices, m.faces
-    while len(f) < TARGET_TRIANGLES:
-        v, f = trimesh.remesh.subdivide(v, f)
-    return trimesh.Trimesh(v, f)
 
 
 def main() -> dict:

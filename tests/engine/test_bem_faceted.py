@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from shapes import voxel_surface
 
 from elastic_anim.bem import ContactDeformer, ElastostaticBEM, assemble, clear_memory_cache
 
@@ -31,38 +32,6 @@ E = 2.0e6
 EPS = 1e-3 * np.array([[1.0, 0.3, 0.1], [0.3, -0.5, 0.2], [0.1, 0.2, 0.7]])
 CUBE = [(0, 0, 0)]
 L_PRISM = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]        # an L extruded by one cell: non-convex
-
-
-def voxel_surface(cells, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Closed outward surface of a union of unit cubes ``cells`` ((i, j, l) triples), each
-    cube face a k x k grid of squares split into two triangles; centred on the origin."""
-    cells = set(map(tuple, cells))
-    quads = []
-    for c in cells:
-        for ax in range(3):
-            for s in (-1, 1):
-                nb = list(c)
-                nb[ax] += s
-                if tuple(nb) in cells:
-                    continue
-                a1, a2 = ((ax + 1) % 3, (ax + 2) % 3) if s > 0 else ((ax + 2) % 3, (ax + 1) % 3)
-                base = np.array(c, float)
-                base[ax] += s > 0
-                for i in range(k):
-                    for j in range(k):
-                        corners = []
-                        for di, dj in ((0, 0), (1, 0), (1, 1), (0, 1)):
-                            p = base.copy()
-                            p[a1] += (i + di) / k
-                            p[a2] += (j + dj) / k
-                            corners.append(p)
-                        quads.append(corners)
-    pts = np.array(quads).reshape(-1, 3)
-    _, idx, inv = np.unique(np.round(pts * 2 * k).astype(np.int64), axis=0,
-                            return_index=True, return_inverse=True)
-    q = inv.reshape(-1, 4)
-    v = pts[idx]
-    return v - v.mean(axis=0), np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
 
 
 def stress(nu):

@@ -13,6 +13,7 @@ import sys
 import numpy as np
 import pytest
 import trimesh
+from derivatives import lockstep_and_central
 from scipy.spatial.transform import Rotation
 
 from elastic_anim import rotation as rot
@@ -350,22 +351,7 @@ def test_lockstep_members_on_a_mesh_give_the_derivatives_of_the_contact():
     q0 = rot.from_rotation_vector(np.array([0.3, 0.5, 0.2]))
     low = float((body.local_vertices @ rot.to_matrix(q0).T @ n).min())
     s = State(0.0, -low * n, np.array([1.5, 0, -2.5]), q0, np.array([0.0, 1.0, 0.0]))
-
-    def params(z):
-        return ContactParams(2e5 * np.exp(z[0]), 1.0 + z[1], friction=0.4 + z[2])
-
-    z, eps, h = np.zeros(3), 1e-6, 1e-2
-    members = [params(z)] + [params(z + eps * e) for e in np.eye(3)]
-    ends, ended = model.contact_batch(np.tile(model.row(s), (4, 1)), s.t, members, 0, 10.0)
-    assert ended
-
-    def out(e):
-        return np.concatenate([[e.t], e.x, e.v, e.omega])
-
-    lockstep = np.array([(out(ends[i + 1]) - out(ends[0])) / eps for i in range(3)]).T
-    central = np.array([(out(model.contact(s, params(z + h * e), 0, 10.0).end)
-                         - out(model.contact(s, params(z - h * e), 0, 10.0).end)) / (2 * h)
-                        for e in np.eye(3)]).T
+    lockstep, central = lockstep_and_central(model, s)
     scale = np.abs(central).max(axis=0)
     print("largest lockstep error / scale", float((np.abs(lockstep - central) / (scale + 1e-300)).max()))
     assert np.all(np.abs(lockstep - central) <= 0.02 * scale + 2e-4)

@@ -6,6 +6,7 @@ Bodies: a 642-vertex icosphere (r = 0.5 m, 1 kg) and trimesh boxes; SI units thr
 import numpy as np
 import pytest
 import trimesh
+from derivatives import lockstep_and_central
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
@@ -290,21 +291,6 @@ def test_rigid_lockstep_members_give_the_derivatives_of_the_contact():
     q0 = quat([0.3, 0.5, 0.2])
     s = State(0.0, np.array([0, 0, -model.lowest_height(np.zeros(3), q0)[0]]), np.array([1.5, 0, -2.5]),
               q0, np.array([0.0, 1.0, 0.0]))
-
-    def params(z):
-        return ContactParams(2e5 * np.exp(z[0]), 1.0 + z[1], friction=0.4 + z[2])
-
-    z, eps, h = np.zeros(3), 1e-6, 1e-2
-    members = [params(z)] + [params(z + eps * e) for e in np.eye(3)]
-    ends, ended = model.contact_batch(np.tile(model.row(s), (4, 1)), s.t, members, 0, 10.0)
-    assert ended
-
-    def out(e):
-        return np.concatenate([[e.t], e.x, e.v, e.omega])
-
-    lockstep = np.array([(out(ends[i + 1]) - out(ends[0])) / eps for i in range(3)]).T
-    central = np.array([(out(model.contact(s, params(z + h * e), 0, 10.0).end)
-                         - out(model.contact(s, params(z - h * e), 0, 10.0).end)) / (2 * h)
-                        for e in np.eye(3)]).T
+    lockstep, central = lockstep_and_central(model, s)
     scale = np.abs(central).max(axis=0)
     assert np.all(np.abs(lockstep - central) <= 0.02 * scale + 2e-4)
