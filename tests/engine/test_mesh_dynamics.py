@@ -355,3 +355,30 @@ def test_lockstep_members_on_a_mesh_give_the_derivatives_of_the_contact():
     scale = np.abs(central).max(axis=0)
     print("largest lockstep error / scale", float((np.abs(lockstep - central) / (scale + 1e-300)).max()))
     assert np.all(np.abs(lockstep - central) <= 0.02 * scale + 2e-4)
+
+
+def test_refit_reaches_markers_on_a_ramp_mesh():
+    """The refit on a mesh collider: markers of a run with other per-bounce constants down a
+    ramp mesh are reached, and the first bounce's stiffness is found again."""
+    from elastic_anim.dynamics import BounceModel, initial_state, run
+    from elastic_anim.refit import RefitOptions, refit
+
+    n = np.array([np.sin(0.15), 0.0, np.cos(0.15)])
+    v, f = icosphere(0.2, 2)
+    model = BounceModel(ElasticBody(v, f, mass=1.0), [quad([0, 0, 0], n, half=20.0)], G)
+    start = initial_state([0, 0, 0.8], [0.5, 0, 0], [1, 0, 0, 0], [0, 0, 0])
+    base, duration = ContactParams(2.5e5, 0.5), 2.4
+    original = run(model, start, base, [], duration)
+    assert len(original.contacts) >= 3
+    truth = [ContactParams(2.5e5 * k, r) for k, r in ((1.5, 0.3), (0.8, 0.9), (1.2, 0.4))]
+    other = run(model, start, base, truth, duration)
+    targets = {}
+    for c in other.contacts[:len(original.contacts)]:
+        targets[("start", c.index)] = c.start_position
+        if c.end_time is not None:
+            targets[("end", c.index)] = c.end_position
+    res = refit(model, start, base, [], duration, original, targets, RefitOptions(mode="sequential"))
+    worst = max(r["error"] for r in res.residuals) / res.bounce_length
+    print(f"refit on a ramp mesh: worst marker {worst:.1e} bounce lengths, kappa_0 {res.segments[0].kappa:.4g}")
+    assert worst < 1e-3, res.messages
+    assert res.segments[0].kappa == pytest.approx(truth[0].kappa, rel=0.02)
