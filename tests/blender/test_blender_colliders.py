@@ -280,3 +280,40 @@ def test_moving_a_collider_invalidates_the_bake_cache(ext, scene, monkeypatch):
     cube.location.x += 0.1                                  # (same distance below the ball)
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     assert calls == [1]                                     # a moved collider simulates again
+
+
+def test_the_refit_reaches_markers_on_a_ramp_collection(ext, scene):
+    """Markers moved to where other per-bounce constants put them, down a ramp collider:
+    the refit through the operator reaches them (within 1e-3 of a bounce)."""
+    from marker_helpers import baked_trajectory, empties, markers_of, mod
+
+    group = bpy.data.collections.new("Colliders")
+    scene.collection.children.link(group)
+    strip_object("Ramp", [(-3.0, 0.6), (3.0, 0.0)], group)
+    scene.frame_end = 36
+    obj = add_icosphere(location=(-2.0, 0.0, 1.4), radius=RADIUS, subdivisions=2, name="Ball")
+    s = obj.elastic_anim
+    s.collider_collection = group
+    s.initial_velocity = (0.8, 0.0, 0.0)
+    s.kappa, s.damping, s.deform, s.auto_refit = 1e5, 0.5, False, False
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    inputs, original = baked_trajectory(obj)
+    assert len(original.contacts) >= 2
+    eng = mod("elastic_anim")
+    model, start = mod("operators.refit.run").engine_setup(inputs)
+    other = eng.dynamics.run(model, start, inputs.contact,
+                             [eng.dynamics.ContactParams(1.4e5, 0.3), eng.dynamics.ContactParams(0.8e5, 0.9)],
+                             inputs.duration)
+    goal = markers_of(other)
+    m = empties(obj)
+    for key, pos in goal.items():
+        if key[0] != "launch" and key in m:
+            m[key].location = pos
+    bpy.context.view_layer.update()
+    s.refit_mode = 'SEQUENTIAL'
+    assert bpy.ops.elastic_anim.refit() == {'FINISHED'}
+    res = mod("operators.refit.run").last_result("Ball")
+    got = markers_of(res.trajectory)
+    worst = max(np.linalg.norm(got[k] - p) for k, p in goal.items() if k[0] != "launch" and k in got)
+    print(f"refit on a ramp collection: worst marker {worst / res.bounce_length:.1e} bounce lengths")
+    assert worst < 1e-3 * res.bounce_length
