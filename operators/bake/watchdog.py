@@ -17,10 +17,16 @@ after it returns, none can arrive.
 from __future__ import annotations
 
 import ctypes
+import sys
 import threading
 import time
 
 from ...elastic_anim.errors import SimulationError
+
+#: On Python 3.13 (Blender 5.1 and later) the asynchronous exception escaped a handler that
+#: caught it (seen in the Blender 5.2 and 5.3 tests), so there the budget is checked between
+#: phases only, as in the modal bake.
+ASYNC_RAISE_SAFE = sys.version_info < (3, 13)
 
 
 def budget_message(limit: float) -> str:
@@ -55,7 +61,7 @@ class Watchdog:
 
     def arm(self) -> None:
         """Start counting for the calling thread (the rest of the budget)."""
-        if not self.limit:
+        if not self.limit or not ASYNC_RAISE_SAFE:
             return
         remaining = max(self.limit - (time.perf_counter() - self.started), 0.0)
         with self._lock:

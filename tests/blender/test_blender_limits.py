@@ -113,6 +113,8 @@ STOP_SLACK = 4.0
 def test_time_budget_ends_one_long_contact(ext, scene, prefs):
     """A body resting on its floor for 1000 s is one contact phase of ~5e4 steps (a minute):
     the budget ends it from inside the phase, not at its end."""
+    if not mod("operators.bake.watchdog").ASYNC_RAISE_SAFE:
+        pytest.skip("Python 3.13: the watchdog is off, the budget is checked between phases")
     obj = ball("Ball", (0.0, 0.0, 1.0))                   # touching the floor: it rests
     obj.elastic_anim.use_scene_range = False
     obj.elastic_anim["frame_start"], obj.elastic_anim["frame_end"] = 1, 24_000
@@ -126,12 +128,21 @@ def test_time_budget_ends_one_long_contact(ext, scene, prefs):
     assert_same(before, scene_state())
 
 
-def test_watchdog_raises_in_its_thread_and_disarms():
+def test_watchdog_raises_in_its_thread_and_disarms(ext):
     watchdog_mod = mod("operators.bake.watchdog")
-    dog = watchdog_mod.Watchdog(0.2, time.perf_counter())
-    dog.arm()
-    t0 = time.perf_counter()
-    with pytest.raises(mod("elastic_anim.errors").SimulationError, match="0.2 s time budget"):
+    if not watchdog_mod.ASYNC_RAISE_SAFE:
+        dog = watchdog_mod.Watchdog(0.2, time.perf_counter())
+        dog.arm()                    # not armed on this Python: nothing arrives
+        time.sleep(0.4)
+        dog.disarm()
+        return
+    error = mod("elastic_anim.errors").SimulationError
+    # armed inside the block: the exception arrives at any bytecode after arm(), and a slow
+    # machine must not see it before pytest.raises is in place
+    with pytest.raises(error, match="0.2 s time budget"):
+        dog = watchdog_mod.Watchdog(0.2, time.perf_counter())
+        t0 = time.perf_counter()
+        dog.arm()
         while time.perf_counter() - t0 < 5.0:
             pass
     assert time.perf_counter() - t0 < 1.0
