@@ -25,6 +25,7 @@ import numpy as np
 from ..errors import ParameterError, SimulationError
 from ..mesh import mass_properties
 from .geometry import as_mesh, vertex_normals
+from .solver import check_field
 
 #: correct the volume only from this Poisson's ratio up (below it, the elastic volume change
 #: is the physics and is kept)
@@ -47,15 +48,6 @@ def _volume_centroid(x: np.ndarray, f: np.ndarray) -> tuple[float, np.ndarray]:
     det = np.einsum("ij,ij->i", a, np.cross(b, c))
     vol = det.sum() / 6.0
     return float(vol), (det @ (a + b + c)) / 24.0 / vol + origin
-
-
-def _check_points(values, n: int, name: str) -> np.ndarray:
-    a = np.asarray(values, dtype=np.float64)
-    if a.shape != (n, 3):
-        raise ParameterError(name, f"expected shape ({n}, 3), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ParameterError(name, "contains non-finite values")
-    return a
 
 
 def _check_planes(plane_point, plane_normal) -> tuple[np.ndarray, np.ndarray]:
@@ -96,7 +88,7 @@ def keep_volume(rest_vertices, faces, displaced_vertices, plane_point, plane_nor
     """
     rest, f = as_mesh(rest_vertices, faces)
     n = len(rest)
-    x = _check_points(displaced_vertices, n, "displaced_vertices")
+    x = check_field(displaced_vertices, n, "displaced_vertices")
     points, normals = _check_planes(plane_point, plane_normal)
     heights = x @ normals.T - np.einsum("kd,kd->k", points, normals)[None, :]    # (n, k)
     h = np.clip(heights.min(axis=1), 0.0, None)
