@@ -9,6 +9,7 @@ versions), ``transform`` (trajectory -> channels, numpy), ``progress``, ``select
 objects an operator works on).
 """
 
+from . import versioning
 from .bake import clear, operator
 from .gather import problem_edges
 from .markers import handler
@@ -22,7 +23,9 @@ CLASSES = (operator.CLASSES + clear.CLASSES + refit_operator.CLASSES + reset.CLA
 def register_handlers() -> None:
     """The depsgraph/undo/load handlers and the ui hooks (after the classes)."""
     handler.register()
+    versioning.register()
 
 
 def unregister_handlers() -> None:
+    versioning.unregister()
     handler.unregister()

@@ -22,7 +22,7 @@ import bpy
 
 from ..elastic_anim.dynamics import simulate as engine_simulate
 from ..elastic_anim.errors import CancelledError
-from ..ui.properties import stamp_contact_model
+from ..ui.properties import stamp_contact_model, stamp_defaults
 from . import bpy_io, transform
 from .bake import cache, record
 from .gather import collider
@@ -98,6 +98,7 @@ def write(obj: bpy.types.Object, inputs: BakeInputs, result: BakeResult) -> None
         if not record.is_live(obj):
             record.save(obj)
             record.note_enabled(obj)
+        stamp_defaults(obj.elastic_anim)      # after the note: Clear gives the old value back
         record.apply(obj, writer, location[0], quats[0])
     except BaseException:
         writer.discard()

@@ -108,6 +108,31 @@ def stamp_contact_model(settings) -> None:
         settings.bake.model_code = resolved_model_code(settings)
 
 
+def keep_made_with_defaults(settings) -> None:
+    """An object set up (enabled or baked) by an extension with older defaults
+    (``fields.DEFAULTS_VERSION``) keeps the base and per-bounce values it was made with: Blender
+    saves only the values that were set, so those left at the old defaults are stored as
+    such (directly, so no update callback marks a bounce edited). Then the object is stamped
+    with the current version. Objects never set up are left alone: they read today's defaults."""
+    if settings.defaults_version < fields.DEFAULTS_VERSION and (settings.enabled or settings.bake.baked):
+        _store_legacy_defaults(settings)
+
+
+def _store_legacy_defaults(settings) -> None:
+    for holder in (settings, *settings.segments):
+        for name, value in fields.LEGACY_DEFAULTS.items():
+            if holder.get(name) is None:
+                holder[name] = value
+    settings.defaults_version = fields.DEFAULTS_VERSION
+
+
+def stamp_defaults(settings) -> None:
+    """The bake sets an object up with today's defaults: record their version (objects set up
+    before already went through ``keep_made_with_defaults``)."""
+    keep_made_with_defaults(settings)
+    settings.defaults_version = fields.DEFAULTS_VERSION
+
+
 def _get_contact_model(self) -> int:
     return resolved_model_code(self)
 
@@ -119,9 +144,13 @@ def _set_contact_model(self, value: int) -> None:
 def _enabled_changed(self, context) -> None:
     """``enabled`` just changed: store the model the object read as before the change (it
     was ``not self.enabled``), so switching it does not switch the model."""
+    was_set_up = (not self.enabled) or self.bake.baked
     if stored_model_code(self) == MODEL_UNSET:
-        was_set_up = (not self.enabled) or self.bake.baked
         self.contact_model_code = MODEL_PAPER if was_set_up else MODEL_RIGID
+    if self.defaults_version < fields.DEFAULTS_VERSION:
+        if was_set_up:
+            _store_legacy_defaults(self)
+        self.defaults_version = fields.DEFAULTS_VERSION
 
 
 def _collider_poll(self, obj) -> bool:
@@ -141,6 +170,10 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         set=_set_contact_model,
         description="How the floor pushes back: Rigid (physical, the default) or Paper "
                     "(the paper's equation (1), for reproducing it)")
+    defaults_version: IntProperty(
+        default=0, min=0, options={'HIDDEN'},
+        description="Version of the defaults the object was set up with (0: an earlier "
+                    "extension; see keep_made_with_defaults)")
     contact_model_code: IntProperty(
         default=MODEL_UNSET, min=0, max=MODEL_PAPER, options={'HIDDEN'},
         description="Stored contact model (0: not chosen, read as Paper for objects the "

@@ -119,11 +119,15 @@ def restore(obj: bpy.types.Object) -> bool:
 
 #: ID properties of ours on ``Object.elastic_anim.bake`` (besides the RNA record).
 PREV_ENABLED = "prev_enabled"
+PREV_DEFAULTS = "prev_defaults_version"
 
 
 def note_enabled(obj) -> None:
-    """Before a first bake: remember ``enabled`` (the bake turns it on; Clear gives it back)."""
-    obj.elastic_anim.bake[PREV_ENABLED] = int(bool(obj.elastic_anim.enabled))
+    """Before a first bake: remember ``enabled`` and ``defaults_version`` (the bake turns the
+    one on and stamps the other; Clear gives both back)."""
+    settings = obj.elastic_anim
+    settings.bake[PREV_ENABLED] = int(bool(settings.enabled))
+    settings.bake[PREV_DEFAULTS] = int(settings.defaults_version)
 
 
 def reset_record(obj) -> None:
@@ -132,9 +136,12 @@ def reset_record(obj) -> None:
     settings = obj.elastic_anim
     record = settings.bake
     prev = record.get(PREV_ENABLED)
+    prev_defaults = record.get(PREV_DEFAULTS)
     with guard.writing():
         if prev is not None and bool(prev) != settings.enabled:
             settings.enabled = bool(prev)
+        if prev_defaults is not None and not settings.enabled:
+            settings.defaults_version = int(prev_defaults)
         names = set()
         for prop in record.bl_rna.properties:
             names.add(prop.identifier)

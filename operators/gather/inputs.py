@@ -18,6 +18,7 @@ from ...elastic_anim.dynamics import ContactParams
 from ...elastic_anim.errors import MeshError
 from ...elastic_anim.mesh import PROXY_PROBLEMS, ElasticBody
 from ...elastic_anim.physics_proxy import parts
+from ...ui.properties import keep_made_with_defaults
 from .. import bpy_io, transform
 from ..bake import record
 from . import checks, collider, proxy
@@ -138,7 +139,9 @@ def world_body(context, obj, m0: np.ndarray, mass: float) -> tuple[ElasticBody, 
 
 
 def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> BakeInputs:
-    """Read the object, its settings and the scene (changes nothing).
+    """Read the object, its settings and the scene (changes nothing, except that an object
+    set up by an extension with older defaults first stores the values it was made with:
+    ``ui.properties.keep_made_with_defaults``; a file opened does that on load already).
 
     Raises:
         BakeInputError: a setting or object that cannot be baked (``MeshInputError``: the
@@ -146,6 +149,7 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
     """
     checks.check_object(obj)
     settings = obj.elastic_anim
+    keep_made_with_defaults(settings)      # e.g. appended from an older file
     scene = context.scene
     first, last, fps = checks.frame_rate(obj, scene, settings)
     frames = np.arange(first, last + 1)

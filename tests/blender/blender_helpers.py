@@ -12,13 +12,23 @@ USER_DIR = os.environ["BLENDER_USER_RESOURCES"]  # set by conftest before bpy is
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def add_icosphere(location=(0.0, 0.0, 2.0), radius=1.0, subdivisions=2, name=None):
-    """Blender's own icosphere primitive, active and selected."""
+#: Contact damping R and friction mu of a lively ball (the extension's defaults before they
+#: became deader): many bounces in a short range, which the marker, refit and squash tests
+#: are written for. Tests of the defaults themselves pass ``lively=False``.
+LIVELY = {"damping": 1.0, "friction": 0.5}
+
+
+def add_icosphere(location=(0.0, 0.0, 2.0), radius=1.0, subdivisions=2, name=None, lively=True):
+    """Blender's own icosphere primitive, active and selected; ``lively``: with ``LIVELY``
+    contact constants set on it (else the extension's defaults)."""
     bpy.ops.mesh.primitive_ico_sphere_add(radius=radius, subdivisions=subdivisions,
                                           location=location)
     obj = bpy.context.active_object
     if name:
         obj.name = name
+    if lively:
+        for key, value in LIVELY.items():
+            setattr(obj.elastic_anim, key, value)
     return obj
 
 

@@ -109,14 +109,16 @@ def test_contacts_are_visible(ext, scene):
 
 
 def test_default_icosphere_bounces_softly(ext, scene):
-    obj = add_icosphere(location=(0.0, 0.0, 2.0))
+    """Blender's icosphere at the extension's defaults, dropped from 2 m: sinks about a tenth
+    of its radius, bounces visibly (back above 1.5 m) and a few times, and loses height."""
+    obj = add_icosphere(location=(0.0, 0.0, 2.0), lively=False)
     scene.frame_end = 250
     frames, com, verts, traj, _ = expected_motion(obj, scene)
     depth = -verts[:, :, 2].min()
     assert 0.08 < depth < 0.2
     assert len(traj.contacts) >= 3
     after_first = com[frames > frames[0] + 24 * traj.contacts[0].end_time, 2]
-    assert after_first.max() > 1.5         # visible bounce
+    assert 1.5 < after_first.max() < 1.95  # visible bounce, and energy lost
 
 
 def _snapshot(obj):

@@ -97,7 +97,7 @@ def test_unregister_and_register_again(ext, scene):
 def test_defaults(ext, scene):
     bpy.ops.mesh.primitive_ico_sphere_add()
     s = bpy.context.active_object.elastic_anim
-    assert s.mass == 1.0 and s.kappa == 1.0e4 and 0.0 < s.damping <= 2.0
+    assert s.mass == 1.0 and s.kappa == 1.0e4 and 0.0 < s.damping <= 10.0 and 0.0 < s.friction <= 0.5
     assert s.air_drag == 0.0 and s.collider is None and s.use_scene_range
     assert tuple(s.initial_velocity) == (0, 0, 0) and not s.bake.baked
     assert s.frame_range(scene) == (scene.frame_start, scene.frame_end)
