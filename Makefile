@@ -90,8 +90,9 @@ lint: venv             ## ruff (configured in ruff.toml); the first step of `mak
 	$(PY) -m ruff --version >/dev/null 2>&1 || $(PY) -m pip install --disable-pip-version-check -q -r requirements-lint.txt
 	$(PY) -m ruff check .
 
-demo: venv build       ## out/demo.blend and out/demo.png
+demo: venv build       ## out/demo.blend, demo.png, demo_refit.png; the rendered out/squash_strip.png
 	$(PY) tools/demo.py
+	$(PY) tools/demo_strip.py
 
 bench: venv
 	@for f in bench/*.py; do [ -e "$$f" ] || continue; echo "== $$f"; $(PY) "$$f" || exit 1; done
