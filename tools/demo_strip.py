@@ -145,9 +145,10 @@ def squash_depths(obj) -> dict[int, float]:
     return out
 
 
-def _use_nodes(idblock) -> None:
-    """Node shading on (``use_nodes`` is always on, and deprecated, from Blender 5.0)."""
-    if not getattr(idblock, "use_nodes", True):
+def _use_nodes(bpy, idblock) -> None:
+    """Node shading on: ``use_nodes`` before Blender 5.0; from 5.0 it is always on, and
+    reading it warns of its removal."""
+    if bpy.app.version < (5, 0, 0):
         idblock.use_nodes = True
 
 
@@ -155,7 +156,7 @@ def _node_material(bpy, name, color, checker=None):
     """A Principled material of ``color`` (RGBA); ``checker`` (second RGBA): a 0.5 m checker
     in object space, so the floor reads as a floor."""
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
-    _use_nodes(mat)
+    _use_nodes(bpy, mat)
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     bsdf = next(n for n in nodes if n.type == 'BSDF_PRINCIPLED')
     bsdf.inputs["Base Color"].default_value = color
@@ -189,7 +190,7 @@ def _look(bpy, scene, floor, bodies) -> int:
 
     world = scene.world or bpy.data.worlds.new("Strip World")
     scene.world = world
-    _use_nodes(world)
+    _use_nodes(bpy, world)
     bg = next(n for n in world.node_tree.nodes if n.type == 'BACKGROUND')
     bg.inputs["Color"].default_value = SKY
     bg.inputs["Strength"].default_value = 0.55
@@ -406,8 +407,6 @@ def main(argv=None) -> int:
         bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
                                                  enable_on_install=True)
         res = run(bpy, blend, out, demo.log)
-        for name, frames in res["picks"].items():
-            demo.log(f"{name}: frames {frames}")
         demo.log(f"Suzanne baked in {res['bake_seconds']:.1f} s; {res['tiles']} tiles rendered "
                  f"in {res['render_seconds']:.1f} s")
         demo.log(f"wrote {os.path.relpath(res['png'], demo.ROOT)} and "
