@@ -36,8 +36,9 @@ SQUASH_KEY = re.compile(r"^EA (-?\d{4,})$")
 CONTACTS = 2
 #: Tile size in pixels; 8 tiles of 240 px make a 1920 px wide strip that stays < 400 KB.
 TILE_PX = 240
-#: Cycles samples: with the denoiser 16 is clean on these diffuse scenes; without it (a bpy
-#: built without OpenImageDenoise) 48 keeps the noise down at ~3x the time.
+#: Cycles samples: with the denoiser 16 is clean on these diffuse scenes (~2.3 s a tile here,
+#: most of it the denoiser); without it (a Blender built without OpenImageDenoise) 48 samples
+#: take about as long, grainy but readable.
 SAMPLES_DENOISED = 16
 SAMPLES_RAW = 48
 #: The silhouettes without the squash only need their alpha: a few samples do.
@@ -345,7 +346,10 @@ def run(bpy, blend: str, out: str, log) -> dict:
     """
     bpy.ops.wm.open_mainfile(filepath=blend)
     scene = bpy.context.scene
-    ball, floor = bpy.data.objects["Ball"], bpy.data.objects["Floor"]
+    ball, floor = bpy.data.objects.get("Ball"), bpy.data.objects.get("Floor")
+    if ball is None or floor is None or scene.camera is None:
+        raise StripError(f"{blend} has no Ball, Floor or camera: it is not tools/demo.py's "
+                         "bake; run tools/demo.py (make demo) to make it")
     monkey = _add_suzanne(bpy, ball, floor)
     log("baking Suzanne through her physics proxy (an open mesh)")
     t0 = time.perf_counter()
