@@ -176,13 +176,11 @@ def _node_material(bpy, name, color, checker=None):
 def _look(bpy, scene, floor, bodies) -> int:
     """Cycles on the CPU at a few samples, materials, a sun and a sky; returns the samples."""
     import _cycles
-    scene.render.engine = 'CYCLES'
-    scene.cycles.device = 'CPU'
+    scene.render.engine, scene.cycles.device = 'CYCLES', 'CPU'
     denoise = bool(_cycles.with_openimagedenoise)
     scene.cycles.use_denoising = denoise
     scene.cycles.samples = SAMPLES_DENOISED if denoise else SAMPLES_RAW
-    scene.cycles.use_adaptive_sampling = True
-    scene.cycles.max_bounces = 4
+    scene.cycles.use_adaptive_sampling, scene.cycles.max_bounces = True, 4
     scene.render.resolution_x = scene.render.resolution_y = TILE_PX
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = 'PNG'
@@ -203,10 +201,10 @@ def _look(bpy, scene, floor, bodies) -> int:
         body.data.materials.append(_node_material(bpy, f"Strip {body.name}", COLORS[body.name]))
 
     sun = scene.objects.get("Sun")
-    if sun is None:
-        sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", type='SUN'))
+    if sun is None or sun.type != 'LIGHT':
+        sun = bpy.data.objects.new("Strip Sun", bpy.data.lights.new("Strip Sun", type='SUN'))
         scene.collection.objects.link(sun)
-    sun.data.energy = 2.6
+    sun.data.type, sun.data.energy = 'SUN', 2.6
     sun.data.angle = math.radians(4.0)
     # from the camera's side (-y), high and from the left: lit faces, the shadow under the body
     sun.rotation_euler = (math.radians(35.0), 0.0, math.radians(-35.0))
@@ -248,9 +246,8 @@ def _framing(bpy, scene, body, picks):
         for p in (p for p in picks if p.contact == k):
             scene.frame_set(p.frame)
             boxes.append(_extent(bpy, body))
-        lo = min(b[0][0] for b in boxes)
-        hi = max(b[1][0] for b in boxes)
-        top = max(b[1][2] for b in boxes)
+        lo, hi, top = (min(b[0][0] for b in boxes), max(b[1][0] for b in boxes),
+                       max(b[1][2] for b in boxes))
         centres[k] = 0.5 * (lo + hi)
         side = max(side, hi - lo, top / (1.0 - VIEW_BELOW))
     return centres, VIEW_MARGIN * side, float(body.matrix_world.translation[1])
@@ -259,13 +256,10 @@ def _framing(bpy, scene, body, picks):
 def _place_camera(cam, x, y, side) -> None:
     """Level camera (verticals stay vertical, the horizon at eye height just above the
     floor); the lens shift lifts the square view of ``side`` m to start VIEW_BELOW under it."""
-    tan_half = 0.5 * cam.data.sensor_width / cam.data.lens
-    distance = 0.5 * side / tan_half
+    distance = 0.5 * side * cam.data.lens / (0.5 * cam.data.sensor_width)
     cam.location = (x, y - distance, CAM_HEIGHT)
-    cam.rotation_euler = (0.5 * math.pi, 0.0, 0.0)
-    centre_z = side * (0.5 - VIEW_BELOW)
-    cam.data.shift_x = 0.0
-    cam.data.shift_y = (centre_z - CAM_HEIGHT) / side
+    cam.rotation_euler = (0.5 * math.pi, 0.0, 0.0)       # level, looking along +y
+    cam.data.shift_x, cam.data.shift_y = 0.0, (side * (0.5 - VIEW_BELOW) - CAM_HEIGHT) / side
 
 
 def _render_body(bpy, scene, cam, floor, body, picks, folder) -> list[tuple[str, str | None]]:
