@@ -142,6 +142,7 @@ class VIEW3D_PT_elastic_anim_squash(ElasticPanel, bpy.types.Panel):
         col.prop(settings, "poisson_ratio")
         col.prop(settings, "youngs_modulus")
         col.prop(settings, "bem_nodes")
+        col.prop(settings, "squash_storage")
         state = settings.bake
         if state.baked and state.squash_frames:
             col.label(text=f"{state.squash_frames} squash frames, peak "

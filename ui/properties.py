@@ -124,6 +124,44 @@ def _enabled_changed(self, context) -> None:
         self.contact_model_code = MODEL_PAPER if was_set_up else MODEL_RIGID
 
 
+#: ``squash_storage_code`` values: not chosen yet, then the ``squash_storage`` items.
+STORAGE_UNSET = 0
+STORAGE_FRAMES = 1
+STORAGE_COMPACT = 2
+STORAGE_ITEMS = (
+    ('COMPACT', "Compact", "Per-frame keys on a hidden cage of a few thousand nodes that "
+     "deforms the mesh (Surface Deform); falls back to Frames where the cage cannot hold "
+     "the squash to 0.1% of the body size", STORAGE_COMPACT),
+    ('FRAMES', "Frames", "One full shape key 'EA <frame>' per contact frame on the mesh "
+     "(largest files; what FBX and glTF export)", STORAGE_FRAMES),
+)
+
+
+def resolved_storage_code(settings) -> int:
+    """The squash storage of ``settings``: the stored code, else FRAMES for an object baked
+    before the setting existed (Blender reads the missing code as 0: it keeps the keys it
+    had), else COMPACT. The squash stamps the code it bakes with (``stamp_storage``)."""
+    code = settings.squash_storage_code
+    if code != STORAGE_UNSET:
+        return code
+    return STORAGE_FRAMES if settings.bake.baked else STORAGE_COMPACT
+
+
+def stamp_storage(settings, code: int) -> None:
+    """Store ``code`` (what a bake resolved before it marked the object baked) unless a
+    storage is stored already."""
+    if settings.squash_storage_code == STORAGE_UNSET:
+        settings.squash_storage_code = code
+
+
+def _get_storage(self) -> int:
+    return resolved_storage_code(self)
+
+
+def _set_storage(self, value: int) -> None:
+    self.squash_storage_code = value
+
+
 def _collider_poll(self, obj) -> bool:
     """Only mesh objects other than the body itself can be colliders."""
     return obj.type == 'MESH' and obj != self.id_data
@@ -235,6 +273,19 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         name="BEM Nodes", default=800, min=20, max=4000, soft_min=100, soft_max=2000,
         description="Node budget of the surface the elasticity is solved on (finer meshes get "
                     "a coarser proxy); more is finer and slower")
+    # How the squash is stored (``operators/squash/``): see STORAGE_ITEMS and the module doc.
+    squash_storage: EnumProperty(
+        name="Storage", items=STORAGE_ITEMS, get=_get_storage, set=_set_storage,
+        description="Where the squash is saved: Compact (keys on a hidden cage of ours that "
+                    "deforms the mesh, several times smaller files) or Frames (a full shape "
+                    "key per contact frame on the mesh, for FBX / glTF export)")
+    squash_storage_code: IntProperty(
+        default=STORAGE_UNSET, min=0, max=STORAGE_COMPACT, options={'HIDDEN'},
+        description="Stored squash storage (0: not chosen, read as Frames for objects baked "
+                    "before the setting existed)")
+    squash_cage: PointerProperty(
+        type=bpy.types.Object, options={'HIDDEN'},
+        description="The hidden cage object of a Compact squash (ours: Clear removes it)")
     # The physics body of a mesh that is not a closed solid (open, holed, loose parts).
     physics_proxy: EnumProperty(
         name="Physics Body", default='AUTO',

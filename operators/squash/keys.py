@@ -1,12 +1,15 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The squash on the mesh: shape keys ``EA <frame>`` and the curves that key their values.
 
-* ``write`` puts the offsets of a ``SquashBake`` on the mesh as shape keys ``EA <frame>``
-  (relative to the basis; a ``Basis`` is created when the mesh has none) and keys their
-  values 0/1/0 around their own frame (CONSTANT). Those F-curves go into the Key's own action
-  when it has one (the user's keys, e.g. a "Smile", keep playing beside ours), else into an
-  action of ours.
-* ``clear`` removes only what ``write`` created (record: ``Object.elastic_anim.bake``).
+* ``write`` puts a ``SquashBake`` on the object. Compact (the bake brings a ``cage``): the
+  keys go on a hidden cage of ours deforming the mesh (``proxy_keys``); when that cannot hold
+  the squash, or in Frames, the offsets go on the mesh as shape keys ``EA <frame>`` (relative
+  to the basis; a ``Basis`` is created when the mesh has none). Either way their values are
+  LINEAR hats 0/1/0 around their own frame (``hats``). On the mesh, those F-curves go into
+  the Key's own action when it has one (the user's keys, e.g. a "Smile", keep playing beside
+  ours), else into an action of ours.
+* ``clear`` removes only what ``write`` created (record: ``Object.elastic_anim.bake`` and
+  ``squash_cage``).
 """
 
 from __future__ import annotations
@@ -19,19 +22,14 @@ import numpy as np
 
 import bpy
 
+from ...ui.properties import STORAGE_COMPACT, STORAGE_FRAMES, stamp_storage
 from .. import bpy_io
-from .compute import LAST_TIMINGS, SquashBake
+from . import proxy_keys
+from .compute import KEY_PATTERN, LAST_TIMINGS, SquashBake
+from .hats import GROUP_NAME, KEY_PREFIX, key_name, write_hats
 
-KEY_PREFIX = "EA "
 BASIS_NAME = "Basis"
 ACTION_SUFFIX = " Squash"
-GROUP_NAME = "Elastic Squash"
-#: ``EA 0012``: our keys (a user key called e.g. ``EA smile`` is not ours).
-KEY_PATTERN = re.compile(r"^EA -?\d{4,}$")
-
-
-def key_name(frame: int) -> str:
-    return f"{KEY_PREFIX}{int(frame):04d}"
 
 
 def is_ours(key_block) -> bool:
@@ -71,18 +69,18 @@ def _remove_our_curves(channels) -> None:
 
 
 def _write_curves(channels, frames) -> None:
-    """One CONSTANT curve per frame: 0 on the frames before and after, 1 on its own frame."""
+    """One LINEAR hat curve per frame (``hats.write_hats``) in ``channels``."""
     if bpy_io.is_slotted():
         group = channels.groups.get(GROUP_NAME) or channels.groups.new(GROUP_NAME)
-    for frame in frames:
-        path = f'key_blocks["{key_name(frame)}"].value'
-        if bpy_io.is_slotted():
+
+        def new_fcurve(path):
             fc = channels.fcurves.new(path, index=0)
             fc.group = group
-        else:
-            fc = channels.fcurves.new(path, index=0, action_group=GROUP_NAME)
-        bpy_io.write_keys(fc, np.array([frame - 1, frame, frame + 1]), np.array([0.0, 1.0, 0.0]),
-                          interpolation='CONSTANT')
+            return fc
+    else:
+        def new_fcurve(path):
+            return channels.fcurves.new(path, index=0, action_group=GROUP_NAME)
+    write_hats(new_fcurve, frames)
 
 
 def _host_action(key, record):
@@ -188,13 +186,51 @@ def _curve_action(obj, key, record):
     return host
 
 
+#: Why the last Compact bake of an object was written as Frames (object name -> reason).
+FALLBACKS: dict = {}
+
+
 def write(obj, inputs, bake: SquashBake | None) -> None:
-    """Replace our shape keys and their curves by ``bake`` (None or no frames: remove them)."""
+    """Replace our squash by ``bake`` (None or no frames: remove it): on a cage of ours when
+    the bake brings one (Compact) and it holds the squash, else as shape keys on the mesh."""
+    settings, record = obj.elastic_anim, obj.elastic_anim.bake
     if bake is None or len(bake.frames) == 0:
+        if bake is not None:
+            stamp_storage(settings, bake.storage)
+        elif record.squash_frames and proxy_keys.cage_of(obj) is None:
+            stamp_storage(settings, STORAGE_FRAMES)    # Deform off on an old Frames squash
+        else:
+            stamp_storage(settings, STORAGE_COMPACT)   # no squash of ours: the default
         clear(obj)
         return
-    record = obj.elastic_anim.bake
+    stamp_storage(settings, bake.storage)      # resolved before the bake marked it baked
     t0 = time.perf_counter()
+    FALLBACKS.pop(obj.name, None)
+    reason = bake.fallback
+    if bake.cage is not None:
+        with _object_mode(obj):
+            _clear_frames(obj)
+            reason = proxy_keys.write(obj, bake)
+        if not reason:
+            _record(record, bake)
+            LAST_TIMINGS["write"] = time.perf_counter() - t0
+            return
+    if reason:
+        FALLBACKS[obj.name] = reason
+    proxy_keys.clear(obj)
+    _write_frames(obj, bake)
+    _record(record, bake)
+    LAST_TIMINGS["write"] = time.perf_counter() - t0
+
+
+def _record(record, bake) -> None:
+    record.squash_frames, record.proxy_nodes = len(bake.frames), bake.proxy_nodes
+    record.peak_pressure = bake.peak_pressure
+
+
+def _write_frames(obj, bake: SquashBake) -> None:
+    """One shape key per contact frame on the mesh, keyed by LINEAR hats."""
+    record = obj.elastic_anim.bake
     mesh = obj.data
     n = len(mesh.vertices)
     with _object_mode(obj):
@@ -223,15 +259,11 @@ def write(obj, inputs, bake: SquashBake | None) -> None:
         _write_curves(channels, bake.frames)
         record.shape_action_name = host.name
         mesh.update()
-    record.squash_frames, record.proxy_nodes = len(bake.frames), bake.proxy_nodes
-    record.peak_pressure = bake.peak_pressure
-    LAST_TIMINGS["write"] = time.perf_counter() - t0
 
 
-def clear(obj) -> bool:
-    """Remove our shape keys, their curves (an action of ours goes, the Key's previous one
-    comes back) and the Basis if we created it and no other key remains. Returns True if
-    anything was removed."""
+def _clear_frames(obj) -> bool:
+    """Remove our shape keys on the mesh, their curves (an action of ours goes, the Key's
+    previous one comes back) and the Basis if we created it and no other key remains."""
     record = obj.elastic_anim.bake
     mesh = obj.data
     key = mesh.shape_keys if mesh is not None else None
@@ -252,15 +284,37 @@ def clear(obj) -> bool:
             mesh.update()
     else:
         _clear_curves(None, record)
-    record.basis_created, record.squash_frames = False, 0
-    record.peak_pressure, record.proxy_nodes = 0.0, 0
+    record.basis_created = False
     return bool(removed) or had_action
 
 
+def clear(obj) -> bool:
+    """Remove everything of our squash: the shape keys on the mesh and their curves
+    (``_clear_frames``), or the cage, its mesh, keys and action and the modifier
+    (``proxy_keys.clear``). Returns True if anything was removed."""
+    record = obj.elastic_anim.bake
+    with _object_mode(obj):
+        removed = proxy_keys.clear(obj)
+    removed = _clear_frames(obj) or removed
+    record.squash_frames = 0
+    record.peak_pressure, record.proxy_nodes = 0.0, 0
+    FALLBACKS.pop(obj.name, None)
+    return removed
+
+
 def summary(obj) -> str:
-    """``; squash 12 frames, peak pressure 35.2 kPa`` (empty without squash)."""
+    """``; squash 12 frames, peak pressure 35.2 kPa (800 BEM nodes; compact: 12770-node
+    cage)`` (empty without squash)."""
     record = obj.elastic_anim.bake
     if not obj.elastic_anim.deform or record.squash_frames == 0:
         return ""
+    cage = proxy_keys.cage_of(obj)
+    if cage is not None:
+        storage = f"compact: {len(cage.data.vertices)}-node cage"
+    elif obj.name in FALLBACKS:
+        storage = f"frames: {FALLBACKS[obj.name]}"
+    else:
+        storage = "frames"
     return (f"; squash {record.squash_frames} frames, peak pressure "
-            f"{record.peak_pressure / 1000.0:.3g} kPa ({record.proxy_nodes} BEM nodes)")
+            f"{record.peak_pressure / 1000.0:.3g} kPa ({record.proxy_nodes} BEM nodes; "
+            f"{storage})")
