@@ -71,20 +71,14 @@ def clear(obj) -> bool:
 def _new_cage(obj, points: np.ndarray, faces: np.ndarray):
     """The cage object: (c, 3) mesh-space nodes, (f, 3) triangles; hidden, parented."""
     mesh = bpy.data.meshes.new(cage_name(obj))
-    mesh.vertices.add(len(points))
-    mesh.vertices.foreach_set("co", points.astype(np.float32).ravel())
-    mesh.loops.add(3 * len(faces))
-    mesh.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
-    mesh.polygons.add(len(faces))
-    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(faces), 3, dtype=np.int32))
-    mesh.polygons.foreach_set("loop_total", np.full(len(faces), 3, dtype=np.int32))
+    mesh.from_pydata(points.tolist(), [], faces.tolist())
     mesh.update()
-    mesh.validate()
     cage = bpy.data.objects.new(cage_name(obj), mesh)
     for collection in obj.users_collection:
         collection.objects.link(cage)
     cage.parent = obj
     cage.matrix_parent_inverse.identity()          # its space is the mesh's own
+    cage.matrix_world = obj.matrix_world           # already there for the bind
     cage.hide_viewport = cage.hide_render = cage.hide_select = True
     cage.display_type = 'WIRE'
     return cage
@@ -98,6 +92,8 @@ def _bind(obj, cage) -> bool:
         obj.modifiers.move(len(obj.modifiers) - 1, 0)   # on the base mesh, before the user's
     with bpy.context.temp_override(object=obj, active_object=obj):
         bpy.ops.object.surfacedeform_bind(modifier=mod.name)
+    # the bind happens at the next evaluation: now, while the cage is at rest (no keys yet)
+    bpy.context.evaluated_depsgraph_get().update()
     return bool(mod.is_bound)
 
 
@@ -130,10 +126,12 @@ def _check(obj, cage, rest, offsets, frames) -> float:
         for i in picked:
             kb = blocks[key_name(frames[i])]
             kb.value = 1.0
+            cage.data.update()                   # tag the cage: the value alone may not
             depsgraph = bpy.context.evaluated_depsgraph_get()
             depsgraph.update()
             evaluated = obj.evaluated_get(depsgraph).data
             kb.value = 0.0
+            cage.data.update()
             if len(evaluated.vertices) != n:
                 return float("inf")
             co = np.empty(3 * n, dtype=np.float32)
