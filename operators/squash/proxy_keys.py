@@ -39,23 +39,35 @@ def cage_name(obj) -> str:
 
 
 def cage_of(obj):
-    """Our cage object of ``obj`` (None without a Compact squash)."""
+    """Our cage object of ``obj`` (None without a Compact squash). A copy of the body (Shift
+    D) points at the original's cage, parented to the original: not its own, never removed
+    through it."""
     cage = obj.elastic_anim.squash_cage
-    return cage if cage is not None and cage.type == 'MESH' else None
+    return cage if cage is not None and cage.type == 'MESH' and cage.parent == obj else None
+
+
+def _is_a_cage(target) -> bool:
+    """``target`` is the cage of some body (of this one or, copied with it, of another)."""
+    parent = target.parent if target is not None else None
+    return parent is not None and parent.elastic_anim.squash_cage == target
 
 
 def _our_modifiers(obj, cage) -> list:
-    return [m for m in obj.modifiers if m.type == 'SURFACE_DEFORM' and cage is not None
-            and m.target == cage]
+    """Surface Deform modifiers on ``obj`` targeting our cage, or named ours and targeting
+    another body's cage (copied with the body) or nothing (the cage deleted by hand)."""
+    return [m for m in obj.modifiers if m.type == 'SURFACE_DEFORM' and (
+        (cage is not None and m.target == cage) or (m.name.startswith(MODIFIER_NAME) and (
+            m.target is None or _is_a_cage(m.target))))]
 
 
 def clear(obj) -> bool:
     """Remove our modifier, cage, its mesh and action. True if anything was removed."""
     cage = cage_of(obj)
-    if cage is None:
-        return False
-    for mod in _our_modifiers(obj, cage):
+    orphans = _our_modifiers(obj, cage)
+    for mod in orphans:
         obj.modifiers.remove(mod)
+    if cage is None:
+        return bool(orphans)
     mesh = cage.data
     key = mesh.shape_keys
     action = key.animation_data.action if key is not None and key.animation_data else None

@@ -20,6 +20,22 @@ def drop_ball(subdivisions=4, location=(0.0, 0.0, 2.0), name="Ball", velocity=(0
     return obj
 
 
+#: 40962 vertices and a 600-node proxy: large enough for a Compact cage (refined twice, under
+#: a quarter of the mesh); smaller test balls are written as Frames whatever the setting
+BIG_SUBDIVISIONS = 7
+BIG_NODES = 600
+
+
+def big_ball(rolling: bool, name="Big"):
+    """A 40962-vertex ball dropped (rolling: thrown with spin) onto the floor, soft contact."""
+    obj = add_icosphere(location=(0.0, 0.0, 1.6), subdivisions=BIG_SUBDIVISIONS, name=name)
+    s = obj.elastic_anim
+    s.poisson_ratio, s.bem_nodes, s.kappa = NU, BIG_NODES, 2.0e4
+    s.initial_velocity = (1.5, 0.0, 0.0) if rolling else (0.0, 0.0, 0.0)
+    s.initial_angular_velocity = (0.0, 8.0, 0.0) if rolling else (0.0, 0.0, 0.0)
+    return obj
+
+
 def ea_names(obj):
     key = obj.data.shape_keys
     return [kb.name for kb in key.key_blocks if EA.match(kb.name)] if key is not None else []

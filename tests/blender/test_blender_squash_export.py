@@ -1,4 +1,10 @@
-"""The squash survives the FBX, glTF and Alembic exporters (installed extension)."""
+"""The squash survives the FBX, glTF and Alembic exporters (installed extension).
+
+Frames storage: FBX and glTF carry one blend shape / morph target per contact frame and its
+weights; Alembic the evaluated (squashed) mesh. Compact storage: Alembic still gets the
+squashed mesh; FBX and glTF get no squash (it lives on our hidden cage, not exported with
+the selected body) and no stray shape keys.
+"""
 
 import json
 import os
@@ -9,7 +15,7 @@ import pytest
 import bpy
 
 from blender_helpers import baked_world_vertices
-from squash_helpers import FLOOR_TOL, drop_ball, ea_names, key_fcurves, key_offsets, rigid_residual
+from squash_helpers import FLOOR_TOL, big_ball, drop_ball, ea_names, key_fcurves, key_offsets, rigid_residual
 
 
 @pytest.fixture
@@ -25,6 +31,22 @@ def baked_ball(ext, scene):
     obj.select_set(True)
     bpy.context.view_layer.objects.active = obj
     return obj, frames, baked, ea_names(obj)
+
+
+@pytest.fixture
+def compact_ball(ext, scene):
+    """A ball baked in Compact storage: (obj, frames, baked world vertices)."""
+    for module in ("io_scene_fbx", "io_scene_gltf2"):
+        bpy.ops.preferences.addon_enable(module=module)
+    obj = big_ball(False)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert obj.elastic_anim.squash_cage is not None
+    frames = np.arange(1, 49)
+    baked = baked_world_vertices(obj, scene, frames)
+    bpy.ops.object.select_all(action='DESELECT')
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    return obj, frames, baked
 
 
 def weight_grid(curves, names, frames):
@@ -125,3 +147,34 @@ def test_alembic_export_is_squashed(baked_ball, scene, tmp_path):
     assert max(residual) > 5e-3                           # squashed, not the rest shape moved
     assert max(rigid_residual(read[0], read[i]) for i in range(len(frames))
                if i not in contact) < 1e-5
+
+
+def test_alembic_export_of_compact_is_squashed(compact_ball, scene, tmp_path):
+    obj, frames, baked = compact_ball
+    path = str(tmp_path / "compact.abc")
+    assert bpy.ops.wm.alembic_export(filepath=path, start=int(frames[0]), end=int(frames[-1]),
+                                     selected=True, as_background_job=False) == {'FINISHED'}
+    before = {o.name for o in bpy.data.objects}
+    assert bpy.ops.wm.alembic_import(filepath=path, as_background_job=False) == {'FINISHED'}
+    (imported,) = [o for o in new_objects(before) if o.type == 'MESH']   # the body, no cage
+    obj.hide_viewport = True
+    read = baked_world_vertices(imported, scene, frames)
+    assert np.abs(read - baked).max() < 1e-5
+    assert max(rigid_residual(read[0], read[i]) for i in range(len(frames))) > 5e-3
+
+
+def test_fbx_and_gltf_of_compact_carry_no_squash(compact_ball, tmp_path):
+    obj, _, _ = compact_ball
+    fbx = str(tmp_path / "compact.fbx")
+    assert bpy.ops.export_scene.fbx(filepath=fbx, use_selection=True, object_types={'MESH'},
+                                    use_mesh_modifiers=False, bake_anim=True) == {'FINISHED'}
+    with open(fbx, "rb") as fh:
+        data = fh.read()
+    assert b"EA 0" not in data and obj.elastic_anim.squash_cage.name.encode() not in data
+    gltf = str(tmp_path / "compact.gltf")
+    assert bpy.ops.export_scene.gltf(
+        filepath=gltf, export_format='GLTF_SEPARATE', use_selection=True, export_morph=True,
+        export_animations=True) == {'FINISHED'}
+    with open(gltf) as fh:
+        meshes = json.load(fh)["meshes"]
+    assert len(meshes) == 1 and all("targets" not in p for p in meshes[0]["primitives"])

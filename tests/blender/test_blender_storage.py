@@ -13,23 +13,11 @@ import pytest
 
 import bpy
 
-from blender_helpers import add_icosphere, baked_world_vertices
-from squash_helpers import NU, ea_names
+from blender_helpers import add_icosphere, baked_world_vertices, world_vertices_evaluated
+from squash_helpers import NU, big_ball, ea_names
 
-#: 40962 vertices: large enough for a cage (a quarter of the mesh at most) refined twice
-BIG_SUBDIVISIONS = 7
-BIG_NODES = 600
 SIZE_TOL = 1e-3
 FRAMES = np.arange(1, 49)
-
-
-def big_ball(rolling: bool, name="Big"):
-    obj = add_icosphere(location=(0.0, 0.0, 1.6), subdivisions=BIG_SUBDIVISIONS, name=name)
-    s = obj.elastic_anim
-    s.poisson_ratio, s.bem_nodes, s.kappa = NU, BIG_NODES, 2.0e4
-    s.initial_velocity = (1.5, 0.0, 0.0) if rolling else (0.0, 0.0, 0.0)
-    s.initial_angular_velocity = (0.0, 8.0, 0.0) if rolling else (0.0, 0.0, 0.0)
-    return obj
 
 
 def size_of(obj):
@@ -74,6 +62,7 @@ def test_compact_matches_frames_and_blends_subframes(ext, scene, rolling):
     blocks = cage.data.shape_keys.key_blocks
     assert blocks[f"EA {pair:04d}"].value == pytest.approx(0.75, abs=1e-6)
     assert blocks[f"EA {pair + 1:04d}"].value == pytest.approx(0.25, abs=1e-6)
+    compact_sub = world_vertices_evaluated(obj)
 
     obj.elastic_anim.squash_storage = 'FRAMES'
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
@@ -89,6 +78,8 @@ def test_compact_matches_frames_and_blends_subframes(ext, scene, rolling):
     key = obj.data.shape_keys.key_blocks
     assert key[f"EA {pair:04d}"].value == pytest.approx(0.75, abs=1e-6)
     assert key[f"EA {pair + 1:04d}"].value == pytest.approx(0.25, abs=1e-6)
+    sub_err = np.linalg.norm(world_vertices_evaluated(obj) - compact_sub, axis=1).max()
+    assert sub_err / size_of(obj) < SIZE_TOL, sub_err
     scene.frame_set(frames[-1], subframe=0.5)                     # the last one: to the basis
     assert key[f"EA {frames[-1]:04d}"].value == pytest.approx(0.5, abs=1e-6)
 
