@@ -46,7 +46,7 @@ def main(argv=None) -> dict:
     s.initial_velocity, s.initial_angular_velocity = (1.5, 0.0, 0.0), (0.0, 3.0, 0.0)
     s.kappa, s.poisson_ratio = SOFT_KAPPA, 0.49
     out = {"benchmark": "storage", "blender": bpy.app.version_string,
-           "vertices": len(obj.data.vertices), "frames": args.frames, "kappa": SOFT_KAPPA,
+           "vertices": len(obj.data.vertices), "frame_count": args.frames, "kappa": SOFT_KAPPA,
            "load_average_start": [round(x, 2) for x in os.getloadavg()]}
     with tempfile.TemporaryDirectory() as folder:
         for storage in ("COMPACT", "FRAMES"):
@@ -58,6 +58,7 @@ def main(argv=None) -> dict:
                 "bake_s": round(time.perf_counter() - t0, 1),
                 "contact_frames": int(s.bake.squash_frames),
                 "cage_nodes": len(cage.data.vertices) if cage is not None else 0,
+                "summary": ext.keys.summary(obj),
                 "blend_mb": saved_mb(folder, storage.lower() + ".blend")}
         s.deform = False
         assert bpy.ops.elastic_anim.bake() == {'FINISHED'}

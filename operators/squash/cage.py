@@ -1,13 +1,15 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The storage cage of a Compact squash: geometry only (numpy, no Blender data).
 
-The cage is the BEM proxy refined by 1-to-4 subdivision, its nodes laid onto the user's
-mesh (each node moves to its closest point on it). A node then has barycentric weights on
-the mesh's triangles, so the squash of the mesh (its offsets, clamp onto the floor included)
-is sampled at the cage nodes exactly where they sit, and Blender's Surface Deform carries the
-cage's shape back to every vertex. Why refined: the BEM proxy itself (a few hundred nodes)
-misses the contact rim by ~1-2e-3 of the body size (see bench/bench_storage.py); refining
-twice brings it under 1e-3 on meshes large enough to profit from a cage at all.
+The cage is the BEM proxy refined by 1-to-4 subdivision, its nodes laid onto the user's mesh
+(each node moves to its closest point on it): a few thousand nodes. The mesh's squash (its
+offsets, the clamp onto the floor included) is sampled at the cage nodes, and every vertex of
+the mesh is bound to the cage triangle closest to it (three node indices and barycentric
+weights): the Compact squash of a vertex is the weighted sum of its three nodes' offsets.
+``build_cage`` measures that against the Frames offsets at every frame and refines once more
+(or gives up: Frames) until it is within ``STORAGE_TOL`` of the body size. Measured
+(bench/bench_storage.py notes): the unrefined proxy misses the contact rim by ~1.2e-3 of the
+body size, refined once by <= 4.7e-4, twice by <= 2.6e-4.
 """
 
 from __future__ import annotations
@@ -15,30 +17,29 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import scipy.sparse as sp
 
 from ...elastic_anim.bem import interpolation_matrix
 
+#: every frame of a Compact squash within this fraction of the body size of the Frames one
+STORAGE_TOL = 1e-3
 #: a cage larger than this share of the mesh's vertices saves too little: Frames instead
 MAX_CAGE_SHARE = 0.25
-#: at most this many 1-to-4 refinements of the BEM proxy (each multiplies the nodes by ~4)
-MAX_LEVELS = 2
-#: fewer refinements than this miss the contact rim (the unrefined proxy: ~1.5e-3 of the
-#: body size): the mesh is then too small for a cage, Frames instead
-MIN_LEVELS = 1
+#: refinements of the BEM proxy tried, in this order (each multiplies the nodes by ~4; the
+#: unrefined proxy misses the contact rim: see the module docstring)
+LEVELS = (1, 2)
 
 
 @dataclasses.dataclass
 class Cage:
-    """The cage of one mesh (plain arrays)."""
+    """The cage of one mesh and the binding of the mesh to it (plain arrays)."""
 
-    faces: np.ndarray            # (f, 3) int64 triangles of the cage
-    weights: sp.csr_matrix       # (c, n) barycentric weights of the cage nodes on the mesh
+    points: np.ndarray           # (c, 3) float64 cage nodes, mesh space [m]
+    faces: np.ndarray            # (f, 3) int64 cage triangles
+    offsets: np.ndarray          # (k, c, 3) float32 the squash at the nodes, mesh space [m]
+    index: np.ndarray            # (n, 3) int32 the three nodes each mesh vertex follows
+    weight: np.ndarray           # (n, 3) float32 their barycentric weights (rows sum to 1)
+    error: float                 # largest miss of the Frames offsets / body size, all frames
     levels: int                  # refinements of the BEM proxy
-
-    def points(self, vertices: np.ndarray) -> np.ndarray:
-        """(c, 3) cage nodes for the mesh's (n, 3) vertices (or offsets), same frame/units."""
-        return np.asarray(self.weights @ np.asarray(vertices, dtype=np.float64))
 
 
 def subdivide(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -55,34 +56,58 @@ def subdivide(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.n
     return np.concatenate([v, 0.5 * (v[edges[:, 0]] + v[edges[:, 1]])]), out
 
 
-def cage_levels(proxy_nodes: int, proxy_faces: int, mesh_vertices: int) -> int:
-    """Refinements for a cage within ``MAX_CAGE_SHARE`` of the mesh, or 0 (no cage: Frames).
+def _binding(weights) -> tuple[np.ndarray, np.ndarray]:
+    """(n, c) barycentric csr (<= 3 entries a row) -> (n, 3) indices, (n, 3) weights."""
+    w = weights.tocsr()
+    w.sort_indices()
+    n = w.shape[0]
+    index = np.zeros((n, 3), dtype=np.int32)
+    weight = np.zeros((n, 3), dtype=np.float32)
+    counts = np.diff(w.indptr)
+    for slot in range(3):
+        has = counts > slot
+        pos = w.indptr[:-1][has] + slot
+        index[has, slot] = w.indices[pos]
+        weight[has, slot] = w.data[pos]
+    return index, weight
 
-    A closed triangle mesh with e edges and f faces gains e nodes and 4x faces per level
-    (e = 3f / 2)."""
-    nodes, faces, best = proxy_nodes, proxy_faces, 0
-    for level in range(1, MAX_LEVELS + 1):
-        nodes, faces = nodes + faces * 3 // 2, faces * 4
-        if nodes > MAX_CAGE_SHARE * mesh_vertices:
-            break
-        best = level
-    return best if best >= MIN_LEVELS else 0
 
-
-def build_cage(proxy_vertices, proxy_faces, mesh_vertices, mesh_triangles) -> Cage | None:
-    """The cage of a mesh, or None when the mesh is too small for one to pay.
+def build_cage(proxy_vertices, proxy_faces, body_vertices, mesh_vertices, mesh_triangles,
+               offsets) -> tuple[Cage | None, str]:
+    """The cage of a mesh and its error, or (None, why not).
 
     Args:
-        proxy_vertices: (p, 3) BEM proxy nodes, in the frame of ``mesh_vertices`` [m].
+        proxy_vertices: (p, 3) BEM proxy nodes, in the frame of ``body_vertices`` [m].
         proxy_faces: (q, 3) its triangles.
-        mesh_vertices: (n, 3) the user's mesh [m]; mesh_triangles: (t, 3) its triangulation.
+        body_vertices: (n, 3) the mesh's vertices in that frame (a rigid motion of the next).
+        mesh_vertices: (n, 3) the mesh's vertices in its own space [m].
+        mesh_triangles: (t, 3) the mesh's triangulation.
+        offsets: (k, n, 3) the Frames squash, mesh space [m].
     """
     pv = np.asarray(proxy_vertices, dtype=np.float64)
     pf = np.asarray(proxy_faces, dtype=np.int64)
-    levels = cage_levels(len(pv), len(pf), len(mesh_vertices))
-    if levels == 0:
-        return None
-    for _ in range(levels):
-        pv, pf = subdivide(pv, pf)
-    weights = interpolation_matrix(mesh_vertices, mesh_triangles, pv)
-    return Cage(faces=pf, weights=sp.csr_matrix(weights), levels=levels)
+    rest = np.asarray(mesh_vertices, dtype=np.float64)
+    size = float(np.linalg.norm(np.ptp(rest, axis=0))) or 1.0
+    level, why = 0, "the mesh is too small for a cage to save space"
+    for wanted in LEVELS:
+        while level < wanted:
+            pv, pf = subdivide(pv, pf)
+            level += 1
+        if len(pv) > MAX_CAGE_SHARE * len(rest):
+            break
+        # nodes onto the mesh (closest points; barycentric, so the same in either space)
+        sample = interpolation_matrix(body_vertices, mesh_triangles, pv).tocsr()
+        points = np.asarray(sample @ rest)
+        bind = interpolation_matrix(points, pf, rest).tocsr()
+        cage_offsets = np.empty((len(offsets), len(points), 3), dtype=np.float32)
+        error = 0.0
+        for i, frame in enumerate(offsets):
+            cage_offsets[i] = sample @ frame
+            miss = np.asarray(bind @ cage_offsets[i].astype(np.float64)) - frame
+            error = max(error, float(np.sqrt(np.einsum("ij,ij->i", miss, miss).max())) / size)
+        if error <= STORAGE_TOL:
+            index, weight = _binding(bind)
+            return Cage(points=points, faces=pf, offsets=cage_offsets, index=index,
+                        weight=weight, error=error, levels=level), ""
+        why = f"the cage misses the squash by {error:.2g} of the body size"
+    return None, why

@@ -16,7 +16,6 @@ frames.
 from __future__ import annotations
 
 import dataclasses
-import re
 import time
 from collections import OrderedDict
 
@@ -27,8 +26,8 @@ import bpy
 from ...elastic_anim.bem import Squash, build_proxy, cached_proxy, check_material, proxy_key
 from ...elastic_anim.errors import CancelledError
 from ...elastic_anim.mesh import ElasticBody, FollowerBody
-from .. import bpy_io
 from ...ui.properties import STORAGE_COMPACT, STORAGE_FRAMES, resolved_storage_code
+from .. import bpy_io
 from ..gather.errors import BakeInputError
 from . import disk_cache
 from .cage import Cage, build_cage
@@ -41,8 +40,6 @@ SHIFT_TOLERANCE = 1e-9
 #: (proxy key, E, nu) -> Squash (its interpolation matrix and compliance), newest last.
 _SQUASH_MEMORY: "OrderedDict[tuple, Squash]" = OrderedDict()
 SQUASH_MEMORY_ENTRIES = 2
-#: ``EA 0012``: our keys (a user key called e.g. ``EA smile`` is not ours).
-KEY_PATTERN = re.compile(r"^EA -?\d{4,}$")
 #: Seconds of each stage of the last ``compute``/``write`` (for bench/bench_bake.py).
 LAST_TIMINGS: dict = {}
 
@@ -56,7 +53,7 @@ class SquashBake:
     peak_pressure: float         # Pa
     proxy_nodes: int
     storage: int = STORAGE_FRAMES    # the ``squash_storage`` code resolved when the bake began
-    cage: Cage | None = None     # Compact: the cage to write the keys on (None: Frames)
+    cage: Cage | None = None     # Compact: the cage and binding to write (None: Frames)
     fallback: str = ""           # why a Compact bake is written as Frames ('' when it is not)
 
 
@@ -144,13 +141,10 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     body = unshifted_body(obj, inputs) if render is None else inputs.body
     folder = disk_cache.cache_folder()
     budget = int(settings.bem_nodes)
-    storage, fallback = resolved_storage_code(settings), ""
-    key = obj.data.shape_keys
-    if storage == STORAGE_COMPACT and key is not None and any(
-            kb != key.reference_key and not KEY_PATTERN.match(kb.name) for kb in key.key_blocks):
-        # Surface Deform puts every vertex where the cage says: it would hide the user's keys
-        fallback = "the mesh has shape keys of its own"
-    triangles = bpy_io.mesh_triangles(obj.data) if storage == STORAGE_COMPACT else None
+    storage = resolved_storage_code(settings)
+    compact = storage == STORAGE_COMPACT
+    triangles = bpy_io.mesh_triangles(obj.data) if compact else None
+    rest = bpy_io.mesh_vertices(obj.data) if compact else None
     # Blender data read: from here on only the engine (the modal bake's worker thread).
     if progress is not None and progress(0.0):
         raise CancelledError("squash cancelled")
@@ -167,13 +161,10 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     to_local = np.linalg.inv(m0[:3, :3]).T
     for frame_offsets in offsets:
         frame_offsets[...] = frame_offsets.astype(np.float64) @ to_local
-    cage = None
-    if storage == STORAGE_COMPACT and not fallback and len(indices):
-        # cage and mesh in the body frame (centred): the same barycentric weights hold in the
-        # mesh's own space, where the cage is written
-        cage = build_cage(squash.proxy_local, squash.proxy_faces, squash.render_local, triangles)
-        if cage is None:
-            fallback = "the mesh is too small for a cage to save space"
+    cage, fallback = None, ""
+    if compact and len(indices):
+        cage, fallback = build_cage(squash.proxy_local, squash.proxy_faces, squash.render_local,
+                                    rest, triangles, offsets)
     disk_cache.prune_cache(folder)
     LAST_TIMINGS.update(proxy=t1 - t0, precompute=t2 - t1, frames=t3 - t2,
                         contact_frames=len(indices), offsets=time.perf_counter() - t3)

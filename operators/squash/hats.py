@@ -8,12 +8,16 @@ next to the first or last one blends it with the rest shape.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from .. import bpy_io
 
 KEY_PREFIX = "EA "
 GROUP_NAME = "Elastic Squash"
+#: ``EA 0012``: our keys (a user key called e.g. ``EA smile`` is not ours).
+KEY_PATTERN = re.compile(r"^EA -?\d{4,}$")
 
 
 def key_name(frame: int) -> str:

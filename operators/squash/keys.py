@@ -25,8 +25,8 @@ import bpy
 from ...ui.properties import STORAGE_COMPACT, STORAGE_FRAMES, stamp_storage
 from .. import bpy_io
 from . import proxy_keys
-from .compute import KEY_PATTERN, LAST_TIMINGS, SquashBake
-from .hats import GROUP_NAME, KEY_PREFIX, key_name, write_hats
+from .compute import LAST_TIMINGS, SquashBake
+from .hats import GROUP_NAME, KEY_PATTERN, KEY_PREFIX, key_name, write_hats
 
 BASIS_NAME = "Basis"
 ACTION_SUFFIX = " Squash"
@@ -186,8 +186,9 @@ def _curve_action(obj, key, record):
     return host
 
 
-#: Why the last Compact bake of an object was written as Frames (object name -> reason).
-FALLBACKS: dict = {}
+#: How the last bake of an object was stored, for its report (object name -> words): the
+#: Compact squash's error, or why a Compact bake was written as Frames.
+STORAGE_NOTES: dict = {}
 
 
 def write(obj, inputs, bake: SquashBake | None) -> None:
@@ -205,18 +206,20 @@ def write(obj, inputs, bake: SquashBake | None) -> None:
         return
     stamp_storage(settings, bake.storage)      # resolved before the bake marked it baked
     t0 = time.perf_counter()
-    FALLBACKS.pop(obj.name, None)
+    STORAGE_NOTES.pop(obj.name, None)
     reason = bake.fallback
     if bake.cage is not None:
         with _object_mode(obj):
             _clear_frames(obj)
             reason = proxy_keys.write(obj, bake)
         if not reason:
+            STORAGE_NOTES[obj.name] = (f"within {bake.cage.error:.1e} of the body size of "
+                                       "Frames")
             _record(record, bake)
             LAST_TIMINGS["write"] = time.perf_counter() - t0
             return
     if reason:
-        FALLBACKS[obj.name] = reason
+        STORAGE_NOTES[obj.name] = f"not Compact: {reason}"
     proxy_keys.clear(obj)
     _write_frames(obj, bake)
     _record(record, bake)
@@ -298,23 +301,20 @@ def clear(obj) -> bool:
     removed = _clear_frames(obj) or removed
     record.squash_frames = 0
     record.peak_pressure, record.proxy_nodes = 0.0, 0
-    FALLBACKS.pop(obj.name, None)
+    STORAGE_NOTES.pop(obj.name, None)
     return removed
 
 
 def summary(obj) -> str:
-    """``; squash 12 frames, peak pressure 35.2 kPa (800 BEM nodes; compact: 12770-node
-    cage)`` (empty without squash)."""
+    """``; squash 12 frames, peak pressure 35.2 kPa (800 BEM nodes; compact: 3194-node
+    cage, within 4.1e-04 of the body size of Frames)`` (empty without squash)."""
     record = obj.elastic_anim.bake
     if not obj.elastic_anim.deform or record.squash_frames == 0:
         return ""
     cage = proxy_keys.cage_of(obj)
-    if cage is not None:
-        storage = f"compact: {len(cage.data.vertices)}-node cage"
-    elif obj.name in FALLBACKS:
-        storage = f"frames: {FALLBACKS[obj.name]}"
-    else:
-        storage = "frames"
+    storage = f"compact: {len(cage.data.vertices)}-node cage" if cage is not None else "frames"
+    if obj.name in STORAGE_NOTES:
+        storage += f", {STORAGE_NOTES[obj.name]}"
     return (f"; squash {record.squash_frames} frames, peak pressure "
             f"{record.peak_pressure / 1000.0:.3g} kPa ({record.proxy_nodes} BEM nodes; "
             f"{storage})")

@@ -1,11 +1,11 @@
 """Squash storage (``Object.elastic_anim.squash_storage``) through the installed extension.
 
-Compact: keys on a hidden cage of ours that deforms the mesh by Surface Deform; Frames: a
-full key per contact frame on the mesh. Every frame of a Compact bake is within 1e-3 of the
+Compact: keys on a hidden cage of ours that moves the mesh through a geometry-nodes modifier
+(the binding in point attributes); Frames: a full key per contact frame on the mesh. Every frame of a Compact bake is within 1e-3 of the
 body size of the Frames bake (a rolling and a straight drop); subframes blend neighbouring
 shapes in both; save/reload keeps it; Clear removes exactly what it made; rebake replaces;
-undo goes back; objects baked before the setting read as Frames; small meshes and meshes with
-their own shape keys are written as Frames.
+undo goes back; objects baked before the setting read as Frames; small meshes are written as
+Frames; the user's own shape keys keep working under a Compact squash.
 """
 
 import numpy as np
@@ -26,15 +26,18 @@ def size_of(obj):
     return float(np.linalg.norm(np.ptp(co.reshape(-1, 3), axis=0)))
 
 
+ATTRIBUTES = {"ea_cage_a", "ea_cage_b", "ea_cage_c", "ea_cage_w"}
+
+
 def ours(obj):
     """(cage, our modifiers on obj)."""
     cage = obj.elastic_anim.squash_cage
-    return cage, [m for m in obj.modifiers if m.type == 'SURFACE_DEFORM' and m.target == cage]
+    return cage, [m for m in obj.modifiers if m.type == 'NODES' and m.name == "EA Squash"]
 
 
 def inventory():
     return {kind: sorted(i.name for i in getattr(bpy.data, kind))
-            for kind in ("objects", "meshes", "actions", "shape_keys")}
+            for kind in ("objects", "meshes", "actions", "shape_keys", "node_groups")}
 
 
 def contact_frames(obj):
@@ -51,7 +54,8 @@ def test_compact_matches_frames_and_blends_subframes(ext, scene, rolling):
     cage, mods = ours(obj)
     assert cage is not None and len(mods) == 1 and obj.modifiers[0] == mods[0]
     assert cage.parent == obj and cage.hide_viewport and cage.hide_render and cage.hide_select
-    assert ea_names(obj) == [] and obj.data.shape_keys is None      # nothing on the mesh
+    assert ea_names(obj) == [] and obj.data.shape_keys is None      # no keys on the mesh
+    assert ATTRIBUTES <= set(obj.data.attributes.keys())           # the binding
     assert len(obj.data.vertices) >= 4 * len(cage.data.vertices)
     frames = contact_frames(obj)
     assert len(frames) >= 4
@@ -67,7 +71,8 @@ def test_compact_matches_frames_and_blends_subframes(ext, scene, rolling):
     obj.elastic_anim.squash_storage = 'FRAMES'
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     cage, mods = ours(obj)
-    assert cage is None and not [m for m in obj.modifiers if m.type == 'SURFACE_DEFORM']
+    assert cage is None and len(mods) == 0 and len(obj.modifiers) == 0
+    assert not ATTRIBUTES & set(obj.data.attributes.keys())
     assert [int(n[3:]) for n in ea_names(obj)] == frames
     full = baked_world_vertices(obj, scene, FRAMES)
     moved = np.abs(full - full[:1] - (full[:, :1] - full[:1, :1])).max()
@@ -101,7 +106,7 @@ def test_compact_save_reload_clear_rebake_undo(ext, scene, tmp_path):
     # rebake: replaced, not added
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     assert len([o for o in bpy.data.objects if o.name.startswith("EA ")]) == 1
-    assert len([m for m in obj.modifiers if m.type == 'SURFACE_DEFORM']) == 1
+    assert len(ours(obj)[1]) == 1 and len(bpy.data.node_groups) == 1
     assert np.array_equal(baked_world_vertices(obj, scene, FRAMES), baked)
     # save / reload
     path = str(tmp_path / "compact.blend")
@@ -117,6 +122,7 @@ def test_compact_save_reload_clear_rebake_undo(ext, scene, tmp_path):
     assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
     assert inventory() == with_ball
     assert [m.name for m in obj.modifiers] == ["User Subsurf"]
+    assert not ATTRIBUTES & set(obj.data.attributes.keys())
     assert [m.name for m in bpy.data.objects["Cube"].modifiers] == ["Mine"]
     assert set(before["objects"]) < set(inventory()["objects"])
 
@@ -152,16 +158,41 @@ def test_old_bakes_read_as_frames_and_small_meshes_stay_frames(ext, scene):
     assert small.data.shape_keys is None
 
 
-def test_user_shape_keys_keep_frames(ext, scene):
+def test_user_shape_keys_play_under_compact(ext, scene):
     obj = big_ball(False)
     obj.shape_key_add(name="Basis", from_mix=False)
     smile = obj.shape_key_add(name="Smile", from_mix=False)
-    smile.value = 0.5
+    co = np.empty(3 * len(obj.data.vertices), dtype=np.float32)
+    smile.data.foreach_get("co", co)
+    co[2::3] += 0.05                                            # the whole ball 5 cm up
+    smile.data.foreach_set("co", co)
+    smile.value = 0.0
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-    assert obj.elastic_anim.squash_cage is None
-    assert len(ea_names(obj)) >= 2 and "Smile" in obj.data.shape_keys.key_blocks
+    assert obj.elastic_anim.squash_cage is not None
+    assert [kb.name for kb in obj.data.shape_keys.key_blocks] == ["Basis", "Smile"]
+    frame = contact_frames(obj)[0]
+    scene.frame_set(frame)
+    without = world_vertices_evaluated(obj)
+    smile.value = 1.0
+    with_smile = world_vertices_evaluated(obj)
+    shift = obj.matrix_world.to_3x3() @ __import__("mathutils").Vector((0, 0, 0.05))
+    assert np.abs(with_smile - without - np.array(shift)).max() < 1e-5   # the key adds on top
+    smile.value = 0.0
     assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
     assert [kb.name for kb in obj.data.shape_keys.key_blocks] == ["Basis", "Smile"]
+    assert not ATTRIBUTES & set(obj.data.attributes.keys()) and len(obj.modifiers) == 0
+
+
+def test_attributes_of_the_user_are_never_overwritten(ext, scene):
+    obj = big_ball(False)
+    mine = obj.data.attributes.new("ea_cage_w", 'FLOAT_VECTOR', 'POINT')
+    mine.data.foreach_set("vector", np.full(3 * len(obj.data.vertices), 7.0, dtype=np.float32))
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert obj.elastic_anim.squash_cage is None and len(ea_names(obj)) >= 2   # Frames instead
+    assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
+    values = np.empty(3 * len(obj.data.vertices), dtype=np.float32)
+    obj.data.attributes["ea_cage_w"].data.foreach_get("vector", values)
+    assert np.all(values == 7.0)
 
 
 def test_bad_storage_value_is_refused(ext, scene):
