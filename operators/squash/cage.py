@@ -7,9 +7,11 @@ offsets, the clamp onto the floor included) is sampled at the cage nodes, and ev
 the mesh is bound to the cage triangle closest to it (three node indices and barycentric
 weights): the Compact squash of a vertex is the weighted sum of its three nodes' offsets.
 ``build_cage`` measures that against the Frames offsets at every frame and refines once more
-(or gives up: Frames) until it is within ``STORAGE_TOL`` of the body size. Measured
-(bench/bench_storage.py notes): the unrefined proxy misses the contact rim by ~1.2e-3 of the
-body size, refined once by <= 4.7e-4, twice by <= 2.6e-4.
+(or gives up: Frames) until it is within ``STORAGE_TOL`` of the body size. Measured on
+icospheres of 41k and 164k vertices (800-node proxy, five poses): the unrefined proxy misses
+the contact rim by up to 1.2e-3 of the body size, refined once by 4.7e-4, twice by 2.6e-4;
+the 97k-vertex UV sphere of bench/bench_storage.py (thin triangles at its poles) needs two
+refinements (9.4e-4).
 """
 
 from __future__ import annotations

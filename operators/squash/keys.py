@@ -220,7 +220,8 @@ def write(obj, inputs, bake: SquashBake | None) -> None:
             return
     if reason:
         STORAGE_NOTES[obj.name] = f"not Compact: {reason}"
-    proxy_keys.clear(obj)
+    with _object_mode(obj):
+        proxy_keys.clear(obj)
     _write_frames(obj, bake)
     _record(record, bake)
     LAST_TIMINGS["write"] = time.perf_counter() - t0
