@@ -1,17 +1,19 @@
 """Squash storage (``Object.elastic_anim.squash_storage``) through the installed extension.
 
 Compact: keys on a hidden cage of ours that moves the mesh through a geometry-nodes modifier
-(the binding in point attributes); Frames: a full key per contact frame on the mesh. Every frame of a Compact bake is within 1e-3 of the
-body size of the Frames bake (a rolling and a straight drop); subframes blend neighbouring
-shapes in both; save/reload keeps it; Clear removes exactly what it made; rebake replaces;
-undo goes back; objects baked before the setting read as Frames; small meshes are written as
-Frames; the user's own shape keys keep working under a Compact squash.
-"""
+(the binding in point attributes); Frames: a full key per contact frame on the mesh. Every
+frame of a Compact bake is within 1e-3 of the body size of the Frames bake (a rolling and a
+straight drop); subframes blend neighbouring shapes in both; save/reload keeps it; Clear
+removes exactly what it made; rebake replaces; undo goes back; objects baked before the
+setting read as Frames; small meshes are written as Frames; the user's own shape keys keep
+working under a Compact squash."""
 
 import numpy as np
 import pytest
 
 import bpy
+
+from mathutils import Vector
 
 from blender_helpers import add_icosphere, baked_world_vertices, world_vertices_evaluated
 from squash_helpers import NU, big_ball, ea_names
@@ -175,7 +177,7 @@ def test_user_shape_keys_play_under_compact(ext, scene):
     without = world_vertices_evaluated(obj)
     smile.value = 1.0
     with_smile = world_vertices_evaluated(obj)
-    shift = obj.matrix_world.to_3x3() @ __import__("mathutils").Vector((0, 0, 0.05))
+    shift = obj.matrix_world.to_3x3() @ Vector((0.0, 0.0, 0.05))
     assert np.abs(with_smile - without - np.array(shift)).max() < 1e-5   # the key adds on top
     smile.value = 0.0
     assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
@@ -200,3 +202,16 @@ def test_bad_storage_value_is_refused(ext, scene):
     with pytest.raises(TypeError):
         obj.elastic_anim.squash_storage = 'SOMETHING'
     assert obj.elastic_anim.squash_storage == 'COMPACT'
+
+
+def test_compact_bake_in_edit_mode(ext, scene):
+    obj = big_ball(False)
+    bpy.ops.object.mode_set(mode='EDIT')
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert obj.mode == 'EDIT'
+    bpy.ops.object.mode_set(mode='OBJECT')                # the edit mesh kept our attributes
+    assert obj.elastic_anim.squash_cage is not None
+    assert ATTRIBUTES <= set(obj.data.attributes.keys())
+    weights = np.empty(3 * len(obj.data.vertices), dtype=np.float32)
+    obj.data.attributes["ea_cage_w"].data.foreach_get("vector", weights)
+    assert np.allclose(weights.reshape(-1, 3).sum(axis=1), 1.0, atol=1e-5)
