@@ -130,8 +130,8 @@ STORAGE_FRAMES = 1
 STORAGE_COMPACT = 2
 STORAGE_ITEMS = (
     ('COMPACT', "Compact", "Per-frame keys on a hidden cage of a few thousand nodes that "
-     "deforms the mesh (Surface Deform); falls back to Frames where the cage cannot hold "
-     "the squash to 0.1% of the body size", STORAGE_COMPACT),
+     "moves the mesh (a geometry-nodes modifier); Frames where the cage cannot hold the "
+     "squash to 0.1% of the body size or the mesh is too small for it to pay", STORAGE_COMPACT),
     ('FRAMES', "Frames", "One full shape key 'EA <frame>' per contact frame on the mesh "
      "(largest files; what FBX and glTF export)", STORAGE_FRAMES),
 )
@@ -273,7 +273,7 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         name="BEM Nodes", default=800, min=20, max=4000, soft_min=100, soft_max=2000,
         description="Node budget of the surface the elasticity is solved on (finer meshes get "
                     "a coarser proxy); more is finer and slower")
-    # How the squash is stored (``operators/squash/``): see STORAGE_ITEMS and the module doc.
+    # How the squash is stored (``operators/squash/``): see resolved_storage_code.
     squash_storage: EnumProperty(
         name="Storage", items=STORAGE_ITEMS, get=_get_storage, set=_set_storage,
         description="Where the squash is saved: Compact (keys on a hidden cage of ours that "

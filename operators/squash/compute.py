@@ -4,7 +4,8 @@
 ``compute`` reads the settings, then (touching no Blender data any more: it may run in the
 bake's worker thread once it has called ``progress``) runs the engine's ``Squash`` on the
 bake's inputs and trajectory. It changes nothing, so a failure or a cancel leaves the object
-as it was. The result is one mesh-local offset per contact frame.
+as it was. The result is one mesh-local offset per contact frame and, in Compact storage,
+the cage those offsets are stored on (``cage.build_cage``, its error measured on every frame).
 
 Offsets: the engine's displacements ``d`` are in the body frame (world orientation at the
 first frame); the object's world matrix is ``T(x) R T(-com0) M0``, so the mesh-local offset is
