@@ -2,10 +2,11 @@
 """The storage cage of a Compact squash: geometry only (numpy, no Blender data).
 
 The cage is the BEM proxy refined by 1-to-4 subdivision, its nodes laid onto the user's mesh
-(each node moves to its closest point on it): a few thousand nodes. The mesh's squash (its
-offsets, the clamp onto the floor included) is sampled at the cage nodes, and every vertex of
-the mesh is bound to the cage triangle closest to it (three node indices and barycentric
-weights): the Compact squash of a vertex is the weighted sum of its three nodes' offsets.
+(each node moves to its closest point on it): a few thousand nodes. Every vertex of the
+mesh is bound to the cage triangle closest to it (three node indices and barycentric
+weights): the Compact squash of a vertex is the weighted sum of its three nodes' offsets,
+which are fitted per frame to the mesh's squash (its offsets, the clamp onto the floor
+included) by least squares.
 ``build_cage`` measures that against the Frames offsets at every frame and refines once more
 (or gives up: Frames) until it is within ``STORAGE_TOL`` of the body size. Measured on
 icospheres of 41k and 164k vertices (800-node proxy, five poses): the unrefined proxy misses
@@ -19,6 +20,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import factorized
 
 from ...elastic_anim.bem import interpolation_matrix
 
@@ -29,6 +32,9 @@ MAX_CAGE_SHARE = 0.25
 #: refinements of the BEM proxy tried, in this order (each multiplies the nodes by ~4; the
 #: unrefined proxy misses the contact rim: see the module docstring)
 LEVELS = (1, 2)
+#: weight of the sampled node offsets against the fit through the binding (a vertex's row
+#: of the binding has squared weights summing to 1/3..1; several vertices per node)
+FIT_HOLD = 1e-2
 
 
 @dataclasses.dataclass
@@ -74,6 +80,26 @@ def _binding(weights) -> tuple[np.ndarray, np.ndarray]:
     return index, weight
 
 
+def _fitted(sample, bind, offsets, size: float) -> tuple[np.ndarray, float]:
+    """Node offsets (k, c, 3) float32 and their largest miss / ``size`` over all frames.
+
+    Per frame, the least-squares fit of the mesh's offsets through the binding, held near the
+    offsets sampled at the nodes (``FIT_HOLD``: nodes no vertex follows keep those): the
+    sampled offsets alone miss the kink at the contact rim ~1.5 times more.
+    """
+    normal = (bind.T @ bind + FIT_HOLD * sp.identity(bind.shape[1], format="csc")).tocsc()
+    solve = factorized(normal)
+    out = np.empty((len(offsets), bind.shape[1], 3), dtype=np.float32)
+    error = 0.0
+    for i, frame in enumerate(offsets):
+        frame = frame.astype(np.float64)
+        rhs = bind.T @ frame + FIT_HOLD * (sample @ frame)
+        out[i] = np.column_stack([solve(np.ascontiguousarray(rhs[:, j])) for j in range(3)])
+        miss = np.asarray(bind @ out[i].astype(np.float64)) - frame
+        error = max(error, float(np.sqrt(np.einsum("ij,ij->i", miss, miss).max())) / size)
+    return out, error
+
+
 def build_cage(proxy_vertices, proxy_faces, body_vertices, mesh_vertices, mesh_triangles,
                offsets) -> tuple[Cage | None, str]:
     """The cage of a mesh and its error, or (None, why not).
@@ -101,12 +127,7 @@ def build_cage(proxy_vertices, proxy_faces, body_vertices, mesh_vertices, mesh_t
         sample = interpolation_matrix(body_vertices, mesh_triangles, pv).tocsr()
         points = np.asarray(sample @ rest)
         bind = interpolation_matrix(points, pf, rest).tocsr()
-        cage_offsets = np.empty((len(offsets), len(points), 3), dtype=np.float32)
-        error = 0.0
-        for i, frame in enumerate(offsets):
-            cage_offsets[i] = sample @ frame
-            miss = np.asarray(bind @ cage_offsets[i].astype(np.float64)) - frame
-            error = max(error, float(np.sqrt(np.einsum("ij,ij->i", miss, miss).max())) / size)
+        cage_offsets, error = _fitted(sample, bind, offsets, size)
         if error <= STORAGE_TOL:
             index, weight = _binding(bind)
             return Cage(points=points, faces=pf, offsets=cage_offsets, index=index,
