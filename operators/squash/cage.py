@@ -8,11 +8,12 @@ weights): the Compact squash of a vertex is the weighted sum of its three nodes'
 which are fitted per frame to the mesh's squash (its offsets, the clamp onto the floor
 included) by least squares.
 ``build_cage`` measures that against the Frames offsets at every frame and refines once more
-(or gives up: Frames) until it is within ``STORAGE_TOL`` of the body size. Measured on
-icospheres of 41k and 164k vertices (800-node proxy, five poses): the unrefined proxy misses
-the contact rim by up to 1.2e-3 of the body size, refined once by 4.7e-4, twice by 2.6e-4;
-the 97k-vertex UV sphere of bench/bench_storage.py (thin triangles at its poles) needs two
-refinements (9.4e-4).
+(or gives up: Frames) until it is within ``STORAGE_TOL`` of the body size. Measured on a
+41k-vertex icosphere (800-node proxy, five poses; sampled offsets / least squares): the
+unrefined proxy misses by 1.2e-3 / 7.5e-4 of the body size, refined once by 4.7e-4 / 4.1e-4,
+twice by 2.6e-4 / 1.7e-4. The deep, soft squash of bench/bench_storage.py (97k-vertex UV
+sphere) came within 9.1e-4 with one refinement and least squares; with sampled offsets it
+needed two refinements or failed.
 """
 
 from __future__ import annotations
