@@ -4,7 +4,8 @@
 ``compute`` reads the settings, then (touching no Blender data any more: it may run in the
 bake's worker thread once it has called ``progress``) runs the engine's ``Squash`` on the
 bake's inputs and trajectory. It changes nothing, so a failure or a cancel leaves the object
-as it was. The result is one mesh-local offset per contact frame.
+as it was. The result is one mesh-local offset per contact frame and, in Compact storage,
+the cage those offsets are stored on (``cage.build_cage``, its error measured on every frame).
 
 Offsets: the engine's displacements ``d`` are in the body frame (world orientation at the
 first frame); the object's world matrix is ``T(x) R T(-com0) M0``, so the mesh-local offset is
@@ -26,9 +27,11 @@ import bpy
 from ...elastic_anim.bem import Squash, build_proxy, cached_proxy, check_material, proxy_key
 from ...elastic_anim.errors import CancelledError
 from ...elastic_anim.mesh import ElasticBody, FollowerBody
+from ...ui.properties import STORAGE_COMPACT, STORAGE_FRAMES, resolved_storage_code
 from .. import bpy_io
 from ..gather.errors import BakeInputError
 from . import disk_cache
+from .cage import Cage, build_cage
 
 #: Share of a bake's progress given to the rigid simulation, with and without the squash.
 RIGID_SHARE_WITH_SQUASH = 0.6
@@ -50,6 +53,9 @@ class SquashBake:
     offsets: np.ndarray          # (k, n, 3) float32 mesh-local offsets from the basis
     peak_pressure: float         # Pa
     proxy_nodes: int
+    storage: int = STORAGE_FRAMES    # the ``squash_storage`` code resolved when the bake began
+    cage: Cage | None = None     # Compact: the cage and binding to write (None: Frames)
+    fallback: str = ""           # why a Compact bake is written as Frames ('' when it is not)
 
 
 def progress_split(obj) -> float:
@@ -136,6 +142,10 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     body = unshifted_body(obj, inputs) if render is None else inputs.body
     folder = disk_cache.cache_folder()
     budget = int(settings.bem_nodes)
+    storage = resolved_storage_code(settings)
+    compact = storage == STORAGE_COMPACT
+    triangles = bpy_io.mesh_triangles(obj.data) if compact else None
+    rest = bpy_io.mesh_vertices(obj.data) if compact else None
     # Blender data read: from here on only the engine (the modal bake's worker thread).
     if progress is not None and progress(0.0):
         raise CancelledError("squash cancelled")
@@ -152,9 +162,14 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     to_local = np.linalg.inv(m0[:3, :3]).T
     for frame_offsets in offsets:
         frame_offsets[...] = frame_offsets.astype(np.float64) @ to_local
+    cage, fallback = None, ""
+    if compact and len(indices):
+        cage, fallback = build_cage(squash.proxy_local, squash.proxy_faces, squash.render_local,
+                                    rest, triangles, offsets)
     disk_cache.prune_cache(folder)
     LAST_TIMINGS.update(proxy=t1 - t0, precompute=t2 - t1, frames=t3 - t2,
                         contact_frames=len(indices), offsets=time.perf_counter() - t3)
     return SquashBake(frames=np.asarray(inputs.frames)[indices].astype(np.int64), offsets=offsets,
                       peak_pressure=float(squash.peak_pressure),
-                      proxy_nodes=int(squash.proxy_nodes))
+                      proxy_nodes=int(squash.proxy_nodes), storage=storage, cage=cage,
+                      fallback=fallback)
