@@ -120,14 +120,17 @@ def restore(obj: bpy.types.Object) -> bool:
 #: ID properties of ours on ``Object.elastic_anim.bake`` (besides the RNA record).
 PREV_ENABLED = "prev_enabled"
 PREV_DEFAULTS = "prev_defaults_version"
+PREV_STORAGE = "prev_squash_storage_code"
 
 
 def note_enabled(obj) -> None:
-    """Before a first bake: remember ``enabled`` and ``defaults_version`` (the bake turns the
-    one on and stamps the other; Clear gives both back)."""
+    """Before a first bake: remember ``enabled``, ``defaults_version`` and
+    ``squash_storage_code`` (the bake turns the first on and stamps the others; Clear gives
+    them back)."""
     settings = obj.elastic_anim
     settings.bake[PREV_ENABLED] = int(bool(settings.enabled))
     settings.bake[PREV_DEFAULTS] = int(settings.defaults_version)
+    settings.bake[PREV_STORAGE] = int(settings.squash_storage_code)
 
 
 def reset_record(obj) -> None:
@@ -137,11 +140,14 @@ def reset_record(obj) -> None:
     record = settings.bake
     prev = record.get(PREV_ENABLED)
     prev_defaults = record.get(PREV_DEFAULTS)
+    prev_storage = record.get(PREV_STORAGE)
     with guard.writing():
         if prev is not None and bool(prev) != settings.enabled:
             settings.enabled = bool(prev)
         if prev_defaults is not None and not settings.enabled:
             settings.defaults_version = int(prev_defaults)
+        if prev_storage is not None:
+            settings.squash_storage_code = int(prev_storage)
         names = set()
         for prop in record.bl_rna.properties:
             names.add(prop.identifier)
