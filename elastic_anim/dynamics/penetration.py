@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError
+from .clip_faces import FaceBlocks, FaceSet, SortedBand
 
 
 class PlaneCollider:
@@ -79,14 +81,19 @@ class ClippingMesh:
         self.local_vertices = np.ascontiguousarray(local_vertices, dtype=np.float64)
         self.faces = np.ascontiguousarray(faces, dtype=np.int64)
         self.columns = [np.ascontiguousarray(self.faces[:, i]) for i in range(3)]
-        self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
-        self._all = _FaceSet(self.local_vertices, self.faces)
+        #: (n,) squared distances of the vertices from the centre of mass, m^2.
+        self.norms2 = np.einsum("ij,ij->i", self.local_vertices, self.local_vertices)
+        self.bounding_radius = float(np.sqrt(self.norms2.max()))
+        self.face_set = FaceSet(self.local_vertices, self.faces)
+        self.blocks = FaceBlocks(self.local_vertices, self.faces)
 
+    @limited(SMALL_WORK_THREADS)
     def lowest_height(self, rotation: np.ndarray, position: np.ndarray, plane: PlaneCollider) -> float:
         """Signed height (m) of the lowest vertex above ``plane``: negative means penetrating."""
         height = float((position - plane.point) @ plane.normal)
         return height + float((self.local_vertices @ (plane.normal @ rotation)).min())
 
+    @limited(SMALL_WORK_THREADS)
     def clip(self, rotation: np.ndarray, position: np.ndarray, plane: PlaneCollider) -> Penetration:
         """Volume and centroid of the body inside ``plane`` at pose (rotation (3,3), position (3,))."""
         height = float((position - plane.point) @ plane.normal)
@@ -94,11 +101,9 @@ class ClippingMesh:
             return _EMPTY
         nb = plane.normal @ rotation                            # plane normal in the body frame
         s = self.local_vertices @ nb + height
-        below = s < 0.0
-        cand = np.flatnonzero(below[self.columns[0]] | below[self.columns[1]] | below[self.columns[2]])
-        if len(cand) == 0:
+        if s.min() >= 0.0:
             return _EMPTY
-        return self._all.clip(cand, s, height, nb, rotation, position, plane.normal)
+        return _penetration(self.face_set.sums(s, height, nb), height, nb, rotation, position, plane.normal)
 
     def local(self, rotation: np.ndarray, position: np.ndarray, plane: PlaneCollider,
               margin: float) -> "LocalClip":
@@ -111,92 +116,43 @@ class ClippingMesh:
         return LocalClip(self, plane, margin, rotation, position)
 
 
-class _FaceSet:
-    """Per-face constants of the clip formula for a set of faces (vertex indices local)."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        f0, f1, f2 = faces[:, 0], faces[:, 1], faces[:, 2]
-        a, b, c = vertices[f0], vertices[f1], vertices[f2]
-        self.vertices = vertices
-        self.f0 = np.ascontiguousarray(faces)
-        self.f1 = np.ascontiguousarray(faces[:, [1, 2, 0]])
-        self.f2 = np.ascontiguousarray(faces[:, [2, 0, 1]])
-        self.area = 0.5 * np.cross(b - a, c - a)                     # (F,3) area vectors
-        centre = (a + b + c) / 3.0                                   # (F,3) face centroids
-        self.offset = np.einsum("ij,ij->i", centre, self.area)       # (F,) centre . area
-        corners = vertices[self.f0]                                  # (F,3 corners,3)
-        edge_j = vertices[self.f1] - corners                         # corner i -> i+1
-        edge_l = vertices[self.f2] - corners                         # corner i -> i+2
-        # Products with these give the moment (x, y, z) and 3 V (last column) from the
-        # weights: whole faces, and [small triangle at each corner, times t_j, times t_l].
-        self.centre4 = np.concatenate([centre, np.ones((len(faces), 1))], axis=1)
-        terms = np.zeros((3, len(faces), 3, 4))
-        terms[0, :, :, :3], terms[0, :, :, 3] = corners, 1.0
-        terms[1, :, :, :3] = edge_j / 3.0
-        terms[2, :, :, :3] = edge_l / 3.0
-        self.terms = terms
+def _penetration(out, height, nb, rotation, position, normal) -> Penetration:
+    """The Penetration of one pose from its sums [4 M, 3 V] (4,) about the apex."""
+    three_v = float(out[3])
+    if three_v <= 0.0:
+        return _EMPTY
+    # 4 M about the apex (the centre of mass projected on the plane), in the body frame.
+    moment = out[:3] + (three_v * height) * nb
+    centroid = position - height * normal + rotation @ (moment * (0.75 / three_v))
+    return Penetration(three_v / 3.0, centroid)
 
-    @staticmethod
-    def _weights(s0, s1, s2, offset, height_area):
-        """Weights (...,3,k,3) of ``terms`` and (...,k) of ``centre4`` from corner heights."""
-        code = (s0 < 0.0) @ _CODE_WEIGHTS
-        coef = _CORNER_COEF.take(code, axis=0)                      # +-1 on the odd corner
-        full = _FULL_COEF.take(code)                                # whole face inside
-        odd = coef != 0.0
-        tj = s0 / np.where(odd, s0 - s1, 1.0)                       # edge parameters
-        tl = s0 / np.where(odd, s0 - s2, 1.0)
-        d = offset + height_area                                    # (...,k) apex-relative y . a_f
-        small = coef * tj * tl * d[..., None]                       # signed small triangles
-        return np.stack([small, small * tj, small * tl], axis=-3), d * full
 
-    def subset(self, cand):
-        """Per-face arrays (f0, f1, f2, area, offset, terms, centre4) of faces ``cand``
-        (index array), or of all faces when ``cand`` is None."""
-        if cand is None:
-            return self.f0, self.f1, self.f2, self.area, self.offset, self.terms, self.centre4
-        return (self.f0[cand], self.f1[cand], self.f2[cand], self.area[cand], self.offset[cand],
-                self.terms[:, cand], self.centre4[cand])
-
-    def clip(self, cand, s, height, nb, rotation, position, normal) -> Penetration:
-        """The clip over faces ``cand`` (None: all; every other face entirely outside), with
-        ``s`` the heights of the vertices."""
-        f0, f1, f2, area, offset, terms, centre4 = self.subset(cand)
-        small, whole = self._weights(s[f0], s[f1], s[f2], offset, height * (area @ nb))
-        out = small.reshape(-1) @ terms.reshape(-1, 4) + whole @ centre4
-        three_v = float(out[3])
-        if three_v <= 0.0:
-            return _EMPTY
-        # 4 M about the apex (the centre of mass projected on the plane), in the body frame.
-        moment = out[:3] + (three_v * height) * nb
-        centroid = position - height * normal + rotation @ (moment * (0.75 / three_v))
-        return Penetration(three_v / 3.0, centroid)
-
-    def clip_batch(self, s, height, nb, rotation, position, normal):
-        """``clip`` over all faces of the set for B poses at once.
-
-        s (B,n) vertex heights, height (B,), nb (B,3) plane normal in each body frame,
-        rotation (B,3,3), position (B,3) -> volumes (B,), centroids (B,3). Where nothing is
-        inside, the "centroid" is the lowest vertex (the limit of the centroid as V -> 0 for
-        a contact starting at a vertex), so quantities built on it do not jump at V = 0.
-        """
-        b = len(height)
-        small, whole = self._weights(s[:, self.f0], s[:, self.f1], s[:, self.f2], self.offset,
-                                     height[:, None] * (nb @ self.area.T))
-        out = small.reshape(b, -1) @ self.terms.reshape(-1, 4) + whole @ self.centre4   # (B,4)
-        three_v = out[:, 3]
-        moment = out[:, :3] + (three_v * height)[:, None] * nb
-        inside = three_v > 0.0
-        scale = np.where(inside, 0.75 / np.where(inside, three_v, 1.0), 0.0)
-        local = np.matmul(rotation, (moment * scale[:, None])[:, :, None])[:, :, 0]
-        if inside.all():
-            return three_v / 3.0, position - height[:, None] * normal + local
-        low = _lowest_points(s, self.vertices, rotation, position)
-        centroid = np.where(inside[:, None], position - height[:, None] * normal + local, low)
-        return np.where(inside, three_v / 3.0, 0.0), centroid
+def _penetration_batch(out, height, nb, rotation, position, normal, lowest):
+    """Volumes (B,) and centroids (B,3) of B poses from their sums (B,4). Where nothing is
+    inside, the "centroid" is the lowest vertex (``lowest()`` -> (B,3), the limit of the
+    centroid as V -> 0 for a contact starting at a vertex), so quantities built on it do not
+    jump at V = 0."""
+    three_v = out[:, 3]
+    moment = out[:, :3] + (three_v * height)[:, None] * nb
+    inside = three_v > 0.0
+    scale = np.where(inside, 0.75 / np.where(inside, three_v, 1.0), 0.0)
+    local = np.matmul(rotation, (moment * scale[:, None])[:, :, None])[:, :, 0]
+    if inside.all():
+        return three_v / 3.0, position - height[:, None] * normal + local
+    centroid = np.where(inside[:, None], position - height[:, None] * normal + local, lowest())
+    return np.where(inside, three_v / 3.0, 0.0), centroid
 
 
 class LocalClip:
-    """``ClippingMesh.clip`` and ``lowest_height`` over the faces near a plane (see ``local``)."""
+    """``ClippingMesh.clip`` and ``lowest_height`` over the faces near a plane (see ``local``).
+
+    Built at a reference pose with margin m: faces with every vertex at least m above the
+    plane are left out (they stay outside while the pose has moved by less than m,
+    ``_shift``); the others form a ``SortedBand``, where a pose that moved by ``shift``
+    classifies only the faces within about ``shift`` of the waterline, the ones below coming
+    from cumulative sums. The same terms as the whole mesh's clip, summed in another order.
+    """
 
     def __init__(self, mesh: ClippingMesh, plane: PlaneCollider, margin: float, rotation, position):
         self.mesh = mesh
@@ -211,35 +167,69 @@ class LocalClip:
         nb = plane.normal @ rotation
         s = mesh.local_vertices @ nb + h
         # The band grows with the depth, so deep contacts do not rebuild at every step.
-        self.margin = max(self.base_margin, BAND_PER_DEPTH * -float(s.min()))
-        near = s < self.margin
-        faces = mesh.faces[near[mesh.columns[0]] | near[mesh.columns[1]] | near[mesh.columns[2]]]
-        used, inverse = np.unique(faces, return_inverse=True)
+        m = self.margin = max(self.base_margin, BAND_PER_DEPTH * -float(s.min()))
+        cand = mesh.blocks.below(mesh.blocks.centres @ nb + h, m)
+        heights = np.stack([s[column[cand]] for column in mesh.columns], axis=1)   # (F,3)
+        near = heights.min(axis=1) < m
         self.h_ref, self.nb_ref = h, nb
-        self.vertices = mesh.local_vertices[used]
-        self.set = _FaceSet(self.vertices, inverse.reshape(-1, 3))
-        self.count = len(faces)
+        self.band = SortedBand(mesh.face_set, cand[near], heights[near], nb)
+        self._clearances(s, h, m)
+        #: Every vertex below m (the lowest vertex is among them while the shift is < m).
+        self.vertices = mesh.local_vertices[s < m]
+        self.count = len(self.band)
         self.rebuilds += 1
 
-    def _shift(self, h: float, nb: np.ndarray) -> float:
-        dn = nb - self.nb_ref
-        return abs(h - self.h_ref) + self.mesh.bounding_radius * float(np.sqrt(dn @ dn))
+    def _clearances(self, s: np.ndarray, h: float, m: float):
+        """Lower bounds ``self.clear`` (m) on the heights of the vertices left out (s >= m at
+        the reference pose, heights s (n,) m) for body-frame normal changes |dn| up to
+        ``self.turns`` (CLEAR_TURNS steps doubling from m / bounding radius).
 
+        A vertex u moves by dh + u . dn with |u . dn| <= rho_u |dn| + |u . nb| |dn|^2 / 2
+        (``SortedBand``), rho_u its distance from the axis along nb: near the plane's side
+        of a round body rho_u is much smaller than the bounding radius R, so this allows
+        several times the turn that the bound |dh| + R |dn| < m does (fewer rebuilds).
+        Vertices above ``top`` are bounded with rho_u = |u . nb| = R."""
+        radius = self.mesh.bounding_radius
+        self.turns = (m / radius) * 2.0 ** np.arange(CLEAR_TURNS) if radius > 0.0 else np.zeros(CLEAR_TURNS)
+        big = float(self.turns[-1])
+        top = m + 2.0 * radius * (big + big * big)
+        pick = (s >= m) & (s < top)
+        su = s[pick]
+        along = su - h
+        rho = np.sqrt(np.maximum(self.mesh.norms2[pick] - along * along, 0.0))
+        far = top - radius * (self.turns + 0.5 * self.turns ** 2)                   # (k,)
+        if len(su):
+            near = (su[None, :] - rho[None, :] * self.turns[:, None]
+                    - 0.5 * np.abs(along)[None, :] * (self.turns ** 2)[:, None]).min(axis=1)
+            far = np.minimum(far, near)
+        self.clear = far
+
+    def _clearance(self, h: float, nb: np.ndarray) -> float:
+        """Lower bound (m) on the height above the plane of every vertex left out of the
+        band, at the pose (h m, nb (3,)); -inf when the pose turned beyond ``turns``."""
+        dn = nb - self.nb_ref
+        dn = float(np.sqrt(dn @ dn))
+        k = int(np.searchsorted(self.turns, dn, side="left"))
+        if k >= len(self.turns):
+            return -np.inf
+        return float(self.clear[k]) - abs(h - self.h_ref)
+
+    @limited(SMALL_WORK_THREADS)
     def clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
         h = float((position - plane.point) @ plane.normal)
         if h >= self.mesh.bounding_radius:
             return _EMPTY
         nb = plane.normal @ rotation
-        if self._shift(h, nb) >= self.margin:
+        if self._clearance(h, nb) <= 0.0:
             self._build(rotation, position)
         if self.count == 0:
             return _EMPTY
-        s = self.vertices @ nb + h
-        if s.min() >= 0.0:
-            return _EMPTY
-        return self.set.clip(None, s, h, nb, rotation, position, plane.normal)
+        dn = nb - self.nb_ref
+        shift = float(self.band.shift(h - self.h_ref, float(np.sqrt(dn @ dn))))
+        return _penetration(self.band.sums(shift, h, nb), h, nb, rotation, position, plane.normal)
 
+    @limited(SMALL_WORK_THREADS)
     def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
         """``clip`` for B poses (rotation (B,3,3), position (B,3)) -> volumes (B,), centroids (B,3).
 
@@ -255,33 +245,42 @@ class LocalClip:
             p = self.clip(rotation[0], position[0])
             if p.volume > 0.0:
                 return np.array([p.volume]), p.centroid[None]
-            s = nb @ self.mesh.local_vertices.T + h[:, None]
-            return np.zeros(1), _lowest_points(s, self.mesh.local_vertices, rotation, position)
-        dn = nb - self.nb_ref
-        shift = np.abs(h - self.h_ref) + self.mesh.bounding_radius * np.sqrt((dn * dn).sum(axis=1))
-        if float(shift.max()) >= self.margin:
+            return np.zeros(1), self._lowest_points(h, nb, rotation, position)
+        if min(self._clearance(h[b], nb[b]) for b in range(len(h))) <= 0.0:
             spread = nb - nb[0]
             extra = float((np.abs(h - h[0]) + self.mesh.bounding_radius
                            * np.sqrt(np.einsum("ij,ij->i", spread, spread))).max())
             self.base_margin = max(self.base_margin, 4.0 * extra)
             self._build(rotation[0], position[0])
         if self.count == 0:
-            s = nb @ self.mesh.local_vertices.T + h[:, None]
-            return np.zeros(len(h)), _lowest_points(s, self.mesh.local_vertices, rotation, position)
-        s = nb @ self.vertices.T + h[:, None]
-        if float(s.min()) >= 0.0:
-            return np.zeros(len(h)), _lowest_points(s, self.vertices, rotation, position)
-        return self.set.clip_batch(s, h, nb, rotation, position, plane.normal)
+            return np.zeros(len(h)), self._lowest_points(h, nb, rotation, position)
+        dn = nb - self.nb_ref
+        shift = self.band.shift(h - self.h_ref, np.sqrt((dn * dn).sum(axis=1)))
+        out = self.band.sums_batch(float(shift.max()), h, nb)
+        return _penetration_batch(out, h, nb, rotation, position, plane.normal,
+                                  lambda: self._lowest_points(h, nb, rotation, position))
 
+    def _lowest_points(self, h, nb, rotation, position):
+        """World positions (B,3) of each pose's lowest vertex (h (B,) m, nb (B,3))."""
+        vertices = self.vertices
+        if len(vertices):
+            s = nb @ vertices.T + h[:, None]
+            low = s.min(axis=1)
+            clear = np.array([self._clearance(h[b], nb[b]) for b in range(len(h))])
+            if (low < clear).all():                     # no vertex outside the set is lower
+                return _lowest_points(s, vertices, rotation, position)
+        vertices = self.mesh.local_vertices
+        return _lowest_points(nb @ vertices.T + h[:, None], vertices, rotation, position)
+
+    @limited(SMALL_WORK_THREADS)
     def lowest_height(self, rotation: np.ndarray, position: np.ndarray) -> float:
         plane = self.plane
         h = float((position - plane.point) @ plane.normal)
         nb = plane.normal @ rotation
-        shift = self._shift(h, nb)
-        if shift < self.margin and len(self.vertices):
+        if len(self.vertices):
             low = h + float((self.vertices @ nb).min())
-            # Every other vertex is at least margin - shift above the plane.
-            if low < self.margin - shift:
+            # Every other vertex is at least the clearance above the plane.
+            if low < self._clearance(h, nb):
                 return low
         return self.mesh.lowest_height(rotation, position, plane)
 
@@ -294,12 +293,6 @@ def _lowest_points(s, vertices, rotation, position):
 
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
-
-
-# Which corners are inside, as a code b0 + 2 b1 + 4 b2 -> coefficient of the small triangle
-# at each corner (+1: the one inside corner; -1: the one outside corner, subtracted from the
-# whole face) and whether the whole face counts.
-_CODE_WEIGHTS = np.array([1, 2, 4])
-_CORNER_COEF = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, -1],
-                         [0, 0, 1], [0, -1, 0], [-1, 0, 0], [0, 0, 0]], dtype=np.float64)
-_FULL_COEF = np.array([0, 0, 0, 1, 0, 1, 1, 1], dtype=np.float64)
+#: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
+#: that it is rebuilt; more steps cost each rebuild more than they save).
+CLEAR_TURNS = 4

@@ -1,0 +1,99 @@
+"""How many threads numpy's and scipy's BLAS may use for each kind of engine work.
+
+OpenBLAS (the BLAS of numpy's and scipy's wheels, and of Blender's numpy) splits any
+product above a few thousand elements over all its threads. The engine's hot loops are tens
+of thousands of such mid-sized products (a clip is a handful of (F,12) matrix-vector
+products, F ~ 10^3-10^4): there the threads' wake-up costs more than the work, and on a busy
+machine (a render, other bakes) a product waits for a thread the scheduler has not run yet.
+Measured on 2 cores under load (bench/bench_blas.py): a clip of 1874 faces 0.09 ms with 1
+thread against 0.84 ms with 2, so ``SMALL_WORK_THREADS`` is 1. A dense solve of a few
+thousand unknowns has enough work per thread to gain from every core
+(``LARGE_SOLVE_THREADS``: no cap).
+
+The counts are set through threadpoolctl (bundled with the extension) for the duration of a
+``with Threads(n):`` block and put back after it (cost about 2 us). Without threadpoolctl
+nothing is changed: the engine computes the same numbers, only slower on a busy machine.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+
+#: BLAS threads for the per-step work of the rigid phase and the per-frame squash: one (the
+#: products are too small to split; see the module docstring for the measurement).
+SMALL_WORK_THREADS = 1
+#: BLAS threads for a large dense factorisation (the BEM compliance): None = leave the
+#: library's own count (all cores).
+LARGE_SOLVE_THREADS = None
+
+_state = {"libraries": None, "count": -1, "missing": False}
+
+
+def _libraries() -> list:
+    """The loaded BLAS libraries' controllers (threadpoolctl), [] without threadpoolctl.
+
+    Found again when the number of loaded shared libraries of BLAS kind may have grown
+    (scipy brings its own OpenBLAS when scipy.linalg is first imported)."""
+    if _state["missing"]:
+        return []
+    try:
+        import threadpoolctl
+    except ImportError:         # not bundled (a plain engine install): change nothing
+        _state["missing"] = True
+        return []
+    # Rescan only when new modules were imported since the last scan (a cheap proxy for a
+    # newly loaded BLAS library).
+    count = len(sys.modules)
+    if _state["libraries"] is None or count != _state["count"]:
+        try:
+            found = threadpoolctl.ThreadpoolController().select(user_api="blas").lib_controllers
+        except Exception:   # noqa: BLE001 - an unknown platform's loader: change nothing
+            found = []
+        _state["libraries"], _state["count"] = list(found), count
+    return _state["libraries"]
+
+
+class Threads:
+    """``with Threads(n):`` BLAS uses at most ``n`` threads inside the block (None: unchanged),
+    the previous counts restored after it. A class, not a generator: it wraps calls of
+    ~0.1 ms in the hot loop, so its own cost (~2 us) matters."""
+
+    __slots__ = ("n", "changed")
+
+    def __init__(self, n: int | None):
+        self.n = n
+        self.changed = []
+
+    def __enter__(self):
+        if self.n is None:
+            return self
+        for lib in _libraries():
+            count = lib.get_num_threads()
+            if count is not None and count > self.n:
+                lib.set_num_threads(self.n)
+                self.changed.append((lib, count))
+        return self
+
+    def __exit__(self, *exc):
+        for lib, count in self.changed:
+            lib.set_num_threads(count)
+        self.changed = []
+        return False
+
+
+def limited(n: int | None):
+    """Decorator: the function runs inside ``Threads(n)``."""
+    def wrap(fn):
+        @functools.wraps(fn)
+        def inner(*args, **kwargs):
+            with Threads(n):
+                return fn(*args, **kwargs)
+        return inner
+    return wrap
+
+
+def info() -> list[dict]:
+    """Each loaded BLAS library's name, version and current thread count (for benchmarks)."""
+    return [{"library": lib.internal_api, "version": lib.version, "threads": lib.get_num_threads()}
+            for lib in _libraries()]
