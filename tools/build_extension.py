@@ -11,7 +11,7 @@ Writes ``dist/elastic_anim-<version>-<platform>.zip`` for each platform in
 
 Steps:
 
-1. The runtime wheels the extension bundles (scipy and trimesh, the versions pinned in
+1. The runtime wheels the extension bundles (scipy, trimesh and threadpoolctl, the versions pinned in
    ``requirements.txt``; numpy is never bundled, Blender ships it) are fetched for CPython
    3.11 (Blender 4.2-5.0) and 3.13 (Blender 5.1-5.3) of each platform with
    ``pip download --only-binary=:all: --no-deps`` into ``build/wheels/<platform>/cp3XX/``.
@@ -57,7 +57,7 @@ PLATFORMS: dict[str, tuple[str, ...]] = {
 }
 
 #: Distributions bundled as wheels (numpy is provided by Blender).
-BUNDLED = ("scipy", "trimesh")
+BUNDLED = ("scipy", "trimesh", "threadpoolctl")
 #: CPython versions of the Blenders we support: 3.11 for 4.2-5.0, 3.13 for 5.1-5.3.
 PYTHON_VERSIONS = ("3.11", "3.13")
 

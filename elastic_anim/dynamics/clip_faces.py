@@ -90,6 +90,42 @@ class FaceSet:
         return out
 
 
+class DirectBand:
+    """A band of faces clipped face by face (every face takes the corner weights): for small
+    meshes, where the sorted band's bookkeeping costs more than it saves, and where this
+    keeps the published arithmetic (the same products in the same order) bit for bit.
+
+    Args:
+        mesh: the whole mesh's ``FaceSet``; faces: (F,) increasing indices of the band's faces.
+    """
+
+    def __init__(self, mesh: FaceSet, faces: np.ndarray):
+        corners = mesh.f0[faces]
+        keep, local = np.unique(corners, return_inverse=True)
+        local = local.reshape(-1, 3)
+        self.vertices = mesh.vertices[keep]                          # (n_band,3) m
+        self.f0 = local
+        self.f1 = np.ascontiguousarray(local[:, [1, 2, 0]])
+        self.f2 = np.ascontiguousarray(local[:, [2, 0, 1]])
+        self.area, self.offset = mesh.area[faces], mesh.offset[faces]
+        self.terms, self.centre4 = mesh.terms[:, faces], mesh.centre4[faces]
+
+    def __len__(self) -> int:
+        return len(self.f0)
+
+    def sums(self, s, height, nb):
+        """[4 M, 3 V] (4,) from the band vertices' heights s (n_band,) (``FaceSet.sums``)."""
+        small, whole = FaceSet.weights(s[self.f0], s[self.f1], s[self.f2], self.offset,
+                                       height * (self.area @ nb))
+        return small.reshape(-1) @ self.terms.reshape(-1, 4) + whole @ self.centre4
+
+    def sums_batch(self, s, height, nb):
+        """``sums`` for B poses: s (B,n_band), height (B,), nb (B,3) -> (B,4)."""
+        small, whole = FaceSet.weights(s[:, self.f0], s[:, self.f1], s[:, self.f2], self.offset,
+                                       height[:, None] * (nb @ self.area.T))
+        return small.reshape(len(height), -1) @ self.terms.reshape(-1, 4) + whole @ self.centre4
+
+
 class SortedBand:
     """The faces of a mesh near a plane, sorted by their highest corner's height at a
     reference pose, for exact clips at poses that moved less than the band's margin.

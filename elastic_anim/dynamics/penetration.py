@@ -15,7 +15,7 @@ import numpy as np
 
 from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError
-from .clip_faces import FaceBlocks, FaceSet, SortedBand
+from .clip_faces import DirectBand, FaceBlocks, FaceSet, SortedBand
 
 
 class PlaneCollider:
@@ -83,8 +83,10 @@ class ClippingMesh:
         self.columns = [np.ascontiguousarray(self.faces[:, i]) for i in range(3)]
         #: (n,) squared distances of the vertices from the centre of mass, m^2.
         self.norms2 = np.einsum("ij,ij->i", self.local_vertices, self.local_vertices)
-        self.bounding_radius = float(np.sqrt(self.norms2.max()))
+        self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
         self.face_set = FaceSet(self.local_vertices, self.faces)
+        #: Large meshes clip through a ``SortedBand``, small ones through a ``DirectBand``.
+        self.sorted = len(self.faces) > SORTED_BAND_FACES
         self.blocks = FaceBlocks(self.local_vertices, self.faces)
 
     @limited(SMALL_WORK_THREADS)
@@ -172,10 +174,14 @@ class LocalClip:
         heights = np.stack([s[column[cand]] for column in mesh.columns], axis=1)   # (F,3)
         near = heights.min(axis=1) < m
         self.h_ref, self.nb_ref = h, nb
-        self.band = SortedBand(mesh.face_set, cand[near], heights[near], nb)
-        self._clearances(s, h, m)
-        #: Every vertex below m (the lowest vertex is among them while the shift is < m).
-        self.vertices = mesh.local_vertices[s < m]
+        if mesh.sorted:
+            self.band = SortedBand(mesh.face_set, cand[near], heights[near], nb)
+            self._clearances(s, h, m)
+            #: Every vertex below m (the lowest vertex is among them while the shift is < m).
+            self.vertices = mesh.local_vertices[s < m]
+        else:
+            self.band = DirectBand(mesh.face_set, cand[near])
+            self.vertices = self.band.vertices
         self.count = len(self.band)
         self.rebuilds += 1
 
@@ -206,9 +212,12 @@ class LocalClip:
 
     def _clearance(self, h: float, nb: np.ndarray) -> float:
         """Lower bound (m) on the height above the plane of every vertex left out of the
-        band, at the pose (h m, nb (3,)); -inf when the pose turned beyond ``turns``."""
+        band, at the pose (h m, nb (3,)); -inf when the pose turned beyond ``turns``. A
+        ``DirectBand``: margin - |dh| - R |dn|."""
         dn = nb - self.nb_ref
         dn = float(np.sqrt(dn @ dn))
+        if not self.mesh.sorted:
+            return self.margin - (abs(h - self.h_ref) + self.mesh.bounding_radius * dn)
         k = int(np.searchsorted(self.turns, dn, side="left"))
         if k >= len(self.turns):
             return -np.inf
@@ -225,6 +234,11 @@ class LocalClip:
             self._build(rotation, position)
         if self.count == 0:
             return _EMPTY
+        if not self.mesh.sorted:
+            s = self.vertices @ nb + h
+            if s.min() >= 0.0:
+                return _EMPTY
+            return _penetration(self.band.sums(s, h, nb), h, nb, rotation, position, plane.normal)
         dn = nb - self.nb_ref
         shift = float(self.band.shift(h - self.h_ref, float(np.sqrt(dn @ dn))))
         return _penetration(self.band.sums(shift, h, nb), h, nb, rotation, position, plane.normal)
@@ -254,6 +268,13 @@ class LocalClip:
             self._build(rotation[0], position[0])
         if self.count == 0:
             return np.zeros(len(h)), self._lowest_points(h, nb, rotation, position)
+        if not self.mesh.sorted:
+            s = nb @ self.vertices.T + h[:, None]
+            lowest = lambda: _lowest_points(s, self.vertices, rotation, position)  # noqa: E731
+            if float(s.min()) >= 0.0:
+                return np.zeros(len(h)), lowest()
+            return _penetration_batch(self.band.sums_batch(s, h, nb), h, nb, rotation, position,
+                                      plane.normal, lowest)
         dn = nb - self.nb_ref
         shift = self.band.shift(h - self.h_ref, np.sqrt((dn * dn).sum(axis=1)))
         out = self.band.sums_batch(float(shift.max()), h, nb)
@@ -293,6 +314,9 @@ def _lowest_points(s, vertices, rotation, position):
 
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
+#: Meshes with more faces than this clip through a ``SortedBand`` (its prefix sums and
+#: window pay off for bands of thousands of faces), smaller ones through a ``DirectBand``.
+SORTED_BAND_FACES = 20000
 #: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
 #: that it is rebuilt; more steps cost each rebuild more than they save).
 CLEAR_TURNS = 4

@@ -41,6 +41,7 @@ def test_bundled_wheels_unpacked(ext):
     site = _site_packages(PYTHON)
     assert os.path.isfile(os.path.join(site, "scipy", "__init__.py"))
     assert os.path.isfile(os.path.join(site, "trimesh", "__init__.py"))
+    assert os.path.isfile(os.path.join(site, "threadpoolctl.py"))
     assert not os.path.exists(os.path.join(site, "numpy"))  # Blender ships numpy
     # Blender kept the scipy wheel built for its own Python, none for the other one
     wheel_meta = os.path.join(site, f"scipy-{_pinned('scipy')}.dist-info", "WHEEL")
@@ -63,6 +64,8 @@ def test_zip_contents(extension_zip):
     assert all("manylinux" in n for n in scipy_wheels)
     assert [n for n in names if n.startswith("wheels/trimesh-")] \
         == [f"wheels/trimesh-{_pinned('trimesh')}-py3-none-any.whl"]
+    assert [n for n in names if n.startswith("wheels/threadpoolctl-")] \
+        == [f"wheels/threadpoolctl-{_pinned('threadpoolctl')}-py3-none-any.whl"]
     assert not any(n.startswith(("tests/", "tools/", ".venv", "build/", "dist/")) for n in names)
     assert not any("numpy" in n for n in names)
     manifest = zipfile.ZipFile(extension_zip).read("blender_manifest.toml").decode()
@@ -70,6 +73,22 @@ def test_zip_contents(extension_zip):
     assert 'blender_version_min = "4.2.0"' in manifest
     for wheel in scipy_wheels:
         assert f'"./{wheel}"' in manifest
+    assert f'"./wheels/threadpoolctl-{_pinned("threadpoolctl")}-py3-none-any.whl"' in manifest
+
+
+def test_blas_threads_are_capped_inside_blender(ext):
+    """The bundled threadpoolctl reaches Blender's numpy BLAS: the engine's cap applies
+    inside ``Threads`` and the previous count is back after it."""
+    blas = __import__(EXT_MODULE + ".elastic_anim.blas", fromlist=["x"])
+    import numpy as np
+    import scipy.linalg  # noqa: F401  (its own BLAS is loaded too)
+    before = blas.info()
+    assert before and all(lib["threads"] >= 1 for lib in before), before
+    with blas.Threads(1):
+        inside = blas.info()
+    assert [lib["threads"] for lib in inside] == [1] * len(before)
+    assert blas.info() == before
+    np.ones((3, 3)) @ np.ones(3)        # numpy still works after the counts were restored
 
 
 def test_registration(ext):
