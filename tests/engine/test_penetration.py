@@ -121,3 +121,98 @@ def test_local_band_and_batch_clip_match_the_full_clip():
         full = cm.clip(r[i], xs[i], plane)
         assert vol[i] == pytest.approx(full.volume, rel=1e-12)
         np.testing.assert_allclose(cen[i], full.centroid, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def bumpy():
+    """A 20480-face non-convex blob (icosphere, radial bumps and a dent): above
+    SORTED_BAND_FACES, so its bands are ``SortedBand``s."""
+    v, f = icosphere(1.0, 5)
+    d = v / np.linalg.norm(v, axis=1, keepdims=True)
+    r = 1.0 + 0.25 * d[:, 0] * d[:, 1] + 0.05 * np.sin(5.0 * d[:, 1]) \
+        - 0.18 * np.exp(-((d[:, 2] - 0.7) ** 2 + d[:, 0] ** 2) / 0.08)
+    return ElasticBody(d * r[:, None], f, mass=1.0)
+
+
+def rolling_poses(body, plane, count=60, seed=5):
+    """Poses rolling and sinking into ``plane`` then rising: (R (3,3), x (3,)) each."""
+    rng = np.random.default_rng(seed)
+    q0 = rot.normalize(rng.normal(size=4))
+    poses = []
+    for k in range(count):
+        r = rot.to_matrix(rot.normalize(q0 + 0.02 * k * np.array([0.0, 1.0, 0.3, 0.0])))
+        lowest = float((body.local_vertices @ (plane.normal @ r)).min())
+        # from 5 mm above to 0.1 m deep and back
+        depth = -0.005 + 0.21 * min(k, count - k) / count
+        poses.append((r, plane.point + plane.normal * (-lowest - depth)))
+    return poses
+
+
+def test_sorted_band_matches_the_full_clip_while_rolling_and_sinking(bumpy):
+    from elastic_anim.dynamics import penetration
+
+    cm = ClippingMesh(bumpy.local_vertices, bumpy.faces)
+    assert cm.sorted and len(bumpy.faces) > penetration.SORTED_BAND_FACES
+    plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])
+    poses = rolling_poses(bumpy, plane)
+    band = cm.local(*poses[0], plane, 0.02)
+    deep = 0
+    for r, x in poses:
+        full = cm.clip(r, x, plane)
+        near = band.clip(r, x)
+        assert near.volume == pytest.approx(full.volume, rel=1e-12, abs=1e-18)
+        if full.volume > 0:
+            deep += band.band.window(0.0)[0] > 0          # faces wholly inside from the prefix
+            np.testing.assert_allclose(near.centroid, full.centroid, atol=1e-12)
+        assert band.lowest_height(r, x) == pytest.approx(cm.lowest_height(r, x, plane), abs=1e-15)
+    assert band.rebuilds > 1 and deep > 0
+    # batches of nearby poses (the refit's members), some outside the plane
+    for start in (0, 20, 40):
+        r = np.array([p[0] for p in poses[start:start + 6]])
+        xs = np.array([p[1] for p in poses[start:start + 6]])
+        vol, cen = band.clip_batch(r, xs)
+        for i in range(len(xs)):
+            full = cm.clip(r[i], xs[i], plane)
+            assert vol[i] == pytest.approx(full.volume, rel=1e-12, abs=1e-18)
+            if full.volume > 0:
+                np.testing.assert_allclose(cen[i], full.centroid, atol=1e-12)
+            else:        # nothing inside: the lowest vertex
+                low = bumpy.local_vertices[np.argmin(bumpy.local_vertices @ (plane.normal @ r[i]))]
+                np.testing.assert_allclose(cen[i], xs[i] + r[i] @ low, atol=1e-12)
+
+
+def test_direct_and_sorted_bands_agree(bumpy):
+    """The two band kinds on one mesh: the same volumes and centroids to rounding."""
+    plane = PlaneCollider()
+    poses = rolling_poses(bumpy, plane, count=30, seed=9)
+    sorted_mesh = ClippingMesh(bumpy.local_vertices, bumpy.faces)
+    direct_mesh = ClippingMesh(bumpy.local_vertices, bumpy.faces)
+    direct_mesh.sorted = False
+    a, b = sorted_mesh.local(*poses[0], plane, 0.02), direct_mesh.local(*poses[0], plane, 0.02)
+    assert type(a.band).__name__ == "SortedBand" and type(b.band).__name__ == "DirectBand"
+    inside = 0
+    for r, x in poses:
+        pa, pb = a.clip(r, x), b.clip(r, x)
+        assert pa.volume == pytest.approx(pb.volume, rel=1e-12, abs=1e-18)
+        inside += pa.volume > 0
+        if pa.volume > 0:
+            np.testing.assert_allclose(pa.centroid, pb.centroid, atol=1e-12)
+    assert inside > 10
+
+
+def test_blas_threads_cap_changes_no_number():
+    """``blas.Threads`` only caps thread counts (a no-op without threadpoolctl) and
+    restores them: a clip inside and outside it gives the same numbers."""
+    from elastic_anim import blas
+
+    before = blas.info()
+    v, f = icosphere(0.5, 3)
+    b = ElasticBody(v, f, mass=1.0)
+    cm = ClippingMesh(b.local_vertices, b.faces)
+    x = np.array([0.0, 0.0, 0.45])
+    outside = cm.clip(np.eye(3), x, PlaneCollider())
+    with blas.Threads(1):
+        inside = cm.clip(np.eye(3), x, PlaneCollider())
+        assert all(lib["threads"] == 1 for lib in blas.info())
+    assert inside.volume == outside.volume and (inside.centroid == outside.centroid).all()
+    assert blas.info() == before
