@@ -1,7 +1,9 @@
 """Scale benchmark of the engine side of a squash bake: a ~100k-vertex non-convex mesh.
 
-Prints one JSON object to stdout. Run: ``python bench/bench_scale.py [--quick]`` from the
-repo root (``--quick``: only the main case, no scaling runs).
+Prints one JSON object to stdout. Run: ``python bench/bench_scale.py [--quick | --rigid]``
+from the repo root (``--quick``: only the main case, no scaling runs; ``--rigid``: only the
+rigid simulation of the main case, 98306 vertices and 1000 frames, 3 times: min and median,
+with the BLAS libraries and their thread counts, ``elastic_anim.blas``).
 
 The mesh is a bumpy, dented blob (non-convex, star-shaped): a cube subdivided 7 times (98306
 vertices, 196608 triangles) pushed onto a sphere of radius 1 m with radial bumps and a
@@ -238,8 +240,36 @@ def scaling_vertices(main_rec) -> list:
     return by_verts
 
 
+def rigid_only() -> dict:
+    """The rigid simulation of the main case 3 times (wall and process CPU seconds)."""
+    from elastic_anim import blas
+
+    v, f = blob(7)
+    body = ElasticBody(v, f, mass=1.0)
+    runs, cpu = [], []
+    for _ in range(3):
+        t0, c0 = time.perf_counter(), time.process_time()
+        traj, _ = run_simulation(body, 1000)
+        runs.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+        log(f"simulate {runs[-1]:.2f} s")
+    runs.sort()
+    cpu.sort()
+    return {"render_vertices": len(v), "render_faces": len(f), "frames": 1000,
+            "contacts": len(traj.contacts), "simulate_s_min_median": [round(runs[0], 3), round(runs[1], 3)],
+            "simulate_cpu_s_min_median": [round(cpu[0], 3), round(cpu[1], 3)], "blas": blas.info()}
+
+
 def main() -> None:
     quick = "--quick" in sys.argv[1:]
+    if "--rigid" in sys.argv[1:]:
+        load_before = os.getloadavg()[0]
+        out = {"rigid": rigid_only(),
+               "machine": {"python": platform.python_version(), "numpy": np.__version__,
+                           "cpus": os.cpu_count(), "load_average_1min_before_after":
+                           [round(load_before, 2), round(os.getloadavg()[0], 2)]}}
+        print(json.dumps(out, indent=1))
+        return
     t_all = time.perf_counter()
     load_before = os.getloadavg()[0]
     out = {}
