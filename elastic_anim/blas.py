@@ -5,10 +5,13 @@ product above a few thousand elements over all its threads. The engine's hot loo
 of thousands of such mid-sized products (a clip is a handful of (F,12) matrix-vector
 products, F ~ 10^3-10^4): there the threads' wake-up costs more than the work, and on a busy
 machine (a render, other bakes) a product waits for a thread the scheduler has not run yet.
-Measured on 2 cores under load (bench/bench_blas.py): a clip of 1874 faces 0.09 ms with 1
-thread against 0.84 ms with 2, so ``SMALL_WORK_THREADS`` is 1. A dense solve of a few
-thousand unknowns has enough work per thread to gain from every core
-(``LARGE_SOLVE_THREADS``: no cap).
+Measured with bench/bench_blas.py on 2 cores under load: a band clip of a 98306-vertex body
+0.09 ms with 1 thread against 0.84 ms with 2, so ``SMALL_WORK_THREADS`` is 1 around the
+rigid phase's clips. Large dense work (the BEM compliance's LU of thousands of unknowns)
+is left at the library's own count for now: on that loaded machine a 2400-unknown LU was
+2.2x slower on 2 threads and a (2400,2400)x(2400,400) product the same, but an idle
+machine (an artist's, where the bake is the only work) was not available to measure;
+bench/bench_blas.py measures both cases on the machine at hand.
 
 The counts are set through threadpoolctl (bundled with the extension) for the duration of a
 ``with Threads(n):`` block and put back after it (cost about 2 us). Without threadpoolctl
@@ -20,12 +23,9 @@ from __future__ import annotations
 import functools
 import sys
 
-#: BLAS threads for the per-step work of the rigid phase and the per-frame squash: one (the
-#: products are too small to split; see the module docstring for the measurement).
+#: BLAS threads for the per-step work of the rigid phase (its clips): one (the products are
+#: too small to split; see the module docstring for the measurement).
 SMALL_WORK_THREADS = 1
-#: BLAS threads for a large dense factorisation (the BEM compliance): None = leave the
-#: library's own count (all cores).
-LARGE_SOLVE_THREADS = None
 
 _state = {"libraries": None, "count": -1, "missing": False}
 

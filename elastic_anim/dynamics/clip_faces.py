@@ -108,7 +108,8 @@ class DirectBand:
         self.f1 = np.ascontiguousarray(local[:, [1, 2, 0]])
         self.f2 = np.ascontiguousarray(local[:, [2, 0, 1]])
         self.area, self.offset = mesh.area[faces], mesh.offset[faces]
-        self.terms, self.centre4 = mesh.terms[:, faces], mesh.centre4[faces]
+        # contiguous, so the products' reshape is a view (a gathered axis-1 copy is not)
+        self.terms, self.centre4 = np.ascontiguousarray(mesh.terms[:, faces]), mesh.centre4[faces]
 
     def __len__(self) -> int:
         return len(self.f0)
@@ -168,7 +169,7 @@ class SortedBand:
         else:
             self.reach = self.depth = 0.0
         # (F+1,16) prefix sums of [whole_const, whole_area]; summed along contiguous rows.
-        whole = mesh.whole_rows[:, idx]                              # (16,F)
+        whole = np.ascontiguousarray(mesh.whole_rows[:, idx])        # (16,F)
         cumulative = np.zeros((16, len(idx) + 1))
         np.cumsum(whole, axis=1, out=cumulative[:, 1:])
         self.cumulative = cumulative.T

@@ -315,8 +315,9 @@ def _lowest_points(s, vertices, rotation, position):
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
 #: Meshes with more faces than this clip through a ``SortedBand`` (its prefix sums and
-#: window pay off for bands of thousands of faces), smaller ones through a ``DirectBand``.
-SORTED_BAND_FACES = 20000
+#: window pay off for bands of thousands of faces: a 196608-face body simulated 1.2-1.4x
+#: faster), smaller ones through a ``DirectBand`` (as fast or faster up to 81920 faces).
+SORTED_BAND_FACES = 100000
 #: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
 #: that it is rebuilt; more steps cost each rebuild more than they save).
 CLEAR_TURNS = 4

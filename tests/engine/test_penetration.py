@@ -123,10 +123,18 @@ def test_local_band_and_batch_clip_match_the_full_clip():
         np.testing.assert_allclose(cen[i], full.centroid, atol=1e-12)
 
 
+@pytest.fixture
+def sorted_bands(monkeypatch):
+    """Meshes above 10000 faces clip through ``SortedBand``s (the product's threshold is
+    for much larger meshes, too slow to test here)."""
+    from elastic_anim.dynamics import penetration
+
+    monkeypatch.setattr(penetration, "SORTED_BAND_FACES", 10000)
+
+
 @pytest.fixture(scope="module")
 def bumpy():
-    """A 20480-face non-convex blob (icosphere, radial bumps and a dent): above
-    SORTED_BAND_FACES, so its bands are ``SortedBand``s."""
+    """A 20480-face non-convex blob (icosphere, radial bumps and a dent)."""
     v, f = icosphere(1.0, 5)
     d = v / np.linalg.norm(v, axis=1, keepdims=True)
     r = 1.0 + 0.25 * d[:, 0] * d[:, 1] + 0.05 * np.sin(5.0 * d[:, 1]) \
@@ -148,11 +156,9 @@ def rolling_poses(body, plane, count=60, seed=5):
     return poses
 
 
-def test_sorted_band_matches_the_full_clip_while_rolling_and_sinking(bumpy):
-    from elastic_anim.dynamics import penetration
-
+def test_sorted_band_matches_the_full_clip_while_rolling_and_sinking(bumpy, sorted_bands):
     cm = ClippingMesh(bumpy.local_vertices, bumpy.faces)
-    assert cm.sorted and len(bumpy.faces) > penetration.SORTED_BAND_FACES
+    assert cm.sorted
     plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])
     poses = rolling_poses(bumpy, plane)
     band = cm.local(*poses[0], plane, 0.02)
@@ -181,7 +187,7 @@ def test_sorted_band_matches_the_full_clip_while_rolling_and_sinking(bumpy):
                 np.testing.assert_allclose(cen[i], xs[i] + r[i] @ low, atol=1e-12)
 
 
-def test_direct_and_sorted_bands_agree(bumpy):
+def test_direct_and_sorted_bands_agree(bumpy, sorted_bands):
     """The two band kinds on one mesh: the same volumes and centroids to rounding."""
     plane = PlaneCollider()
     poses = rolling_poses(bumpy, plane, count=30, seed=9)
