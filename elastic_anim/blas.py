@@ -5,13 +5,14 @@ product above a few thousand elements over all its threads. The engine's hot loo
 of thousands of such mid-sized products (a clip is a handful of (F,12) matrix-vector
 products, F ~ 10^3-10^4): there the threads' wake-up costs more than the work, and on a busy
 machine (a render, other bakes) a product waits for a thread the scheduler has not run yet.
-Measured with bench/bench_blas.py on 2 cores under load: a band clip of a 98306-vertex body
-0.09 ms with 1 thread against 0.84 ms with 2, so ``SMALL_WORK_THREADS`` is 1 around the
-rigid phase's clips. Large dense work (the BEM compliance's LU of thousands of unknowns)
-is left at the library's own count for now: on that loaded machine a 2400-unknown LU was
-2.2x slower on 2 threads and a (2400,2400)x(2400,400) product the same, but an idle
-machine (an artist's, where the bake is the only work) was not available to measure;
-bench/bench_blas.py measures both cases on the machine at hand.
+Measured on this project's 2-core machine shared with other jobs (1 vs 2 threads, min of
+3): under load ~7 a (7400,)x(7400,12) product 14 vs 78 us and a 1874-face band clip 0.09 vs
+0.84 ms; under load ~2.5 (bench/bench_blas.py) an LU solve of 300 unknowns 1.0 vs 2.5 ms,
+of 2400 unknowns 221 vs 460 ms, a (2400,2400)x(2400,400) product 94 vs 78 ms. So
+``SMALL_WORK_THREADS`` is 1 around the rigid phase's clips. Large dense work (the BEM
+compliance) is left at the library's own count: only the product gained from 2 threads
+here, and an idle many-core machine (an artist's, where the bake is the only work) was not
+available to measure; bench/bench_blas.py measures both cases on the machine at hand.
 
 The counts are set through threadpoolctl (bundled with the extension) for the duration of a
 ``with Threads(n):`` block and put back after it (cost about 2 us). Without threadpoolctl
