@@ -16,7 +16,8 @@ available to measure; bench/bench_blas.py measures both cases on the machine at 
 
 The counts are set through threadpoolctl (bundled with the extension) for the duration of a
 ``with Threads(n):`` block and put back after it (cost about 2 us). Without threadpoolctl
-nothing is changed: the engine computes the same numbers, only slower on a busy machine.
+nothing is changed: the engine computes the same numbers (to rounding: a split product sums
+in another order), only slower on a busy machine.
 """
 
 from __future__ import annotations

@@ -208,7 +208,8 @@ def test_direct_and_sorted_bands_agree(bumpy, sorted_bands):
 
 def test_blas_threads_cap_changes_no_number():
     """``blas.Threads`` only caps thread counts (a no-op without threadpoolctl) and
-    restores them: a clip inside and outside it gives the same numbers."""
+    restores them: a small clip (products below OpenBLAS's threading size) gives the same
+    numbers bit for bit inside and outside it."""
     from elastic_anim import blas
 
     before = blas.info()
