@@ -80,8 +80,9 @@ def scene(ext):
     import bpy
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
-    # collections, curves and node groups too (a compact squash's group): marker collections and paths left by an earlier test would
-    # be orphans here (their owner is gone) and the extension may take their names back
+    # collections, curves and node groups too: marker collections, paths and a compact squash's
+    # node group left by an earlier test would be orphans here (their owner is gone) and the
+    # extension may take their names back
     for coll in (bpy.data.meshes, bpy.data.actions, bpy.data.collections, bpy.data.curves,
                  bpy.data.node_groups):
         for item in list(coll):
