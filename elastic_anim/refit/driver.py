@@ -39,7 +39,7 @@ from .fits import fit_launch, fit_sequential, launch_state, reached
 from .joint import fit_joint
 from .options import RefitOptions, RefitResult
 from .reports import report
-from .segments import SegmentLayout, SegmentRunner, SegmentTargets, refit_horizon
+from .segments import STICK_FACTOR, SegmentLayout, SegmentRunner, SegmentTargets, refit_horizon
 
 #: Progress reported once the fits are done (the final re-simulation follows).
 FINAL_RUN_AT = 0.9
@@ -104,7 +104,8 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
     base = [params_for_contact(j, contact, segments) for j in range(n)]
     durations = [(c.end_time or duration) - c.start_time for c in original.contacts]
     layout = SegmentLayout(base, durations, model.mass, opt)
-    seg = SegmentRunner(model, refit_horizon(duration))
+    ended = [d for d, c in zip(durations, original.contacts) if c.end_time is not None]
+    seg = SegmentRunner(model, refit_horizon(duration), STICK_FACTOR * max(ended) if ended else None)
     length = _bounce_length(model, original, n)
     tgt = {k: np.asarray(v, float) for k, v in targets.items() if k[0] in ("start", "end")}
     seg_targets = SegmentTargets(tgt, length, n)

@@ -49,11 +49,23 @@ def extract_markers(traj) -> list:
     return out
 
 
-def path_length_at(traj, times: np.ndarray, samples_per_second: float = 2000.0) -> np.ndarray:
-    """Arc length (m) of the centre-of-mass path from t = 0 to each of ``times`` (k,)."""
+#: Chords per interval between consecutive asked-for times in ``path_length_at``: a flight
+#: is a parabola and a contact a short dip, so 64 chords give its length to ~1e-5 of itself
+#: (the chord error falls as 1/n^2), far below a marker tolerance; uniform sampling at a
+#: fixed rate would spend thousands of samples (each an orientation too) on the flights.
+CHORDS_PER_INTERVAL = 64
+
+
+def path_length_at(traj, times: np.ndarray, chords: int = CHORDS_PER_INTERVAL) -> np.ndarray:
+    """Arc length (m) of the centre-of-mass path from t = 0 to each of ``times`` (k,) s,
+    summed over ``chords`` chords between each two consecutive times (and from t = 0)."""
     times = np.asarray(times, dtype=float)
-    n = max(int(traj.duration * samples_per_second), 2)
-    grid = np.union1d(np.linspace(0.0, traj.duration, n), np.clip(times, 0.0, traj.duration))
+    knots = np.unique(np.concatenate([[0.0], np.clip(times, 0.0, traj.duration)]))
+    if len(knots) < 2:
+        return np.zeros(len(times))
+    frac = np.linspace(0.0, 1.0, chords + 1)[:-1]
+    grid = np.concatenate([(knots[:-1, None] + frac[None, :] * np.diff(knots)[:, None]).ravel(),
+                           knots[-1:]])
     pos, _, _ = traj.sample(grid)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
     return np.interp(times, grid, s)

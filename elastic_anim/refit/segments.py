@@ -30,6 +30,13 @@ HORIZON_FACTOR = 5.0
 #: any reachable answer, finite so the LM can still compare costs.
 MISSING_RESIDUAL = 1e3
 
+#: A trial contact still going after this many times the longest contact of the original
+#: motion has come to rest on the floor (a trial damping near critical): its end marker
+#: does not exist, and integrating the resting body to the horizon costs ten times a
+#: bounce (the LM's rejected steps of a drag out of reach did exactly that). Contact
+#: durations scale like kappa^(-1/3) on a round body, 2.7x over the whole kappa range.
+STICK_FACTOR = 10.0
+
 #: Shortest contact duration (s) used to scale R (guards a contact that ended at once).
 MIN_CONTACT_SECONDS = 1e-6
 
@@ -56,9 +63,12 @@ class SegmentTargets:
         self.length = length
         self.n = n
 
-    def __call__(self, j: int, end: np.ndarray, next_pos: np.ndarray) -> np.ndarray:
+    def __call__(self, j: int, end: np.ndarray | None, next_pos: np.ndarray | None) -> np.ndarray:
         """(3k,) residuals of segment j's targeted markers from ``end`` (3,) m, the end of
-        contact j, and ``next_pos`` (3,) m, the start of contact j+1 (``kinds`` order)."""
+        contact j, and ``next_pos`` (3,) m, the start of contact j+1 (``kinds`` order);
+        ``end`` None: contact j never ended (``missing``)."""
+        if end is None:
+            return self.missing(j)
         out = []
         if ("end", j) in self.targets:
             out.append((end - self.targets[("end", j)]) / self.length)
@@ -85,17 +95,27 @@ class SegmentRunner:
 
     Residuals and their lockstep derivatives come from ``model`` itself: a looser tolerance
     drifts by millimetres over a few bounces (the polyhedron's rolling), more than a marker
-    tolerance. ``horizon`` (s) bounds every contact and flight (``refit_horizon``).
+    tolerance. ``horizon`` (s) bounds every contact and flight (``refit_horizon``);
+    ``contact_limit`` (s, default: none) bounds each contact's duration in ``run`` (a
+    contact longer than that has come to rest: ``STICK_FACTOR``).
     """
 
-    def __init__(self, model: BounceModel, horizon: float):
+    def __init__(self, model: BounceModel, horizon: float, contact_limit: float | None = None):
         self.model = model
         self.horizon = horizon
+        self.contact_limit = contact_limit
         #: First step size (s) of the last contact ``run`` integrated.
         self.first_step = None
 
+    def contact_end(self, state: State) -> float:
+        """Latest time (s) a contact starting at ``state`` is integrated to."""
+        if self.contact_limit is None:
+            return self.horizon
+        return min(self.horizon, state.t + self.contact_limit)
+
     def run(self, state: State, params: ContactParams, j: int, h0=None):
-        """-> (end position (3,) m, next start state or None, next start position (3,) m).
+        """-> (end position (3,) m, next start state or None, next start position (3,) m);
+        (None, None, None) when the contact has not ended by ``contact_end``.
 
         ``h0`` is the first step size (s), as ``simulate.run`` passes it (the previous
         contact's first step): with the model's contact memo on, the refit's final ``run``
@@ -103,11 +123,11 @@ class SegmentRunner:
         ``self.first_step``.
         """
         model = self.model
-        phase = model.contact(state, params, j, self.horizon, h0)
+        phase = model.contact(state, params, j, self.contact_end(state), h0)
         self.first_step = phase.first_step
         end = phase.end
         if not phase.ended:
-            return end.x.copy(), None, end.x.copy()
+            return None, None, None
         t_hit = model.next_contact(end, self.horizon)
         if t_hit is None:
             x, v, q = model.flight(end, self.horizon)
