@@ -4,8 +4,9 @@
 * ``on_depsgraph_update`` (a ``depsgraph_update_post`` handler, ``@persistent`` so it
   survives loading a file) looks at ``depsgraph.updates`` for transformed marker Empties.
   A marker whose place differs from where the last bake put it (``elastic_anim_simulated``)
-  is pinned at its new place (``Object.elastic_anim.pins``); with ``auto_refit`` on, a refit
-  of its object is scheduled (``scheduler``).
+  is pinned at its new place (``Object.elastic_anim.pins``); with ``auto_refit`` on, the
+  path curve previews the motion (``preview``) and a refit of its object is scheduled
+  (``scheduler``).
 * ``on_bounce_edited`` (the ``ui.hooks.BOUNCE_EDITED`` callback): kappa, R or tilt of a
   bounce edited by hand; the bounce gets its own constants and a rebake is scheduled.
 * Undo, redo or loading a file drops what was scheduled, and the marker positions it restored
@@ -21,7 +22,7 @@ import bpy
 
 from ...ui import hooks
 from ...ui.segments import find_pin
-from . import guard, objects, overlay, scheduler
+from . import guard, objects, overlay, preview, scheduler
 
 _in_handler = [False]     # re-entry guard of the depsgraph handler
 _restored: dict = {}      # marker name -> location tuple an undo, redo or load put it at
@@ -58,9 +59,10 @@ def note_moved_marker(marker: bpy.types.Object) -> str | None:
     return owner.name
 
 
-def _moved_owners(depsgraph) -> set:
-    """Names of the objects whose markers were moved (pinned on the way)."""
-    owners = set()
+def _moved_owners(depsgraph) -> tuple[set, set]:
+    """Names of the objects whose markers were moved (pinned on the way), and of those with
+    any marker transformed (put back where the bake had it too: the preview follows)."""
+    owners, touched = set(), set()
     for update in depsgraph.updates:
         if not update.is_updated_transform:
             continue
@@ -70,10 +72,13 @@ def _moved_owners(depsgraph) -> set:
         obj = bpy.data.objects.get(idb.name)       # the original, looked up by name
         if obj is None or obj.get(objects.MARKER_PROP) is None:
             continue
+        info = objects.marker_info(obj)
+        if info is not None:
+            touched.add(info[0].name)
         name = note_moved_marker(obj)
         if name is not None:
             owners.add(name)
-    return owners
+    return owners, touched
 
 
 @bpy.app.handlers.persistent
@@ -85,9 +90,13 @@ def on_depsgraph_update(scene, depsgraph):
     _in_handler[0] = True
     try:
         by_move = scheduler.move_running() or scheduler.move_not_joined()
-        for name in _moved_owners(depsgraph):
+        moved, touched = _moved_owners(depsgraph)
+        for name in sorted(touched):
             owner = bpy.data.objects.get(name)
-            if owner is not None and owner.elastic_anim.auto_refit:
+            if owner is None or not owner.elastic_anim.auto_refit:
+                continue
+            preview.refresh(owner)          # the path shows where the drag is heading
+            if name in moved:
                 scheduler.schedule_refit(name, by_move=by_move)
     except ReferenceError:
         pass                                            # data went away under us (undo)

@@ -40,6 +40,12 @@ SIM_PROP = "elastic_anim_simulated"
 RELOCATED_PROP = "elastic_anim_relocated"
 UNREACHABLE_PROP = "elastic_anim_unreachable"
 CURVE_PROP = "elastic_anim_curve"           # "path" | "ghost"
+#: On the path curve: its points as baked (flat (3k,) m) and their times (k,) s, so the live
+#: preview (``preview``) can bend the baked path while a marker moves and put it back; on
+#: a marker: the time (s) of its contact event. Saved with the file.
+BASE_PROP = "elastic_anim_base"
+TIMES_PROP = "elastic_anim_times"
+TIME_PROP = "elastic_anim_time"
 COLLECTION_PROP = "elastic_anim_markers"
 KINDS = ("launch", "start", "end")
 #: Empty display size (its radius) of each kind, as a fraction of the body's bounding radius.
@@ -210,11 +216,7 @@ def _write_curve(obj, which: str, points: np.ndarray, coll):
     data.dimensions = '3D'
     data.bevel_depth = 0.0
     data.splines.clear()
-    spline = data.splines.new('POLY')
-    spline.points.add(len(points) - 1)
-    co = np.ones((len(points), 4), dtype=np.float32)
-    co[:, :3] = points
-    spline.points.foreach_set("co", co.ravel())
+    set_curve_points(o, points)
     _link_only(o, coll)
     _tag(o, obj)
     o.matrix_world = ((1, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1))
@@ -224,11 +226,29 @@ def _write_curve(obj, which: str, points: np.ndarray, coll):
     return o
 
 
+def path_times(duration: float, marker_times=()) -> np.ndarray:
+    """(k,) s: the path's sample times, ``PATH_RATE`` per second plus every marker's."""
+    n = max(int(duration * PATH_RATE), 2)
+    return np.union1d(np.linspace(0.0, duration, n), np.asarray(marker_times, dtype=float))
+
+
 def path_points(trajectory, duration: float, marker_times=()) -> np.ndarray:
     """(k, 3) centre of mass along the whole path (dense, through every marker)."""
-    n = max(int(duration * PATH_RATE), 2)
-    times = np.union1d(np.linspace(0.0, duration, n), np.asarray(marker_times, dtype=float))
+    times = path_times(duration, marker_times)
     return np.asarray(trajectory.sample(times)[0], dtype=np.float64)
+
+
+def set_curve_points(o, points: np.ndarray) -> None:
+    """Move the points of curve object ``o``'s one poly spline to ``points`` (k, 3) m in
+    place (same count: the preview's path while a marker moves), else rebuild the spline."""
+    data = o.data
+    if len(data.splines) != 1 or len(data.splines[0].points) != len(points):
+        data.splines.clear()
+        data.splines.new('POLY').points.add(len(points) - 1)
+    co = np.ones((len(points), 4), dtype=np.float32)
+    co[:, :3] = points
+    data.splines[0].points.foreach_set("co", co.ravel())
+    data.update_tag()
 
 
 def write_ghost(obj, trajectory, duration: float) -> None:
@@ -290,9 +310,13 @@ def write(obj, inputs, result) -> None:
             o.lock_location = (m.kind == "launch",) * 3
             o[SIM_PROP] = _as_float32(m.position)   # what an Empty at the marker reads back
             o[RELOCATED_PROP] = relocated
+            o[TIME_PROP] = float(m.time)
         _keep_pinned_unreachable(settings, existing)   # contacts that no longer happen
-        _write_curve(obj, "path", path_points(traj, inputs.duration, [m.time for m in marks]),
-                     coll)
+        times = path_times(inputs.duration, [m.time for m in marks])
+        points = np.asarray(traj.sample(times)[0], dtype=np.float64)
+        path = _write_curve(obj, "path", points, coll)
+        path[BASE_PROP] = points.ravel().tolist()
+        path[TIMES_PROP] = times.tolist()
 
 
 def look(kind: str, pinned: bool = False, relocated: bool = False,

@@ -14,7 +14,7 @@ import bpy
 from ...elastic_anim.errors import CancelledError, ElasticAnimError
 from ...ui import idnames
 from ..gather.errors import BakeInputError
-from ..markers import scheduler
+from ..markers import preview, scheduler
 from ..progress import Progress
 from .base import ObjectOperator
 from .run import refit_object
@@ -36,6 +36,7 @@ class RefitAct(ObjectOperator):
         reports = []
         started = time.perf_counter()
         progress = Progress(context, label="refit")
+        done = False
         try:
             done = refit_object(context, obj, reports, progress)
         except CancelledError:
@@ -46,6 +47,8 @@ class RefitAct(ObjectOperator):
             return {'CANCELLED'}
         finally:
             progress.end()
+            if not done:          # no rebake wrote the path: the live preview's goes away
+                preview.restore(obj)
         result = emit(self, reports)
         if done:
             print(f"elastic_anim: refit and rebake of '{obj.name}' in "
