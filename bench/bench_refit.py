@@ -6,7 +6,8 @@ allowed). For the drag it also times what the artist waits for: the refit plus t
 simulation sampled at every frame (24 fps), as ``elastic_anim.refit`` then
 ``elastic_anim.bake`` do. Timings are the minimum of ``--repeats`` runs (the machine is
 shared: the minimum is the least disturbed). The simulate benchmark's numbers are included.
-Prints one JSON object. Run: ``.venv/bin/python bench/bench_refit.py [--quick]``.
+Prints one JSON object. Run: ``.venv/bin/python bench/bench_refit.py [--quick]``;
+``--paths``: the Blender operator and the CLI paths instead (``bench_refit_paths.py``).
 """
 
 import argparse
@@ -113,7 +114,16 @@ def main():
     parser.add_argument("--quick", action="store_true", help="6 bounces, 642 vertices only")
     parser.add_argument("--vertices", type=int, nargs="*", default=[642, 2562])
     parser.add_argument("--bounces", type=int, nargs="*", default=[3, 6, 12])
+    parser.add_argument("--paths", action="store_true",
+                        help="only what the artist and the CLI wait for (bench_refit_paths.py): the "
+                             "Blender operator (bpy, installed zip) and the CLI (process start included)")
     args = parser.parse_args()
+    if args.paths:
+        import bench_refit_paths
+        print(json.dumps({"benchmark": "refit_paths", "repeats": args.repeats, "load": os.getloadavg(),
+                          "results": [bench_refit_paths.cli(args.repeats),
+                                      bench_refit_paths.operator(args.repeats)]}, indent=1))
+        return
     vertices, bounces = (args.vertices, args.bounces) if not args.quick else ([642], [6])
     out = [measure(n, m, nv, args.repeats) for nv in vertices for n in bounces
            for m in ("sequential", "joint")]
