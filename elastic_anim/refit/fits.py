@@ -162,7 +162,10 @@ def fit_sequential(seg: SegmentRunner, layout: SegmentLayout, first: State | Non
 
     ``first``: where contact 0 starts (None: never); ``tick(fraction)`` after each segment.
     Bounces are alike: a segment starts from the previous one's Jacobian, updated by Broyden
-    steps and recomputed (lockstep) only when it misleads a step.
+    steps and recomputed (lockstep) only when it misleads a step, or before the fit stops
+    on a plateau short of the targets (``trust_updates`` off): a stale Jacobian there ended
+    a reachable bounce in a valley of kappa against R 2 tolerances off, and the joint fit
+    that follows in ``auto`` cost five times the whole sequential fit.
     """
     n = targets.n
     fit = SequentialFit()
@@ -187,7 +190,7 @@ def fit_sequential(seg: SegmentRunner, layout: SegmentLayout, first: State | Non
         z, _, it, _ = levenberg_marquardt(fun, jac, z_init, lo, hi,
                                           reached(targets.size(j), opt.tolerance), opt.max_iterations,
                                           norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                          broyden=True, jac0=guess, trust_updates=True,
+                                          broyden=True, jac0=guess, trust_updates=False,
                                           give_up=out_of_reach(targets.size(j), opt.tolerance))
         if cache.last_jacobian is not None:
             prev_jac, prev_kinds = cache.last_jacobian, kinds

@@ -37,7 +37,10 @@ class RefitOptions:
     ``tolerance``: a marker is reached when its error is below this fraction of the mean bounce
     length; ``max_iterations``: of each Levenberg-Marquardt fit; ``fit_friction``: each
     bounce's friction mu moves too, within [0, ``MAX_FIT_FRICTION``] (RIGID model: a physical
-    way to shorten or lengthen a bounce along the floor).
+    way to shorten or lengthen a bounce along the floor); ``single_precision``: the fitted
+    constants and launch velocity are rounded to float32 before the final run, so a host that
+    stores them in single precision (Blender's float properties) simulates exactly the
+    returned trajectory again (and may reuse it instead).
     """
 
     mode: str = "auto"
@@ -52,6 +55,7 @@ class RefitOptions:
     tolerance: float = 1e-3
     max_iterations: int = 15
     fit_friction: bool = False
+    single_precision: bool = False
 
     def validate(self):
         """Raise ``ParameterError`` naming the first option out of range."""

@@ -15,6 +15,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ...elastic_anim.dynamics import BounceModel, initial_state, run
@@ -129,7 +131,8 @@ def fit(settings, inputs, model, start, original, moved: dict, progress=None):
     options = RefitOptions(
         mode=settings.refit_mode.lower(), fit_launch_velocity=settings.fit_launch_velocity,
         max_deflection_deg=float(settings.max_deflection_deg) if settings.use_deflection else 0.0,
-        fit_friction=bool(settings.fit_friction) and settings.contact_model == 'RIGID')
+        fit_friction=bool(settings.fit_friction) and settings.contact_model == 'RIGID',
+        single_precision=True)     # Blender keeps the constants as float32
     targets = targets_from_moves(original, moved, pinned=(), redistribute=True,
                                  fit_launch_velocity=options.fit_launch_velocity)
     res = refit(model, start, inputs.contact, list(inputs.segments), inputs.duration, original,
@@ -165,6 +168,22 @@ def store(settings, options, res, moved: dict, marks: dict) -> None:
             seg.kappa, seg.damping, seg.friction = float(p.kappa), float(p.damping), float(p.friction)
             seg.tilt = tuple(map(float, p.tilt))
             _store_targets(seg, j, res, moved, marks)
+
+
+def prime_rebake(obj, inputs, res) -> bool:
+    """Give the bake cache the refit's own trajectory for the inputs the rebake will read
+    (the stored constants and launch velocity), so the rebake writes it instead of running
+    the simulation again; True if they are exactly what the refit simulated (constants
+    rounded to float32 by ``RefitOptions.single_precision``, the bake cache's rule)."""
+    settings = obj.elastic_anim
+    after = dataclasses.replace(inputs, segments=gather_inputs.engine_segments(settings),
+                                velocity=np.array(settings.initial_velocity, dtype=np.float64))
+    same = (len(after.segments) == len(res.segments)
+            and all(a == b for a, b in zip(after.segments, res.segments))
+            and np.array_equal(after.velocity, res.launch_velocity))
+    if same:
+        cache.remember(obj.name, after, res.trajectory)
+    return same
 
 
 def rebake_or_restore(obj, snap: dict, original, duration: float, reports: list) -> bool:
@@ -226,6 +245,7 @@ def refit_object(context, obj, reports: list, progress=None) -> bool:
     if len(settings.segments) != len(original.contacts):
         marker_segments.sync_segments(obj, original)
     store(settings, options, res, moved, marks)
+    prime_rebake(obj, inputs, res)
     if not rebake_or_restore(obj, snap, original, inputs.duration, reports):
         return False
     report(obj, res, warnings, reports)
