@@ -318,3 +318,28 @@ def test_refit_prints_progress_and_a_cancel_changes_nothing(ext, scene, capfd, m
     assert bpy.ops.elastic_anim.refit(object_name=obj.name) == {'FINISHED'}
     out = capfd.readouterr().out
     assert "elastic_anim: refit 100%" in out
+
+
+def test_rebake_writes_the_refit_motion_which_a_fresh_run_reproduces(ext, scene):
+    """The refit stores float32 constants and hands its trajectory to the bake cache: the
+    rebake writes exactly the refit's motion, and simulating the stored inputs again from
+    scratch gives the same contacts."""
+    obj = ball(subdivisions=2)
+    obj.elastic_anim.refit_mode = 'SEQUENTIAL'
+    bpy.ops.elastic_anim.bake()
+    drag_last_farther(obj, factor=1.05)
+    assert bpy.ops.elastic_anim.refit() == {'FINISHED'}
+    res = mod("operators.refit.run").last_result("Ball")
+    inputs, traj = baked_trajectory(obj)            # the bake cache's, for the stored inputs
+    assert traj is res.trajectory
+    eng = mod("elastic_anim")
+    model, start = mod("operators.refit.run").engine_setup(inputs)
+    again = eng.dynamics.run(model, start, inputs.contact, list(inputs.segments), inputs.duration)
+    assert len(again.contacts) == len(traj.contacts)
+    for a, b in zip(again.contacts, traj.contacts):
+        np.testing.assert_allclose(a.start_position, b.start_position, rtol=0, atol=1e-12)
+        if b.end_time is not None:
+            np.testing.assert_allclose(a.end_position, b.end_position, rtol=0, atol=1e-12)
+    m = empties(obj)
+    for key, pos in markers_of(traj).items():        # the Empties are where that motion has them
+        np.testing.assert_allclose(np.array(m[key].location), pos, atol=1e-6)
