@@ -33,15 +33,6 @@ NORM_TOLERANCE = 0.02
 #: re-simulation then lands well inside it.
 STOP_FRACTION = 0.1
 
-#: Out of reach (``out_of_reach``): a segment's fit ends early when the Gauss-Newton step
-#: of a fresh Jacobian is predicted to leave a marker farther than this many tolerances off
-#: (the driver's ``AUTO_JOINT_REACH``: no joint fit follows, the report says so) ...
-OUT_OF_REACH = 10.0
-#: ... and to remove less than this share of the worst marker's error: the constants have no
-#: direction that moves the marker there (a sideways or too far move). A reachable target
-#: is predicted to be reached (far below this) even from a rough Jacobian.
-HOPELESS_SHARE = 0.5
-
 #: Share of the progress the sequential stage reports (the joint stage and the final run
 #: follow).
 SEQUENTIAL_SHARE = 0.5
@@ -69,22 +60,6 @@ def reached(n_marker_residuals: int | None, tolerance: float, fraction: float = 
         return len(m) == 0 or float(np.linalg.norm(m, axis=1).max()) < fraction * tolerance
 
     return done
-
-
-def out_of_reach(n_marker_residuals: int, tolerance: float):
-    """The LM's ``give_up`` test of a segment: (residuals, predicted residuals) -> True when
-    the predicted worst marker (the first ``n_marker_residuals``, 3 each) stays beyond
-    ``OUT_OF_REACH`` tolerances and above ``HOPELESS_SHARE`` of the worst one now."""
-
-    def worst(r):
-        m = r[:n_marker_residuals].reshape(-1, 3)
-        return float(np.linalg.norm(m, axis=1).max()) if len(m) else 0.0
-
-    def hopeless(r, predicted):
-        w = worst(predicted)
-        return w > OUT_OF_REACH * tolerance and w > HOPELESS_SHARE * worst(r)
-
-    return hopeless
 
 
 def launch_state(model: BounceModel, start: State, v0: np.ndarray, duration: float):
@@ -190,8 +165,7 @@ def fit_sequential(seg: SegmentRunner, layout: SegmentLayout, first: State | Non
         z, _, it, _ = levenberg_marquardt(fun, jac, z_init, lo, hi,
                                           reached(targets.size(j), opt.tolerance), opt.max_iterations,
                                           norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                          broyden=True, jac0=guess, trust_updates=False,
-                                          give_up=out_of_reach(targets.size(j), opt.tolerance))
+                                          broyden=True, jac0=guess, trust_updates=False)
         if cache.last_jacobian is not None:
             prev_jac, prev_kinds = cache.last_jacobian, kinds
         fit.iterations += it

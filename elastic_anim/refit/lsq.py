@@ -24,7 +24,7 @@ TINY_COST = 1e-300
 def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
                         min_relative_decrease: float = 1e-3, broyden: bool = False,
                         norm_tolerance: float = 0.0, jac0=None, trust_updates: bool = False,
-                        max_trials: int = MAX_TRIALS, give_up=None):
+                        max_trials: int = MAX_TRIALS):
     """Minimise |fun(z)|^2 over the box lo <= z <= hi.
 
     Args:
@@ -45,11 +45,6 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
             small) without being recomputed first.
         max_trials: damped steps tried per iteration before giving up on it (each costs a
             residual evaluation).
-        give_up: (residuals (m,), residuals the undamped Gauss-Newton step predicts (m,)) ->
-            bool, asked at a freshly computed Jacobian or one whose last (Broyden-updated)
-            step succeeded; True: the linear model says the
-            target is out of reach, so the fit ends after this iteration's step (the best
-            it can do cheaply) instead of creeping on.
     Returns (z, residuals, iterations, residual evaluations).
 
     One loop on purpose (longer than our usual function): lambda, the Broyden state
@@ -76,11 +71,6 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         free = ~(((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0)))
         if not free.any():
             break
-        hopeless = False
-        if give_up is not None and (fresh or validated):
-            gn = np.zeros_like(z)
-            gn[free] = np.linalg.lstsq(J[:, free], -r, rcond=None)[0]
-            hopeless = bool(give_up(r, r + J @ (np.clip(z + gn, lo, hi) - z)))
         A = J[:, free].T @ J[:, free]
         scale = np.diag(A).copy()
         scale[scale <= 0] = 1.0
@@ -113,7 +103,7 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
                 break
             lam *= LAMBDA_FACTOR
         validated = improved
-        if converged or hopeless:
+        if converged:
             break
         if not improved and broyden and not fresh:
             J, fresh = jac(z), True     # the updated Jacobian misled the step: recompute
