@@ -39,7 +39,7 @@ from .fits import fit_launch, fit_sequential, launch_state, reached
 from .joint import fit_joint
 from .options import RefitOptions, RefitResult
 from .reports import report
-from .segments import SegmentLayout, SegmentRunner, SegmentTargets, refit_horizon
+from .segments import STICK_FACTOR, SegmentLayout, SegmentRunner, SegmentTargets, refit_horizon
 
 #: Progress reported once the fits are done (the final re-simulation follows).
 FINAL_RUN_AT = 0.9
@@ -87,6 +87,12 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
         model.contact_memo = saved
 
 
+def _single(p: ContactParams) -> ContactParams:
+    """``p`` with kappa, R, tilt and mu rounded to the nearest float32."""
+    f = [float(np.float32(x)) for x in (p.kappa, p.damping, p.tilt[0], p.tilt[1], p.friction)]
+    return ContactParams(f[0], f[1], (f[2], f[3]), friction=f[4])
+
+
 def _bounce_length(model: BounceModel, original, n: int) -> float:
     """Mean distance (m) between consecutive landings of ``original``, at least the body's
     size: the scale of the residuals and of the tolerance."""
@@ -104,7 +110,8 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
     base = [params_for_contact(j, contact, segments) for j in range(n)]
     durations = [(c.end_time or duration) - c.start_time for c in original.contacts]
     layout = SegmentLayout(base, durations, model.mass, opt)
-    seg = SegmentRunner(model, refit_horizon(duration))
+    ended = [d for d, c in zip(durations, original.contacts) if c.end_time is not None]
+    seg = SegmentRunner(model, refit_horizon(duration), STICK_FACTOR * max(ended) if ended else None)
     length = _bounce_length(model, original, n)
     tgt = {k: np.asarray(v, float) for k, v in targets.items() if k[0] in ("start", "end")}
     seg_targets = SegmentTargets(tgt, length, n)
@@ -131,6 +138,8 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
 
     tick(FINAL_RUN_AT)
     fitted = [layout.params(j, z) for j, z in enumerate(chosen)]
+    if opt.single_precision:
+        fitted, v0 = [_single(p) for p in fitted], v0.astype(np.float32).astype(np.float64)
     launch = State(start.t, start.x.copy(), v0.copy(), start.q.copy(), start.omega.copy())
     traj = run(model, launch, contact, fitted, duration)
     residuals, messages, total = report(traj, tgt, length, opt)
