@@ -7,6 +7,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .. import blas
 from .. import rotation as rot
 from ..errors import CancelledError, ParameterError, SimulationError
 from ..limits import check_bounces, check_dynamics
@@ -73,7 +74,13 @@ def simulate(body, colliders, gravity=(0.0, 0.0, -9.81), position=None, velocity
 
 def run(model: BounceModel, start: State, contact: ContactParams, segments: list,
         duration: float, progress=None) -> Trajectory:
-    """Phase loop of ``simulate`` on a prepared model (used by the refit too)."""
+    """Phase loop of ``simulate`` on a prepared model (used by the refit too), with BLAS held
+    to ``blas.SMALL_WORK_THREADS``: its products are small and many (see ``blas``)."""
+    with blas.Threads(blas.SMALL_WORK_THREADS):
+        return _phases(model, start, contact, segments, duration, progress)
+
+
+def _phases(model, start, contact, segments, duration, progress) -> Trajectory:
     phases = []
     state = start
     j = 0
