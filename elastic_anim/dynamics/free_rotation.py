@@ -24,8 +24,11 @@ from .integrator import dopri_step, grow_factor, shrink_factor
 #: Absolute error allowed per step on the unit quaternion (the flight's orientation).
 ROTATION_TOL = 1e-12
 #: Relative spread of the principal moments below which the body counts as isotropic
-#: (an icosphere's is ~1e-16; omega then stays constant and the closed form is exact).
-ISOTROPY_TOL = 1e-9
+#: (omega then stays constant and the closed form is exact). A float64 icosphere's spread is
+#: ~1e-16, a Blender mesh's (float32 coordinates) ~2e-6: that rounding is no shape, and
+#: integrating its wobble cost 4x the simulation. The orientation this neglects is at most
+#: about spread x |omega| x T rad (1e-4 rad after 10 s at 10 rad/s).
+ISOTROPY_TOL = 1e-5
 #: The first step turns the body by this angle (rad).
 FIRST_ANGLE = 1e-2
 #: A flight needing more accepted + rejected rotation steps than this is refused.
