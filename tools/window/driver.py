@@ -205,6 +205,9 @@ def act_scene(subdivisions=2, velocity=(1.5, 0.0, 0.0), frame_end=96, deform=Fal
     obj.name = "Ball"
     obj.elastic_anim.initial_velocity = velocity
     obj.elastic_anim.deform = deform
+    # A lively ball (R 1, mu 0.5: the extension's defaults before they became deader): the
+    # window tests drag markers of several bounces that all end inside the range.
+    obj.elastic_anim.damping, obj.elastic_anim.friction = 1.0, 0.5
     return {"vertices": len(obj.data.vertices)}
 
 
