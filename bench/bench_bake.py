@@ -128,6 +128,24 @@ def add_ball(subdivisions, name):
     return obj
 
 
+def big_ball_args(argv):
+    """``--frames`` (default 1000) and ``--segments`` (default 443: a ~97k-vertex UV sphere)
+    of the big-ball benches."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--segments", type=int, default=443)
+    return ap.parse_args(argv)
+
+
+def add_uv_ball(segments, name="Ball"):
+    """A UV sphere of radius 1 m at z = 2 m with ``segments`` x ``segments // 2`` faces."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=segments, ring_count=segments // 2,
+                                         radius=1.0, location=(0.0, 0.0, 2.0))
+    obj = bpy.context.active_object
+    obj.name = name
+    return obj
+
+
 def timed_bake(obj, timer, ext):
     t0 = time.perf_counter()
     result = bpy.ops.elastic_anim.bake(object_name=obj.name)

@@ -9,7 +9,6 @@ The mesh is Blender's UV sphere (``segments`` x ``segments // 2`` rings, 443 -> 
 vertices) thrown onto the floor, proxy budget 800 (the default).
 """
 
-import argparse
 import os
 import resource
 import sys
@@ -27,20 +26,14 @@ def rss_mb() -> float:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=1000)
-    ap.add_argument("--segments", type=int, default=443)
-    args = ap.parse_args(argv)
+    args = bench_bake.big_ball_args(argv)
     started = time.perf_counter()
     ext, engine = bench_bake.install()
     timer = bench_bake.StageTimer()
     bench_bake.wrap_stages(timer, ext)
     bench_bake.reset_scene(args.frames)
     bench_bake.empty_caches(ext, engine)
-    bpy.ops.mesh.primitive_uv_sphere_add(segments=args.segments, ring_count=args.segments // 2,
-                                         radius=1.0, location=(0.0, 0.0, 2.0))
-    obj = bpy.context.active_object
-    obj.name = "Ball"
+    obj = bench_bake.add_uv_ball(args.segments)
     obj.elastic_anim.initial_velocity = (1.5, 0.0, 0.0)
     out = {"benchmark": "scale_blender", "blender": bpy.app.version_string,
            "cpus": os.cpu_count(), "vertices": len(obj.data.vertices), "frames": args.frames,

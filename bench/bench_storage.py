@@ -8,7 +8,6 @@ after each. Prints one JSON object: the three sizes in MB, the squash's own shar
 GB of memory. Run: ``.venv/bin/python bench/bench_storage.py`` (``--frames``, ``--segments``).
 """
 
-import argparse
 import os
 import sys
 import tempfile
@@ -30,18 +29,12 @@ def saved_mb(folder: str, name: str) -> float:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=1000)
-    ap.add_argument("--segments", type=int, default=443)
-    args = ap.parse_args(argv)
+    args = bench_bake.big_ball_args(argv)
     started = time.perf_counter()
     ext, engine = bench_bake.install()
     bench_bake.reset_scene(args.frames)
     bench_bake.empty_caches(ext, engine)
-    bpy.ops.mesh.primitive_uv_sphere_add(segments=args.segments, ring_count=args.segments // 2,
-                                         radius=1.0, location=(0.0, 0.0, 2.0))
-    obj = bpy.context.active_object
-    obj.name = "Ball"
+    obj = bench_bake.add_uv_ball(args.segments)
     s = obj.elastic_anim
     s.initial_velocity, s.initial_angular_velocity = (1.5, 0.0, 0.0), (0.0, 3.0, 0.0)
     s.kappa, s.poisson_ratio = SOFT_KAPPA, 0.49

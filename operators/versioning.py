@@ -11,6 +11,7 @@ first bake (``gather.inputs.gather``).
 import bpy
 
 from ..ui.properties import keep_made_with_defaults
+from . import app_handlers
 
 
 @bpy.app.handlers.persistent
@@ -20,16 +21,12 @@ def on_load(_filepath=None) -> None:
             keep_made_with_defaults(obj.elastic_anim)
 
 
+_HANDLERS = (("load_post", on_load),)
+
+
 def register() -> None:
-    """Append ``on_load`` (replacing the one of a previous install of the extension)."""
-    handlers = bpy.app.handlers.load_post
-    for old in list(handlers):
-        if getattr(old, "__name__", "") == on_load.__name__ and \
-                getattr(old, "__module__", "") == on_load.__module__:
-            handlers.remove(old)
-    handlers.append(on_load)
+    app_handlers.install(_HANDLERS)
 
 
 def unregister() -> None:
-    if on_load in bpy.app.handlers.load_post:
-        bpy.app.handlers.load_post.remove(on_load)
+    app_handlers.uninstall(_HANDLERS)

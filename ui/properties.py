@@ -114,22 +114,26 @@ def keep_made_with_defaults(settings) -> None:
     saves only the values that were set, so those left at the old defaults are stored as
     such (directly, so no update callback marks a bounce edited). Then the object is stamped
     with the current version. Objects never set up are left alone: they read today's defaults."""
-    if settings.defaults_version < fields.DEFAULTS_VERSION and (settings.enabled or settings.bake.baked):
-        _store_legacy_defaults(settings)
-
-
-def _store_legacy_defaults(settings) -> None:
-    for holder in (settings, *settings.segments):
-        for name, value in fields.LEGACY_DEFAULTS.items():
-            if holder.get(name) is None:
-                holder[name] = value
-    settings.defaults_version = fields.DEFAULTS_VERSION
+    if settings.enabled or settings.bake.baked:
+        _upgrade_defaults(settings, True)
 
 
 def stamp_defaults(settings) -> None:
-    """The bake sets an object up with today's defaults: record their version (objects set up
-    before already went through ``keep_made_with_defaults``)."""
-    keep_made_with_defaults(settings)
+    """The bake sets an object up: record the defaults' version it reads (an object set up
+    before keeps its old values first, as in ``keep_made_with_defaults``)."""
+    _upgrade_defaults(settings, settings.enabled or settings.bake.baked)
+
+
+def _upgrade_defaults(settings, was_set_up: bool) -> None:
+    """Stamp ``settings`` with today's defaults version; ``was_set_up``: it was set up with
+    the older ones, so store those where the file holds none first."""
+    if settings.defaults_version >= fields.DEFAULTS_VERSION:
+        return
+    if was_set_up:
+        for holder in (settings, *settings.segments):
+            for name, value in fields.LEGACY_DEFAULTS.items():
+                if holder.get(name) is None:
+                    holder[name] = value
     settings.defaults_version = fields.DEFAULTS_VERSION
 
 
@@ -147,10 +151,7 @@ def _enabled_changed(self, context) -> None:
     was_set_up = (not self.enabled) or self.bake.baked
     if stored_model_code(self) == MODEL_UNSET:
         self.contact_model_code = MODEL_PAPER if was_set_up else MODEL_RIGID
-    if self.defaults_version < fields.DEFAULTS_VERSION:
-        if was_set_up:
-            _store_legacy_defaults(self)
-        self.defaults_version = fields.DEFAULTS_VERSION
+    _upgrade_defaults(self, was_set_up)
 
 
 #: ``squash_storage_code`` values: not chosen yet, then the ``squash_storage`` items.

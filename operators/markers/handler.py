@@ -22,6 +22,7 @@ import bpy
 
 from ...ui import hooks
 from ...ui.segments import find_pin
+from .. import app_handlers
 from . import guard, objects, overlay, preview, scheduler
 
 _in_handler = [False]     # re-entry guard of the depsgraph handler
@@ -137,13 +138,7 @@ _HANDLERS = (("depsgraph_update_post", on_depsgraph_update), ("undo_post", on_un
 def register() -> None:
     """Append the handlers (replacing those of a previous install), set the ui hook and add
     the markers' outline drawing (``overlay``)."""
-    for list_name, fn in _HANDLERS:
-        handlers = getattr(bpy.app.handlers, list_name)
-        for old in list(handlers):     # left by a previous install of the extension
-            if getattr(old, "__name__", "") == fn.__name__ and \
-                    getattr(old, "__module__", "") == fn.__module__:
-                handlers.remove(old)
-        handlers.append(fn)
+    app_handlers.install(_HANDLERS)
     hooks.set_hook(hooks.BOUNCE_EDITED, on_bounce_edited)
     overlay.register()
 
@@ -151,8 +146,5 @@ def register() -> None:
 def unregister() -> None:
     overlay.unregister()
     hooks.remove_hook(hooks.BOUNCE_EDITED)
-    for list_name, fn in _HANDLERS:
-        handlers = getattr(bpy.app.handlers, list_name)
-        if fn in handlers:
-            handlers.remove(fn)
+    app_handlers.uninstall(_HANDLERS)
     scheduler.stop()
