@@ -268,9 +268,40 @@ class FollowerBody:
         self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
 
 
-def icosphere(radius: float = 1.0, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """Icosphere vertices (n,3) and faces (m,3): 2 -> 162, 3 -> 642, 4 -> 2562, 5 -> 10242 vertices."""
-    import trimesh  # local import: only this helper and file loading need trimesh
+#: The golden ratio: the icosahedron's vertices are the cyclic permutations of (+-1, +-PHI, 0).
+PHI = (1.0 + 5.0 ** 0.5) / 2.0
+_ICOSAHEDRON_VERTICES = np.array([
+    [-1, PHI, 0], [1, PHI, 0], [-1, -PHI, 0], [1, -PHI, 0], [0, -1, PHI], [0, 1, PHI],
+    [0, -1, -PHI], [0, 1, -PHI], [PHI, 0, -1], [PHI, 0, 1], [-PHI, 0, -1], [-PHI, 0, 1]],
+    dtype=np.float64) / np.sqrt(1.0 + PHI * PHI)
+_ICOSAHEDRON_FACES = np.array([
+    [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+    [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
+    [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], dtype=np.int64)
 
-    m = trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=float(radius))
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+def _onto_sphere(v: np.ndarray, radius: float) -> np.ndarray:
+    """Vertices (n,3) moved along their directions to the sphere of ``radius`` (m)."""
+    length = np.sqrt(np.dot(v ** 2, [1.0, 1.0, 1.0]))
+    return v + (v / length[:, None]) * (radius - length)[:, None]
+
+
+def icosphere(radius: float = 1.0, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Icosphere vertices (n,3) and faces (m,3): 2 -> 162, 3 -> 642, 4 -> 2562, 5 -> 10242 vertices.
+
+    Each level splits every triangle into four at its edge midpoints and pushes the vertices
+    onto the sphere. Vertex and face order equal trimesh's ``creation.icosphere`` bit for bit
+    (midpoints numbered by (higher, lower) end index), so results do not depend on which made
+    the mesh; built here because importing trimesh costs a CLI run about half a second.
+    """
+    v, f = _ICOSAHEDRON_VERTICES, _ICOSAHEDRON_FACES
+    for _ in range(int(subdivisions)):
+        e = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        _, first, inverse = np.unique(e[:, 1] * len(v) + e[:, 0], return_index=True, return_inverse=True)
+        mid = inverse.reshape(-1, 3) + len(v)
+        f = np.column_stack([f[:, 0], mid[:, 0], mid[:, 2], mid[:, 0], f[:, 1], mid[:, 1],
+                             mid[:, 2], mid[:, 1], f[:, 2], mid[:, 0], mid[:, 1], mid[:, 2]]).reshape(-1, 3)
+        v = _onto_sphere(np.vstack([v, v[e[first]].mean(axis=1)]), float(radius))
+    if int(subdivisions) <= 0:
+        v = _onto_sphere(v, float(radius))
+    return v.copy(), f.copy()

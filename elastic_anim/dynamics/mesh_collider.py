@@ -15,9 +15,6 @@ the distance (m) from a sphere to the collider. Units: m, m^2, m^3.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from ..errors import MeshError, ParameterError
 from .mesh_clip import MeshClip, face_lines
@@ -67,6 +64,8 @@ class MeshCollider:
         self.large = np.flatnonzero(large)
         self.small = np.flatnonzero(~large)
         self.small_radius = float(radius[self.small].max()) if len(self.small) else 0.0
+        from scipy.spatial import cKDTree  # here: a scene without a mesh collider never loads scipy
+
         self.tree = cKDTree(centre[self.small]) if len(self.small) else None
         self.lo, self.hi = self.corners.min(axis=1), self.corners.max(axis=1)
 
@@ -218,6 +217,9 @@ def _edges(f: np.ndarray):
 
 def _sheets(v: np.ndarray, f: np.ndarray) -> list:
     """The sheets (``mesh_sheets.Sheet``) of a validated mesh: closed parts, then open ones."""
+    from scipy.sparse import coo_matrix  # here: a scene without a mesh collider never loads scipy
+    from scipy.sparse.csgraph import connected_components
+
     inverse, pairs, counts = _edges(f)
     n_faces = len(f)
     face_of_edge = np.repeat(np.arange(n_faces), 3)

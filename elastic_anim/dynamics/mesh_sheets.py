@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .. import rotation as rot
 
@@ -129,6 +128,8 @@ class Sheet:
         self.large = np.flatnonzero(large)
         self.small = np.flatnonzero(~large)
         self.small_radius = float(radius[self.small].max()) if len(self.small) else 0.0
+        from scipy.spatial import cKDTree  # here: a scene without a mesh collider never loads scipy
+
         self.tree = cKDTree(centre[self.small]) if len(self.small) else None
 
     def query(self, centre: np.ndarray, radius: float) -> np.ndarray:

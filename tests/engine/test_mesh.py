@@ -176,3 +176,14 @@ def test_edge_tables():
     found = edge_problems(f[1:], len(v))
     assert len(found["boundary"]) == 3 and len(found["flipped"]) == 0
     np.testing.assert_array_equal(edge_keys(np.array([[3, 1], [1, 3]]), 10), [13, 13])
+
+
+@pytest.mark.parametrize("radius", [0.5, 1.0, 1.7])
+@pytest.mark.parametrize("subdivisions", [0, 1, 2, 3, 4, 5])
+def test_icosphere_equals_trimesh_bit_for_bit(radius, subdivisions):
+    """The engine's own icosphere is trimesh's: same vertices (exactly), same faces, same order."""
+    reference = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    v, f = icosphere(radius, subdivisions)
+    assert np.array_equal(v, reference.vertices)
+    assert np.array_equal(f, reference.faces)
+    assert v.dtype == np.float64 and f.dtype == np.int64
