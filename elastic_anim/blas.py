@@ -29,7 +29,9 @@ import sys
 #: too small to split; see the module docstring for the measurement).
 SMALL_WORK_THREADS = 1
 
-_state = {"libraries": None, "count": -1, "missing": False}
+#: The loaded libraries, the module count they were found at, whether threadpoolctl is
+#: missing, and the thread cap of the innermost ``Threads`` block that set one (None: none).
+_state = {"libraries": None, "count": -1, "missing": False, "cap": None}
 
 
 def _libraries() -> list:
@@ -61,25 +63,33 @@ class Threads:
     the previous counts restored after it. A class, not a generator: it wraps calls of
     ~0.1 ms in the hot loop, so its own cost (~2 us) matters."""
 
-    __slots__ = ("n", "changed")
+    __slots__ = ("n", "changed", "outer")
 
     def __init__(self, n: int | None):
         self.n = n
         self.changed = []
+        self.outer = None
 
     def __enter__(self):
-        if self.n is None:
+        # Inside a block that already holds BLAS to n threads or fewer there is nothing to
+        # do: the hot loop's nested calls (a clip inside a capped simulation) skip asking
+        # every library for its count (~2 us a call, tens of thousands of calls a refit).
+        if self.n is None or (_state["cap"] is not None and _state["cap"] <= self.n):
             return self
         for lib in _libraries():
             count = lib.get_num_threads()
             if count is not None and count > self.n:
                 lib.set_num_threads(self.n)
                 self.changed.append((lib, count))
+        self.outer, _state["cap"] = _state["cap"], self.n
+        self.changed.append(None)           # marks that this block set the cap
         return self
 
     def __exit__(self, *exc):
-        for lib, count in self.changed:
-            lib.set_num_threads(count)
+        if self.changed:
+            for item in self.changed[:-1]:
+                item[0].set_num_threads(item[1])
+            _state["cap"] = self.outer
         self.changed = []
         return False
 
