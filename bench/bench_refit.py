@@ -15,6 +15,8 @@ Prints one JSON object. Run: ``.venv/bin/python bench/bench_refit.py [--quick]``
   marker moved to where other per-bounce constants put them (reachable), then
   ``bpy.ops.elastic_anim.refit()`` timed (refit + rebake + squash, the squash caches warm from
   the first bake; each repeat starts from Reset Parameters), and its CPU seconds;
+  then the artist's drags (``DRAGS_M``): only the last end marker moved 5 cm, and 2 m (out
+  of reach), each ``refit()`` timed the same way;
 * cli: ``python -m elastic_anim refit`` in a fresh process (its start included) on the
   5-bounce, 642-vertex scene with every marker of another simulation as a target.
 """
@@ -123,6 +125,8 @@ def measure(n_bounces: int, mode: str, vertices: int, repeats: int) -> dict:
 # ------------------------------------------------- the operator and CLI paths (--paths)
 
 CONSTANTS = (2.5e5, 0.3)               # kappa N/m^3, R N s/m of the scene
+#: The operator's drags of the last end marker (m along x): a small one and one far out of reach.
+DRAGS_M = (0.05, 2.0)
 TRUTH = [(1.6e5, 0.5), (3.2e5, 0.2), (2.0e5, 0.45), (2.9e5, 0.25), (1.8e5, 0.35), (2.6e5, 0.3)]
 
 
@@ -186,11 +190,41 @@ def operator_worker(repeats: int, subdivisions: int, bounces: int) -> dict:
         rebake.append(walls[-1] - res.seconds)
         errs = [r["error"] for r in res.residuals if r["error"] is not None]
         worst.append(max(errs) / res.bounce_length)
-    return {"path": "operator", "blender": bpy.app.version_string, "vertices": len(obj.data.vertices),
-            "bounces": len(res.segments), "deform": bool(s.deform), "mode": res.mode,
-            "first_bake_seconds": round(first_bake, 3), "refit_and_rebake_seconds": stats(walls),
+    out = {"path": "operator", "blender": bpy.app.version_string, "vertices": len(obj.data.vertices),
+           "bounces": len(res.segments), "deform": bool(s.deform), "mode": res.mode,
+           "first_bake_seconds": round(first_bake, 3), "refit_and_rebake_seconds": stats(walls),
+           "cpu_seconds": stats(cpus), "engine_refit_seconds": stats(engine),
+           "rest_seconds": stats(rebake), "max_error_per_bounce": float(max(worst))}
+    out["drags"] = [drag_case(mod, obj, dx, repeats) for dx in DRAGS_M]
+    return out
+
+
+def drag_case(mod, obj, dx: float, repeats: int) -> dict:
+    """The artist's drag: only the last end marker moved ``dx`` m along x from where the bake
+    put it (the others relocated by the refit), ``refit()`` timed (refit + rebake + squash)."""
+    import bpy
+    walls, cpus, engine, worst, unreached, modes = [], [], [], [], [], []
+    for _ in range(repeats):
+        bpy.ops.elastic_anim.reset_parameters(object_name=obj.name)
+        bpy.ops.elastic_anim.reset_markers(object_name=obj.name)
+        found = mod("operators.markers.objects").find_markers(obj)
+        last = max(j for kind, j in found if kind == "end")
+        found[("end", last)].location.x += dx
+        bpy.context.view_layer.update()
+        w0, c0 = time.perf_counter(), time.process_time()
+        assert bpy.ops.elastic_anim.refit(object_name=obj.name) == {'FINISHED'}
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+        res = mod("operators.refit.run").last_result(obj.name)
+        engine.append(res.seconds)
+        errs = [r["error"] for r in res.residuals if r["error"] is not None]
+        worst.append(max(errs) / res.bounce_length)
+        unreached.append(len(res.messages))
+        modes.append(res.mode)
+    return {"drag_last_end_marker_m": dx, "refit_and_rebake_seconds": stats(walls),
             "cpu_seconds": stats(cpus), "engine_refit_seconds": stats(engine),
-            "rest_seconds": stats(rebake), "max_error_per_bounce": float(max(worst))}
+            "max_error_per_bounce": float(max(worst)), "markers_out_of_reach": max(unreached),
+            "modes": sorted(set(modes))}
 
 
 def operator(repeats: int, subdivisions: int = 5, bounces: int = 6) -> dict:
@@ -254,10 +288,15 @@ def main():
     parser.add_argument("--paths", action="store_true",
                         help="only what the artist and the CLI wait for: the Blender operator (bpy, "
                              "installed zip) and the CLI (process start included)")
+    parser.add_argument("--only", choices=("cli", "operator"), help="with --paths: one path only")
     args = parser.parse_args()
     if args.paths:
-        print(json.dumps({"benchmark": "refit_paths", "repeats": args.repeats, "load": os.getloadavg(),
-                          "results": [cli(args.repeats), operator(args.repeats)]}, indent=1))
+        paths = {"cli": cli, "operator": operator}
+        chosen = [args.only] if args.only else list(paths)
+        load = os.getloadavg()
+        results = [paths[name](args.repeats) for name in chosen]
+        print(json.dumps({"benchmark": "refit_paths", "repeats": args.repeats, "load_before": load,
+                          "load_after": os.getloadavg(), "results": results}, indent=1))
         return
     vertices, bounces = (args.vertices, args.bounces) if not args.quick else ([642], [6])
     out = [measure(n, m, nv, args.repeats) for nv in vertices for n in bounces
