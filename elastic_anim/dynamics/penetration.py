@@ -16,6 +16,7 @@ import numpy as np
 from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError
 from .clip_faces import DirectBand, FaceBlocks, FaceSet, SortedBand
+from .clip_tree import FaceTree
 
 
 class PlaneCollider:
@@ -88,6 +89,8 @@ class ClippingMesh:
         #: Large meshes clip through a ``SortedBand``, small ones through a ``DirectBand``.
         self.sorted = len(self.faces) > SORTED_BAND_FACES
         self.blocks = FaceBlocks(self.local_vertices, self.faces)
+        #: Meshes above ``TREE_FACES`` faces clip through a ``FaceTree`` (``TreeClip``).
+        self.tree = FaceTree(self.face_set) if len(self.faces) > TREE_FACES else None
 
     @limited(SMALL_WORK_THREADS)
     def lowest_height(self, rotation: np.ndarray, position: np.ndarray, plane: PlaneCollider) -> float:
@@ -115,6 +118,8 @@ class ClippingMesh:
         pose close enough that no other face can reach the plane, and falls back to a rebuild
         at the current pose otherwise. For the poses of one contact phase.
         """
+        if self.tree is not None:
+            return TreeClip(self, plane)
         return LocalClip(self, plane, margin, rotation, position)
 
 
@@ -306,6 +311,54 @@ class LocalClip:
         return self.mesh.lowest_height(rotation, position, plane)
 
 
+class TreeClip:
+    """``LocalClip``'s clips over a large mesh's ``FaceTree``: every pose classifies the
+    tree's blocks afresh (no band, nothing rebuilt), the faces of the leaves meeting the
+    plane one by one."""
+
+    rebuilds = 0
+
+    def __init__(self, mesh: ClippingMesh, plane: PlaneCollider):
+        self.mesh, self.plane, self.tree = mesh, plane, mesh.tree
+        self.count = self.tree.faces
+
+    @limited(SMALL_WORK_THREADS)
+    def clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
+        plane = self.plane
+        h = float((position - plane.point) @ plane.normal)
+        if h >= self.mesh.bounding_radius:
+            return _EMPTY
+        nb = plane.normal @ rotation
+        return _penetration(self.tree.sums(h, nb), h, nb, rotation, position, plane.normal)
+
+    @limited(SMALL_WORK_THREADS)
+    def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
+        """``LocalClip.clip_batch``: volumes (B,), centroids (B,3) (the lowest vertex where
+        nothing is inside)."""
+        plane = self.plane
+        h = (position - plane.point) @ plane.normal
+        nb = plane.normal @ rotation                                # (B,3)
+        lowest = lambda: self._lowest_points(h, nb, rotation, position)  # noqa: E731
+        if len(position) == 1:
+            p = self.clip(rotation[0], position[0])
+            if p.volume > 0.0:
+                return np.array([p.volume]), p.centroid[None]
+            return np.zeros(1), lowest()
+        return _penetration_batch(self.tree.sums_batch(h, nb), h, nb, rotation, position,
+                                  plane.normal, lowest)
+
+    def _lowest_points(self, h, nb, rotation, position):
+        """World positions (B,3) of each pose's lowest vertex (h (B,) m, nb (B,3))."""
+        low = np.array([self.tree.lowest(float(h[b]), nb[b])[1] for b in range(len(h))])
+        return position + np.matmul(rotation, low[:, :, None])[:, :, 0]
+
+    @limited(SMALL_WORK_THREADS)
+    def lowest_height(self, rotation: np.ndarray, position: np.ndarray) -> float:
+        plane = self.plane
+        h = float((position - plane.point) @ plane.normal)
+        return self.tree.lowest(h, plane.normal @ rotation)[0]
+
+
 def _lowest_points(s, vertices, rotation, position):
     """World positions (B,3) of each pose's lowest vertex (heights s (B,n) of ``vertices``)."""
     low = vertices[np.argmin(s, axis=1)]
@@ -318,6 +371,7 @@ BAND_PER_DEPTH = 1.0
 #: window pay off for bands of thousands of faces: a 196608-face body simulated 1.2-1.4x
 #: faster), smaller ones through a ``DirectBand`` (as fast or faster up to 81920 faces).
 SORTED_BAND_FACES = 100000
+TREE_FACES = 100000
 #: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
 #: that it is rebuilt; more steps cost each rebuild more than they save).
 CLEAR_TURNS = 4
