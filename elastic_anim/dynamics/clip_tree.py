@@ -59,14 +59,25 @@ class FaceTree:
         area[:n_faces], offset[:n_faces] = face_set.area[order], face_set.offset[order]
         centre4[:n_faces] = face_set.centre4[order]
         centre4[n_faces:, :3], centre4[n_faces:, 3] = corner_rows[n_faces:, 0], 1.0
-        #: (K2, LEAF_FACES*3, 3) each leaf's corners (face-major), m.
-        self.corners = np.ascontiguousarray(corner_rows.reshape(k2, LEAF_FACES * 3, 3))
-        #: (K2, LEAF_FACES, 24) per face [whole (16), area (3), offset, centre4 (4)].
-        self.data = np.ascontiguousarray(np.concatenate(
-            [whole, area, offset[:, None], centre4], axis=1).reshape(k2, LEAF_FACES, 24))
+        #: (K2, 3, 3*LEAF_FACES) the corners, coordinate-major and corner-major inside
+        #: (``nb @`` it gives each leaf's corner heights as [corner 0 of its faces, 1, 2]).
+        self.columns = np.ascontiguousarray(
+            corner_rows.reshape(k2, LEAF_FACES, 3, 3).transpose(0, 3, 2, 1).reshape(k2, 3, 3 * LEAF_FACES))
+        #: (Fp,3,3) corners, (K2, LEAF_FACES, 16) whole-face rows, (Fp, 8) [area (3),
+        #: offset, centre4 (4)] per face in tree order.
+        self.face_corners = np.ascontiguousarray(corner_rows)
+        #: (K2, LEAF_FACES*3, 3) each leaf's corners (face-major; a view of the above), m.
+        self.corners = self.face_corners.reshape(k2, LEAF_FACES * 3, 3)
+        self.whole = np.ascontiguousarray(whole.reshape(k2, LEAF_FACES, 16))
+        self.face_data = np.ascontiguousarray(np.concatenate([area, offset[:, None], centre4], axis=1))
         slack = RADIUS_SLACK * float(np.sqrt((vertices * vertices).sum(axis=1).max())) if len(vertices) else 0.0
-        self.leaf_centres, self.leaf_radii = _spheres(self.corners, slack)        # (K2,3), (K2,)
-        self.top_centres, self.top_radii = _spheres(self.corners.reshape(k1, -1, 3), slack)
+        leaf_area = area.reshape(k2, LEAF_FACES, 3).sum(axis=1)
+        #: Leaves' and top blocks' bounds (``_slabs``): centres (K,3) m, unit normals (K,3),
+        #: half thicknesses (K,) m along them and radii (K,) m across (slack included).
+        self.leaf_centres, self.leaf_normals, self.leaf_thick, self.leaf_radii = _slabs(
+            self.corners, leaf_area, slack)
+        self.top_centres, self.top_normals, self.top_thick, self.top_radii = _slabs(
+            self.corners.reshape(k1, -1, 3), leaf_area.reshape(k1, LEAF_GROUP, 3).sum(axis=1), slack)
         self.leaf_sums = whole.reshape(k2, LEAF_FACES, 16).sum(axis=1)            # (K2,16)
         self.top_sums = self.leaf_sums.reshape(k1, LEAF_GROUP, 16).sum(axis=1)     # (K1,16)
         self._group = np.arange(LEAF_GROUP)
@@ -86,75 +97,75 @@ class FaceTree:
         """[4 M (3), 3 V] (4,) about the apex (``FaceSet.sums``) at one pose: h (m) the height
         of the centre of mass, nb (3,) the plane's unit normal in the body frame."""
         s1 = self.top_centres @ nb + h                               # (K1,) m
-        r1 = self.top_radii
+        r1 = _reach(self.top_normals @ nb, self.top_thick, self.top_radii)
         whole = (s1 < -r1).astype(np.float64) @ self.top_sums       # (16,) blocks wholly in
         leaves = self._leaves(s1, np.abs(s1) <= r1)
         if len(leaves):
             s2 = self.leaf_centres[leaves] @ nb + h
-            r2 = self.leaf_radii[leaves]
+            r2 = _reach(self.leaf_normals[leaves] @ nb, self.leaf_thick[leaves], self.leaf_radii[leaves])
             whole += (s2 < -r2).astype(np.float64) @ self.leaf_sums[leaves]
             leaves = leaves[np.abs(s2) <= r2]
+        if len(leaves):
+            s = (nb @ self.columns[leaves] + h).reshape(-1, 3, LEAF_FACES)   # (k,3,L) m
+            b0, b1, b2 = s[:, 0] < 0.0, s[:, 1] < 0.0, s[:, 2] < 0.0        # (k,L) each
+            full = b0 & b1 & b2
+            whole += full.reshape(-1).astype(np.float64) @ self.whole[leaves].reshape(-1, 16)
+            cross = np.flatnonzero((b0 | b1 | b2) & ~full)
         out = whole[:4] + h * (whole[4:].reshape(4, 3) @ nb)
-        if not len(leaves):
-            return out
-        corners = self.corners[leaves].reshape(-1, 3)                # (k*L*3, 3)
-        s = (corners @ nb + h).reshape(-1, 3)                        # (k*L, 3) corner heights
-        data = self.data[leaves].reshape(-1, 24)
-        inside = (s < 0.0).sum(axis=1)
-        full = (inside == 3).astype(np.float64)
-        w = full @ data[:, :16]
-        out += w[:4] + h * (w[4:].reshape(4, 3) @ nb)
-        cross = np.flatnonzero((inside > 0) & (inside < 3))
-        if len(cross):
-            c = s[cross]
-            d = data[cross]
-            small, whole_w = FaceSet.weights(c, c[:, _NEXT], c[:, _LAST], d[:, 19], h * (d[:, 16:19] @ nb))
-            out += small_terms(small, corners.reshape(-1, 3, 3)[cross]) + whole_w @ d[:, 20:24]
+        if len(leaves) and len(cross):
+            c = s.transpose(0, 2, 1).reshape(-1, 3)[cross]                  # (c,3) m
+            face = leaves[cross // LEAF_FACES] * LEAF_FACES + cross % LEAF_FACES
+            out += crossing_terms(c[None], self.face_corners[face], self.face_data[face], h, nb)[0]
         return out
 
     def sums_batch(self, h: np.ndarray, nb: np.ndarray) -> np.ndarray:
         """``sums`` for B poses: h (B,) m, nb (B,3) -> (B,4). A block counts as wholly inside
-        per pose; the faces of a leaf that may meet the plane at any pose are classified
-        at every pose (a face crossing at any pose takes the corner weights at all)."""
+        per pose (its faces then count at no other level for that pose); the faces of a leaf
+        that may meet the plane at any pose are classified at every other pose (a face
+        crossing at any pose takes the corner weights at all)."""
         b = len(h)
         s1 = nb @ self.top_centres.T + h[:, None]                    # (B,K1)
-        r1 = self.top_radii
-        whole = (s1 < -r1).astype(np.float64) @ self.top_sums        # (B,16)
-        leaves = self._leaves(s1, np.abs(s1) <= r1)
-        if len(leaves):
+        r1 = _reach(nb @ self.top_normals.T, self.top_thick, self.top_radii)
+        deep = s1 < -r1
+        whole = deep.astype(np.float64) @ self.top_sums              # (B,16)
+        met = np.flatnonzero((np.abs(s1) <= r1).any(axis=0))
+        if len(met):
+            leaves = (met[:, None] * LEAF_GROUP + self._group).reshape(-1)
+            covered = np.repeat(deep[:, met], LEAF_GROUP, axis=1)   # (B,k) inside at the top
             s2 = nb @ self.leaf_centres[leaves].T + h[:, None]       # (B,k)
-            r2 = self.leaf_radii[leaves]
-            whole += (s2 < -r2).astype(np.float64) @ self.leaf_sums[leaves]
-            leaves = leaves[(np.abs(s2) <= r2).any(axis=0)]
+            r2 = _reach(nb @ self.leaf_normals[leaves].T, self.leaf_thick[leaves], self.leaf_radii[leaves])
+            inside = (s2 < -r2) & ~covered
+            whole += inside.astype(np.float64) @ self.leaf_sums[leaves]
+            keep = (np.abs(s2) <= r2).any(axis=0)
+            leaves, covered = leaves[keep], (covered | inside)[:, keep]
+        else:
+            leaves = met
+        if len(leaves):
+            s = (np.einsum("bx,kxn->bkn", nb, self.columns[leaves]) + h[:, None, None]).reshape(b, -1, 3, LEAF_FACES)
+            b0, b1, b2 = s[:, :, 0] < 0.0, s[:, :, 1] < 0.0, s[:, :, 2] < 0.0   # (B,k,L)
+            free = ~covered[:, :, None]                              # not counted above
+            full = b0 & b1 & b2
+            cross = ((b0 | b1 | b2) & ~full & free).reshape(b, -1).any(axis=0)
+            full = (full & free).reshape(b, -1) & ~cross             # (B,k*L)
+            whole += full.astype(np.float64) @ self.whole[leaves].reshape(-1, 16)
+            cross = np.flatnonzero(cross)
         out = whole[:, :4] + h[:, None] * np.einsum("bij,bj->bi", whole[:, 4:].reshape(b, 4, 3), nb)
-        if not len(leaves):
-            return out
-        corners = self.corners[leaves].reshape(-1, 3)
-        s = (nb @ corners.T + h[:, None]).reshape(b, -1, 3)          # (B,k*L,3)
-        data = self.data[leaves].reshape(-1, 24)
-        inside = (s < 0.0).sum(axis=2)                               # (B,k*L)
-        cross = ((inside > 0) & (inside < 3)).any(axis=0)
-        full = ((inside == 3) & ~cross).astype(np.float64)
-        w = full @ data[:, :16]                                      # (B,16)
-        out += w[:, :4] + h[:, None] * np.einsum("bij,bj->bi", w[:, 4:].reshape(b, 4, 3), nb)
-        cross = np.flatnonzero(cross)
-        if len(cross):
-            c = s[:, cross]                                          # (B,k,3)
-            d = data[cross]
-            small, whole_w = FaceSet.weights(c, c[..., _NEXT], c[..., _LAST], d[:, 19],
-                                             h[:, None] * (nb @ d[:, 16:19].T))
-            out += small_terms(small, corners.reshape(-1, 3, 3)[cross]) + whole_w @ d[:, 20:24]
+        if len(leaves) and len(cross):
+            c = s.transpose(0, 1, 3, 2).reshape(b, -1, 3)[:, cross]  # (B,c,3) m
+            c = np.where(free.repeat(LEAF_FACES, axis=2).reshape(b, -1)[:, cross, None], c, 1.0)
+            face = leaves[cross // LEAF_FACES] * LEAF_FACES + cross % LEAF_FACES
+            out += crossing_terms(c, self.face_corners[face], self.face_data[face], h, nb)
         return out
 
     def lowest(self, h: float, nb: np.ndarray) -> tuple[float, np.ndarray]:
         """Height (m) above the plane of the lowest corner at one pose, and that corner (3,)
         in the body frame: only leaves whose sphere reaches below the lowest leaf top."""
         s1 = self.top_centres @ nb + h
-        r1 = self.top_radii
+        r1 = _reach(self.top_normals @ nb, self.top_thick, self.top_radii)
         tops = np.flatnonzero(s1 - r1 <= (s1 + r1).min())
         leaves = (tops[:, None] * LEAF_GROUP + self._group).reshape(-1)
         s2 = self.leaf_centres[leaves] @ nb + h
-        r2 = self.leaf_radii[leaves]
+        r2 = _reach(self.leaf_normals[leaves] @ nb, self.leaf_thick[leaves], self.leaf_radii[leaves])
         leaves = leaves[s2 - r2 <= (s2 + r2).min()]
         corners = self.corners[leaves].reshape(-1, 3)
         s = corners @ nb
@@ -162,24 +173,69 @@ class FaceTree:
         return h + float(s[k]), corners[k]
 
 
-def small_terms(small: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """``FaceSet.terms`` of faces with corners (k,3,3) contracted with their weights
-    ``small`` (...,3,k,3) -> (...,4): the terms built from the corners (only crossing faces')."""
-    edge_j = corners[:, _NEXT] - corners
-    edge_l = corners[:, _LAST] - corners
-    lead = small.shape[:-3]
-    out = np.empty(lead + (4,))
-    out[..., :3] = (np.einsum("...kc,kcx->...x", small[..., 0, :, :], corners)
-                    + np.einsum("...kc,kcx->...x", small[..., 1, :, :], edge_j) / 3.0
-                    + np.einsum("...kc,kcx->...x", small[..., 2, :, :], edge_l) / 3.0)
-    out[..., 3] = small[..., 0, :, :].sum(axis=(-2, -1))
+def crossing_terms(c: np.ndarray, corners: np.ndarray, data: np.ndarray, h, nb) -> np.ndarray:
+    """[4 M, 3 V] (B,4) of faces that may cross the plane at B poses (``FaceSet.weights``:
+    the same closed form, built on each face's odd corner only).
+
+    c (B,k,3) corner heights (m), corners (k,3,3) m, data (k,8) [area, offset, centre4],
+    h (m) float or (B,), nb (3,) or (B,3). A face with every corner inside adds its whole
+    term; one with one corner P on its own side adds the small triangle at P, with the sign
+    of P (+ inside, -, outside: then the whole face counts too), edge parameters
+    t_j = s_P / (s_P - s_J) along P->J and t_l along P->L (J, L the next corners):
+    3 V = sign t_j t_l d and 4 M = 3 V (P + t_j (J - P) / 3 + t_l (L - P) / 3), with
+    d = (offset + h area . nb) the face's apex-relative y . a_f."""
+    below = c < 0.0
+    code = below[..., 0] + 2 * below[..., 1] + 4 * below[..., 2]        # (B,k)
+    odd = _ODD.take(code)
+    rows = 3 * np.arange(len(corners))
+    pick = rows + odd, rows + _NEXT_OF.take(odd), rows + _LAST_OF.take(odd)   # (B,k) each
+    flat = c.reshape(len(c), -1)
+    sp, sj, sl = (np.take_along_axis(flat, i, axis=1) for i in pick)
+    mixed = _MIXED.take(code)
+    tj = sp / np.where(mixed, sp - sj, 1.0)
+    tl = sp / np.where(mixed, sp - sl, 1.0)
+    area_nb = data[:, 0:3] @ nb if np.ndim(nb) == 1 else nb @ data[:, 0:3].T   # (k,) or (B,k)
+    d = data[:, 3] + np.reshape(h, (-1, 1)) * area_nb                  # (B,k)
+    small = _SIGN.take(code) * tj * tl * d                                # 3 V of the small triangles
+    points = corners.reshape(-1, 3)
+    third = small / 3.0
+    moment = (np.einsum("bk,bkx->bx", small - third * (tj + tl), points[pick[0]])
+              + np.einsum("bk,bkx->bx", third * tj, points[pick[1]])
+              + np.einsum("bk,bkx->bx", third * tl, points[pick[2]]))
+    out = (d * _WHOLE.take(code)) @ data[:, 4:8]
+    out[:, :3] += moment
+    out[:, 3] += small.sum(axis=1)
     return out
 
 
-def _spheres(groups: np.ndarray, slack: float) -> tuple[np.ndarray, np.ndarray]:
-    """Bounding spheres of point groups (K,p,3) m: centres (K,3) (box middles) and radii (K,)
-    widened by ``slack`` (m)."""
-    lo, hi = groups.min(axis=1), groups.max(axis=1)
-    centres = 0.5 * (lo + hi)
+# By code b0 + 2 b1 + 4 b2 (corner i inside): the odd corner (alone on its side), whether
+# the face crosses, the sign of its small triangle, whether the whole face counts.
+_ODD = np.array([0, 0, 1, 2, 2, 1, 0, 0])
+_NEXT_OF, _LAST_OF = np.array(_NEXT), np.array(_LAST)
+_MIXED = np.array([False, True, True, True, True, True, True, False])
+_SIGN = np.array([0.0, 1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 0.0])
+_WHOLE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0])
+
+
+def _slabs(groups: np.ndarray, area: np.ndarray, slack: float):
+    """Bounds of point groups (K,p,3) m, each a disc-shaped slab about its faces' summed
+    area vector ``area`` (K,3): centres (K,3) m, unit normals n (K,3), half thicknesses t (K,)
+    m along n and radii rho (K,) m across it, both widened by ``slack`` (m). A point p of a
+    group is within t |n . u| + rho sqrt(1 - (n . u)^2) of the centre along any unit u
+    (``_reach``): for a patch nearly facing the plane far less than its bounding sphere."""
+    length = np.sqrt((area * area).sum(axis=1))
+    normal = np.where(length[:, None] > 0.0, area / np.where(length > 0.0, length, 1.0)[:, None], [[0.0, 0.0, 1.0]])
+    middle = 0.5 * (groups.min(axis=1) + groups.max(axis=1))
+    along = np.einsum("kpi,ki->kp", groups - middle[:, None, :], normal)      # (K,p)
+    mid = 0.5 * (along.min(axis=1) + along.max(axis=1))
+    centres = middle + mid[:, None] * normal
+    thick = 0.5 * (along.max(axis=1) - along.min(axis=1))
     gap = groups - centres[:, None, :]
-    return centres, np.sqrt((gap * gap).sum(axis=2).max(axis=1)) + slack
+    across = np.maximum((gap * gap).sum(axis=2) - (along - mid[:, None]) ** 2, 0.0)
+    return centres, normal, thick + slack, np.sqrt(across.max(axis=1)) + slack
+
+
+def _reach(cos: np.ndarray, thick: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Largest distance (m) along the plane normal from a slab's centre to its points:
+    t |cos| + rho sin, with cos (...,K) the cosines between the slab and plane normals."""
+    return thick * np.abs(cos) + radius * np.sqrt(np.maximum(1.0 - cos * cos, 0.0))
