@@ -174,47 +174,33 @@ class FaceTree:
 
 
 def crossing_terms(c: np.ndarray, corners: np.ndarray, data: np.ndarray, h, nb) -> np.ndarray:
-    """[4 M, 3 V] (B,4) of faces that may cross the plane at B poses (``FaceSet.weights``:
-    the same closed form, built on each face's odd corner only).
+    """[4 M, 3 V] (B,4) of faces that may cross the plane at B poses (``FaceSet.weights``'
+    closed form, arranged by corner).
 
     c (B,k,3) corner heights (m), corners (k,3,3) m, data (k,8) [area, offset, centre4],
     h (m) float or (B,), nb (3,) or (B,3). A face with every corner inside adds its whole
-    term; one with one corner P on its own side adds the small triangle at P, with the sign
-    of P (+ inside, -, outside: then the whole face counts too), edge parameters
-    t_j = s_P / (s_P - s_J) along P->J and t_l along P->L (J, L the next corners):
-    3 V = sign t_j t_l d and 4 M = 3 V (P + t_j (J - P) / 3 + t_l (L - P) / 3), with
-    d = (offset + h area . nb) the face's apex-relative y . a_f."""
-    below = c < 0.0
-    code = below[..., 0] + 2 * below[..., 1] + 4 * below[..., 2]        # (B,k)
-    odd = _ODD.take(code)
-    rows = 3 * np.arange(len(corners))
-    pick = rows + odd, rows + _NEXT_OF.take(odd), rows + _LAST_OF.take(odd)   # (B,k) each
-    flat = c.reshape(len(c), -1)
-    sp, sj, sl = (np.take_along_axis(flat, i, axis=1) for i in pick)
-    mixed = _MIXED.take(code)
-    tj = sp / np.where(mixed, sp - sj, 1.0)
-    tl = sp / np.where(mixed, sp - sl, 1.0)
+    term d centre4, d = offset + h area . nb (its apex-relative y . a_f). One with a corner
+    P alone on its side adds the small triangle at P, signed + when P is inside, - when it
+    is outside (then the whole face counts too): with J, L the next corners and edge
+    parameters t_j = s_P / (s_P - s_J), t_l = s_P / (s_P - s_L), its 3 V is t_j t_l d and
+    its 4 M is 3 V times the mean of P and the two crossing points, i.e. corner weights
+    (3 - t_j - t_l) / 3 on P, t_j / 3 on J and t_l / 3 on L."""
+    s = c.transpose(0, 2, 1)                                          # (B,3,k) by corner
+    below = s < 0.0
+    odd = (below != below[:, _NEXT]) & (below != below[:, _LAST])    # alone on its side
+    tj = s / np.where(odd, s - s[:, _NEXT], 1.0)
+    tl = s / np.where(odd, s - s[:, _LAST], 1.0)
     area_nb = data[:, 0:3] @ nb if np.ndim(nb) == 1 else nb @ data[:, 0:3].T   # (k,) or (B,k)
-    d = data[:, 3] + np.reshape(h, (-1, 1)) * area_nb                  # (B,k)
-    small = _SIGN.take(code) * tj * tl * d                                # 3 V of the small triangles
-    points = corners.reshape(-1, 3)
-    third = small / 3.0
-    moment = (np.einsum("bk,bkx->bx", small - third * (tj + tl), points[pick[0]])
-              + np.einsum("bk,bkx->bx", third * tj, points[pick[1]])
-              + np.einsum("bk,bkx->bx", third * tl, points[pick[2]]))
-    out = (d * _WHOLE.take(code)) @ data[:, 4:8]
-    out[:, :3] += moment
-    out[:, 3] += small.sum(axis=1)
+    d = data[:, 3] + np.reshape(h, (-1, 1)) * area_nb                 # (B,k)
+    volume = tj * tl * d[:, None, :]
+    small = np.where(odd, np.where(below, volume, -volume), 0.0)      # (B,3,k) signed 3 V
+    third_j, third_l = small * tj / 3.0, small * tl / 3.0
+    weight = small - third_j - third_l + third_j[:, _LAST] + third_l[:, _NEXT]   # per corner
+    whole = (odd & ~below).any(axis=1) | below.all(axis=1)            # (B,k) whole face counts
+    out = (whole * d) @ data[:, 4:8]
+    out[:, :3] += weight.transpose(0, 2, 1).reshape(len(s), -1) @ corners.reshape(-1, 3)
+    out[:, 3] += small.sum(axis=(1, 2))
     return out
-
-
-# By code b0 + 2 b1 + 4 b2 (corner i inside): the odd corner (alone on its side), whether
-# the face crosses, the sign of its small triangle, whether the whole face counts.
-_ODD = np.array([0, 0, 1, 2, 2, 1, 0, 0])
-_NEXT_OF, _LAST_OF = np.array(_NEXT), np.array(_LAST)
-_MIXED = np.array([False, True, True, True, True, True, True, False])
-_SIGN = np.array([0.0, 1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 0.0])
-_WHOLE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0])
 
 
 def _slabs(groups: np.ndarray, area: np.ndarray, slack: float):
