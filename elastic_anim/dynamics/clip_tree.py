@@ -63,13 +63,13 @@ class FaceTree:
         #: (``nb @`` it gives each leaf's corner heights as [corner 0 of its faces, 1, 2]).
         self.columns = np.ascontiguousarray(
             corner_rows.reshape(k2, LEAF_FACES, 3, 3).transpose(0, 3, 2, 1).reshape(k2, 3, 3 * LEAF_FACES))
-        #: (Fp,3,3) corners, (K2, LEAF_FACES, 16) whole-face rows, (Fp, 8) [area (3),
-        #: offset, centre4 (4)] per face in tree order.
+        #: (Fp,3,3) corners and (K2, LEAF_FACES, 8) [area (3), offset, centre4 (4)] per face
+        #: in tree order (a face wholly inside adds (offset + h area . nb) centre4).
         self.face_corners = np.ascontiguousarray(corner_rows)
+        self.face_data = np.ascontiguousarray(
+            np.concatenate([area, offset[:, None], centre4], axis=1).reshape(k2, LEAF_FACES, 8))
         #: (K2, LEAF_FACES*3, 3) each leaf's corners (face-major; a view of the above), m.
         self.corners = self.face_corners.reshape(k2, LEAF_FACES * 3, 3)
-        self.whole = np.ascontiguousarray(whole.reshape(k2, LEAF_FACES, 16))
-        self.face_data = np.ascontiguousarray(np.concatenate([area, offset[:, None], centre4], axis=1))
         slack = RADIUS_SLACK * float(np.sqrt((vertices * vertices).sum(axis=1).max())) if len(vertices) else 0.0
         leaf_area = area.reshape(k2, LEAF_FACES, 3).sum(axis=1)
         #: Leaves' and top blocks' bounds (``_slabs``): centres (K,3) m, unit normals (K,3),
@@ -105,17 +105,21 @@ class FaceTree:
             r2 = _reach(self.leaf_normals[leaves] @ nb, self.leaf_thick[leaves], self.leaf_radii[leaves])
             whole += (s2 < -r2).astype(np.float64) @ self.leaf_sums[leaves]
             leaves = leaves[np.abs(s2) <= r2]
-        if len(leaves):
-            s = (nb @ self.columns[leaves] + h).reshape(-1, 3, LEAF_FACES)   # (k,3,L) m
-            b0, b1, b2 = s[:, 0] < 0.0, s[:, 1] < 0.0, s[:, 2] < 0.0        # (k,L) each
-            full = b0 & b1 & b2
-            whole += full.reshape(-1).astype(np.float64) @ self.whole[leaves].reshape(-1, 16)
-            cross = np.flatnonzero((b0 | b1 | b2) & ~full)
         out = whole[:4] + h * (whole[4:].reshape(4, 3) @ nb)
-        if len(leaves) and len(cross):
-            c = s.transpose(0, 2, 1).reshape(-1, 3)[cross]                  # (c,3) m
-            face = leaves[cross // LEAF_FACES] * LEAF_FACES + cross % LEAF_FACES
-            out += crossing_terms(c[None], self.face_corners[face], self.face_data[face], h, nb)[0]
+        if not len(leaves):
+            return out
+        s = (nb @ self.columns[leaves] + h).reshape(-1, 3, LEAF_FACES)       # (k,3,L) m
+        b0, b1, b2 = s[:, 0] < 0.0, s[:, 1] < 0.0, s[:, 2] < 0.0            # (k,L) each
+        full = b0 & b1 & b2
+        data = self.face_data[leaves].reshape(-1, 8)
+        d = data[:, 3] + h * (data[:, 0:3] @ nb)                             # (k*L,) m^3
+        out += (full.reshape(-1) * d) @ data[:, 4:8]
+        cross = np.flatnonzero((b0 | b1 | b2) & ~full)
+        if len(cross):
+            c = s.transpose(1, 0, 2).reshape(3, -1)[:, cross]                # (3,c) by corner
+            q, r = np.divmod(cross, LEAF_FACES)
+            out += crossing_terms(c[None], self.face_corners[leaves[q] * LEAF_FACES + r],
+                                  d[cross][None], data[cross, 4:8])[0]
         return out
 
     def sums_batch(self, h: np.ndarray, nb: np.ndarray) -> np.ndarray:
@@ -140,21 +144,26 @@ class FaceTree:
             leaves, covered = leaves[keep], (covered | inside)[:, keep]
         else:
             leaves = met
-        if len(leaves):
-            s = (np.einsum("bx,kxn->bkn", nb, self.columns[leaves]) + h[:, None, None]).reshape(b, -1, 3, LEAF_FACES)
-            b0, b1, b2 = s[:, :, 0] < 0.0, s[:, :, 1] < 0.0, s[:, :, 2] < 0.0   # (B,k,L)
-            free = ~covered[:, :, None]                              # not counted above
-            full = b0 & b1 & b2
-            cross = ((b0 | b1 | b2) & ~full & free).reshape(b, -1).any(axis=0)
-            full = (full & free).reshape(b, -1) & ~cross             # (B,k*L)
-            whole += full.astype(np.float64) @ self.whole[leaves].reshape(-1, 16)
-            cross = np.flatnonzero(cross)
         out = whole[:, :4] + h[:, None] * np.einsum("bij,bj->bi", whole[:, 4:].reshape(b, 4, 3), nb)
-        if len(leaves) and len(cross):
-            c = s.transpose(0, 1, 3, 2).reshape(b, -1, 3)[:, cross]  # (B,c,3) m
-            c = np.where(free.repeat(LEAF_FACES, axis=2).reshape(b, -1)[:, cross, None], c, 1.0)
-            face = leaves[cross // LEAF_FACES] * LEAF_FACES + cross % LEAF_FACES
-            out += crossing_terms(c, self.face_corners[face], self.face_data[face], h, nb)
+        if not len(leaves):
+            return out
+        s = (np.einsum("bx,kxn->bkn", nb, self.columns[leaves]) + h[:, None, None]).reshape(b, -1, 3, LEAF_FACES)
+        b0, b1, b2 = s[:, :, 0] < 0.0, s[:, :, 1] < 0.0, s[:, :, 2] < 0.0   # (B,k,L)
+        free = ~covered[:, :, None]                                  # not counted above
+        full = b0 & b1 & b2
+        cross = ((b0 | b1 | b2) & ~full & free).reshape(b, -1).any(axis=0)
+        full = (full & free).reshape(b, -1) & ~cross                 # (B,k*L)
+        data = self.face_data[leaves].reshape(-1, 8)
+        d = data[:, 3] + h[:, None] * (nb @ data[:, 0:3].T)          # (B,k*L) m^3
+        out += (full * d) @ data[:, 4:8]
+        cross = np.flatnonzero(cross)
+        if len(cross):
+            c = s.transpose(0, 2, 1, 3).reshape(b, 3, -1)[:, :, cross]    # (B,3,c) by corner
+            # a face counted wholly inside above, at a pose: all outside there (adds nothing)
+            c = np.where(free.repeat(LEAF_FACES, axis=2).reshape(b, 1, -1)[:, :, cross], c, 1.0)
+            q, r = np.divmod(cross, LEAF_FACES)
+            out += crossing_terms(c, self.face_corners[leaves[q] * LEAF_FACES + r], d[:, cross],
+                                  data[cross, 4:8])
         return out
 
     def lowest(self, h: float, nb: np.ndarray) -> tuple[float, np.ndarray]:
@@ -173,31 +182,28 @@ class FaceTree:
         return h + float(s[k]), corners[k]
 
 
-def crossing_terms(c: np.ndarray, corners: np.ndarray, data: np.ndarray, h, nb) -> np.ndarray:
+def crossing_terms(s: np.ndarray, corners: np.ndarray, d: np.ndarray, centre4: np.ndarray) -> np.ndarray:
     """[4 M, 3 V] (B,4) of faces that may cross the plane at B poses (``FaceSet.weights``'
     closed form, arranged by corner).
 
-    c (B,k,3) corner heights (m), corners (k,3,3) m, data (k,8) [area, offset, centre4],
-    h (m) float or (B,), nb (3,) or (B,3). A face with every corner inside adds its whole
-    term d centre4, d = offset + h area . nb (its apex-relative y . a_f). One with a corner
-    P alone on its side adds the small triangle at P, signed + when P is inside, - when it
-    is outside (then the whole face counts too): with J, L the next corners and edge
-    parameters t_j = s_P / (s_P - s_J), t_l = s_P / (s_P - s_L), its 3 V is t_j t_l d and
-    its 4 M is 3 V times the mean of P and the two crossing points, i.e. corner weights
+    s (B,3,k) corner heights (m, by corner), corners (k,3,3) m, d (B,k) m^3 each face's
+    offset + h area . nb (its apex-relative y . a_f), centre4 (k,4) [centroid, 1]. A face
+    with every corner inside adds its whole term d centre4. One with a corner P alone on
+    its side adds the small triangle at P, signed + when P is inside, - when it is outside
+    (then the whole face counts too): with J, L the next corners and edge parameters
+    t_j = s_P / (s_P - s_J), t_l = s_P / (s_P - s_L), its 3 V is t_j t_l d and its 4 M is
+    3 V times the mean of P and the two crossing points, i.e. corner weights
     (3 - t_j - t_l) / 3 on P, t_j / 3 on J and t_l / 3 on L."""
-    s = c.transpose(0, 2, 1)                                          # (B,3,k) by corner
     below = s < 0.0
     odd = (below != below[:, _NEXT]) & (below != below[:, _LAST])    # alone on its side
     tj = s / np.where(odd, s - s[:, _NEXT], 1.0)
     tl = s / np.where(odd, s - s[:, _LAST], 1.0)
-    area_nb = data[:, 0:3] @ nb if np.ndim(nb) == 1 else nb @ data[:, 0:3].T   # (k,) or (B,k)
-    d = data[:, 3] + np.reshape(h, (-1, 1)) * area_nb                 # (B,k)
     volume = tj * tl * d[:, None, :]
     small = np.where(odd, np.where(below, volume, -volume), 0.0)      # (B,3,k) signed 3 V
     third_j, third_l = small * tj / 3.0, small * tl / 3.0
     weight = small - third_j - third_l + third_j[:, _LAST] + third_l[:, _NEXT]   # per corner
     whole = (odd & ~below).any(axis=1) | below.all(axis=1)            # (B,k) whole face counts
-    out = (whole * d) @ data[:, 4:8]
+    out = (whole * d) @ centre4
     out[:, :3] += weight.transpose(0, 2, 1).reshape(len(s), -1) @ corners.reshape(-1, 3)
     out[:, 3] += small.sum(axis=(1, 2))
     return out
