@@ -13,6 +13,8 @@ a contact band a few thousand).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 #: Faces per block of ``FaceBlocks``: small enough that a band's blocks hold few faces
@@ -38,17 +40,8 @@ class FaceSet:
         self.area = 0.5 * np.cross(b - a, c - a)                     # (F,3) area vectors
         centre = (a + b + c) / 3.0                                   # (F,3) face centroids
         self.offset = np.einsum("ij,ij->i", centre, self.area)       # (F,) centre . area
-        corners = vertices[self.f0]                                  # (F,3 corners,3)
-        edge_j = vertices[self.f1] - corners                         # corner i -> i+1
-        edge_l = vertices[self.f2] - corners                         # corner i -> i+2
-        # Products with these give the moment (x, y, z) and 3 V (last column) from the
-        # weights: whole faces, and [small triangle at each corner, times t_j, times t_l].
+        #: (F,4) [centroid, 1]: a whole face's moment and 3 V per unit of its y . a_f.
         self.centre4 = np.concatenate([centre, np.ones((len(faces), 1))], axis=1)
-        terms = np.zeros((3, len(faces), 3, 4))
-        terms[0, :, :, :3], terms[0, :, :, 3] = corners, 1.0
-        terms[1, :, :, :3] = edge_j / 3.0
-        terms[2, :, :, :3] = edge_l / 3.0
-        self.terms = terms
         # A face wholly inside adds (offset + h area.nb) centre4: linear in h nb, so the sum
         # over those faces is two matrix-vector products with these (F,4) and (F,12) arrays.
         self.whole_const = self.offset[:, None] * self.centre4
@@ -56,6 +49,20 @@ class FaceSet:
         self.cols = [np.ascontiguousarray(self.f0[:, i]) for i in range(3)]
         #: (16,F) the two whole-face constants as rows (for prefix sums along faces).
         self.whole_rows = np.ascontiguousarray(np.concatenate([self.whole_const, self.whole_area], axis=1).T)
+
+    @functools.cached_property
+    def terms(self) -> np.ndarray:
+        """(3,F,3,4) products with the corner weights giving the moment (x, y, z) and 3 V
+        (last column): [small triangle at each corner, times t_j, times t_l]. Built on first
+        use (a ``FaceTree`` mesh never needs them: 3 MB per 10^4 faces)."""
+        corners = self.vertices[self.f0]                             # (F,3 corners,3)
+        edge_j = self.vertices[self.f1] - corners                    # corner i -> i+1
+        edge_l = self.vertices[self.f2] - corners                    # corner i -> i+2
+        terms = np.zeros((3, len(self.f0), 3, 4))
+        terms[0, :, :, :3], terms[0, :, :, 3] = corners, 1.0
+        terms[1, :, :, :3] = edge_j / 3.0
+        terms[2, :, :, :3] = edge_l / 3.0
+        return terms
 
     @staticmethod
     def weights(s0, s1, s2, offset, height_area):
@@ -125,126 +132,6 @@ class DirectBand:
         small, whole = FaceSet.weights(s[:, self.f0], s[:, self.f1], s[:, self.f2], self.offset,
                                        height[:, None] * (nb @ self.area.T))
         return small.reshape(len(height), -1) @ self.terms.reshape(-1, 4) + whole @ self.centre4
-
-
-class SortedBand:
-    """The faces of a mesh near a plane, sorted by their highest corner's height at a
-    reference pose, for exact clips at poses that moved less than the band's margin.
-
-    At a pose whose vertex heights differ from the reference ones by at most ``shift`` (m),
-    the faces whose highest corner was below -shift are wholly inside (a prefix of the
-    order: its whole-face sums are cumulative sums, O(1)), the faces whose highest corner was
-    above shift + ``spread`` (the largest corner height span of a face) are wholly outside
-    (a suffix); only the window between is classified at the pose, from its corners' heights.
-
-    Args:
-        mesh: the whole mesh's ``FaceSet``.
-        faces: (F,) indices of the band's faces in ``mesh``.
-        corner_heights: (F,3) their corners' heights at the reference pose, m.
-        nb: (3,) the plane's unit normal in the body frame at the reference pose.
-
-    A vertex v's height changes by ``dh + v . dn`` when the centre's height changes by dh
-    and the body-frame normal by dn; with ``nb . dn = -|dn|^2 / 2`` (both unit vectors),
-    ``|v . dn| <= reach |dn| + |v . nb| |dn|^2 / 2``, ``reach`` the largest distance of a band
-    vertex from the axis through the centre of mass along nb (``shift``).
-    """
-
-    def __init__(self, mesh: FaceSet, faces: np.ndarray, corner_heights: np.ndarray, nb: np.ndarray):
-        top = corner_heights.max(axis=1)
-        order = np.argsort(top, kind="stable")
-        idx = faces[order]
-        self.top = top[order]                                        # (F,) sorted, m
-        self.spread = float((top - corner_heights.min(axis=1)).max()) if len(idx) else 0.0
-        self.corners = mesh.vertices[mesh.f0[idx]]                   # (F,3,3) m
-        #: Each corner's positions (F,3), contiguous: their heights are matrix-vector products.
-        self.corner = [np.ascontiguousarray(self.corners[:, c]) for c in range(3)]
-        self.offset, self.area, self.centre4 = mesh.offset[idx], mesh.area[idx], mesh.centre4[idx]
-        self.whole_const, self.whole_area = mesh.whole_const[idx], mesh.whole_area[idx]
-        flat = self.corners.reshape(-1, 3)
-        along = flat @ nb
-        #: (m) largest distance of a band vertex from the axis; largest |v . nb| (m).
-        if len(idx):
-            self.reach = float(np.sqrt(np.maximum((flat * flat).sum(axis=1) - along * along, 0.0).max()))
-            self.depth = float(np.abs(along).max())
-        else:
-            self.reach = self.depth = 0.0
-        # (F+1,16) prefix sums of [whole_const, whole_area]; summed along contiguous rows.
-        whole = np.ascontiguousarray(mesh.whole_rows[:, idx])        # (16,F)
-        cumulative = np.zeros((16, len(idx) + 1))
-        np.cumsum(whole, axis=1, out=cumulative[:, 1:])
-        self.cumulative = cumulative.T
-
-    def __len__(self) -> int:
-        return len(self.top)
-
-    def shift(self, dh, dn_norm):
-        """Bound (m) on the height change of any band vertex: dh (m) the centre's height
-        change, dn_norm the length of the body-frame normal's change (float or arrays)."""
-        return np.abs(dh) + self.reach * dn_norm + 0.5 * self.depth * dn_norm * dn_norm
-
-    def window(self, shift: float) -> tuple[int, int]:
-        """[k0, k1): faces possibly crossing at a pose moved by at most ``shift`` (m)."""
-        k0 = int(np.searchsorted(self.top, -shift, side="left"))
-        k1 = int(np.searchsorted(self.top, shift + self.spread, side="right"))
-        return k0, max(k0, k1)
-
-    def sums(self, shift: float, height: float, nb: np.ndarray) -> np.ndarray:
-        """[4 M (3), 3 V] (4,) about the apex at one pose (``FaceSet.sums``): ``shift`` its
-        bound on the vertex height change (m), ``height`` (m) of the centre of mass, nb (3,)."""
-        k0, k1 = self.window(shift)
-        head = self.cumulative[k0]
-        out = head[:4] + height * (head[4:].reshape(4, 3) @ nb)
-        if k1 == k0:
-            return out
-        s0, s1, s2 = (corner[k0:k1] @ nb + height for corner in self.corner)   # (w,) each
-        b0, b1, b2 = s0 < 0.0, s1 < 0.0, s2 < 0.0
-        full = b0 & b1 & b2
-        weight = full.astype(np.float64)
-        out += weight @ self.whole_const[k0:k1] + height * ((weight @ self.whole_area[k0:k1]).reshape(4, 3) @ nb)
-        cross = np.flatnonzero((b0 | b1 | b2) & ~full)
-        if len(cross):
-            c, f = np.stack([s0[cross], s1[cross], s2[cross]], axis=1), cross + k0
-            small, whole = FaceSet.weights(c, c[:, _NEXT], c[:, _LAST], self.offset[f],
-                                           height * (self.area[f] @ nb))
-            out += self._small_terms(small, f) + whole @ self.centre4[f]
-        return out
-
-    def _small_terms(self, small: np.ndarray, f: np.ndarray) -> np.ndarray:
-        """``FaceSet.terms`` (of faces f) contracted with the weights ``small`` (...,3,k,3)
-        -> (...,4), the terms built here from the corners (only the crossing faces')."""
-        corners = self.corners[f]                                    # (k,3,3)
-        edge_j = corners[:, _NEXT] - corners
-        edge_l = corners[:, _LAST] - corners
-        lead = small.shape[:-3]
-        out = np.empty(lead + (4,))
-        out[..., :3] = (np.einsum("...kc,kcx->...x", small[..., 0, :, :], corners)
-                        + np.einsum("...kc,kcx->...x", small[..., 1, :, :], edge_j) / 3.0
-                        + np.einsum("...kc,kcx->...x", small[..., 2, :, :], edge_l) / 3.0)
-        out[..., 3] = small[..., 0, :, :].sum(axis=(-2, -1))
-        return out
-
-    def sums_batch(self, shift: float, height: np.ndarray, nb: np.ndarray) -> np.ndarray:
-        """``sums`` for B poses: shift the largest bound (m), height (B,), nb (B,3) -> (B,4)."""
-        b = len(height)
-        k0, k1 = self.window(shift)
-        head = self.cumulative[k0]
-        out = head[:4] + height[:, None] * (nb @ head[4:].reshape(4, 3).T)
-        if k1 == k0:
-            return out
-        s0, s1, s2 = (nb @ corner[k0:k1].T + height[:, None] for corner in self.corner)   # (B,w)
-        b0, b1, b2 = s0 < 0.0, s1 < 0.0, s2 < 0.0
-        full = b0 & b1 & b2
-        cross = ((b0 | b1 | b2) & ~full).any(axis=0)
-        weight = (full & ~cross).astype(np.float64)  # a face crossing in any pose takes the weights
-        linear = (weight @ self.whole_area[k0:k1]).reshape(b, 4, 3)
-        out += weight @ self.whole_const[k0:k1] + height[:, None] * np.einsum("bij,bj->bi", linear, nb)
-        cross = np.flatnonzero(cross)
-        if len(cross):
-            c, f = np.stack([s0[:, cross], s1[:, cross], s2[:, cross]], axis=2), cross + k0
-            small, whole = FaceSet.weights(c, c[..., _NEXT], c[..., _LAST], self.offset[f],
-                                           height[:, None] * (nb @ self.area[f].T))
-            out += self._small_terms(small, f) + whole @ self.centre4[f]
-        return out
 
 
 class FaceBlocks:

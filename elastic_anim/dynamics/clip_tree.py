@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .clip_faces import FaceSet, _LAST, _NEXT, _morton
+from .clip_faces import FaceSet, _morton
 
 #: Faces per leaf: a leaf meeting the plane is clipped face by face, so small leaves keep
 #: few faces off the waterline; the leaf bounds of the top blocks met are a short array.
@@ -30,6 +30,8 @@ LEAF_GROUP = 8
 #: Bounding radii are widened by this fraction of the mesh's radius, so rounding in a
 #: height computed from a block centre never classifies a corner on the wrong side.
 RADIUS_SLACK = 1e-9
+#: Corners i+1 and i+2 of corner i (index arrays: cheaper than lists in the hot path).
+_NEXT, _LAST = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 class FaceTree:

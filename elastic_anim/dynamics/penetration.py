@@ -15,7 +15,7 @@ import numpy as np
 
 from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError
-from .clip_faces import DirectBand, FaceBlocks, FaceSet, SortedBand
+from .clip_faces import DirectBand, FaceBlocks, FaceSet
 from .clip_tree import FaceTree
 
 
@@ -82,15 +82,19 @@ class ClippingMesh:
         self.local_vertices = np.ascontiguousarray(local_vertices, dtype=np.float64)
         self.faces = np.ascontiguousarray(faces, dtype=np.int64)
         self.columns = [np.ascontiguousarray(self.faces[:, i]) for i in range(3)]
-        #: (n,) squared distances of the vertices from the centre of mass, m^2.
-        self.norms2 = np.einsum("ij,ij->i", self.local_vertices, self.local_vertices)
         self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
         self.face_set = FaceSet(self.local_vertices, self.faces)
-        #: Large meshes clip through a ``SortedBand``, small ones through a ``DirectBand``.
-        self.sorted = len(self.faces) > SORTED_BAND_FACES
-        self.blocks = FaceBlocks(self.local_vertices, self.faces)
-        #: Meshes above ``TREE_FACES`` faces clip through a ``FaceTree`` (``TreeClip``).
+        #: Meshes above ``TREE_FACES`` faces clip through a ``FaceTree`` (``TreeClip``: every
+        #: pose from the tree), smaller ones through a ``LocalClip``'s ``DirectBand``.
         self.tree = FaceTree(self.face_set) if len(self.faces) > TREE_FACES else None
+        self._blocks = None
+
+    @property
+    def blocks(self) -> FaceBlocks:
+        """The ``FaceBlocks`` a ``LocalClip`` finds its band with (built on first use)."""
+        if self._blocks is None:
+            self._blocks = FaceBlocks(self.local_vertices, self.faces)
+        return self._blocks
 
     @limited(SMALL_WORK_THREADS)
     def lowest_height(self, rotation: np.ndarray, position: np.ndarray, plane: PlaneCollider) -> float:
@@ -105,6 +109,8 @@ class ClippingMesh:
         if height >= self.bounding_radius:
             return _EMPTY
         nb = plane.normal @ rotation                            # plane normal in the body frame
+        if self.tree is not None:
+            return _penetration(self.tree.sums(height, nb), height, nb, rotation, position, plane.normal)
         s = self.local_vertices @ nb + height
         if s.min() >= 0.0:
             return _EMPTY
@@ -116,7 +122,8 @@ class ClippingMesh:
 
         It gives exactly the volume and centroid of ``clip`` (and the lowest height) at any
         pose close enough that no other face can reach the plane, and falls back to a rebuild
-        at the current pose otherwise. For the poses of one contact phase.
+        at the current pose otherwise. For the poses of one contact phase. A ``FaceTree``
+        mesh returns a ``TreeClip`` (no band: the margin is not needed).
         """
         if self.tree is not None:
             return TreeClip(self, plane)
@@ -155,10 +162,9 @@ class LocalClip:
     """``ClippingMesh.clip`` and ``lowest_height`` over the faces near a plane (see ``local``).
 
     Built at a reference pose with margin m: faces with every vertex at least m above the
-    plane are left out (they stay outside while the pose has moved by less than m,
-    ``_shift``); the others form a ``SortedBand``, where a pose that moved by ``shift``
-    classifies only the faces within about ``shift`` of the waterline, the ones below coming
-    from cumulative sums. The same terms as the whole mesh's clip, summed in another order.
+    plane are left out (they stay outside while the pose has moved by less than m:
+    |dh| + R |dn| < m, ``_clearance``); the others form a ``DirectBand``, clipped face by
+    face with the whole mesh's arithmetic.
     """
 
     def __init__(self, mesh: ClippingMesh, plane: PlaneCollider, margin: float, rotation, position):
@@ -179,54 +185,17 @@ class LocalClip:
         heights = np.stack([s[column[cand]] for column in mesh.columns], axis=1)   # (F,3)
         near = heights.min(axis=1) < m
         self.h_ref, self.nb_ref = h, nb
-        if mesh.sorted:
-            self.band = SortedBand(mesh.face_set, cand[near], heights[near], nb)
-            self._clearances(s, h, m)
-            #: Every vertex below m (the lowest vertex is among them while the shift is < m).
-            self.vertices = mesh.local_vertices[s < m]
-        else:
-            self.band = DirectBand(mesh.face_set, cand[near])
-            self.vertices = self.band.vertices
+        self.band = DirectBand(mesh.face_set, cand[near])
+        self.vertices = self.band.vertices
         self.count = len(self.band)
         self.rebuilds += 1
 
-    def _clearances(self, s: np.ndarray, h: float, m: float):
-        """Lower bounds ``self.clear`` (m) on the heights of the vertices left out (s >= m at
-        the reference pose, heights s (n,) m) for body-frame normal changes |dn| up to
-        ``self.turns`` (CLEAR_TURNS steps doubling from m / bounding radius).
-
-        A vertex u moves by dh + u . dn with |u . dn| <= rho_u |dn| + |u . nb| |dn|^2 / 2
-        (``SortedBand``), rho_u its distance from the axis along nb: near the plane's side
-        of a round body rho_u is much smaller than the bounding radius R, so this allows
-        several times the turn that the bound |dh| + R |dn| < m does (fewer rebuilds).
-        Vertices above ``top`` are bounded with rho_u = |u . nb| = R."""
-        radius = self.mesh.bounding_radius
-        self.turns = (m / radius) * 2.0 ** np.arange(CLEAR_TURNS) if radius > 0.0 else np.zeros(CLEAR_TURNS)
-        big = float(self.turns[-1])
-        top = m + 2.0 * radius * (big + big * big)
-        pick = (s >= m) & (s < top)
-        su = s[pick]
-        along = su - h
-        rho = np.sqrt(np.maximum(self.mesh.norms2[pick] - along * along, 0.0))
-        far = top - radius * (self.turns + 0.5 * self.turns ** 2)                   # (k,)
-        if len(su):
-            near = (su[None, :] - rho[None, :] * self.turns[:, None]
-                    - 0.5 * np.abs(along)[None, :] * (self.turns ** 2)[:, None]).min(axis=1)
-            far = np.minimum(far, near)
-        self.clear = far
-
     def _clearance(self, h: float, nb: np.ndarray) -> float:
         """Lower bound (m) on the height above the plane of every vertex left out of the
-        band, at the pose (h m, nb (3,)); -inf when the pose turned beyond ``turns``. A
-        ``DirectBand``: margin - |dh| - R |dn|."""
+        band, at the pose (h m, nb (3,)): margin - |dh| - R |dn|."""
         dn = nb - self.nb_ref
         dn = float(np.sqrt(dn @ dn))
-        if not self.mesh.sorted:
-            return self.margin - (abs(h - self.h_ref) + self.mesh.bounding_radius * dn)
-        k = int(np.searchsorted(self.turns, dn, side="left"))
-        if k >= len(self.turns):
-            return -np.inf
-        return float(self.clear[k]) - abs(h - self.h_ref)
+        return self.margin - (abs(h - self.h_ref) + self.mesh.bounding_radius * dn)
 
     @limited(SMALL_WORK_THREADS)
     def clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
@@ -239,14 +208,10 @@ class LocalClip:
             self._build(rotation, position)
         if self.count == 0:
             return _EMPTY
-        if not self.mesh.sorted:
-            s = self.vertices @ nb + h
-            if s.min() >= 0.0:
-                return _EMPTY
-            return _penetration(self.band.sums(s, h, nb), h, nb, rotation, position, plane.normal)
-        dn = nb - self.nb_ref
-        shift = float(self.band.shift(h - self.h_ref, float(np.sqrt(dn @ dn))))
-        return _penetration(self.band.sums(shift, h, nb), h, nb, rotation, position, plane.normal)
+        s = self.vertices @ nb + h
+        if s.min() >= 0.0:
+            return _EMPTY
+        return _penetration(self.band.sums(s, h, nb), h, nb, rotation, position, plane.normal)
 
     @limited(SMALL_WORK_THREADS)
     def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
@@ -273,18 +238,12 @@ class LocalClip:
             self._build(rotation[0], position[0])
         if self.count == 0:
             return np.zeros(len(h)), self._lowest_points(h, nb, rotation, position)
-        if not self.mesh.sorted:
-            s = nb @ self.vertices.T + h[:, None]
-            lowest = lambda: _lowest_points(s, self.vertices, rotation, position)  # noqa: E731
-            if float(s.min()) >= 0.0:
-                return np.zeros(len(h)), lowest()
-            return _penetration_batch(self.band.sums_batch(s, h, nb), h, nb, rotation, position,
-                                      plane.normal, lowest)
-        dn = nb - self.nb_ref
-        shift = self.band.shift(h - self.h_ref, np.sqrt((dn * dn).sum(axis=1)))
-        out = self.band.sums_batch(float(shift.max()), h, nb)
-        return _penetration_batch(out, h, nb, rotation, position, plane.normal,
-                                  lambda: self._lowest_points(h, nb, rotation, position))
+        s = nb @ self.vertices.T + h[:, None]
+        lowest = lambda: _lowest_points(s, self.vertices, rotation, position)  # noqa: E731
+        if float(s.min()) >= 0.0:
+            return np.zeros(len(h)), lowest()
+        return _penetration_batch(self.band.sums_batch(s, h, nb), h, nb, rotation, position,
+                                  plane.normal, lowest)
 
     def _lowest_points(self, h, nb, rotation, position):
         """World positions (B,3) of each pose's lowest vertex (h (B,) m, nb (B,3))."""
@@ -367,11 +326,6 @@ def _lowest_points(s, vertices, rotation, position):
 
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
-#: Meshes with more faces than this clip through a ``SortedBand`` (its prefix sums and
-#: window pay off for bands of thousands of faces: a 196608-face body simulated 1.2-1.4x
-#: faster), smaller ones through a ``DirectBand`` (as fast or faster up to 81920 faces).
-SORTED_BAND_FACES = 100000
+#: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones
+#: through a ``LocalClip``'s ``DirectBand`` (its published arithmetic, bit for bit).
 TREE_FACES = 100000
-#: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
-#: that it is rebuilt; more steps cost each rebuild more than they save).
-CLEAR_TURNS = 4
