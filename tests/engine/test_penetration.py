@@ -5,6 +5,7 @@ from scipy.spatial import ConvexHull, Delaunay
 
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import ClippingMesh, PlaneCollider
+from elastic_anim.dynamics.clip_tree import _reach
 from elastic_anim.mesh import ElasticBody, icosphere
 
 
@@ -124,12 +125,19 @@ def test_local_band_and_batch_clip_match_the_full_clip():
 
 
 @pytest.fixture
-def sorted_bands(monkeypatch):
-    """Meshes above 10000 faces clip through ``SortedBand``s (the product's threshold is
-    for much larger meshes, too slow to test here)."""
+def tree_meshes(monkeypatch):
+    """Meshes above 1000 faces clip through a ``FaceTree`` (the product's threshold is for
+    much larger meshes, too slow to test here)."""
     from elastic_anim.dynamics import penetration
 
-    monkeypatch.setattr(penetration, "SORTED_BAND_FACES", 10000)
+    monkeypatch.setattr(penetration, "TREE_FACES", 1000)
+
+
+def direct_mesh(body):
+    """The whole mesh's face-by-face clip (``FaceSet.sums``): the reference of the tree."""
+    mesh = ClippingMesh(body.local_vertices, body.faces)
+    mesh.tree = None            # built under ``tree_meshes``: clip face by face anyway
+    return mesh
 
 
 @pytest.fixture(scope="module")
@@ -156,29 +164,39 @@ def rolling_poses(body, plane, count=60, seed=5):
     return poses
 
 
-def test_sorted_band_matches_the_full_clip_while_rolling_and_sinking(bumpy, sorted_bands):
+def assert_same_clip(near, full):
+    assert near.volume == pytest.approx(full.volume, rel=1e-12, abs=1e-18)
+    if full.volume > 0:
+        np.testing.assert_allclose(near.centroid, full.centroid, atol=1e-12)
+
+
+def test_tree_matches_the_full_clip_while_rolling_and_sinking(bumpy, tree_meshes):
     cm = ClippingMesh(bumpy.local_vertices, bumpy.faces)
-    assert cm.sorted
+    full_mesh = direct_mesh(bumpy)
+    assert cm.tree is not None
     plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])
     poses = rolling_poses(bumpy, plane)
-    band = cm.local(*poses[0], plane, 0.02)
-    deep = 0
+    clip = cm.local(*poses[0], plane, 0.02)
+    assert type(clip).__name__ == "TreeClip"
+    tree, deep, inside = cm.tree, 0, 0
     for r, x in poses:
-        full = cm.clip(r, x, plane)
-        near = band.clip(r, x)
-        assert near.volume == pytest.approx(full.volume, rel=1e-12, abs=1e-18)
-        if full.volume > 0:
-            deep += band.band.window(0.0)[0] > 0          # faces wholly inside from the prefix
-            np.testing.assert_allclose(near.centroid, full.centroid, atol=1e-12)
-        assert band.lowest_height(r, x) == pytest.approx(cm.lowest_height(r, x, plane), abs=1e-15)
-    assert band.rebuilds > 1 and deep > 0
+        full = full_mesh.clip(r, x, plane)
+        assert_same_clip(clip.clip(r, x), full)
+        assert_same_clip(cm.clip(r, x, plane), full)
+        inside += full.volume > 0
+        # some poses take whole leaves from their sums (the tree's shortcut is used)
+        h, nb = float((x - plane.point) @ plane.normal), plane.normal @ r
+        reach = _reach(tree.leaf_normals @ nb, tree.leaf_thick, tree.leaf_radii)
+        deep += bool((tree.leaf_centres @ nb + h < -reach).any())
+        assert clip.lowest_height(r, x) == pytest.approx(full_mesh.lowest_height(r, x, plane), abs=1e-15)
+    assert inside > 40 and deep > 10
     # batches of nearby poses (the refit's members), some outside the plane
     for start in (0, 20, 40):
         r = np.array([p[0] for p in poses[start:start + 6]])
         xs = np.array([p[1] for p in poses[start:start + 6]])
-        vol, cen = band.clip_batch(r, xs)
+        vol, cen = clip.clip_batch(r, xs)
         for i in range(len(xs)):
-            full = cm.clip(r[i], xs[i], plane)
+            full = full_mesh.clip(r[i], xs[i], plane)
             assert vol[i] == pytest.approx(full.volume, rel=1e-12, abs=1e-18)
             if full.volume > 0:
                 np.testing.assert_allclose(cen[i], full.centroid, atol=1e-12)
@@ -187,22 +205,61 @@ def test_sorted_band_matches_the_full_clip_while_rolling_and_sinking(bumpy, sort
                 np.testing.assert_allclose(cen[i], xs[i] + r[i] @ low, atol=1e-12)
 
 
-def test_direct_and_sorted_bands_agree(bumpy, sorted_bands):
-    """The two band kinds on one mesh: the same volumes and centroids to rounding."""
+def test_tree_batch_counts_each_face_once_at_every_pose(bumpy, tree_meshes):
+    """One orientation at depths 0 to 0.3 m: blocks wholly inside at the deep poses are met
+    by the plane at the shallow ones, so each pose must count them at one level only."""
+    cm = ClippingMesh(bumpy.local_vertices, bumpy.faces)
+    full_mesh = direct_mesh(bumpy)
+    plane = PlaneCollider()
+    r = rot.to_matrix(rot.normalize([0.9, 0.2, -0.3, 0.1]))
+    lowest = float((bumpy.local_vertices @ (plane.normal @ r)).min())
+    depths = np.linspace(-0.01, 0.3, 7)
+    xs = np.array([plane.normal * (-lowest - d) for d in depths])
+    vol, cen = cm.local(r, xs[0], plane, 0.02).clip_batch(np.repeat(r[None], len(xs), axis=0), xs)
+    for i, x in enumerate(xs):
+        full = full_mesh.clip(r, x, plane)
+        assert vol[i] == pytest.approx(full.volume, rel=1e-12, abs=1e-18)
+        if full.volume > 0:
+            np.testing.assert_allclose(cen[i], full.centroid, atol=1e-12)
+    assert (vol > 0).sum() == len(xs) - 1
+
+
+def test_tree_pads_its_last_block_with_faces_that_add_nothing(tree_meshes):
+    """Two disjoint shells (1600 faces: the last top block of 128 is half padding), cut
+    through both at random poses: the tree's clips equal the face-by-face ones."""
+    v1, f1 = icosphere(0.5, 3)
+    v2, f2 = icosphere(0.3, 2)
+    v = np.concatenate([v1, v2 + [0.9, 0.0, 0.1]])
+    body = ElasticBody(v, np.concatenate([f1, f2 + len(v1)]), mass=1.0)
+    cm = ClippingMesh(body.local_vertices, body.faces)
+    assert cm.tree is not None and cm.tree.faces > len(body.faces)
+    full_mesh = direct_mesh(body)
+    plane = PlaneCollider()
+    rng = np.random.default_rng(3)
+    both = 0
+    for _ in range(40):
+        r = rot.to_matrix(rot.normalize(rng.normal(size=4)))
+        x = np.array([0.0, 0.0, rng.uniform(-0.2, 0.5)])
+        full = full_mesh.clip(r, x, plane)
+        assert_same_clip(cm.clip(r, x, plane), full)
+        shells = (x[2] + v1 @ r.T[:, 2] - 0.0).min() < 0, (x[2] + (v2 + [0.9, 0.0, 0.1]
+                                                               - body.center_of_mass) @ r.T[:, 2]).min() < 0
+        both += all(shells)
+    assert both > 3
+
+
+def test_direct_and_tree_clips_agree(bumpy, tree_meshes):
+    """The two clippers on one mesh: the same volumes and centroids to rounding."""
     plane = PlaneCollider()
     poses = rolling_poses(bumpy, plane, count=30, seed=9)
-    sorted_mesh = ClippingMesh(bumpy.local_vertices, bumpy.faces)
-    direct_mesh = ClippingMesh(bumpy.local_vertices, bumpy.faces)
-    direct_mesh.sorted = False
-    a, b = sorted_mesh.local(*poses[0], plane, 0.02), direct_mesh.local(*poses[0], plane, 0.02)
-    assert type(a.band).__name__ == "SortedBand" and type(b.band).__name__ == "DirectBand"
+    tree_mesh = ClippingMesh(bumpy.local_vertices, bumpy.faces)
+    a, b = tree_mesh.local(*poses[0], plane, 0.02), direct_mesh(bumpy).local(*poses[0], plane, 0.02)
+    assert type(a).__name__ == "TreeClip" and type(b.band).__name__ == "DirectBand"
     inside = 0
     for r, x in poses:
         pa, pb = a.clip(r, x), b.clip(r, x)
-        assert pa.volume == pytest.approx(pb.volume, rel=1e-12, abs=1e-18)
+        assert_same_clip(pa, pb)
         inside += pa.volume > 0
-        if pa.volume > 0:
-            np.testing.assert_allclose(pa.centroid, pb.centroid, atol=1e-12)
     assert inside > 10
 
 
