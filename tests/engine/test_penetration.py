@@ -263,6 +263,23 @@ def test_direct_and_tree_clips_agree(bumpy, tree_meshes):
     assert inside > 10
 
 
+def test_direct_band_of_a_large_mesh_rebuilds_by_its_vertex_clearances(bumpy):
+    """A 20480-face mesh's band (``FINE_CLEARANCE_FACES``) rolling 0.6 rad and sinking:
+    exact at every pose, lowest heights included, and it rebuilt on the way."""
+    from elastic_anim.dynamics import penetration
+
+    assert len(bumpy.faces) > penetration.FINE_CLEARANCE_FACES
+    mesh = direct_mesh(bumpy)
+    plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])
+    poses = rolling_poses(bumpy, plane)
+    band = mesh.local(*poses[0], plane, 0.02)
+    assert band.fine
+    for r, x in poses:
+        assert_same_clip(band.clip(r, x), mesh.clip(r, x, plane))
+        assert band.lowest_height(r, x) == pytest.approx(mesh.lowest_height(r, x, plane), abs=1e-15)
+    assert band.rebuilds > 1
+
+
 def test_blas_threads_cap_changes_no_number():
     """``blas.Threads`` only caps thread counts (a no-op without threadpoolctl) and
     restores them: a small clip (products below OpenBLAS's threading size) gives the same
