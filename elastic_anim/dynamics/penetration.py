@@ -15,8 +15,8 @@ import numpy as np
 
 from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError
+from . import clip_cache
 from .clip_faces import DirectBand, FaceBlocks, FaceSet
-from .clip_tree import FaceTree
 
 
 class PlaneCollider:
@@ -79,24 +79,28 @@ class ClippingMesh:
     """
 
     def __init__(self, local_vertices: np.ndarray, faces: np.ndarray):
-        self.local_vertices = np.ascontiguousarray(local_vertices, dtype=np.float64)
-        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
+        local_vertices = np.ascontiguousarray(local_vertices, dtype=np.float64)
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        #: The per-face data, shared with earlier meshes of the same content (``clip_cache``).
+        #: Meshes above ``TREE_FACES`` faces clip through a ``FaceTree`` (``TreeClip``: every
+        #: pose from the tree), smaller ones through a ``LocalClip``'s ``DirectBand``.
+        self.prepared = clip_cache.prepared(local_vertices, faces, len(faces) > TREE_FACES)
+        self.local_vertices, self.faces = self.prepared.vertices, self.prepared.faces
+        self.tree = self.prepared.tree
         self.columns = [np.ascontiguousarray(self.faces[:, i]) for i in range(3)]
         #: (n,) squared distances of the vertices from the centre of mass, m^2.
         self.norms2 = np.einsum("ij,ij->i", self.local_vertices, self.local_vertices)
         self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
-        self.face_set = FaceSet(self.local_vertices, self.faces)
-        #: Meshes above ``TREE_FACES`` faces clip through a ``FaceTree`` (``TreeClip``: every
-        #: pose from the tree), smaller ones through a ``LocalClip``'s ``DirectBand``.
-        self.tree = FaceTree(self.face_set) if len(self.faces) > TREE_FACES else None
-        self._blocks = None
+
+    @property
+    def face_set(self) -> FaceSet:
+        """The per-face constants (``FaceSet``) of a mesh clipped face by face."""
+        return self.prepared.face_set
 
     @property
     def blocks(self) -> FaceBlocks:
         """The ``FaceBlocks`` a ``LocalClip`` finds its band with (built on first use)."""
-        if self._blocks is None:
-            self._blocks = FaceBlocks(self.local_vertices, self.faces)
-        return self._blocks
+        return self.prepared.blocks
 
     @limited(SMALL_WORK_THREADS)
     def lowest_height(self, rotation: np.ndarray, position: np.ndarray, plane: PlaneCollider) -> float:

@@ -280,6 +280,24 @@ def test_direct_band_of_a_large_mesh_rebuilds_by_its_vertex_clearances(bumpy):
     assert band.rebuilds > 1
 
 
+def test_prepared_meshes_are_shared_by_content_and_private():
+    """A second ClippingMesh of the same arrays' content reuses the prepared data (a rebake
+    with new constants); changing the caller's arrays afterwards changes no clip."""
+    v, f = icosphere(0.5, 3)
+    verts = ElasticBody(v, f, mass=1.0).local_vertices.copy()
+    a = ClippingMesh(verts, f)
+    b = ClippingMesh(verts.copy(), f.copy())
+    assert b.prepared is a.prepared
+    x, plane = np.array([0.0, 0.0, 0.4]), PlaneCollider()
+    before = a.clip(np.eye(3), x, plane)
+    verts *= 2.0                                    # the caller's own copy, not the mesh's
+    after = ClippingMesh(verts / 2.0 * (1 + 1e-9), f)
+    assert after.prepared is not a.prepared
+    again = a.clip(np.eye(3), x, plane)
+    assert again.volume == before.volume and (again.centroid == before.centroid).all()
+    assert not a.local_vertices.flags.writeable
+
+
 def test_blas_threads_cap_changes_no_number():
     """``blas.Threads`` only caps thread counts (a no-op without threadpoolctl) and
     restores them: a small clip (products below OpenBLAS's threading size) gives the same
