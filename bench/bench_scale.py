@@ -1,9 +1,14 @@
 """Scale benchmark of the engine side of a squash bake: a ~100k-vertex non-convex mesh.
 
-Prints one JSON object to stdout. Run: ``python bench/bench_scale.py [--quick | --rigid]``
-from the repo root (``--quick``: only the main case, no scaling runs; ``--rigid``: only the
-rigid simulation of the main case, 98306 vertices and 1000 frames, 3 times: min and median,
-with the BLAS libraries and their thread counts, ``elastic_anim.blas``).
+Prints one JSON object to stdout. Run: ``python bench/bench_scale.py [--quick | --rigid |
+--ball]`` from the repo root (``--quick``: only the main case, no scaling runs; ``--rigid``:
+only the rigid simulation of the main case, 98306 vertices and 1000 frames, 3 times: min and
+median, with the BLAS libraries and their thread counts, ``elastic_anim.blas``; ``--ball``:
+the rigid simulation of bench_bake.py's scene in the engine, a 10242-vertex icosphere of
+radius 1 m and 1 kg dropped from 2 m at 1.5 m/s, 250 frames, with the Blender defaults kappa
+1e4, R 5, mu 0.1 and with kappa 5e4, R 2, 3 times each). Every run's seconds are listed: the
+first simulation of a mesh prepares its clip data (``clip_cache``), later ones (a rebake with
+new constants) reuse it.
 
 The mesh is a bumpy, dented blob (non-convex, star-shaped): a cube subdivided 7 times (98306
 vertices, 196608 triangles) pushed onto a sphere of radius 1 m with radial bumps and a
@@ -253,18 +258,45 @@ def rigid_only() -> dict:
         runs.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         log(f"simulate {runs[-1]:.2f} s")
+    in_order = [round(r, 3) for r in runs]
     runs.sort()
     cpu.sort()
     return {"render_vertices": len(v), "render_faces": len(f), "frames": 1000,
-            "contacts": len(traj.contacts), "simulate_s_min_median": [round(runs[0], 3), round(runs[1], 3)],
+            "contacts": len(traj.contacts), "simulate_runs_s": in_order,
+            "simulate_s_min_median": [round(runs[0], 3), round(runs[1], 3)],
             "simulate_cpu_s_min_median": [round(cpu[0], 3), round(cpu[1], 3)], "blas": blas.info()}
+
+
+def ball_only() -> dict:
+    """The 10242-vertex ball of bench_bake.py's scene, 250 frames, two sets of constants, 3
+    runs each (wall seconds, in order)."""
+    from elastic_anim.mesh import icosphere
+
+    v, f = icosphere(RADIUS, 5)
+    body = ElasticBody(v, f, mass=1.0)
+    duration = 249.0 / FPS
+    out = {"render_vertices": len(v), "render_faces": len(f), "frames": 250}
+    for kappa, damping in ((1.0e4, 5.0), (5.0e4, 2.0)):
+        runs = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            traj = simulate(body, [FLOOR], position=body.center_of_mass + [0.0, 0.0, 2.0],
+                            velocity=[1.5, 0.0, 0.0], duration=duration,
+                            contact=ContactParams(kappa, damping, friction=0.1))
+            runs.append(round(time.perf_counter() - t0, 3))
+        ordered = sorted(runs)
+        out[f"kappa_{kappa:g}_R_{damping:g}"] = {"contacts": len(traj.contacts), "runs_s": runs,
+                                                 "min_median_s": [ordered[0], ordered[1]]}
+        log(f"kappa {kappa:g} R {damping:g}: {runs}")
+    return out
 
 
 def main() -> None:
     quick = "--quick" in sys.argv[1:]
-    if "--rigid" in sys.argv[1:]:
+    if "--rigid" in sys.argv[1:] or "--ball" in sys.argv[1:]:
         load_before = os.getloadavg()[0]
-        out = {"rigid": rigid_only(),
+        out = {"rigid" if "--rigid" in sys.argv[1:] else "ball":
+               rigid_only() if "--rigid" in sys.argv[1:] else ball_only(),
                "machine": {"python": platform.python_version(), "numpy": np.__version__,
                            "cpus": os.cpu_count(), "load_average_1min_before_after":
                            [round(load_before, 2), round(os.getloadavg()[0], 2)]}}
