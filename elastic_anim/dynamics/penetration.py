@@ -240,8 +240,7 @@ class LocalClip:
             return -np.inf
         return float(self.clear[k]) - abs(h - self.h_ref)
 
-    @limited(SMALL_WORK_THREADS)
-    def clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
+    def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
         h = float((position - plane.point) @ plane.normal)
         if h >= self.mesh.bounding_radius:
@@ -256,6 +255,8 @@ class LocalClip:
             return _EMPTY
         return _penetration(self.band.sums(s, h, nb), h, nb, rotation, position, plane.normal)
 
+    clip = limited(SMALL_WORK_THREADS)(_clip)
+
     @limited(SMALL_WORK_THREADS)
     def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
         """``clip`` for B poses (rotation (B,3,3), position (B,3)) -> volumes (B,), centroids (B,3).
@@ -265,13 +266,14 @@ class LocalClip:
         the cost). Where nothing is inside, the "centroid" is the lowest vertex: the limit of
         the centroid of a vanishing cap, where the contact terms act at touching (V = 0).
         """
+        if len(position) == 1:
+            p = self._clip(rotation[0], position[0])
+            if p.volume > 0.0:
+                return np.array([p.volume]), p.centroid[None]
         plane = self.plane
         h = (position - plane.point) @ plane.normal
         nb = plane.normal @ rotation                                # (B,3)
         if len(position) == 1:
-            p = self.clip(rotation[0], position[0])
-            if p.volume > 0.0:
-                return np.array([p.volume]), p.centroid[None]
             return np.zeros(1), self._lowest_points(h, nb, rotation, position)
         if min(self._clearance(h[b], nb[b]) for b in range(len(h))) <= 0.0:
             spread = nb - nb[0]
@@ -324,8 +326,7 @@ class TreeClip:
         self.mesh, self.plane, self.tree = mesh, plane, mesh.tree
         self.count = self.tree.faces
 
-    @limited(SMALL_WORK_THREADS)
-    def clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
+    def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
         h = float((position - plane.point) @ plane.normal)
         if h >= self.mesh.bounding_radius:
@@ -333,18 +334,21 @@ class TreeClip:
         nb = plane.normal @ rotation
         return _penetration(self.tree.sums(h, nb), h, nb, rotation, position, plane.normal)
 
+    clip = limited(SMALL_WORK_THREADS)(_clip)
+
     @limited(SMALL_WORK_THREADS)
     def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
         """``LocalClip.clip_batch``: volumes (B,), centroids (B,3) (the lowest vertex where
         nothing is inside)."""
+        if len(position) == 1:
+            p = self._clip(rotation[0], position[0])
+            if p.volume > 0.0:
+                return np.array([p.volume]), p.centroid[None]
         plane = self.plane
         h = (position - plane.point) @ plane.normal
         nb = plane.normal @ rotation                                # (B,3)
         lowest = lambda: self._lowest_points(h, nb, rotation, position)  # noqa: E731
         if len(position) == 1:
-            p = self.clip(rotation[0], position[0])
-            if p.volume > 0.0:
-                return np.array([p.volume]), p.centroid[None]
             return np.zeros(1), lowest()
         return _penetration_batch(self.tree.sums_batch(h, nb), h, nb, rotation, position,
                                   plane.normal, lowest)
