@@ -98,9 +98,10 @@ class FaceSet:
 
 
 class DirectBand:
-    """A band of faces clipped face by face (every face takes the corner weights): for small
-    meshes, where the sorted band's bookkeeping costs more than it saves, and where this
-    keeps the published arithmetic (the same products in the same order) bit for bit.
+    """A band of faces clipped face by face (every face takes the corner weights): for meshes
+    up to ``penetration.TREE_FACES`` faces, where a tree's bookkeeping costs more than it
+    saves, and where this keeps the published arithmetic (the same products in the same
+    order) bit for bit.
 
     Args:
         mesh: the whole mesh's ``FaceSet``; faces: (F,) increasing indices of the band's faces.
@@ -144,7 +145,7 @@ class FaceBlocks:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         corners = vertices[faces]                                    # (F,3,3)
-        order = np.argsort(_morton(corners.mean(axis=1)), kind="stable")
+        order = np.argsort(morton(corners.mean(axis=1)), kind="stable")
         k = -(-len(faces) // BLOCK_FACES)
         #: (K, BLOCK_FACES) face indices per block, -1 padding the last block.
         self.members = np.full(k * BLOCK_FACES, -1, dtype=np.int64)
@@ -163,7 +164,7 @@ class FaceBlocks:
         return np.sort(hit[hit >= 0])
 
 
-def _morton(points: np.ndarray) -> np.ndarray:
+def morton(points: np.ndarray) -> np.ndarray:
     """Z-order keys (n,) of points (n,3): 10 bits per axis over their bounding box."""
     lo, hi = points.min(axis=0), points.max(axis=0)
     q = ((points - lo) / np.maximum(hi - lo, 1e-300) * 1023.0).astype(np.int64)

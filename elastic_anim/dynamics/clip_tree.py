@@ -9,8 +9,9 @@ body-frame plane normal nb) a block whose sphere is wholly below the plane adds 
 face wholly inside is linear in h nb), one wholly above adds nothing, and only the faces of
 leaves whose sphere meets the plane are classified one by one (``FaceSet.sums``' arithmetic:
 the same terms, summed in another order, so equal to rounding). Nothing depends on an earlier
-pose, so nothing is rebuilt while the body moves (the sorted band's rebuilds cost more than
-its clips on such a mesh).
+pose, so nothing is rebuilt while the body moves (a band of faces near the plane, sorted or
+not, was rebuilt every ~30 clips on such a mesh at ~10 ms each: more than its clips).
+``TreeBand``: the leaves near the plane at one pose, for the next poses of a contact.
 
 Shapes: F faces, K2 leaves, K1 top blocks; sums are the 16 whole-face columns
 [whole_const (4), whole_area (12)]; heights in m.
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .clip_faces import FaceSet, _morton
+from .clip_faces import FaceSet, morton
 
 #: Faces per leaf: a leaf meeting the plane is clipped face by face, so small leaves keep
 #: few faces off the waterline; the leaf bounds of the top blocks met are a short array.
@@ -46,7 +47,7 @@ class FaceTree:
         vertices, faces = face_set.vertices, face_set.f0
         n_faces = len(faces)
         corners = vertices[faces]                                    # (F,3,3) m
-        order = np.argsort(_morton(corners.mean(axis=1)), kind="stable")
+        order = np.argsort(morton(corners.mean(axis=1)), kind="stable")
         per_top = LEAF_FACES * LEAF_GROUP
         k1 = -(-n_faces // per_top)
         k2 = k1 * LEAF_GROUP
@@ -83,6 +84,8 @@ class FaceTree:
         self.leaf_sums = whole.reshape(k2, LEAF_FACES, 16).sum(axis=1)            # (K2,16)
         self.top_sums = self.leaf_sums.reshape(k1, LEAF_GROUP, 16).sum(axis=1)     # (K1,16)
         self._group = np.arange(LEAF_GROUP)
+        #: (m) the largest distance of a vertex from the centre of mass.
+        self.radius = float(np.sqrt((vertices * vertices).sum(axis=1).max())) if len(vertices) else 0.0
 
     @property
     def faces(self) -> int:
@@ -99,12 +102,12 @@ class FaceTree:
         """[4 M (3), 3 V] (4,) about the apex (``FaceSet.sums``) at one pose: h (m) the height
         of the centre of mass, nb (3,) the plane's unit normal in the body frame."""
         s1 = self.top_centres @ nb + h                               # (K1,) m
-        r1 = _reach(self.top_normals @ nb, self.top_thick, self.top_radii)
+        r1 = slab_reach(self.top_normals @ nb, self.top_thick, self.top_radii)
         whole = (s1 < -r1).astype(np.float64) @ self.top_sums       # (16,) blocks wholly in
         leaves = self._leaves(s1, np.abs(s1) <= r1)
         if len(leaves):
             s2 = self.leaf_centres[leaves] @ nb + h
-            r2 = _reach(self.leaf_normals[leaves] @ nb, self.leaf_thick[leaves], self.leaf_radii[leaves])
+            r2 = slab_reach(self.leaf_normals[leaves] @ nb, self.leaf_thick[leaves], self.leaf_radii[leaves])
             whole += (s2 < -r2).astype(np.float64) @ self.leaf_sums[leaves]
             leaves = leaves[np.abs(s2) <= r2]
         out = whole[:4] + h * (whole[4:].reshape(4, 3) @ nb)
@@ -131,7 +134,7 @@ class FaceTree:
         crossing at any pose takes the corner weights at all)."""
         b = len(h)
         s1 = nb @ self.top_centres.T + h[:, None]                    # (B,K1)
-        r1 = _reach(nb @ self.top_normals.T, self.top_thick, self.top_radii)
+        r1 = slab_reach(nb @ self.top_normals.T, self.top_thick, self.top_radii)
         deep = s1 < -r1
         whole = deep.astype(np.float64) @ self.top_sums              # (B,16)
         met = np.flatnonzero((np.abs(s1) <= r1).any(axis=0))
@@ -139,7 +142,7 @@ class FaceTree:
             leaves = (met[:, None] * LEAF_GROUP + self._group).reshape(-1)
             covered = np.repeat(deep[:, met], LEAF_GROUP, axis=1)   # (B,k) inside at the top
             s2 = nb @ self.leaf_centres[leaves].T + h[:, None]       # (B,k)
-            r2 = _reach(nb @ self.leaf_normals[leaves].T, self.leaf_thick[leaves], self.leaf_radii[leaves])
+            r2 = slab_reach(nb @ self.leaf_normals[leaves].T, self.leaf_thick[leaves], self.leaf_radii[leaves])
             inside = (s2 < -r2) & ~covered
             whole += inside.astype(np.float64) @ self.leaf_sums[leaves]
             keep = (np.abs(s2) <= r2).any(axis=0)
@@ -172,16 +175,69 @@ class FaceTree:
         """Height (m) above the plane of the lowest corner at one pose, and that corner (3,)
         in the body frame: only leaves whose sphere reaches below the lowest leaf top."""
         s1 = self.top_centres @ nb + h
-        r1 = _reach(self.top_normals @ nb, self.top_thick, self.top_radii)
+        r1 = slab_reach(self.top_normals @ nb, self.top_thick, self.top_radii)
         tops = np.flatnonzero(s1 - r1 <= (s1 + r1).min())
         leaves = (tops[:, None] * LEAF_GROUP + self._group).reshape(-1)
         s2 = self.leaf_centres[leaves] @ nb + h
-        r2 = _reach(self.leaf_normals[leaves] @ nb, self.leaf_thick[leaves], self.leaf_radii[leaves])
+        r2 = slab_reach(self.leaf_normals[leaves] @ nb, self.leaf_thick[leaves], self.leaf_radii[leaves])
         leaves = leaves[s2 - r2 <= (s2 + r2).min()]
         corners = self.corners[leaves].reshape(-1, 3)
         s = corners @ nb
         k = int(np.argmin(s))
         return h + float(s[k]), corners[k]
+
+
+class TreeBand:
+    """The leaves of a ``FaceTree`` near the plane at a reference pose, for the poses within
+    ``margin`` of it: ``FaceTree.sums`` without walking the tree (consecutive clips of a
+    contact move the body by far less than a leaf).
+
+    At the reference pose (h m, nb (3,)) blocks more than ``margin`` (m) below the plane
+    beyond their reach are summed once (``base``); leaves within margin of it are copied
+    out contiguously and classified face by face at every pose. Valid while every vertex
+    moved by less than the margin: |dh| + R |dn| < margin (``moved``), R the largest
+    vertex distance from the centre of mass.
+    """
+
+    def __init__(self, tree: FaceTree, h: float, nb: np.ndarray, margin: float):
+        self.h_ref, self.nb_ref, self.margin = h, nb, margin
+        s1 = tree.top_centres @ nb + h
+        r1 = slab_reach(tree.top_normals @ nb, tree.top_thick, tree.top_radii) + margin
+        base = (s1 < -r1).astype(np.float64) @ tree.top_sums
+        leaves = tree._leaves(s1, np.abs(s1) <= r1)
+        s2 = tree.leaf_centres[leaves] @ nb + h
+        r2 = slab_reach(tree.leaf_normals[leaves] @ nb, tree.leaf_thick[leaves], tree.leaf_radii[leaves]) + margin
+        self.base = base + (s2 < -r2).astype(np.float64) @ tree.leaf_sums[leaves]   # (16,)
+        leaves = leaves[np.abs(s2) <= r2]
+        #: The band's leaves' corners (k,3,3L) by coordinate, (k L,3,3) by face, and face
+        #: data (k L,8) (``FaceTree``'s layouts), contiguous.
+        self.columns = tree.columns[leaves]
+        self.corners = tree.face_corners.reshape(-1, LEAF_FACES, 3, 3)[leaves].reshape(-1, 3, 3)
+        self.data = tree.face_data[leaves].reshape(-1, 8)
+        self.leaves = len(leaves)
+
+    def moved(self, h: float, nb: np.ndarray, radius: float) -> float:
+        """Bound (m) on how far any vertex moved from the reference pose (radius R, m)."""
+        dn = nb - self.nb_ref
+        return abs(h - self.h_ref) + radius * float(np.sqrt(dn @ dn))
+
+    def sums(self, h: float, nb: np.ndarray) -> np.ndarray:
+        """``FaceTree.sums`` (4,) at a pose that ``moved`` less than the margin."""
+        base = self.base
+        out = base[:4] + h * (base[4:].reshape(4, 3) @ nb)
+        if not self.leaves:
+            return out
+        s = (nb @ self.columns + h).reshape(-1, 3, LEAF_FACES)               # (k,3,L) m
+        b0, b1, b2 = s[:, 0] < 0.0, s[:, 1] < 0.0, s[:, 2] < 0.0
+        full = b0 & b1 & b2
+        data = self.data
+        d = data[:, 3] + h * (data[:, 0:3] @ nb)                             # (k*L,) m^3
+        out += (full.reshape(-1) * d) @ data[:, 4:8]
+        cross = np.flatnonzero((b0 | b1 | b2) & ~full)
+        if len(cross):
+            c = s.transpose(1, 0, 2).reshape(3, -1)[:, cross]
+            out += crossing_terms(c[None], self.corners[cross], d[cross][None], data[cross, 4:8])[0]
+        return out
 
 
 def crossing_terms(s: np.ndarray, corners: np.ndarray, d: np.ndarray, centre4: np.ndarray) -> np.ndarray:
@@ -216,7 +272,7 @@ def _slabs(groups: np.ndarray, area: np.ndarray, slack: float):
     area vector ``area`` (K,3): centres (K,3) m, unit normals n (K,3), half thicknesses t (K,)
     m along n and radii rho (K,) m across it, both widened by ``slack`` (m). A point p of a
     group is within t |n . u| + rho sqrt(1 - (n . u)^2) of the centre along any unit u
-    (``_reach``): for a patch nearly facing the plane far less than its bounding sphere."""
+    (``slab_reach``): for a patch nearly facing the plane far less than its bounding sphere."""
     length = np.sqrt((area * area).sum(axis=1))
     normal = np.where(length[:, None] > 0.0, area / np.where(length > 0.0, length, 1.0)[:, None], [[0.0, 0.0, 1.0]])
     middle = 0.5 * (groups.min(axis=1) + groups.max(axis=1))
@@ -229,7 +285,7 @@ def _slabs(groups: np.ndarray, area: np.ndarray, slack: float):
     return centres, normal, thick + slack, np.sqrt(across.max(axis=1)) + slack
 
 
-def _reach(cos: np.ndarray, thick: np.ndarray, radius: np.ndarray) -> np.ndarray:
+def slab_reach(cos: np.ndarray, thick: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Largest distance (m) along the plane normal from a slab's centre to its points:
     t |cos| + rho sin, with cos (...,K) the cosines between the slab and plane normals."""
     return thick * np.abs(cos) + radius * np.sqrt(np.maximum(1.0 - cos * cos, 0.0))

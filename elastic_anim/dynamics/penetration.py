@@ -17,6 +17,7 @@ from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError
 from . import clip_cache
 from .clip_faces import DirectBand, FaceBlocks, FaceSet
+from .clip_tree import TreeBand
 
 
 class PlaneCollider:
@@ -316,15 +317,18 @@ class LocalClip:
 
 
 class TreeClip:
-    """``LocalClip``'s clips over a large mesh's ``FaceTree``: every pose classifies the
-    tree's blocks afresh (no band, nothing rebuilt), the faces of the leaves meeting the
-    plane one by one."""
-
-    rebuilds = 0
+    """``LocalClip``'s clips over a large mesh's ``FaceTree``: a pose takes the leaves near
+    the plane from a ``TreeBand`` (the tree walked again when the body moved more than its
+    margin), batches and lowest heights walk the tree at every pose."""
 
     def __init__(self, mesh: ClippingMesh, plane: PlaneCollider):
+        self.rebuilds = 0
         self.mesh, self.plane, self.tree = mesh, plane, mesh.tree
         self.count = self.tree.faces
+        #: The leaves near the plane at a recent pose (``TreeBand``), rebuilt when the body
+        #: moved more than ``margin`` (m) from it.
+        self.band = None
+        self.margin = TREE_BAND_MARGIN * self.tree.radius
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
@@ -332,7 +336,11 @@ class TreeClip:
         if h >= self.mesh.bounding_radius:
             return _EMPTY
         nb = plane.normal @ rotation
-        return _penetration(self.tree.sums(h, nb), h, nb, rotation, position, plane.normal)
+        band = self.band
+        if band is None or band.moved(h, nb, self.tree.radius) >= self.margin:
+            band = self.band = TreeBand(self.tree, h, nb, self.margin)
+            self.rebuilds += 1
+        return _penetration(band.sums(h, nb), h, nb, rotation, position, plane.normal)
 
     clip = limited(SMALL_WORK_THREADS)(_clip)
 
@@ -376,6 +384,10 @@ BAND_PER_DEPTH = 1.0
 #: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones
 #: through a ``LocalClip``'s ``DirectBand`` (its published arithmetic, bit for bit).
 TREE_FACES = 100000
+#: A ``TreeClip``'s band reaches this fraction of the mesh's radius R beyond the plane (the
+#: clips of a 196608-face body's 1000-frame bounce, R 1.3 m: 6 mm cost 14 % less CPU than
+#: walking the tree at every pose, 10 mm 7 % less, 15 mm 8 % more: more faces classified).
+TREE_BAND_MARGIN = 0.005
 #: Bands of meshes with more faces than this rebuild by the per-vertex clearances
 #: (``LocalClip._clearances``: a 20480-face ball rolling on a floor rebuilt 207 times instead
 #: of 357 in 10 s); smaller meshes keep the bound |dh| + R |dn| < m, so their clips (and

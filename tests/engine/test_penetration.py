@@ -5,7 +5,7 @@ from scipy.spatial import ConvexHull, Delaunay
 
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import ClippingMesh, PlaneCollider
-from elastic_anim.dynamics.clip_tree import _reach
+from elastic_anim.dynamics.clip_tree import slab_reach
 from elastic_anim.mesh import ElasticBody, icosphere
 
 
@@ -186,7 +186,7 @@ def test_tree_matches_the_full_clip_while_rolling_and_sinking(bumpy, tree_meshes
         inside += full.volume > 0
         # some poses take whole leaves from their sums (the tree's shortcut is used)
         h, nb = float((x - plane.point) @ plane.normal), plane.normal @ r
-        reach = _reach(tree.leaf_normals @ nb, tree.leaf_thick, tree.leaf_radii)
+        reach = slab_reach(tree.leaf_normals @ nb, tree.leaf_thick, tree.leaf_radii)
         deep += bool((tree.leaf_centres @ nb + h < -reach).any())
         assert clip.lowest_height(r, x) == pytest.approx(full_mesh.lowest_height(r, x, plane), abs=1e-15)
     assert inside > 40 and deep > 10
@@ -203,6 +203,24 @@ def test_tree_matches_the_full_clip_while_rolling_and_sinking(bumpy, tree_meshes
             else:        # nothing inside: the lowest vertex
                 low = bumpy.local_vertices[np.argmin(bumpy.local_vertices @ (plane.normal @ r[i]))]
                 np.testing.assert_allclose(cen[i], xs[i] + r[i] @ low, atol=1e-12)
+
+
+def test_tree_band_is_reused_for_nearby_poses_and_stays_exact(bumpy, tree_meshes):
+    """Poses 0.5 mm and 0.2 mrad apart (a contact's consecutive clips): the TreeClip's band
+    is kept for several of them, and every clip equals the face-by-face one."""
+    cm = ClippingMesh(bumpy.local_vertices, bumpy.faces)
+    full_mesh = direct_mesh(bumpy)
+    plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])
+    q0 = rot.normalize([0.3, -0.5, 0.8, 0.1])
+    r0 = rot.to_matrix(q0)
+    lowest = float((bumpy.local_vertices @ (plane.normal @ r0)).min())
+    clip = cm.local(r0, plane.point - plane.normal * lowest, plane, 0.02)
+    count = 80
+    for k in range(count):
+        r = rot.to_matrix(rot.normalize(q0 + 1e-4 * k * np.array([0.0, 1.0, 0.0, 0.0])))
+        x = plane.point + plane.normal * (-lowest + 0.002 - 0.0005 * k)
+        assert_same_clip(clip.clip(r, x), full_mesh.clip(r, x, plane))
+    assert 3 < clip.rebuilds < count // 2
 
 
 def test_tree_batch_counts_each_face_once_at_every_pose(bumpy, tree_meshes):
