@@ -105,8 +105,11 @@ class ClippingMesh:
 
     @limited(SMALL_WORK_THREADS)
     def lowest_height(self, rotation: np.ndarray, position: np.ndarray, plane: PlaneCollider) -> float:
-        """Signed height (m) of the lowest vertex above ``plane``: negative means penetrating."""
+        """Signed height (m) of the lowest vertex above ``plane``: negative means penetrating
+        (a ``FaceTree`` mesh: from the leaves that can hold it)."""
         height = float((position - plane.point) @ plane.normal)
+        if self.tree is not None:
+            return self.tree.lowest(height, plane.normal @ rotation)[0]
         return height + float((self.local_vertices @ (plane.normal @ rotation)).min())
 
     @limited(SMALL_WORK_THREADS)

@@ -188,7 +188,9 @@ def test_tree_matches_the_full_clip_while_rolling_and_sinking(bumpy, tree_meshes
         h, nb = float((x - plane.point) @ plane.normal), plane.normal @ r
         reach = slab_reach(tree.leaf_normals @ nb, tree.leaf_thick, tree.leaf_radii)
         deep += bool((tree.leaf_centres @ nb + h < -reach).any())
-        assert clip.lowest_height(r, x) == pytest.approx(full_mesh.lowest_height(r, x, plane), abs=1e-15)
+        lowest = full_mesh.lowest_height(r, x, plane)
+        assert clip.lowest_height(r, x) == pytest.approx(lowest, abs=1e-15)
+        assert cm.lowest_height(r, x, plane) == pytest.approx(lowest, abs=1e-15)
     assert inside > 40 and deep > 10
     # batches of nearby poses (the refit's members), some outside the plane
     for start in (0, 20, 40):
