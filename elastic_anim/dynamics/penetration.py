@@ -15,7 +15,9 @@ import numpy as np
 
 from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError
-from .clip_faces import DirectBand, FaceBlocks, FaceSet, SortedBand
+from . import clip_cache
+from .clip_faces import DirectBand, FaceBlocks, FaceSet
+from .clip_tree import TreeBand
 
 
 class PlaneCollider:
@@ -78,21 +80,36 @@ class ClippingMesh:
     """
 
     def __init__(self, local_vertices: np.ndarray, faces: np.ndarray):
-        self.local_vertices = np.ascontiguousarray(local_vertices, dtype=np.float64)
-        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
+        local_vertices = np.ascontiguousarray(local_vertices, dtype=np.float64)
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        #: The per-face data, shared with earlier meshes of the same content (``clip_cache``).
+        #: Meshes above ``TREE_FACES`` faces clip through a ``FaceTree`` (``TreeClip``: every
+        #: pose from the tree), smaller ones through a ``LocalClip``'s ``DirectBand``.
+        self.prepared = clip_cache.prepared(local_vertices, faces, len(faces) > TREE_FACES)
+        self.local_vertices, self.faces = self.prepared.vertices, self.prepared.faces
+        self.tree = self.prepared.tree
         self.columns = [np.ascontiguousarray(self.faces[:, i]) for i in range(3)]
         #: (n,) squared distances of the vertices from the centre of mass, m^2.
         self.norms2 = np.einsum("ij,ij->i", self.local_vertices, self.local_vertices)
         self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
-        self.face_set = FaceSet(self.local_vertices, self.faces)
-        #: Large meshes clip through a ``SortedBand``, small ones through a ``DirectBand``.
-        self.sorted = len(self.faces) > SORTED_BAND_FACES
-        self.blocks = FaceBlocks(self.local_vertices, self.faces)
+
+    @property
+    def face_set(self) -> FaceSet:
+        """The per-face constants (``FaceSet``) of a mesh clipped face by face."""
+        return self.prepared.face_set
+
+    @property
+    def blocks(self) -> FaceBlocks:
+        """The ``FaceBlocks`` a ``LocalClip`` finds its band with (built on first use)."""
+        return self.prepared.blocks
 
     @limited(SMALL_WORK_THREADS)
     def lowest_height(self, rotation: np.ndarray, position: np.ndarray, plane: PlaneCollider) -> float:
-        """Signed height (m) of the lowest vertex above ``plane``: negative means penetrating."""
+        """Signed height (m) of the lowest vertex above ``plane``: negative means penetrating
+        (a ``FaceTree`` mesh: from the leaves that can hold it)."""
         height = float((position - plane.point) @ plane.normal)
+        if self.tree is not None:
+            return self.tree.lowest(height, plane.normal @ rotation)[0]
         return height + float((self.local_vertices @ (plane.normal @ rotation)).min())
 
     @limited(SMALL_WORK_THREADS)
@@ -102,6 +119,8 @@ class ClippingMesh:
         if height >= self.bounding_radius:
             return _EMPTY
         nb = plane.normal @ rotation                            # plane normal in the body frame
+        if self.tree is not None:
+            return _penetration(self.tree.sums(height, nb), height, nb, rotation, position, plane.normal)
         s = self.local_vertices @ nb + height
         if s.min() >= 0.0:
             return _EMPTY
@@ -113,8 +132,11 @@ class ClippingMesh:
 
         It gives exactly the volume and centroid of ``clip`` (and the lowest height) at any
         pose close enough that no other face can reach the plane, and falls back to a rebuild
-        at the current pose otherwise. For the poses of one contact phase.
+        at the current pose otherwise. For the poses of one contact phase. A ``FaceTree``
+        mesh returns a ``TreeClip`` (no band: the margin is not needed).
         """
+        if self.tree is not None:
+            return TreeClip(self, plane)
         return LocalClip(self, plane, margin, rotation, position)
 
 
@@ -150,10 +172,9 @@ class LocalClip:
     """``ClippingMesh.clip`` and ``lowest_height`` over the faces near a plane (see ``local``).
 
     Built at a reference pose with margin m: faces with every vertex at least m above the
-    plane are left out (they stay outside while the pose has moved by less than m,
-    ``_shift``); the others form a ``SortedBand``, where a pose that moved by ``shift``
-    classifies only the faces within about ``shift`` of the waterline, the ones below coming
-    from cumulative sums. The same terms as the whole mesh's clip, summed in another order.
+    plane are left out (they stay outside while no vertex left out can have reached the
+    plane, ``_clearances``); the others form a ``DirectBand``, clipped face by face with
+    the whole mesh's arithmetic.
     """
 
     def __init__(self, mesh: ClippingMesh, plane: PlaneCollider, margin: float, rotation, position):
@@ -174,14 +195,13 @@ class LocalClip:
         heights = np.stack([s[column[cand]] for column in mesh.columns], axis=1)   # (F,3)
         near = heights.min(axis=1) < m
         self.h_ref, self.nb_ref = h, nb
-        if mesh.sorted:
-            self.band = SortedBand(mesh.face_set, cand[near], heights[near], nb)
+        self.band = DirectBand(mesh.face_set, cand[near])
+        self.fine = len(mesh.faces) > FINE_CLEARANCE_FACES
+        if self.fine:
             self._clearances(s, h, m)
-            #: Every vertex below m (the lowest vertex is among them while the shift is < m).
-            self.vertices = mesh.local_vertices[s < m]
-        else:
-            self.band = DirectBand(mesh.face_set, cand[near])
-            self.vertices = self.band.vertices
+        #: The band's vertices: every vertex below m (the lowest is among them while the
+        #: clearance is positive).
+        self.vertices = self.band.vertices
         self.count = len(self.band)
         self.rebuilds += 1
 
@@ -191,7 +211,8 @@ class LocalClip:
         ``self.turns`` (CLEAR_TURNS steps doubling from m / bounding radius).
 
         A vertex u moves by dh + u . dn with |u . dn| <= rho_u |dn| + |u . nb| |dn|^2 / 2
-        (``SortedBand``), rho_u its distance from the axis along nb: near the plane's side
+        (dn = nb - nb_ref, nb . dn = -|dn|^2 / 2 for unit vectors), rho_u its distance from
+        the axis through the centre of mass along nb: near the plane's side
         of a round body rho_u is much smaller than the bounding radius R, so this allows
         several times the turn that the bound |dh| + R |dn| < m does (fewer rebuilds).
         Vertices above ``top`` are bounded with rho_u = |u . nb| = R."""
@@ -212,19 +233,18 @@ class LocalClip:
 
     def _clearance(self, h: float, nb: np.ndarray) -> float:
         """Lower bound (m) on the height above the plane of every vertex left out of the
-        band, at the pose (h m, nb (3,)); -inf when the pose turned beyond ``turns``. A
-        ``DirectBand``: margin - |dh| - R |dn|."""
+        band, at the pose (h m, nb (3,)): margin - |dh| - R |dn| on a small mesh, else from
+        ``_clearances`` (-inf when the pose turned beyond ``turns``)."""
         dn = nb - self.nb_ref
         dn = float(np.sqrt(dn @ dn))
-        if not self.mesh.sorted:
+        if not self.fine:
             return self.margin - (abs(h - self.h_ref) + self.mesh.bounding_radius * dn)
         k = int(np.searchsorted(self.turns, dn, side="left"))
         if k >= len(self.turns):
             return -np.inf
         return float(self.clear[k]) - abs(h - self.h_ref)
 
-    @limited(SMALL_WORK_THREADS)
-    def clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
+    def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
         h = float((position - plane.point) @ plane.normal)
         if h >= self.mesh.bounding_radius:
@@ -234,14 +254,12 @@ class LocalClip:
             self._build(rotation, position)
         if self.count == 0:
             return _EMPTY
-        if not self.mesh.sorted:
-            s = self.vertices @ nb + h
-            if s.min() >= 0.0:
-                return _EMPTY
-            return _penetration(self.band.sums(s, h, nb), h, nb, rotation, position, plane.normal)
-        dn = nb - self.nb_ref
-        shift = float(self.band.shift(h - self.h_ref, float(np.sqrt(dn @ dn))))
-        return _penetration(self.band.sums(shift, h, nb), h, nb, rotation, position, plane.normal)
+        s = self.vertices @ nb + h
+        if s.min() >= 0.0:
+            return _EMPTY
+        return _penetration(self.band.sums(s, h, nb), h, nb, rotation, position, plane.normal)
+
+    clip = limited(SMALL_WORK_THREADS)(_clip)
 
     @limited(SMALL_WORK_THREADS)
     def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
@@ -252,13 +270,14 @@ class LocalClip:
         the cost). Where nothing is inside, the "centroid" is the lowest vertex: the limit of
         the centroid of a vanishing cap, where the contact terms act at touching (V = 0).
         """
+        if len(position) == 1:
+            p = self._clip(rotation[0], position[0])
+            if p.volume > 0.0:
+                return np.array([p.volume]), p.centroid[None]
         plane = self.plane
         h = (position - plane.point) @ plane.normal
         nb = plane.normal @ rotation                                # (B,3)
         if len(position) == 1:
-            p = self.clip(rotation[0], position[0])
-            if p.volume > 0.0:
-                return np.array([p.volume]), p.centroid[None]
             return np.zeros(1), self._lowest_points(h, nb, rotation, position)
         if min(self._clearance(h[b], nb[b]) for b in range(len(h))) <= 0.0:
             spread = nb - nb[0]
@@ -268,18 +287,12 @@ class LocalClip:
             self._build(rotation[0], position[0])
         if self.count == 0:
             return np.zeros(len(h)), self._lowest_points(h, nb, rotation, position)
-        if not self.mesh.sorted:
-            s = nb @ self.vertices.T + h[:, None]
-            lowest = lambda: _lowest_points(s, self.vertices, rotation, position)  # noqa: E731
-            if float(s.min()) >= 0.0:
-                return np.zeros(len(h)), lowest()
-            return _penetration_batch(self.band.sums_batch(s, h, nb), h, nb, rotation, position,
-                                      plane.normal, lowest)
-        dn = nb - self.nb_ref
-        shift = self.band.shift(h - self.h_ref, np.sqrt((dn * dn).sum(axis=1)))
-        out = self.band.sums_batch(float(shift.max()), h, nb)
-        return _penetration_batch(out, h, nb, rotation, position, plane.normal,
-                                  lambda: self._lowest_points(h, nb, rotation, position))
+        s = nb @ self.vertices.T + h[:, None]
+        lowest = lambda: _lowest_points(s, self.vertices, rotation, position)  # noqa: E731
+        if float(s.min()) >= 0.0:
+            return np.zeros(len(h)), lowest()
+        return _penetration_batch(self.band.sums_batch(s, h, nb), h, nb, rotation, position,
+                                  plane.normal, lowest)
 
     def _lowest_points(self, h, nb, rotation, position):
         """World positions (B,3) of each pose's lowest vertex (h (B,) m, nb (B,3))."""
@@ -306,6 +319,63 @@ class LocalClip:
         return self.mesh.lowest_height(rotation, position, plane)
 
 
+class TreeClip:
+    """``LocalClip``'s clips over a large mesh's ``FaceTree``: a pose takes the leaves near
+    the plane from a ``TreeBand`` (the tree walked again when the body moved more than its
+    margin), batches and lowest heights walk the tree at every pose."""
+
+    def __init__(self, mesh: ClippingMesh, plane: PlaneCollider):
+        self.rebuilds = 0
+        self.mesh, self.plane, self.tree = mesh, plane, mesh.tree
+        self.count = self.tree.faces
+        #: The leaves near the plane at a recent pose (``TreeBand``), rebuilt when the body
+        #: moved more than ``margin`` (m) from it.
+        self.band = None
+        self.margin = TREE_BAND_MARGIN * self.tree.radius
+
+    def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
+        plane = self.plane
+        h = float((position - plane.point) @ plane.normal)
+        if h >= self.mesh.bounding_radius:
+            return _EMPTY
+        nb = plane.normal @ rotation
+        band = self.band
+        if band is None or band.moved(h, nb, self.tree.radius) >= self.margin:
+            band = self.band = TreeBand(self.tree, h, nb, self.margin)
+            self.rebuilds += 1
+        return _penetration(band.sums(h, nb), h, nb, rotation, position, plane.normal)
+
+    clip = limited(SMALL_WORK_THREADS)(_clip)
+
+    @limited(SMALL_WORK_THREADS)
+    def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
+        """``LocalClip.clip_batch``: volumes (B,), centroids (B,3) (the lowest vertex where
+        nothing is inside)."""
+        if len(position) == 1:
+            p = self._clip(rotation[0], position[0])
+            if p.volume > 0.0:
+                return np.array([p.volume]), p.centroid[None]
+        plane = self.plane
+        h = (position - plane.point) @ plane.normal
+        nb = plane.normal @ rotation                                # (B,3)
+        lowest = lambda: self._lowest_points(h, nb, rotation, position)  # noqa: E731
+        if len(position) == 1:
+            return np.zeros(1), lowest()
+        return _penetration_batch(self.tree.sums_batch(h, nb), h, nb, rotation, position,
+                                  plane.normal, lowest)
+
+    def _lowest_points(self, h, nb, rotation, position):
+        """World positions (B,3) of each pose's lowest vertex (h (B,) m, nb (B,3))."""
+        low = np.array([self.tree.lowest(float(h[b]), nb[b])[1] for b in range(len(h))])
+        return position + np.matmul(rotation, low[:, :, None])[:, :, 0]
+
+    @limited(SMALL_WORK_THREADS)
+    def lowest_height(self, rotation: np.ndarray, position: np.ndarray) -> float:
+        plane = self.plane
+        h = float((position - plane.point) @ plane.normal)
+        return self.tree.lowest(h, plane.normal @ rotation)[0]
+
+
 def _lowest_points(s, vertices, rotation, position):
     """World positions (B,3) of each pose's lowest vertex (heights s (B,n) of ``vertices``)."""
     low = vertices[np.argmin(s, axis=1)]
@@ -314,10 +384,18 @@ def _lowest_points(s, vertices, rotation, position):
 
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
-#: Meshes with more faces than this clip through a ``SortedBand`` (its prefix sums and
-#: window pay off for bands of thousands of faces: a 196608-face body simulated 1.2-1.4x
-#: faster), smaller ones through a ``DirectBand`` (as fast or faster up to 81920 faces).
-SORTED_BAND_FACES = 100000
+#: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones
+#: through a ``LocalClip``'s ``DirectBand`` (its published arithmetic, bit for bit).
+TREE_FACES = 100000
+#: A ``TreeClip``'s band reaches this fraction of the mesh's radius R beyond the plane (the
+#: clips of a 196608-face body's 1000-frame bounce, R 1.3 m: 6 mm cost 14 % less CPU than
+#: walking the tree at every pose, 10 mm 7 % less, 15 mm 8 % more: more faces classified).
+TREE_BAND_MARGIN = 0.005
+#: Bands of meshes with more faces than this rebuild by the per-vertex clearances
+#: (``LocalClip._clearances``: a 20480-face ball rolling on a floor rebuilt 207 times instead
+#: of 357 in 10 s); smaller meshes keep the bound |dh| + R |dn| < m, so their clips (and
+#: the published PAPER numbers) stay bit for bit (another band sums in another order).
+FINE_CLEARANCE_FACES = 5000
 #: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
 #: that it is rebuilt; more steps cost each rebuild more than they save).
 CLEAR_TURNS = 4
