@@ -5,7 +5,7 @@ derivatives integrate a reference member (0) and its perturbations (1..B-1) in l
 with member 0's step sizes (internal numerical differentiation: the members' differences
 then vary smoothly with the perturbation instead of carrying step-size noise).
 
-* ``integrate_contact``: Dormand-Prince 5(4) steps (``integrator``) on the model's force law
+* ``integrate_contact``: adaptive DOP853 steps (``integrator``, ``TABLEAU``) on the model's force law
   (``force.contact_force``: ``ContactForce`` or ``RigidContactForce``)
   until member 0's lowest vertex is back above every collider, the end located on the
   quintic dense output and hit exactly by one more step (``locate_end``).
@@ -27,14 +27,19 @@ from .force import PAPER_STATE, contact_force
 from .integrator import (
     NONFINITE_FACTOR,
     bracket_root,
-    dopri_step,
     error_norm,
     grow_factor,
     hermite_cubic,
     hermite_quintic,
+    rk_step,
     shrink_factor,
 )
 from .state import MAX_STEPS_PER_CONTACT, Deadline
+from .tableaus import DOP853
+
+#: The contact's tableau: 8th order, so the default tolerance meets the contact times'
+#: accuracy (``tests/engine/test_accuracy.py``) at about DOPRI5's cost there.
+TABLEAU = DOP853
 
 #: Event times are resolved to this width (s).
 EVENT_TOL = 1e-9
@@ -114,9 +119,10 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     # Only faces near each collider are clipped (rebuilt if the body goes deeper or turns).
     clippers = [model.clipper(i, r0, x0, CLIP_BAND * model.size) for i in range(len(model.colliders))]
     rhs = contact_force(model, params, dominant, clippers)
+    on = in_contact(rhs)
     lowest = lowest_through(clippers)
     t = t0
-    F = rhs(Y)
+    F = on(Y)
     vscale = max(float(np.linalg.norm(Y[0, 3:6])), np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-6)
     tol = model.rtol * np.concatenate([np.full(3, model.size), np.full(3, vscale), np.full(4, 1.0)])
     rigid = None
@@ -136,13 +142,14 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
             break
         run.t_needed = max(run.t_needed, t + min(h, h_max))
         h = min(h, t_end - t, h_max)
-        Y_new, F_new, err = dopri_step(rhs, Y, F, h)
-        en = error_norm(err[0], tol) if rigid is None else rigid_error_norm(err[0], tol)
+        Y_new, F_new, errs = rk_step(TABLEAU, on, Y, F, h)
+        norm = error_norm if rigid is None else rigid_error_norm
+        en = TABLEAU.norm([norm(err[0], tol) for err in errs])
         if not np.isfinite(en):
             h *= NONFINITE_FACTOR
             continue
         if en > 1.0:
-            h *= shrink_factor(en)
+            h *= shrink_factor(en, TABLEAU.exponent)
             continue
         if not run.first_step:
             run.first_step = h
@@ -150,10 +157,12 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         Y_new[:, 6:10] /= np.linalg.norm(Y_new[:, 6:10], axis=1)[:, None]
         g_new = lowest(Y_new[0, 0:3], Y_new[0, 6:10])
         if penetrated and g_new >= 0.0:
-            t, Y, F = locate_end(model, rhs, lowest, t, Y, F, t_new, Y_new, F_new)
+            t, Y, F = locate_end(model, on, lowest, t, Y, F, t_new, Y_new, F_new)
             run.ended = True
             if record:
                 run.ts.append(t), run.ys.append(Y[0]), run.fs.append(F[0])
+            # Out of contact (the flight's spin, PAPER's rolling radius): the terms off.
+            F = rhs(Y, False)
             break
         if g_new < 0.0:
             penetrated = True
@@ -162,7 +171,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         if record:
             run.ts.append(t_new), run.ys.append(Y_new[0]), run.fs.append(F_new[0])
         t, Y, F = t_new, Y_new, F_new
-        h *= grow_factor(en)
+        h *= grow_factor(en, TABLEAU.exponent)
     else:
         raise SimulationError(
             f"contact {index} needed more than {MAX_STEPS_PER_CONTACT} steps; the contact is "
@@ -171,6 +180,15 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     run.first_step = run.first_step or h
     run.rhs, run.lowest = rhs, lowest
     return run
+
+
+def in_contact(rhs):
+    """The contact's equation for every stage of its steps: ``rhs`` with the contact terms
+    on, also at V = 0 (its start, and stages just past its end). Switching them by V inside a
+    step (off at the first stage of the first step, where V = 0, on at the later ones) makes
+    the damping jump within the step, an O(h R v / m) error the step control does not see;
+    the contact's equation runs from the located start to the located end, the terms on."""
+    return lambda Y: rhs(Y, True)
 
 
 def rigid_error_norm(err: np.ndarray, tol: np.ndarray) -> float:
@@ -197,7 +215,7 @@ def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1):
     _, b = bracket_root(height, t0, height(t0), t1, height(t1), EVENT_TOL)
     nudge = [EVENT_TOL]
     for _ in range(END_RETRIES):
-        Y_e, F_e, _ = dopri_step(rhs, Y0, F0, b - t0)
+        Y_e, F_e, _ = rk_step(TABLEAU, rhs, Y0, F0, b - t0)
         Y_e[:, 6:10] /= np.linalg.norm(Y_e[:, 6:10], axis=1)[:, None]
         g_e = lowest(Y_e[0, 0:3], Y_e[0, 6:10])
         if g_e >= 0.0:

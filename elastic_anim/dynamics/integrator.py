@@ -1,6 +1,8 @@
-"""Adaptive Dormand-Prince 5(4) steps, step-size control and quintic Hermite dense output.
+"""Embedded Runge-Kutta steps (any ``tableaus.Tableau``), step-size control, quintic Hermite
+dense output and root bracketing.
 
-Used only for contact phases of equation (1); flight is in closed form (``flight``). The step
+Used for contact phases of equation (1) (``contact``, DOP853) and a wobbling body's flight
+rotation (``free_rotation``, DOPRI5); flight itself is in closed form (``flight``). The step
 works on any state array: a single state (10,) or a batch (B,10) advanced with shared steps.
 """
 
@@ -8,47 +10,50 @@ from __future__ import annotations
 
 import numpy as np
 
-# Dormand & Prince (1980) RK5(4)7M tableau. Row 7 of A equals the 5th-order weights B, so the
-# last stage is evaluated at the new state (first-same-as-last).
-_A = [
-    [],
-    [1 / 5],
-    [3 / 40, 9 / 40],
-    [44 / 45, -56 / 15, 32 / 9],
-    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
-    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
-    [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
-]
-A_ROWS = tuple(np.array(row) for row in _A)
-ERROR_WEIGHTS = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+from .tableaus import DOPRI5, Tableau
 
-# Step-size control (Hairer, Norsett & Wanner, II.4): h_new = h * SAFETY * err^ERROR_EXPONENT,
-# clipped to [MIN_FACTOR, MAX_FACTOR]; a step whose error norm is not finite is retried at
-# NONFINITE_FACTOR of its size.
+# Step-size control (Hairer, Norsett & Wanner, II.4): h_new = h * SAFETY * err^exponent
+# (the tableau's, -1/(error order + 1)), clipped to [MIN_FACTOR, MAX_FACTOR]; a step whose
+# error norm is not finite is retried at NONFINITE_FACTOR of its size.
 SAFETY = 0.9
 MIN_FACTOR = 0.2
 MAX_FACTOR = 5.0
-ERROR_EXPONENT = -1.0 / 5.0          # the embedded error is of order 5 in h
+ERROR_EXPONENT = DOPRI5.exponent     # the default tableau's (its estimate is of order 4 in h)
 NONFINITE_FACTOR = 0.1
 ERROR_FLOOR = 1e-10                  # an error norm below this counts as this (bounded growth)
 
 
-def dopri_step(rhs, y: np.ndarray, f0: np.ndarray, h: float):
-    """One Dormand-Prince step of size h (s) from y with f0 = rhs(y) (autonomous system).
+def rk_step(tableau: Tableau, rhs, y: np.ndarray, f0: np.ndarray, h: float):
+    """One embedded Runge-Kutta step of ``tableau`` of size h (s) from y, f0 = rhs(y)
+    (autonomous system).
 
     ``y`` and ``f0`` have any shape (a state (10,) or a batch (B,10)); ``rhs`` maps that
-    shape to itself. Returns (y_new, f_new, err): err has y's shape (the embedded error
-    estimate) and f_new = rhs(y_new) (first-same-as-last, so the next step reuses it).
+    shape to itself. Returns (y_new, f_new, errs): f_new = rhs(y_new) (the next step's f0)
+    and errs one array of y's shape per embedded estimate (``tableau.errors``; their norms
+    combine by ``tableau.norm``).
     """
     shape = y.shape
-    k = np.empty((7, y.size))
+    s = tableau.stages
+    k = np.empty((s + (0 if tableau.fsal else 1), y.size))
     k[0] = f0.reshape(-1)
     flat = y.reshape(-1)
-    for i in range(1, 7):
-        k[i] = rhs((flat + h * (A_ROWS[i] @ k[:i])).reshape(shape)).reshape(-1)
-    y_new = (flat + h * (A_ROWS[6] @ k[:6])).reshape(shape)
-    err = (h * (ERROR_WEIGHTS @ k)).reshape(shape)
-    return y_new, k[6].reshape(shape).copy(), err
+    stage = y
+    for i in range(1, s):
+        stage = (flat + h * (tableau.rows[i] @ k[:i])).reshape(shape)
+        k[i] = rhs(stage).reshape(-1)
+    if tableau.fsal:
+        y_new = stage                    # the last stage's point: f_new = rhs(y_new) exactly
+    else:
+        y_new = (flat + h * (tableau.weights @ k[:s])).reshape(shape)
+        k[s] = rhs(y_new).reshape(-1)
+    errs = [(h * (e @ k)).reshape(shape) for e in tableau.errors]
+    return y_new, k[-1].reshape(shape).copy(), errs
+
+
+def dopri_step(rhs, y: np.ndarray, f0: np.ndarray, h: float):
+    """``rk_step`` with ``DOPRI5``: (y_new, f_new, err), err its one estimate (y's shape)."""
+    y_new, f_new, errs = rk_step(DOPRI5, rhs, y, f0, h)
+    return y_new, f_new, errs[0]
 
 
 def error_norm(err: np.ndarray, tol: np.ndarray) -> float:
@@ -56,14 +61,15 @@ def error_norm(err: np.ndarray, tol: np.ndarray) -> float:
     return float(np.sqrt(np.mean((err / tol) ** 2)))
 
 
-def shrink_factor(en: float) -> float:
-    """Factor (< 1) for retrying a rejected step with error norm ``en`` > 1."""
-    return max(MIN_FACTOR, SAFETY * en ** ERROR_EXPONENT)
+def shrink_factor(en: float, exponent: float = ERROR_EXPONENT) -> float:
+    """Factor (< 1) for retrying a rejected step with error norm ``en`` > 1 (``exponent``:
+    the tableau's)."""
+    return max(MIN_FACTOR, SAFETY * en ** exponent)
 
 
-def grow_factor(en: float) -> float:
+def grow_factor(en: float, exponent: float = ERROR_EXPONENT) -> float:
     """Factor for the step after an accepted step with error norm ``en`` <= 1."""
-    return min(MAX_FACTOR, SAFETY * max(en, ERROR_FLOOR) ** ERROR_EXPONENT)
+    return min(MAX_FACTOR, SAFETY * max(en, ERROR_FLOOR) ** exponent)
 
 
 def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):
