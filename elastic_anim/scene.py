@@ -31,7 +31,7 @@ SCENE_VERSION = 1
 #: integrator's relative tolerance.
 DEFAULT_DURATION = 3.0
 DEFAULT_FPS = 24.0
-DEFAULT_RTOL = 1e-6
+DEFAULT_RTOL = 1e-8            # as the engine's (dynamics/state.py): contact times within 1e-5 s
 #: A segment's tilt_deg must stay below this (degrees): at 90 the push would lie in the floor.
 MAX_TILT_DEG = 90.0
 

@@ -35,11 +35,11 @@ from .integrator import (
     shrink_factor,
 )
 from .state import MAX_STEPS_PER_CONTACT, Deadline
-from .tableaus import DOP853
+from .tableaus import DOPRI5
 
 #: The contact's tableau: 8th order, so the default tolerance meets the contact times'
 #: accuracy (``tests/engine/test_accuracy.py``) at about DOPRI5's cost there.
-TABLEAU = DOP853
+TABLEAU = DOPRI5
 
 #: Event times are resolved to this width (s).
 EVENT_TOL = 1e-9
@@ -281,3 +281,4 @@ def place_member_ends(model, run: ContactRun) -> np.ndarray:
     Y[:, 6:10] /= np.linalg.norm(Y[:, 6:10], axis=1)[:, None]
     run.Y, run.F = Y, run.rhs(Y, False)
     return t + dt
+

@@ -28,7 +28,7 @@ from .force import PAPER_STATE, RIGID_STATE
 from .free_rotation import FreeRotation, is_isotropic
 from .mesh_collider import MeshCollider
 from .penetration import ClippingMesh, PlaneCollider
-from .state import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, ContactParams, ContactPhase, State
+from .state import CONTACT_MODELS, DEFAULT_CONTACT_MODEL, DEFAULT_RTOL, ContactParams, ContactPhase, State
 
 #: Accepted range of the relative accuracy of contact integration.
 RTOL_RANGE = (1e-12, 1e-2)
@@ -46,7 +46,8 @@ class BounceModel:
         colliders: list of ``PlaneCollider`` and ``MeshCollider`` (any mix).
         gravity: (3,) m/s^2.
         air_drag: linear drag c_air, N s/m (flight and contact; never refit).
-        rtol: relative accuracy of contact integration (lengths scaled by the body size).
+        rtol: relative accuracy of contact integration (lengths scaled by the body size;
+            default ``state.DEFAULT_RTOL``).
         time_limit: wall-clock seconds one ``contact``/``next_contact`` call may take before
             it gives up with a SimulationError (None: no limit).
         contact_model: 'rigid' (default) or 'paper'.
@@ -56,7 +57,7 @@ class BounceModel:
     """
 
     def __init__(self, body, colliders, gravity=(0.0, 0.0, -9.81), air_drag: float = 0.0,
-                 rtol: float = 1e-6, time_limit: float | None = 300.0,
+                 rtol: float = DEFAULT_RTOL, time_limit: float | None = 300.0,
                  contact_model: str = DEFAULT_CONTACT_MODEL):
         if contact_model not in CONTACT_MODELS:
             raise ParameterError("contact_model", f"must be one of {', '.join(CONTACT_MODELS)}, got {contact_model!r}")

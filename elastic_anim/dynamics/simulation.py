@@ -12,7 +12,7 @@ from .. import rotation as rot
 from ..errors import CancelledError, ParameterError, SimulationError
 from ..limits import check_bounces, check_dynamics
 from .model import BounceModel
-from .state import DEFAULT_CONTACT_MODEL, MAX_PHASES, ContactParams, FlightPhase, State
+from .state import DEFAULT_CONTACT_MODEL, DEFAULT_RTOL, MAX_PHASES, ContactParams, FlightPhase, State
 from .trajectory import Trajectory
 
 
@@ -43,7 +43,7 @@ def simulate(body, colliders, gravity=(0.0, 0.0, -9.81), position=None, velocity
              orientation=(1.0, 0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0),
              contact: ContactParams = ContactParams(2.5e5, 0.0),
              segments: Sequence[ContactParams] = (), air_drag: float = 0.0,
-             duration: float = 3.0, rtol: float = 1e-6,
+             duration: float = 3.0, rtol: float = DEFAULT_RTOL,
              progress: Callable[[float], bool] | None = None,
              contact_model: str = DEFAULT_CONTACT_MODEL) -> Trajectory:
     """Simulate the bouncing body for ``duration`` seconds.

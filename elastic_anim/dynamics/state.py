@@ -22,6 +22,10 @@ DEADLINE_STRIDE = 64
 MAX_TILT = 0.5 * np.pi
 #: Coulomb coefficient mu of the RIGID model when none is given (rubber-ish on a floor).
 DEFAULT_FRICTION = 0.5
+#: Default relative tolerance of the contact integration: contact start and end times within
+#: 1e-5 s of a tight reference over ten damped bounces (``tests/engine/test_accuracy.py``; 1e-6
+#: gave 2e-4 s, 2e-8 1.1e-5 s; tighter gains little, the faceted mesh's kinks set the floor).
+DEFAULT_RTOL = 1e-8
 #: The two contact models: 'rigid' (the default) and 'paper' (equation (1) as published).
 CONTACT_MODELS = ("rigid", "paper")
 DEFAULT_CONTACT_MODEL = "rigid"

@@ -27,6 +27,10 @@ REFERENCE_SECONDS = 8.0                # s simulated: 10 bounces of the damped b
 #: models share it, so RIGID equals PAPER for a frictionless ball and PAPER keeps its results.
 ACCURATE_RTOL = {"rigid": 1e-10, "paper": 1e-10}
 TIME_TOLERANCE = 1e-5                  # s
+#: The reference's longest step (s): a flight is a parabola, whose error estimate is 0, so
+#: solve_ivp's steps would grow over the whole flight and miss a touch-down when the flight
+#: starts a hair below zero (the located lift-off) and ends below zero.
+MAX_REFERENCE_STEP = 0.01
 #: The default tolerance's figure, s.
 DEFAULT_TIME_TOLERANCE = {"rigid": 5e-3, "paper": 1e-2}
 
@@ -56,7 +60,7 @@ def reference_times(model, start, params, duration):
     while t < duration:
         lowest.terminal, lowest.direction = True, (1.0 if touching else -1.0)
         sol = solve_ivp(lambda _, yy, on=touching: force(yy[None], on)[0], (t, duration), y,
-                        method="DOP853", rtol=1e-12, atol=1e-14, events=lowest)
+                        method="DOP853", rtol=1e-12, atol=1e-14, events=lowest, max_step=MAX_REFERENCE_STEP)
         if not sol.t_events[0].size:
             break
         t, y = float(sol.t_events[0][0]), sol.y_events[0][0]
@@ -81,9 +85,9 @@ def reference(request):
     return request.param, start, reference_times(model, start, DEFAULT_CONTACT, REFERENCE_SECONDS)
 
 
-def make_model(contact_model: str, **kw) -> BounceModel:
+def make_model(contact_model: str, mass: float = 1.0, **kw) -> BounceModel:
     v, f = icosphere(0.5, 2)
-    return BounceModel(ElasticBody(v, f, mass=1.0), [PlaneCollider()], G, contact_model=contact_model, **kw)
+    return BounceModel(ElasticBody(v, f, mass=mass), [PlaneCollider()], G, contact_model=contact_model, **kw)
 
 
 def worst_time_error(reference, **kw) -> float:

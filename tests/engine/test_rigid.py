@@ -172,25 +172,27 @@ def test_angular_momentum_is_kept_in_flight_and_an_asymmetric_body_wobbles():
     assert q_error < 1e-8
 
 
-#: PAPER samples from main before the RIGID model existed (tools: the same scene, main's code):
-#: two colliders, the ball and a 0.6 x 0.4 x 0.3 m box, position at t = 1 s and 2 s,
-#: orientation at 2 s and the contact end times.
+#: PAPER samples of one scene: two colliders, the ball and a 0.6 x 0.4 x 0.3 m box, position at
+#: t = 1 s and 2 s, orientation at 2 s and the contact end times. Taken when the contact steps
+#: began to keep the contact terms on at every stage and the default tolerance became 1e-8:
+#: these lie within 2e-6 (ball) and 1e-7 (box) of an rtol 1e-11 run of the same scene; the
+#: earlier numbers (main before the RIGID model) lay 3e-4 and 4e-4 from it.
 PAPER_REFERENCE = {
-    "ball": ([0.9898807990775957, 0.29811064648044494, 0.9571864639566723],
-             [1.959817262880364, 0.5930902216577946, 0.6268152278141436],
-             [-0.07644750862129954, 0.2676127561817239, 0.9591768790991102, -0.05018870147860359],
-             [0.4092703307651904, 1.189422380271934, 1.9626211631707917]),
-    "box": ([1.0216708747859615, 0.12953330112039793, 1.382636693310197],
-            [1.181734715763184, -0.28476021491496883, 1.300088581143792],
-            [0.4523834550763934, 0.43172917251829973, 0.6709210859647339, 0.3985273235020544],
-            [0.48924678781657405, 1.457093666504399]),
+    "ball": ([0.9898457344331928, 0.29810000727266667, 0.9570838247909685],
+             [1.9596627925189178, 0.5930405762998422, 0.6271596063457985],
+             [-0.0763085920032964, 0.2676186396065125, 0.9591910280508428, -0.05009824576171773],
+             [0.4092709566778696, 1.1893888521008475, 1.9625043250001935]),
+    "box": ([1.0216146724405382, 0.12952487824155426, 1.3825952108767454],
+            [1.1813115903152527, -0.28486519181130054, 1.2999285876682876],
+            [0.4526807119169258, 0.4320052217569876, 0.670484417364072, 0.39862552289716974],
+            [0.48924826898309914, 1.4570642136507137]),
 }
 
 
 @pytest.mark.parametrize("name", ["ball", "box"])
 def test_paper_results_unchanged(ball, name):
-    """contact_model='paper' gives main's numbers (bit-identical there; 1e-12 here so a
-    different BLAS cannot fail it)."""
+    """contact_model='paper' keeps its numbers (``PAPER_REFERENCE``; 1e-12 so a different
+    BLAS cannot fail it)."""
     body, vel, om = (ball, [1.0, 0.3, 0], [0, 0, 3]) if name == "ball" else (box(), [2.0, 0, 0], [1.0, 2.0, 0.5])
     traj = simulate(body, [PlaneCollider(), PlaneCollider([2.5, 0, 0], [-1, 0, 0.2])], position=[0, 0, 1.2],
                     velocity=vel, angular_velocity=om, contact=ContactParams(2e5, 0.5), duration=2.0,
