@@ -1,5 +1,7 @@
-"""Accuracy by default: contact start and end times of a damped, sliding ball over ten
-bounces against ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-12) on the same equation.
+"""Accuracy by default: contact start and end times of a damped ball, sliding (RIGID) or
+dropped (PAPER), over ten bounces against ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-12)
+on the same equation, at the damping of the engine's scene files (R 1, mu 0.5) and of
+Blender's fields (R 5, mu 0.1).
 
 The reference integrates the whole run with solve_ivp: the engine's force law evaluated with
 an exact clip of the whole mesh (no face band, no closed-form flight), the contact terms
@@ -13,26 +15,23 @@ from scipy.integrate import solve_ivp
 
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run
+from elastic_anim.dynamics.state import DEFAULT_RTOL
 from elastic_anim.dynamics.force import contact_force
 from elastic_anim.mesh import ElasticBody, icosphere
 
 G = (0.0, 0.0, -9.81)
-#: The product's defaults (Blender's Stiffness and Damping fields).
-DEFAULT_CONTACT = ContactParams(1.0e4, 1.0)
 BOUNCES = 10
-REFERENCE_SECONDS = 8.0                # s simulated: 10 bounces of the damped ball and a few more
-#: The tolerance the README gives for contact times within ``TIME_TOLERANCE`` over ten bounces.
-#: The contact terms switch on with V > 0, after the first stage of a contact's first step
-#: (an O(h R v / m) error the step control does not see): hence the tight tolerances. Both
-#: models share it, so RIGID equals PAPER for a frictionless ball and PAPER keeps its results.
-ACCURATE_RTOL = {"rigid": 1e-10, "paper": 1e-10}
+REFERENCE_SECONDS = 8.0                # s simulated: 10 bounces of every case and a few more
+#: The README's figure: contact times within this of the reference over ten bounces at the
+#: default tolerance (``DEFAULT_RTOL``).
 TIME_TOLERANCE = 1e-5                  # s
+#: The tolerance that trades accuracy for speed, and the README's figure for it (s).
+FAST_RTOL = 1e-6
+FAST_TIME_TOLERANCE = 1e-3
 #: The reference's longest step (s): a flight is a parabola, whose error estimate is 0, so
 #: solve_ivp's steps would grow over the whole flight and miss a touch-down when the flight
 #: starts a hair below zero (the located lift-off) and ends below zero.
 MAX_REFERENCE_STEP = 0.01
-#: The default tolerance's figure, s.
-DEFAULT_TIME_TOLERANCE = {"rigid": 5e-3, "paper": 1e-2}
 
 
 class WholeMeshClip:
@@ -74,15 +73,24 @@ def reference_times(model, start, params, duration):
 
 # PAPER's flight turns at the rolling rate its last contact imposed, which its state rows do
 # not hold: the reference covers PAPER on a straight drop (no rolling) and RIGID sliding.
-CASES = {"rigid": 1.0, "paper": 0.0}
+# Per case: (contact model, forward speed m/s, mass kg, contact constants). A 1 kg ball rests
+# after 5 bounces at R 5: those cases take 5 kg (12 bounces in 8 s). R 1 with mu 0.1 and R 5
+# with mu 0.5 are not here: solve_ivp stops at the start of their tenth contact (its step
+# falls below the spacing of doubles).
+CASES = {
+    "rigid R1 mu0.5": ("rigid", 1.0, 1.0, ContactParams(1.0e4, 1.0, friction=0.5)),
+    "rigid R5 mu0.1": ("rigid", 1.0, 5.0, ContactParams(1.0e4, 5.0, friction=0.1)),
+    "paper R1": ("paper", 0.0, 1.0, ContactParams(1.0e4, 1.0)),
+    "paper R5": ("paper", 0.0, 5.0, ContactParams(1.0e4, 5.0)),
+}
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))
 def reference(request):
-    """(contact model, launch State, reference contact times (k, 2) s) of one case."""
-    model = make_model(request.param)
-    start = initial_state([0, 0, 1.5], [CASES[request.param], 0, 0], [1, 0, 0, 0], [0, 0, 0])
-    return request.param, start, reference_times(model, start, DEFAULT_CONTACT, REFERENCE_SECONDS)
+    """(case name, launch State, reference contact times (k, 2) s) of one case."""
+    contact_model, speed, mass, params = CASES[request.param]
+    start = initial_state([0, 0, 1.5], [speed, 0, 0], [1, 0, 0, 0], [0, 0, 0])
+    return request.param, start, reference_times(make_model(contact_model, mass), start, params, REFERENCE_SECONDS)
 
 
 def make_model(contact_model: str, mass: float = 1.0, **kw) -> BounceModel:
@@ -92,22 +100,23 @@ def make_model(contact_model: str, mass: float = 1.0, **kw) -> BounceModel:
 
 def worst_time_error(reference, **kw) -> float:
     """Largest contact start/end time difference (s) over the first ``BOUNCES`` bounces."""
-    contact_model, start, ref = reference
-    traj = run(make_model(contact_model, **kw), start, DEFAULT_CONTACT, [], REFERENCE_SECONDS)
+    name, start, ref = reference
+    contact_model, _, mass, params = CASES[name]
+    traj = run(make_model(contact_model, mass, **kw), start, params, [], REFERENCE_SECONDS)
     got = np.array([[c.start_time, c.end_time] for c in traj.contacts if c.end_time is not None])
     assert len(ref) >= BOUNCES and len(got) >= BOUNCES
     return float(np.abs(got[:BOUNCES] - ref[:BOUNCES]).max())
 
 
-def test_contact_times_at_the_accurate_tolerance_match_a_tight_reference(reference):
-    rtol = ACCURATE_RTOL[reference[0]]
-    error = worst_time_error(reference, rtol=rtol)
-    print(f"{reference[0]}: worst contact time error over {BOUNCES} bounces {error:.2e} s at rtol {rtol:g}")
+def test_contact_times_at_the_default_tolerance_match_a_tight_reference(reference):
+    error = worst_time_error(reference)
+    print(f"{reference[0]}: worst contact time error over {BOUNCES} bounces {error:.2e} s at the default "
+          f"rtol {DEFAULT_RTOL:g}")
     assert error < TIME_TOLERANCE
 
 
-def test_contact_times_at_the_default_tolerance(reference):
-    """The default trades accuracy for speed: the figure the README states."""
-    error = worst_time_error(reference)
-    print(f"{reference[0]}: worst contact time error over {BOUNCES} bounces {error:.2e} s at the default rtol")
-    assert error < DEFAULT_TIME_TOLERANCE[reference[0]]
+def test_contact_times_at_the_fast_tolerance(reference):
+    """The looser tolerance trades accuracy for speed: the figure the README states."""
+    error = worst_time_error(reference, rtol=FAST_RTOL)
+    print(f"{reference[0]}: worst contact time error over {BOUNCES} bounces {error:.2e} s at rtol {FAST_RTOL:g}")
+    assert error < FAST_TIME_TOLERANCE
