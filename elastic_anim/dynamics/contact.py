@@ -60,8 +60,9 @@ END_OVERSHOOT = 1.01
 @dataclass
 class ContactRun:
     """Result of ``integrate_contact``: the final time ``t`` (s), states Y (B,n) and
-    derivatives F (B,n) there, whether member 0's contact ``ended``, and member 0's
-    accepted step ends ``ts`` (k,), ``ys`` / ``fs`` (k,n) when recorded."""
+    derivatives F (B,n) there, whether member 0's contact ``ended``, member 0's accepted
+    step ends ``ts`` (k,), ``ys`` / ``fs`` (k,n) when recorded, and the force law's
+    ``evaluations`` (batch calls)."""
 
     t: float
     Y: np.ndarray
@@ -76,6 +77,7 @@ class ContactRun:
     fs: list = field(default_factory=list)
     rhs: object = None
     lowest: object = None
+    evaluations: int = 0
 
 
 def lowest_through(clippers):
@@ -119,7 +121,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     # Only faces near each collider are clipped (rebuilt if the body goes deeper or turns).
     clippers = [model.clipper(i, r0, x0, CLIP_BAND * model.size) for i in range(len(model.colliders))]
     rhs = contact_force(model, params, dominant, clippers)
-    on = in_contact(rhs)
+    on = ContactEquation(rhs)
     lowest = lowest_through(clippers)
     t = t0
     F = on(Y)
@@ -162,7 +164,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
             if record:
                 run.ts.append(t), run.ys.append(Y[0]), run.fs.append(F[0])
             # Out of contact (the flight's spin, PAPER's rolling radius): the terms off.
-            F = rhs(Y, False)
+            F = on.off(Y)
             break
         if g_new < 0.0:
             penetrated = True
@@ -179,16 +181,30 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     run.t, run.Y, run.F = t, Y, F
     run.first_step = run.first_step or h
     run.rhs, run.lowest = rhs, lowest
+    run.evaluations = on.evaluations
     return run
 
 
-def in_contact(rhs):
-    """The contact's equation for every stage of its steps: ``rhs`` with the contact terms
-    on, also at V = 0 (its start, and stages just past its end). Switching them by V inside a
-    step (off at the first stage of the first step, where V = 0, on at the later ones) makes
-    the damping jump within the step, an O(h R v / m) error the step control does not see;
-    the contact's equation runs from the located start to the located end, the terms on."""
-    return lambda Y: rhs(Y, True)
+class ContactEquation:
+    """The contact's equation for every stage of its steps: ``rhs`` (the force law) with the
+    contact terms on, also at V = 0 (its start, and stages just past its end). Switching them
+    by V inside a step (off at the first stage of the first step, where V = 0, on at the later
+    ones) makes the damping jump within the step, an O(h R v / m) error the step control does
+    not see; the contact's equation runs from the located start to the located end, the terms
+    on. ``evaluations`` counts the calls (one per batch, whatever its size)."""
+
+    def __init__(self, rhs):
+        self.rhs = rhs
+        self.evaluations = 0
+
+    def __call__(self, Y: np.ndarray) -> np.ndarray:
+        self.evaluations += 1
+        return self.rhs(Y, True)
+
+    def off(self, Y: np.ndarray) -> np.ndarray:
+        """dY/dt with the contact terms off (out of contact), counted too."""
+        self.evaluations += 1
+        return self.rhs(Y, False)
 
 
 def rigid_error_norm(err: np.ndarray, tol: np.ndarray) -> float:

@@ -256,7 +256,7 @@ class BounceModel:
         return ContactPhase(index=index, collider=run.collider, params=params, t=np.array(run.ts),
                             x=ya[:, 0:3], v=ya[:, 3:6], a=fa[:, 3:6], q=ya[:, 6:10], qdot=fa[:, 6:10],
                             peak_volume=run.peak_volume, ended=run.ended, end=end,
-                            first_step=run.first_step, t_needed=run.t_needed)
+                            first_step=run.first_step, t_needed=run.t_needed, evaluations=run.evaluations)
 
     def contact_batch(self, y0: np.ndarray, t0: float, params: list, index: int, t_end: float,
                       h0: float | None = None):

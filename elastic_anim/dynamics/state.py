@@ -91,7 +91,7 @@ class ContactPhase:
     the simulated time ran out during contact; ``end`` the state at the located end (or at
     the time limit); ``first_step`` s the first accepted step (the next contact starts
     with it); ``t_needed`` s the furthest time a step proposed (a memoised phase is valid
-    for any later time limit).
+    for any later time limit); ``evaluations`` the force law's (the integration's cost).
     """
 
     index: int
@@ -108,6 +108,7 @@ class ContactPhase:
     end: State = field(repr=False, default=None)
     first_step: float = 0.0
     t_needed: float = 0.0
+    evaluations: int = 0
 
 
 class Deadline:

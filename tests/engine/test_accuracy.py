@@ -15,8 +15,8 @@ from scipy.integrate import solve_ivp
 
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run
-from elastic_anim.dynamics.state import DEFAULT_RTOL
 from elastic_anim.dynamics.force import contact_force
+from elastic_anim.dynamics.state import DEFAULT_RTOL
 from elastic_anim.mesh import ElasticBody, icosphere
 
 G = (0.0, 0.0, -9.81)
