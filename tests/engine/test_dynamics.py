@@ -205,28 +205,35 @@ def test_lockstep_members_give_the_derivatives_of_the_contact(ball):
     assert np.all(np.abs(lockstep - central) <= 0.02 * scale + 2e-4)
 
 
-def test_one_step_function_for_a_state_and_a_batch():
-    """dopri_step on y' = A y (a damped oscillator, closed form) is 5th-order accurate, and a
-    batch of states advances row by row as each state alone (to rounding)."""
+@pytest.mark.parametrize("name, steps, order", [("DOPRI5", (0.1, 0.05), 5), ("DOP853", (0.4, 0.2), 8)])
+def test_one_step_function_for_a_state_and_a_batch(name, steps, order):
+    """rk_step on y' = A y (a damped oscillator, closed form) has each tableau's order (local
+    error O(h^(order+1))), its f_new is rhs(y_new), and a batch of states advances row by row
+    as each state alone (to rounding); dopri_step is rk_step with DOPRI5."""
     from scipy.linalg import expm
 
-    from elastic_anim.dynamics.integrator import dopri_step
+    from elastic_anim.dynamics import tableaus
+    from elastic_anim.dynamics.integrator import dopri_step, rk_step
 
+    tableau = getattr(tableaus, name)
     a = np.array([[0.0, 1.0], [-4.0, -0.3]])
     def rhs(y):
         return y @ a.T
 
     y0 = np.array([[1.0, 0.0], [0.3, -2.0], [-1.0, 0.5]])
     errors = []
-    for h in (0.1, 0.05):
-        y1, f1, _ = dopri_step(rhs, y0, rhs(y0), h)
+    for h in steps:
+        y1, f1, errs = rk_step(tableau, rhs, y0, rhs(y0), h)
         exact = y0 @ expm(a * h).T
         errors.append(np.abs(y1 - exact).max())
+        assert len(errs) == len(tableau.errors) and all(e.shape == y0.shape for e in errs)
         np.testing.assert_allclose(f1, rhs(y1), rtol=0, atol=1e-15)
         for row in range(3):
-            alone, _, _ = dopri_step(rhs, y0[row], rhs(y0[row]), h)
+            alone, _, _ = rk_step(tableau, rhs, y0[row], rhs(y0[row]), h)
             np.testing.assert_allclose(alone, y1[row], rtol=1e-15, atol=1e-15)
-    assert errors[0] / errors[1] > 2 ** 5.5          # local error O(h^6)
+        if name == "DOPRI5":
+            np.testing.assert_array_equal(dopri_step(rhs, y0, rhs(y0), h)[0], y1)
+    assert errors[0] / errors[1] > 2 ** (order + 0.5)
 
 
 @pytest.mark.parametrize("contact_model", ["rigid", "paper"])
