@@ -5,10 +5,11 @@ derivatives integrate a reference member (0) and its perturbations (1..B-1) in l
 with member 0's step sizes (internal numerical differentiation: the members' differences
 then vary smoothly with the perturbation instead of carrying step-size noise).
 
-* ``integrate_contact``: adaptive DOP853 steps (``integrator``, ``TABLEAU``) on the model's force law
-  (``force.contact_force``: ``ContactForce`` or ``RigidContactForce``)
-  until member 0's lowest vertex is back above every collider, the end located on the
-  quintic dense output and hit exactly by one more step (``locate_end``).
+* ``integrate_contact``: adaptive Runge-Kutta steps (``integrator``, ``TABLEAU``) on the
+  model's force law (``force.contact_force``: ``ContactForce`` or ``RigidContactForce``)
+  with its contact terms on at every stage (``ContactEquation``) until member 0's lowest
+  vertex is back above every collider, the end located on the quintic dense output and hit
+  exactly by one more step (``locate_end``).
 * ``place_member_ends``: each perturbed member's own lift-off, to first order from member 0's.
 
 Shapes: Y (B,n) states [x (3) m, v (3) m/s, q (4)] (n = 10, PAPER) or [x, v, q, L (3)
@@ -37,8 +38,10 @@ from .integrator import (
 from .state import MAX_STEPS_PER_CONTACT, Deadline
 from .tableaus import DOPRI5
 
-#: The contact's tableau: 8th order, so the default tolerance meets the contact times'
-#: accuracy (``tests/engine/test_accuracy.py``) at about DOPRI5's cost there.
+#: The contact's tableau. Not DOP853: a faceted body's clipped volume is only C^1 in its
+#: depth (its slope jumps as each vertex crosses the collider), so the 8th order is not
+#: reached; for the same contact times (``tests/engine/test_accuracy.py``) DOP853 took 2 to 3
+#: times DOPRI5's force evaluations (at rtol 1e-8: 8756 against 4148, sliding ball).
 TABLEAU = DOPRI5
 
 #: Event times are resolved to this width (s).
