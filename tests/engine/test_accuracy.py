@@ -27,7 +27,7 @@ REFERENCE_SECONDS = 8.0                # s simulated: 10 bounces of every case a
 TIME_TOLERANCE = 1e-5                  # s
 #: The tolerance that trades accuracy for speed, and the README's figure for it (s).
 FAST_RTOL = 1e-6
-FAST_TIME_TOLERANCE = 1e-3
+FAST_TIME_TOLERANCE = 5e-4
 #: The reference's longest step (s): a flight is a parabola, whose error estimate is 0, so
 #: solve_ivp's steps would grow over the whole flight and miss a touch-down when the flight
 #: starts a hair below zero (the located lift-off) and ends below zero.
