@@ -22,6 +22,10 @@ DEADLINE_STRIDE = 64
 MAX_TILT = 0.5 * np.pi
 #: Coulomb coefficient mu of the RIGID model when none is given (rubber-ish on a floor).
 DEFAULT_FRICTION = 0.5
+#: Default relative tolerance of the contact integration: contact start and end times within
+#: 1e-5 s of a tight reference over ten damped bounces (``tests/engine/test_accuracy.py``; 1e-6
+#: gave 2e-4 s, 2e-8 1.1e-5 s; tighter gains little, the faceted mesh's kinks set the floor).
+DEFAULT_RTOL = 1e-8
 #: The two contact models: 'rigid' (the default) and 'paper' (equation (1) as published).
 CONTACT_MODELS = ("rigid", "paper")
 DEFAULT_CONTACT_MODEL = "rigid"
@@ -87,7 +91,7 @@ class ContactPhase:
     the simulated time ran out during contact; ``end`` the state at the located end (or at
     the time limit); ``first_step`` s the first accepted step (the next contact starts
     with it); ``t_needed`` s the furthest time a step proposed (a memoised phase is valid
-    for any later time limit).
+    for any later time limit); ``evaluations`` the force law's (the integration's cost).
     """
 
     index: int
@@ -104,6 +108,7 @@ class ContactPhase:
     end: State = field(repr=False, default=None)
     first_step: float = 0.0
     t_needed: float = 0.0
+    evaluations: int = 0
 
 
 class Deadline:
