@@ -17,6 +17,7 @@ from .dynamics import (
     CONTACT_MODELS,
     DEFAULT_CONTACT_MODEL,
     DEFAULT_FRICTION,
+    DEFAULT_RTOL,
     ContactParams,
     MeshCollider,
     PlaneCollider,
@@ -31,7 +32,7 @@ SCENE_VERSION = 1
 #: integrator's relative tolerance.
 DEFAULT_DURATION = 3.0
 DEFAULT_FPS = 24.0
-DEFAULT_RTOL = 1e-8            # as the engine's (dynamics/state.py): contact times within 1e-5 s
+#: (``DEFAULT_RTOL``, imported from the engine: contact times within 1e-5 s.)
 #: A segment's tilt_deg must stay below this (degrees): at 90 the push would lie in the floor.
 MAX_TILT_DEG = 90.0
 

@@ -23,6 +23,7 @@ from .state import (
                     CONTACT_MODELS,
                     DEFAULT_CONTACT_MODEL,
                     DEFAULT_FRICTION,
+                    DEFAULT_RTOL,
                     MAX_PHASES,
                     ContactParams,
                     ContactPhase,
@@ -32,7 +33,7 @@ from .state import (
 from .trajectory import Contact, Trajectory
 
 __all__ = [
-    "CLIP_BAND", "CONTACT_MODELS", "DEFAULT_CONTACT_MODEL", "DEFAULT_FRICTION", "EVENT_TOL",
+    "CLIP_BAND", "CONTACT_MODELS", "DEFAULT_CONTACT_MODEL", "DEFAULT_FRICTION", "DEFAULT_RTOL", "EVENT_TOL",
     "MAX_PHASES", "BounceModel", "ClippingMesh", "Contact", "ContactParams", "ContactPhase",
     "FlightPhase", "MeshCollider", "Penetration", "PlaneCollider", "State", "Trajectory", "initial_state",
     "params_for_contact", "run", "simulate", "tangent_basis",

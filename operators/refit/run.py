@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from ...elastic_anim.dynamics import BounceModel, initial_state, run
+from ...elastic_anim.dynamics import DEFAULT_RTOL, BounceModel, initial_state, run
 from ...elastic_anim.refit import RefitOptions, extract_markers, refit, targets_from_moves
 from ...ui import idnames
 from ..bake import cache, record
@@ -28,8 +28,9 @@ from ..markers import guard, pins
 from ..markers import objects as markers
 from ..markers import segments as marker_segments
 
-#: Engine integration tolerance of the bake (``simulate``'s default).
-RTOL = 1e-6
+#: Engine integration tolerance of the bake (``simulate``'s default, so the refit's motion
+#: is the one the rebake writes).
+RTOL = DEFAULT_RTOL
 #: The last refit result per object name (for scripts, tests and tools; not saved).
 LAST_RESULT: dict = {}
 

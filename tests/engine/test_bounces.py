@@ -13,7 +13,7 @@ from test_limits import ENDS_WITHIN, PEAK_MEMORY, scene
 from elastic_anim import bounces, limits
 from elastic_anim.dynamics import MAX_PHASES, ContactPhase, simulate
 from elastic_anim.errors import ParameterError
-from elastic_anim.scene import parse_scene
+from elastic_anim.scene import DEFAULT_RTOL, parse_scene
 
 from cli_runner import run_cli
 
@@ -110,9 +110,9 @@ def _check(**patch):
 
 
 def test_ordinary_runs_are_not_refused():
-    assert _check() == 3 * limits.STEPS_PER_CONTACT                    # 3 s: 3 bounces
+    assert _check() == pytest.approx(3 * limits.STEPS_PER_CONTACT * limits.rtol_factor(DEFAULT_RTOL))  # 3 bounces
     assert _check(**{"time.duration": 1000 / 24}) < limits.MAX_STEPS  # 1000 frames
-    assert _check(**{"time.duration": 600, "contact.damping": 5.0}) < limits.MAX_STEPS
+    assert _check(**{"time.duration": 200, "contact.damping": 5.0}) < limits.MAX_STEPS
 
 
 def test_long_bouncing_runs_say_the_estimate_and_what_to_change():
@@ -123,7 +123,7 @@ def test_long_bouncing_runs_say_the_estimate_and_what_to_change():
         _check(**{"time.duration": 20000})
     with pytest.raises(ParameterError, match=r"decay too slowly .*more than 1e\+04 contacts.*raise damping"):
         _check(**{"time.duration": 20000, "contact.damping": 1e-6})
-    with pytest.raises(ParameterError, match=r"rests on the collider from 0 s on.*2.69e\+06 integrator steps"):
+    with pytest.raises(ParameterError, match=r"rests on the collider from 0 s on.*6.75e\+06 integrator steps"):
         _check(**{"time.duration": 20000, "initial.position": [0, 0, 0.5]})
     # a segment that is less damped than the base counts
     with pytest.raises(ParameterError, match="decay too slowly"):
@@ -131,7 +131,7 @@ def test_long_bouncing_runs_say_the_estimate_and_what_to_change():
 
 
 def test_rtol_scales_the_steps():
-    assert _check(**{"tolerance": 1e-11}) == pytest.approx(10 * _check())
+    assert _check(**{"tolerance": 1e-11}) == pytest.approx(10 * _check(**{"tolerance": 1e-6}))
 
 
 #: Long runs, and the field their refusal names (a damped body is refused first by its

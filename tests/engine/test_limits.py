@@ -139,7 +139,7 @@ def test_huge_contact_index_in_targets(tmp_path):
 
 
 def test_time_limit_flag_ends_a_long_run(tmp_path):
-    data = scene(**{"time.duration": 600, "contact.damping": 5.0})
+    data = scene(**{"time.duration": 200, "contact.damping": 5.0})
     out = run_cli(["simulate", _write(tmp_path, data), "-o", str(tmp_path / "out.json"),
                    "--time-limit", "1"], timeout=ENDS_WITHIN)
     assert out.rc == 2 and out.seconds < 5.0

@@ -126,10 +126,12 @@ def test_ramp_mesh_gives_the_plane_colliders_trajectory(ball, model):
     give the same path (different clip formulas). RIGID agrees to rounding; PAPER's rolling
     about a mesh uses rho = |centre - centroid| instead of the centroid projected on the
     plane, so the ball turns slightly differently and its faceting shifts the path by up to
-    1e-3 of its radius."""
+    1e-3 of its radius. At rtol 1e-6 both runs take the same steps (at the default 1e-8 one
+    step count differs and the paths only agree to the integration error, ~1e-6 m), so RIGID
+    shows the two clip formulas agree to rounding."""
     n = np.array([0.0, np.sin(0.3), np.cos(0.3)])
     kw = dict(position=[0.0, 0.0, 1.2], velocity=[0.5, 0.0, 0.0], duration=1.5,
-              contact=ContactParams(2.5e5, 2.0, friction=0.5), contact_model=model)
+              contact=ContactParams(2.5e5, 2.0, friction=0.5), contact_model=model, rtol=1e-6)
     plane = simulate(ball, [PlaneCollider([0, 0, 0], n)], G, **kw)
     mesh = simulate(ball, [quad([0, 0, 0], n, half=20.0)], G, **kw)
     assert len(plane.contacts) == len(mesh.contacts) >= 2

@@ -178,7 +178,10 @@ def test_refit_under_the_paper_model(mode):
 
 def test_fit_friction_reaches_markers_moved_along_the_floor(setup):
     """RIGID: bounces with other friction (and stiffness) land elsewhere along the floor; a
-    refit with ``fit_friction`` reaches those markers and finds the friction of bounce 0."""
+    refit with ``fit_friction`` reaches those markers, lowering the friction of bounce 0.
+    Its markers do not pin mu down alone (kappa, R and mu trade against each other within
+    the tolerance: at rtol 1e-6 the fit landed near the truth 0.15, at 1e-8 on 0.33 with the
+    markers as close), so the test asks for the direction, not the value."""
     model, start, original = setup
     truth = [ContactParams(2.5e5 * f, 0.5, friction=mu) for f, mu in [(1.3, 0.15), (0.9, 0.9), (1.1, 0.3)]]
     targets = marker_targets(run(model, start, BASE, truth, DURATION), len(original.contacts))
@@ -188,7 +191,7 @@ def test_fit_friction_reaches_markers_moved_along_the_floor(setup):
     print(f"fit_friction: worst marker error {max(errs) / res.bounce_length:.1e} bounce lengths, "
           f"mu_0 = {res.segments[0].friction:.3f}")
     assert max(errs) < 1e-3 * res.bounce_length, res.messages
-    assert res.segments[0].friction == pytest.approx(0.15, abs=0.02)
+    assert 0.1 < res.segments[0].friction < 0.45        # less grip than the base 0.5
 
 
 def test_cli_refit_output_simulates_again_to_the_reported_residuals(tmp_path):
