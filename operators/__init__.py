@@ -9,7 +9,7 @@ versions), ``transform`` (trajectory -> channels, numpy), ``progress``, ``select
 objects an operator works on).
 """
 
-from ..elastic_anim.dynamics import clip_cache
+from ..elastic_anim.dynamics import clear_prepared_meshes
 from . import versioning
 from .bake import clear, operator
 from .gather import problem_edges
@@ -30,4 +30,4 @@ def register_handlers() -> None:
 def unregister_handlers() -> None:
     versioning.unregister()
     handler.unregister()
-    clip_cache.clear()          # the prepared clip data of the last bodies (tens of MB at 10^5 faces)
+    clear_prepared_meshes()       # the prepared clip data of the last bodies (tens of MB at 10^5 faces)

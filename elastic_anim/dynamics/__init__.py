@@ -11,9 +11,11 @@ Public API (everything else in this package is internal to it):
   or 'paper' (``CONTACT_MODELS``): contact integration, flight, event location.
 * ``simulate``, ``run``, ``initial_state``, ``params_for_contact``: whole simulations.
 * ``Trajectory``, ``Contact``: a simulation sampled at frames.
+* ``clear_prepared_meshes``: forget the clip data kept for the last bodies (memory).
 """
 
 from ..rotation import tangent_basis
+from .clip_cache import clear as clear_prepared_meshes
 from .contact import CLIP_BAND, EVENT_TOL
 from .mesh_collider import MeshCollider
 from .model import BounceModel
@@ -36,5 +38,5 @@ __all__ = [
     "CLIP_BAND", "CONTACT_MODELS", "DEFAULT_CONTACT_MODEL", "DEFAULT_FRICTION", "DEFAULT_RTOL", "EVENT_TOL",
     "MAX_PHASES", "BounceModel", "ClippingMesh", "Contact", "ContactParams", "ContactPhase",
     "FlightPhase", "MeshCollider", "Penetration", "PlaneCollider", "State", "Trajectory", "initial_state",
-    "params_for_contact", "run", "simulate", "tangent_basis",
+    "clear_prepared_meshes", "params_for_contact", "run", "simulate", "tangent_basis",
 ]
