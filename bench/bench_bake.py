@@ -75,8 +75,8 @@ ENGINE_STAGES = (
     ("bem.proxy", "decimate", "proxy_decimation"),
     ("bem.solver", "assemble", "bem_assembly"),
     ("bem.solver", "ElastostaticBEM.compliance_transposed", "dense_solve"),
-    ("bem.compliance", "Compliance.factor", "dense_factor"),
-    ("bem.compliance", "Compliance.solve_rows", "dense_rows"),
+    ("bem.solver", "ElastostaticBEM.compliance_factors", "dense_factor"),
+    ("bem.solver", "ComplianceFactors.row_blocks", "dense_rows"),
     ("bem.squash", "interpolation_matrix", "interpolation"),
     ("bem.contact", "ContactDeformer.deform", "contact_solves"),
     ("bem.squash", "keep_volume", "keep_volume"),
@@ -291,6 +291,7 @@ def soft_scenario(args, ext, engine, timer) -> dict:
     out["cold_stages_s"] = {k: min_median(run[1].get(k, 0.0) for run in runs) for k in stages}
     squash = sorted({k for run in runs for k, v in run[2].items() if isinstance(v, float)})
     out["cold_squash_timings_s"] = {k: min_median(run[2][k] for run in runs) for k in squash}
+    out["cold_squash_counts"] = {k: v for k, v in runs[0][2].items() if isinstance(v, int)}
     rigid = out["cold_stages_s"].get("rigid_simulate", {}).get("median", 0.0)
     out["rigid_share_of_cold_median"] = round(rigid / out["cold_s"]["median"], 4)
     out["load_average_after_ours"] = [round(x, 2) for x in os.getloadavg()]

@@ -4,10 +4,11 @@
 Proxies: ``proxy-<key>.npz`` holds ``version``, ``key``, ``vertices`` (p, 3) and ``faces``
 (q, 3), keyed by the SHA-256 of the render mesh bytes and the node budget.
 
-A file ``<key>.npz`` holds ``version`` (int), ``key`` (str) and ``compliance_t`` ((3n, 3n)
-float64, the transposed compliance for E = 1 Pa). The key is the SHA-256 of the format
-version, Poisson's ratio, the quadrature settings and the bytes of the proxy vertices
-(float64) and faces (int64).
+A file ``<key>.npz`` holds ``version`` (int), ``key`` (str), ``nodes`` ((k,) int64) and
+``rows`` ((k, 3, 3n) float64): the row blocks of the transposed compliance (E = 1 Pa) of the
+nodes computed so far (:class:`.compliance.Compliance`; the file is rewritten when more are
+computed). The key is the SHA-256 of the format version, Poisson's ratio, the quadrature
+settings and the bytes of the proxy vertices (float64) and faces (int64).
 Files that cannot be read, are of another version, key or shape, or hold non-finite values
 are ignored and rewritten. Files are written atomically (temporary file + rename).
 """
@@ -24,13 +25,14 @@ from typing import Callable
 import numpy as np
 
 from . import assembly
+from .compliance import Compliance
 
 #: 2: compliances of faceted bodies with tractions that jump across sharp edges (entries of
-#: version 1 are recomputed)
-FORMAT_VERSION = 2
+#: version 1 are recomputed); 3: the row blocks computed so far, not the whole matrix
+FORMAT_VERSION = 3
 MEMORY_ENTRIES = 4
 MEMORY_BYTES = 1 << 30          # the newest entry is always kept, even if larger
-_memory: "OrderedDict[str, np.ndarray]" = OrderedDict()
+_memory: "OrderedDict[str, Compliance]" = OrderedDict()
 PROXY_MEMORY_ENTRIES = 8
 _proxy_memory: "OrderedDict[str, tuple[np.ndarray, np.ndarray]]" = OrderedDict()
 
@@ -78,36 +80,45 @@ def _write(path: str, key: str, **arrays) -> None:
             os.remove(tmp)
 
 
-def cached_compliance(key: str, size: int, compute: Callable[[], np.ndarray],
-                      cache_dir: str | os.PathLike | None) -> tuple[np.ndarray, str]:
-    """The (size, size) array for ``key``: from memory, from ``cache_dir``, or ``compute()``.
+def cached_compliance(key: str, n: int, factors: Callable,
+                      cache_dir: str | os.PathLike | None) -> tuple[Compliance, str]:
+    """The :class:`.compliance.Compliance` of ``n`` nodes for ``key``: from memory, from
+    ``cache_dir`` (the row blocks computed before; the others from ``factors()`` when
+    needed), or new (``factors()``, the assembly and LU, called at once).
 
-    Returns (read-only array, source) with source one of "memory", "disk", "computed".
+    Returns (compliance, source) with source one of "memory", "disk", "computed". New row
+    blocks are written to ``cache_dir`` as they are computed.
     """
-    if key in _memory and _memory[key].shape == (size, size):
+    hit = _memory.get(key)
+    if hit is not None and hit.n == n:
         _memory.move_to_end(key)
-        return _memory[key], "memory"
-    arr, source = None, "computed"
-    path = None
-    if cache_dir is not None:
-        path = os.path.join(os.fspath(cache_dir), f"{key}.npz")
-        if os.path.exists(path):
-            data = _read(path, key, ("compliance_t",))
-            if data is not None:
-                arr = np.ascontiguousarray(data["compliance_t"], dtype=np.float64)
-                if arr.shape != (size, size) or not np.all(np.isfinite(arr)):
-                    arr = None
-            source = "disk" if arr is not None else source
-    if arr is None:
-        arr = np.ascontiguousarray(compute(), dtype=np.float64)
-        if path is not None:
-            _write(path, key, compliance_t=arr)
-    arr.flags.writeable = False
-    _memory[key] = arr
+        return hit, "memory"
+    path = os.path.join(os.fspath(cache_dir), f"{key}.npz") if cache_dir is not None else None
+    rows = known = None
+    if path is not None and os.path.exists(path):
+        data = _read(path, key, ("nodes", "rows"))
+        if data is not None:
+            nodes, block = data["nodes"], data["rows"]
+            if (nodes.ndim == 1 and nodes.dtype.kind == "i" and len(nodes) == len(np.unique(nodes))
+                    and block.shape == (len(nodes), 3, 3 * n)
+                    and (len(nodes) == 0 or (nodes.min() >= 0 and nodes.max() < n))
+                    and np.all(np.isfinite(block))):
+                rows, known = np.zeros((n, 3, 3 * n)), np.zeros(n, dtype=bool)
+                rows[nodes], known[nodes] = block, True
+    source = "disk" if rows is not None else "computed"
+
+    def write(comp: Compliance) -> None:
+        nodes = np.flatnonzero(comp.known)
+        _write(path, key, nodes=nodes.astype(np.int64), rows=comp.rows[nodes])
+
+    comp = Compliance(n, factors, rows, known, write if path is not None else None)
+    if source == "computed":
+        comp.factors()                # the assembly and LU belong to the precompute
+    _memory[key] = comp
     while len(_memory) > 1 and (len(_memory) > MEMORY_ENTRIES or
-                                sum(a.nbytes for a in _memory.values()) > MEMORY_BYTES):
+                                sum(c.nbytes for c in _memory.values()) > MEMORY_BYTES):
         _memory.popitem(last=False)
-    return arr, source
+    return comp, source
 
 
 def proxy_key(vertices: np.ndarray, faces: np.ndarray, budget: int) -> str:

@@ -1,8 +1,10 @@
 """One-sided frictionless contact squash of a free elastic body (inertia relief).
 
-Precompute once per (proxy, nu): the free-body compliance A (3n, 3n), E = 1 Pa, with the
-contact load balanced by the d'Alembert body force of the rigid acceleration it causes and
-the rigid modes removed (see :mod:`.rigid`). Per contact frame only a system the size of the
+Precompute once per (proxy, nu): the LU factorisation behind the free-body compliance A
+(3n, 3n), E = 1 Pa, with the contact load balanced by the d'Alembert body force of the rigid
+acceleration it causes and the rigid modes removed (see :mod:`.rigid`); the rows of A of a
+node are solved the first time it touches (:mod:`.compliance`), or all at once for the nodes
+a whole bake can touch (:meth:`ContactDeformer.prefetch`). Per contact frame only a system the size of the
 contact set is solved (capacitance-matrix form, as in James & Pai's ArtDefo): with unknown
 normal pressures p_s at the active (node, plane) pairs s,
 
@@ -17,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.sparse as sp
 
 from ..errors import ParameterError, SimulationError
 from .cache import cached_compliance, compliance_key
@@ -67,7 +68,8 @@ class ContactDeformer:
 
     Attributes after :meth:`deform`: ``peak_pressure`` [Pa], ``pressures`` (n,) nodal contact
     pressure [Pa] (summed over planes), ``contact_nodes`` (m,) int, ``iterations``.
-    ``cache_source`` is "memory", "disk" or "computed".
+    ``cache_source`` is "memory", "disk" or "computed"; ``compliance`` the
+    :class:`.compliance.Compliance` (shared by every deformer of the same proxy and nu).
     """
 
     def __init__(self, vertices, faces, youngs_modulus, poisson_ratio, cache_dir=None):
@@ -77,18 +79,23 @@ class ContactDeformer:
         self.body = RigidBody(self.vertices, self.faces)
         self.size = float(np.linalg.norm(np.ptp(self.vertices, axis=0)))
         key = compliance_key(self.vertices, self.faces, self.poisson_ratio)
-        self.compliance_t, self.cache_source = cached_compliance(
-            key, 3 * self.n, self._compute, cache_dir)
+        self.compliance, self.cache_source = cached_compliance(
+            key, self.n, self._factors, cache_dir)
         self.peak_pressure = 0.0
         self.pressures = np.zeros(self.n)
         self.contact_nodes = np.zeros(0, dtype=np.int64)
         self.iterations = 0
         self._response = None
 
-    def _compute(self) -> np.ndarray:
-        """The transposed free-body compliance (3n, 3n) [m/Pa, E = 1 Pa] of the proxy."""
+    def _factors(self):
+        """Assembly and LU of the proxy's BEM: what its compliance rows are solved from."""
         bem = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
-        return bem.compliance_transposed()
+        return bem.compliance_factors()
+
+    def prefetch(self, nodes) -> None:
+        """Solve the compliance rows of ``nodes`` (int array) not known yet in one batch
+        (cheaper than node by node as contacts need them)."""
+        self.compliance.ensure(nodes)
 
     def rigid_pose(self, world_vertices) -> tuple[np.ndarray, np.ndarray]:
         """Rotation (3, 3) and translation (3,) with world = body @ R.T + c (least squares)."""
@@ -185,12 +192,8 @@ class ContactDeformer:
             need = active[~have[active]]
             if len(need):
                 # response of a unit normal pressure at (node, plane): n . rows(node) -> (m, 3n)
-                # as a sparse (m, 3n) selector times the dense rows: reads 3 rows per pair
-                sel = sp.csr_matrix((pairs.normal[need].ravel(),
-                                     (np.repeat(np.arange(len(need)), 3),
-                                      (3 * pairs.node[need][:, None] + np.arange(3)).ravel())),
-                                    shape=(len(need), 3 * n))
-                response[need] = sel @ self.compliance_t
+                blocks = self.compliance.blocks(pairs.node[need])          # (m, 3, 3n)
+                response[need] = np.einsum("md,mdc->mc", pairs.normal[need], blocks)
                 have[need] = True
             p = sla.lu_solve(sla.lu_factor(_normal_block(response, active, active, pairs).T,
                                            check_finite=False),

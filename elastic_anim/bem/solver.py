@@ -132,31 +132,60 @@ class ElastostaticBEM:
     def compliance_transposed(self) -> np.ndarray:
         """The transpose of :meth:`compliance`, C-contiguous: row 3j+l is the nodal displacement
         field (3n,) of a unit traction l at vertex j [m/Pa, E = 1 Pa]."""
-        n3 = 3 * self.n
-        lay, body = self.layout, self.body
-        tp = lay.particular_tractions(body, self.poisson_ratio)          # (3m, 6)
-        q = lay.load_operator(body)                                       # (6, 3m)
+        return self.compliance_factors().row_blocks(np.arange(self.n)).reshape(3 * self.n, -1)
+
+    def compliance_factors(self) -> "ComplianceFactors":
+        """What any rows of :meth:`compliance_transposed` are computed from (one LU)."""
+        if self._aug_lu is None:
+            self._aug_lu = sla.lu_factor(self._augmented(), overwrite_a=True, check_finite=False)
+        lay = self.layout
         if lay.split:
             pmat = self._expansion
-            gp = pmat.T @ (pmat.T @ self.G1.T).T                          # P^T G P (3n, 3n)
-            q = (pmat.T @ q.T).T                                          # (6, 3n)
+            gp = np.asfortranarray(pmat.T @ (pmat.T @ self.G1.T).T)      # P^T G P (3n, 3n)
+            q = (pmat.T @ lay.load_operator(self.body).T).T               # (6, 3n)
         else:
-            gp = self.G1
-        rhs = np.zeros((n3 + 6, n3 + 6), order="F")
-        rhs[:n3, :n3] = gp
-        rhs[:n3, n3:] = self._rows(self.G1 @ tp)
-        if self._aug_lu is not None:
-            x = sla.lu_solve(self._aug_lu, rhs, check_finite=False, overwrite_b=True)
-        else:
-            x = sla.solve(self._augmented(), rhs, overwrite_a=True, overwrite_b=True,
-                          check_finite=False)
-        c = x[:n3, :n3]                              # H-bordered solve of H u = G t
-        # A = Pi (C + D Q), D = u_p - C t_p, Pi = I - R (L R)^-1 L: a rank-12 update of C
-        up = body.particular_fields(self.poisson_ratio)[0]
-        d = up - x[:n3, n3:]
-        lc = body.functionals @ c + (body.functionals @ d) @ q
-        left = np.concatenate([d, -body.modes], axis=1)                     # (3n, 12)
-        right = np.concatenate([q, np.linalg.solve(body.mode_functionals, lc)], axis=0)  # (12, 3n)
-        at = right.T @ left.T                                               # (3n, 3n)
+            gp, q = self.G1, lay.load_operator(self.body)
+        g_tp = self._rows(self.G1 @ lay.particular_tractions(self.body, self.poisson_ratio))
+        return ComplianceFactors(self._aug_lu, gp, q, g_tp, self.body, self.poisson_ratio)
+
+
+class ComplianceFactors:
+    """The free-body compliance with inertia relief (E = 1 Pa), any columns on demand.
+
+    A = Pi (C + D Q) with C = H^-1 G (bordered solve), D = u_p - C t_p, Pi = I - R (L R)^-1 L:
+    a rank-12 update of C, so columns J of A need only the columns J of C (one
+    back-substitution each) and the six of C t_p (solved here once).
+
+    Args:
+        lu: ``scipy.linalg.lu_factor`` of the bordered H (3n+6, 3n+6).
+        gp: (3n, 3n) G with its copies summed per vertex (P^T G P); q: (6, 3n) load operator;
+        g_tp: (3n, 6) G times the particular tractions, rows summed per vertex.
+        body: the ``RigidBody``; nu: Poisson's ratio.
+    """
+
+    def __init__(self, lu, gp, q, g_tp, body, nu: float):
+        self.lu, self.gp, self.q, self.body = lu, gp, q, body
+        n3 = gp.shape[0]
+        up = body.particular_fields(nu)[0]
+        x6 = sla.lu_solve(lu, np.concatenate([g_tp, np.zeros((6, 6))]), check_finite=False)
+        d = up - x6[:n3]                                                    # (3n, 6)
+        self.left = np.concatenate([d, -body.modes], axis=1)                # (3n, 12)
+        self.fd = body.functionals @ d                                      # (6, 6)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.lu[0].nbytes + self.gp.nbytes + self.left.nbytes + self.q.nbytes)
+
+    def row_blocks(self, nodes: np.ndarray) -> np.ndarray:
+        """Row blocks (k, 3, 3n) of the transposed compliance for ``nodes`` (k,) int."""
+        n3 = self.gp.shape[0]
+        cols = (3 * np.asarray(nodes, dtype=np.int64)[:, None] + np.arange(3)).ravel()
+        rhs = np.zeros((n3 + 6, len(cols)), order="F")
+        rhs[:n3] = self.gp[:, cols]
+        c = sla.lu_solve(self.lu, rhs, check_finite=False, overwrite_b=True)[:n3]  # (3n, 3k)
+        qj = self.q[:, cols]
+        lc = self.body.functionals @ c + self.fd @ qj
+        right = np.concatenate([qj, np.linalg.solve(self.body.mode_functionals, lc)])  # (12, 3k)
+        at = right.T @ self.left.T                                          # (3k, 3n)
         at += c.T
-        return at
+        return at.reshape(len(cols) // 3, 3, n3)

@@ -236,6 +236,23 @@ class Squash:
         return keep_volume(proxy_world, self.proxy_faces, proxy_world + du, points, normals,
                            contact=contact)
 
+    def prefetch(self, positions, orientations) -> None:
+        """Solve at once the compliance rows of the BEM nodes that start inside a plane
+        collider at any of the poses (positions (k, 3) m, quaternions (k, 4)): the contact
+        solves of those frames then find them computed (the few more an active set may
+        add, and the nodes near mesh colliders, are solved when needed)."""
+        if not self.planes or len(positions) == 0:
+            return
+        points = np.array([c.point for c in self.planes])              # (p, 3) world
+        normals = np.array([c.normal for c in self.planes])            # (p, 3) world
+        touched = np.zeros(self.proxy_nodes, dtype=bool)
+        for x, q in zip(np.asarray(positions, dtype=np.float64), orientations):
+            r = rot.to_matrix(rot.normalize(np.asarray(q, dtype=np.float64)))
+            # height of node i over plane j: (local_i r^T + x - point_j) . normal_j
+            height = self.proxy_local @ (normals @ r).T + ((x - points) * normals).sum(axis=1)
+            touched |= (height < 0.0).any(axis=1)
+        self.deformer.prefetch(np.flatnonzero(touched))
+
     def frames(self, trajectory, times, progress=None, dtype=np.float64):
         """Squash of every sampled time in contact.
 
@@ -247,6 +264,7 @@ class Squash:
         """
         pos, ori, contact = trajectory.sample(times)
         idx = np.flatnonzero(contact)
+        self.prefetch(pos[idx], ori[idx])
         n = len(self.render_local)
         out = np.empty((len(idx), n, 3), dtype=dtype)
         keep = np.zeros(len(idx), dtype=bool)

@@ -115,7 +115,7 @@ def _squash(body, youngs: float, nu: float, budget: int, folder, render=None) ->
                     poisson_ratio=nu, node_budget=budget, cache_dir=folder, proxy=proxy)
     _SQUASH_MEMORY[memo] = squash
     while len(_SQUASH_MEMORY) > 1 and (len(_SQUASH_MEMORY) > SQUASH_MEMORY_ENTRIES or sum(
-            q.deformer.compliance_t.nbytes for q in _SQUASH_MEMORY.values())
+            q.deformer.compliance.nbytes for q in _SQUASH_MEMORY.values())
             > disk_cache.CACHE_BYTES):
         _SQUASH_MEMORY.popitem(last=False)    # the newest stays, however large
     return squash, proxy_ready
@@ -168,7 +168,9 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
                                     rest, triangles, offsets)
     disk_cache.prune_cache(folder)
     LAST_TIMINGS.update(proxy=t1 - t0, precompute=t2 - t1, frames=t3 - t2,
-                        contact_frames=len(indices), offsets=time.perf_counter() - t3)
+                        contact_frames=len(indices), offsets=time.perf_counter() - t3,
+                        compliance_nodes=int(squash.deformer.compliance.known.sum()),
+                        compliance_batches=int(squash.deformer.compliance.batches))
     return SquashBake(frames=np.asarray(inputs.frames)[indices].astype(np.int64), offsets=offsets,
                       peak_pressure=float(squash.peak_pressure),
                       proxy_nodes=int(squash.proxy_nodes), storage=storage, cage=cage,

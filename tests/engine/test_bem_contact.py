@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import os
-import time
 
 import numpy as np
 import pytest
 import trimesh
 
-from elastic_anim.bem import ContactDeformer, clear_memory_cache, compliance_key
+from elastic_anim.bem import ContactDeformer, ElastostaticBEM, clear_memory_cache, compliance_key
 from elastic_anim.errors import ParameterError
 
 E = 1.0e6
@@ -169,30 +168,49 @@ def test_deform_validation():
         cd.deform(warped, [0, 0, 0], [0, 0, 1])
 
 
+def npz_files(folder) -> list:
+    return sorted(p for p in os.listdir(folder) if p.endswith(".npz"))
+
+
 def test_disk_cache_roundtrip(tmp_path):
+    """The rows a squash solved are on disk; a deformer read from there solves none of
+    them again, and the rows it adds are the full matrix's and written too."""
     m = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     clear_memory_cache()
-    t0 = time.perf_counter()
     a = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
-    t_compute = time.perf_counter() - t0
     assert a.cache_source == "computed"
-    files = [p for p in os.listdir(tmp_path) if p.endswith(".npz")]
-    assert len(files) == 1
-    clear_memory_cache()
-    t0 = time.perf_counter()
-    b = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
-    t_load = time.perf_counter() - t0
-    assert b.cache_source == "disk"
-    assert t_load < 0.5 * t_compute
+    assert npz_files(tmp_path) == []                # no row solved yet: nothing to keep
     world = v + [0.0, 0.0, 0.5]
     plane = [0.0, 0.0, world[:, 2].min() + 0.03]
-    assert np.array_equal(a.deform(world, plane, [0, 0, 1]), b.deform(world, plane, [0, 0, 1]))
+    ua = a.deform(world, plane, [0, 0, 1])
+    solved = a.compliance.computed_blocks
+    assert 0 < solved < len(v)                      # only the nodes near the contact
+    assert len(npz_files(tmp_path)) == 1
+    clear_memory_cache()
+    b = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
+    assert b.cache_source == "disk"
+    assert np.array_equal(b.compliance.known, a.compliance.known)
+    assert np.array_equal(ua, b.deform(world, plane, [0, 0, 1]))
+    assert b.compliance.computed_blocks == 0
+    # a press elsewhere needs new rows: solved from the factors, equal to the full matrix's
+    side = [world[:, 0].max() - 0.03, 0.0, 0.0]
+    b.deform(world, side, [-1.0, 0.0, 0.0])
+    assert b.compliance.computed_blocks > 0
+    full = ElastostaticBEM(v, f, 1.0, 0.35).compliance_transposed().reshape(len(v), 3, -1)
+    known = b.compliance.known
+    assert np.allclose(b.compliance.rows[known], full[known], rtol=0,
+                       atol=1e-12 * np.abs(full).max())
+    clear_memory_cache()
+    again = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
+    assert again.cache_source == "disk" and np.array_equal(again.compliance.known, known)
     assert ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path).cache_source == "memory"
     # another nu is another entry
     clear_memory_cache()
-    assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "computed"
-    assert len([p for p in os.listdir(tmp_path) if p.endswith(".npz")]) == 2
+    other = ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path)
+    assert other.cache_source == "computed"
+    other.prefetch([0, 5])
+    assert other.compliance.computed_blocks == 2 and len(npz_files(tmp_path)) == 2
 
 
 def test_corrupt_cache_file_is_rewritten(tmp_path):
@@ -200,19 +218,29 @@ def test_corrupt_cache_file_is_rewritten(tmp_path):
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     clear_memory_cache()
     ref = ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path)
-    path = tmp_path / os.listdir(tmp_path)[0]
+    ref.prefetch(np.arange(len(v)))
+    path = tmp_path / npz_files(tmp_path)[0]
     path.write_bytes(b"not a zip file")
     clear_memory_cache()
     again = ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path)
     assert again.cache_source == "computed"
-    assert np.array_equal(again.compliance_t, ref.compliance_t)
+    assert np.array_equal(again.compliance.full(), ref.compliance.full())
     clear_memory_cache()
     assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "disk"
     # a valid file under the wrong key is ignored
     other = ContactDeformer(v * 1.01, f, 2e5, 0.3, cache_dir=tmp_path)
+    other.prefetch([0])
     os.replace(tmp_path / f"{compliance_key(other.vertices, f, 0.3)}.npz", path)
     clear_memory_cache()
     assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "computed"
+
+
+def test_prefetch_rejects_bad_nodes():
+    cd = deformer(0.3)
+    with pytest.raises(ParameterError):
+        cd.prefetch([cd.n])
+    with pytest.raises(ParameterError):
+        cd.prefetch([-1])
 
 
 def test_too_deep_penetration_is_a_typed_error():
@@ -224,19 +252,33 @@ def test_too_deep_penetration_is_a_typed_error():
 
 
 def test_contact_frames_reuse_the_precompute(monkeypatch):
-    """After construction no assembly or dense factorisation happens per frame."""
+    """After construction no assembly or dense factorisation happens per frame (only the
+    contact-set-sized system); a node's compliance rows are back-substituted once, so the
+    next frame on the same nodes solves nothing of the body's size."""
     import scipy.linalg
 
     cd = deformer(0.3)
+    big = 3 * cd.n
+
+    def guard(original, name):
+        def checked(*args, **kwargs):
+            a = args[0][0] if name == "lu_solve" else args[0]
+            if np.shape(a)[0] >= big:
+                raise AssertionError(f"{name} of the body's size in a contact frame")
+            return original(*args, **kwargs)
+        return checked
 
     def forbidden(*args, **kwargs):
-        raise AssertionError("dense work in a contact frame")
+        raise AssertionError("assembly in a contact frame")
 
     monkeypatch.setattr("elastic_anim.bem.solver.assemble", forbidden)
-    monkeypatch.setattr(scipy.linalg, "solve", forbidden)
-    monkeypatch.setattr(np.linalg, "solve", forbidden)
-    world, u, floor = press(cd, 0.05)
+    monkeypatch.setattr(scipy.linalg, "lu_factor", guard(scipy.linalg.lu_factor, "lu_factor"))
+    monkeypatch.setattr(scipy.linalg, "solve", guard(scipy.linalg.solve, "solve"))
+    world, u, floor = press(cd, 0.05, centre=(0.1, 0.2, 1.0))
     assert (world + u)[:, 2].min() >= floor - 1e-9 * cd.size
+    monkeypatch.setattr(scipy.linalg, "lu_solve", guard(scipy.linalg.lu_solve, "lu_solve"))
+    world, again, floor = press(cd, 0.05, centre=(0.1, 0.2, 1.0))
+    assert np.array_equal(again, u)
 
 
 def test_unwritable_cache_dir_is_not_fatal(tmp_path):
