@@ -84,10 +84,9 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
     gt = np.zeros((3 * m, 3 * m))
     _far_pass(v, f, normals, areas, nu, layout, ht, gt)
     rows, gcols, hcols, gvals, hvals = _correction_terms(v, f, normals, areas, nu, layout)
-    gt += np.bincount(gcols * (3 * m) + rows, weights=gvals,
-                      minlength=9 * m * m).reshape(3 * m, 3 * m)
-    ht += np.bincount(hcols * (3 * m) + rows, weights=hvals,
-                      minlength=9 * n * m).reshape(3 * n, 3 * m)
+    # added in place (a bincount would build and add a second dense matrix of each)
+    np.add.at(gt.reshape(-1), gcols * (3 * m) + rows, gvals)
+    np.add.at(ht.reshape(-1), hcols * (3 * m) + rows, hvals)
     _rigid_body_diagonal(ht, f, layout)
     return ht.T, gt.T
 
@@ -96,52 +95,52 @@ def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
     """Every (collocation point, element) pair with the far rule, in blocks of consecutive
     points.
 
-    Kernel arrays are (source, quadrature point) with the long point axis innermost; points
-    are ordered (q, face) so the corner weights are one small batched matmul; corner values
-    (corner a, face e) go to vertex f[e, a] (H) and copy corner_copy[e, a] (G) by sparse
-    products.
+    Kernel arrays are (quadrature point, source) with the short source axis innermost: each
+    kernel component is then one C-ordered (Q, mm) slab, and a sparse (nodes, Q) matrix of
+    the rule's shape-function weights (quadrature point (q, e) -> vertex f[e, a] (H) or copy
+    corner_copy[e, a] (G), weight bary[q, a]) takes it to the nodes in one product: no
+    corner array and no transposed copy of the kernel values (those took longer than the
+    kernels themselves).
     """
     n, nf, m = len(v), len(f), layout.m
     x = layout.points
     bary, w = triangle_rule(FAR_DEGREE)
     q = len(w)
-    y = np.einsum("qa,fad->dqf", bary, v[f]).reshape(3, 1, q * nf)    # (3, 1, Q)
-    nrm = np.tile(normals.T, (1, q))[:, None, :]                        # (3, 1, Q)
-    wj = (w[:, None] * areas[None, :]).reshape(1, q * nf)               # (1, Q)
-    hscatter = sp.csr_matrix((np.ones(3 * nf), (f.T.ravel(), np.arange(3 * nf))),
-                             shape=(n, 3 * nf))                         # (n, 3F)
-    gscatter = sp.csr_matrix((np.ones(3 * nf), (layout.corner_copy.T.ravel(), np.arange(3 * nf))),
-                             shape=(m, 3 * nf))                         # (m, 3F)
+    y = np.einsum("qa,fad->dqf", bary, v[f]).reshape(3, q * nf, 1)    # (3, Q, 1)
+    point = np.arange(q * nf).reshape(q, 1, nf)                         # (q, 1, F): q*F + e
+    point = np.broadcast_to(point, (q, 3, nf)).ravel()
+    weight = np.broadcast_to(bary[:, :, None], (q, 3, nf)).ravel()      # [q, a, e]
+    hweights = sp.csr_matrix((weight, (np.broadcast_to(f.T, (q, 3, nf)).ravel(), point)),
+                             shape=(n, q * nf))                         # (n, Q)
+    gweights = sp.csr_matrix((weight, (np.broadcast_to(layout.corner_copy.T, (q, 3, nf)).ravel(),
+                                       point)), shape=(m, q * nf))      # (m, Q)
     g4 = gt.reshape(m, 3, m, 3)          # [c, l, i, k] = G[3i+k, 3c+l]
     h4 = ht.reshape(n, 3, m, 3)          # [j, l, i, k] = H[3i+k, 3j+l]
     step = max(1, _CHUNK_POINTS // (nf * q))
-    symmetric = q == 3 and np.allclose(bary, np.where(np.eye(3, dtype=bool), 2 / 3, 1 / 6))
+    nrm = np.tile(normals.T, (1, q))[:, :, None]                        # (3, Q, 1)
+    wj = (w[:, None] * areas[None, :]).reshape(q * nf, 1)               # (Q, 1)
+    # normals and weights broadcast to the block shape once (a broadcast operand with an
+    # inner axis of mm ~ 6 would make every kernel operation a loop of short rows)
+    wide = {}
 
     def block(s: int) -> None:
         """Columns of collocation points s .. s + step into ``gt`` and ``ht``."""
         e = min(m, s + step)
         mm = e - s
-        dx = y - x[s:e].T[:, :, None]                                   # (3, mm, Q)
-        k = kelvin_stack(dx, nrm, wj, nu).reshape(15 * mm, q, nf)
-        corner = np.empty((3, nf, 15 * mm))                             # (corner, F, 15 mm)
-        if symmetric:
-            # 3-point rule: corner weight 2/3 at its own point, 1/6 at the others
-            ksum = k.sum(axis=1) * (1.0 / 6.0)                          # (15 mm, F)
-            for a in range(3):
-                np.add(ksum, 0.5 * k[:, a, :], out=corner[a].T)
-        else:
-            for a in range(3):
-                np.einsum("q,rqf->fr", bary[:, a], k, out=corner[a])
-        corner = corner.reshape(3 * nf, 15 * mm)                        # (3F, 15 mm)
-        gnodal = (gscatter @ corner[:, :6 * mm]).reshape(m, 6, mm)
-        hnodal = (hscatter @ corner[:, 6 * mm:]).reshape(n, 9, mm)
+        if mm not in wide:
+            wide[mm] = (np.ascontiguousarray(np.broadcast_to(nrm, (3, q * nf, mm))),
+                        np.ascontiguousarray(np.broadcast_to(wj, (q * nf, mm))))
+        nrm_b, wj_b = wide[mm]
+        dx = y - x[s:e].T[:, None, :]                                   # (3, Q, mm)
+        k = kelvin_stack(dx, nrm_b, wj_b, nu)                           # (15, Q, mm)
         for row, (a, b) in enumerate(U_PAIRS):
-            g4[:, b, s:e, a] = gnodal[:, row, :]
+            gnodal = gweights @ k[row]                                  # (m, mm)
+            g4[:, b, s:e, a] = gnodal
             if a != b:
-                g4[:, a, s:e, b] = gnodal[:, row, :]
+                g4[:, a, s:e, b] = gnodal
         for a in range(3):
             for b in range(3):
-                h4[:, b, s:e, a] = hnodal[:, 3 * a + b, :]
+                h4[:, b, s:e, a] = hweights @ k[6 + 3 * a + b]
 
     _run_blocks(block, range(0, m, step))
 
