@@ -51,6 +51,11 @@ DUFFY_ORDER = 7
 OFFNODE_DUFFY_ORDER = 14
 _CHUNK_POINTS = 32_000  # (source, quadrature point) pairs per kernel block: stays in cache
 WORKERS = min(2, os.cpu_count() or 1)
+#: a worker thread beyond the first is started only for a core this idle (1 - its share of
+#: the 1-minute load average): the blocks are many short numpy operations, and threads
+#: taking turns at the GIL on cores other jobs hold are slower than one (measured at load
+#: ~4 on 2 cores, 800 nodes: 1.0 s with one worker, 1.33-1.57 s with two)
+IDLE_CORE = 0.5
 #: near-pair search: faces bucketed by size at these quantiles of the face size
 SIZE_QUANTILES = (0.5, 0.9, 0.99)
 
@@ -145,13 +150,26 @@ def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
     _run_blocks(block, range(0, m, step))
 
 
+def workers() -> int:
+    """Threads for the assembly blocks: ``WORKERS``, fewer when the machine's other cores
+    are busy (one per core at least ``IDLE_CORE`` idle, the first always; where the load
+    average is unknown, ``WORKERS``). The results never depend on it."""
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):       # Windows has no load average
+        return WORKERS
+    idle = (os.cpu_count() or 1) - load             # cores' worth of idle time
+    return max(1, min(WORKERS, int(np.floor(idle + 1.0 - IDLE_CORE))))
+
+
 def _run_blocks(fn, starts) -> list:
-    """Run fn over block starts on up to WORKERS threads (numpy releases the GIL in its
-    loops); results in block order, so the outcome does not depend on scheduling."""
+    """Run fn over block starts on up to ``workers()`` threads (numpy releases the GIL in
+    its loops); results in block order, so the outcome does not depend on scheduling."""
     starts = list(starts)
-    if WORKERS <= 1 or len(starts) < 4:
+    count = workers()
+    if count <= 1 or len(starts) < 4:
         return [fn(s) for s in starts]
-    with ThreadPoolExecutor(max_workers=WORKERS) as pool:
+    with ThreadPoolExecutor(max_workers=count) as pool:
         return list(pool.map(fn, starts))
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
+from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError, SimulationError
 from .cache import cached_compliance, compliance_key
 from .geometry import as_mesh
@@ -115,6 +116,7 @@ class ContactDeformer:
                                  f"(misfit {misfit:.3g} m)")
         return rot, c
 
+    @limited(SMALL_WORK_THREADS)       # contact-set-sized systems: one BLAS thread (see blas)
     def deform(self, world_vertices, plane_point, plane_normal, node_planes=None) -> np.ndarray:
         """Displacements (n, 3) [m, world frame] squashing the body onto the plane(s).
 

@@ -90,22 +90,27 @@ def _group_min(group: np.ndarray, values: np.ndarray, m: int) -> np.ndarray:
     return out
 
 
-def _valid(v, f, edges, x, adj):
+def _vertex_faces(f: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex -> face incidence: (faces (3F,), starts (n + 1,)); the faces of vertex i are
+    ``faces[starts[i]:starts[i + 1]]`` (ascending)."""
+    order = np.argsort(f.ravel(), kind="stable")
+    return order // 3, np.searchsorted(f.ravel()[order], np.arange(n + 1))
+
+
+def _valid(v, f, edges, x, adj, vertex_faces=None):
     """Edges whose collapse keeps a closed 2-manifold without flipped or crushed triangles.
 
     Quality: the worst triangle of the new star must be at least MIN_QUALITY, or, where the
     star already had a worse one (the slivers at the poles of a UV sphere), not worse than
     that one: collapsing such a region improves it instead of being blocked forever.
+    ``vertex_faces``: :func:`_vertex_faces` of ``f`` when the caller has it.
     """
     a, b = edges[:, 0], edges[:, 1]
     common = np.asarray(adj[a].multiply(adj[b]).sum(axis=1)).ravel()
     ok = common == 2
     # faces around each endpoint: join edges with the vertex -> face incidence
     n, m = len(v), len(edges)
-    corner_face = np.repeat(np.arange(len(f)), 3)
-    order = np.argsort(f.ravel(), kind="stable")
-    vf_face = corner_face[order]
-    start = np.searchsorted(f.ravel()[order], np.arange(n + 1))
+    vf_face, start = vertex_faces if vertex_faces is not None else _vertex_faces(f, n)
     worst_old = np.full(m, np.inf)
     worst_new = np.full(m, np.inf)
     for end, other in ((a, b), (b, a)):
@@ -167,6 +172,7 @@ def _select(v, f, edges, x, rank, free, adj, n):
     """
     big = np.iinfo(np.int64).max // 2
     incidence = _incidence(edges, n)
+    vertex_faces = _vertex_faces(f, n)          # f is the same in every pass of the round
     alive = free.copy()
     locked = np.zeros(n, dtype=bool)
     chosen, invalid = [], []
@@ -179,7 +185,7 @@ def _select(v, f, edges, x, rank, free, adj, n):
         sel = sel[alive[sel]]
         if len(sel) == 0:
             break
-        ok = _valid(v, f, edges[sel], x[sel], adj)
+        ok = _valid(v, f, edges[sel], x[sel], adj, vertex_faces)
         invalid.append(sel[~ok])
         good = sel[ok]
         chosen.append(good)

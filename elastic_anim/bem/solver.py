@@ -5,12 +5,21 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
+from ..blas import limited
 from ..errors import ParameterError
 from .assembly import assemble
 from .geometry import as_mesh
 from .material import check_material
 from .rigid import RigidBody
 from .sharp import traction_layout
+
+#: BLAS threads of the compliance's dense LU and back-substitutions: one. Measured on this
+#: project's 2-core machine shared with other jobs (load ~2.7, 3 runs each, 800 nodes): LU
+#: 0.24-0.43 s and the rows of 141 nodes 0.12-0.15 s at one thread, 0.53-0.82 s and
+#: 0.15-0.28 s at the library's two. A fixed count also keeps the compliance's bits
+#: independent of how many threads the library was started with (each count sums in its
+#: own order).
+DENSE_THREADS = 1
 
 
 def check_field(values, n: int, name: str) -> np.ndarray:
@@ -134,6 +143,7 @@ class ElastostaticBEM:
         field (3n,) of a unit traction l at vertex j [m/Pa, E = 1 Pa]."""
         return self.compliance_factors().row_blocks(np.arange(self.n)).reshape(3 * self.n, -1)
 
+    @limited(DENSE_THREADS)
     def compliance_factors(self) -> "ComplianceFactors":
         """What any rows of :meth:`compliance_transposed` are computed from (one LU)."""
         if self._aug_lu is None:
@@ -176,6 +186,7 @@ class ComplianceFactors:
     def nbytes(self) -> int:
         return int(self.lu[0].nbytes + self.gp.nbytes + self.left.nbytes + self.q.nbytes)
 
+    @limited(DENSE_THREADS)
     def row_blocks(self, nodes: np.ndarray) -> np.ndarray:
         """Row blocks (k, 3, 3n) of the transposed compliance for ``nodes`` (k,) int."""
         n3 = self.gp.shape[0]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import rotation as rot
+from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import CancelledError
 from .collider_planes import TriangleSurface
 from .contact import ContactDeformer
@@ -92,6 +93,7 @@ class Squash:
         """Number of BEM nodes of the proxy."""
         return len(self.proxy_local)
 
+    @limited(SMALL_WORK_THREADS)       # small products and solves: one BLAS thread (see blas)
     def displacement(self, x: np.ndarray, q: np.ndarray, out: np.ndarray | None = None
                      ) -> np.ndarray | None:
         """Body-frame displacements (n,3) m of the render vertices at pose (x, q), or None

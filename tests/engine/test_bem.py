@@ -217,3 +217,23 @@ def test_input_validation():
     assert err.value.problem == "inconsistent_winding"
     with pytest.raises(ParameterError):
         ElastostaticBEM(m.vertices[:, :2], m.faces, E, 0.3)
+
+
+def test_assembly_workers_follow_the_idle_cores_and_change_nothing(monkeypatch):
+    """A second assembly thread only for an idle core; H and G are the same bits either way."""
+    from elastic_anim.bem import assemble, assembly
+
+    monkeypatch.setattr(assembly, "WORKERS", 2)
+    monkeypatch.setattr(assembly.os, "cpu_count", lambda: 2)
+    counts = {}
+    for load in (0.0, 0.4, 0.6, 1.5, 3.0):
+        monkeypatch.setattr(assembly.os, "getloadavg", lambda load=load: (load, load, load))
+        counts[load] = assembly.workers()
+    assert counts == {0.0: 2, 0.4: 2, 0.6: 1, 1.5: 1, 3.0: 1}
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    monkeypatch.setattr(assembly, "workers", lambda: 1)
+    one = assemble(v, f, 0.3)
+    monkeypatch.setattr(assembly, "workers", lambda: 2)
+    two = assemble(v, f, 0.3)
+    assert all(np.array_equal(a, b) for a, b in zip(one, two))
