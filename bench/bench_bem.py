@@ -8,8 +8,9 @@ from the repo root (``--quick`` skips the 2562-node runs, about a minute instead
   nu = 0, 0.3, 0.49, 0.499 (see ``definitions`` in the output for every error measure).
 * ``hertz``: the 642- and 2562-node icosphere pressed onto a plane (ContactDeformer, nu = 0.3):
   contact radius and approach against Hertz theory.
-* ``performance``: precompute (cold, no cache) of proxies of 400, 800 and 1600 nodes built
-  from a 10242-vertex icosphere, ms per contact frame of ContactDeformer.deform and of
+* ``performance``: precompute (cold, no cache: assembly and LU) of proxies of 400, 800 and
+  1600 nodes built from a 10242-vertex icosphere, the compliance rows of the nodes the
+  deepest press reaches, ms per contact frame of ContactDeformer.deform and of
   Squash.displacement. Times are the minimum over ``repeats`` runs (the machine is shared).
 * ``faceted``: the patch test (u = eps x, t = sigma n) on a 602-node cube and a 226-node L
   prism with continuous tractions (the nodal layout) and with traction copies; the cube's
@@ -193,6 +194,11 @@ def bench(budget: int, fine: trimesh.Trimesh, frames: int = 20, repeats: int = 3
     world = pv + [0.0, 0.0, 2.0]
     low = world[:, 2].min()
     depths = np.linspace(0.002, 0.1, frames)
+    # the compliance rows of the nodes the deepest press reaches (a bake solves those of
+    # its contact frames at once before the first); timed apart from the frames
+    t0 = time.perf_counter()
+    cd.prefetch(np.flatnonzero(world[:, 2] < low + depths[-1]))
+    t_rows = time.perf_counter() - t0
     cd.deform(world, [0, 0, low + depths[0]], [0, 0, 1])           # warm-up
     means, maxes, contacts = [], [], []
     for _ in range(3):
@@ -208,6 +214,7 @@ def bench(budget: int, fine: trimesh.Trimesh, frames: int = 20, repeats: int = 3
             "assembly_s": round(min(t_assembly), 3),
             "precompute_s": round(min(t_pre), 3),
             "precompute_s_all": [round(t, 3) for t in t_pre],
+            "compliance_rows_s": round(t_rows, 3), "compliance_row_nodes": int(cd.compliance.known.sum()),
             "ms_per_contact_frame": round(1e3 * float(min(means)), 3),
             "max_ms_per_contact_frame": round(1e3 * float(min(maxes)), 3),
             "mean_contact_nodes": round(float(np.mean(contacts)), 1)}
