@@ -115,10 +115,25 @@ def cached_compliance(key: str, n: int, factors: Callable,
     if source == "computed":
         comp.factors()                # the assembly and LU belong to the precompute
     _memory[key] = comp
-    while len(_memory) > 1 and (len(_memory) > MEMORY_ENTRIES or
-                                sum(c.nbytes for c in _memory.values()) > MEMORY_BYTES):
-        _memory.popitem(last=False)
+    _trim_memory()
     return comp, source
+
+
+def _trim_memory() -> None:
+    """Keep ``MEMORY_ENTRIES`` compliances within ``MEMORY_BYTES``: the factors (LU and G,
+    twice the full matrix) of the older ones go first, then the oldest entries; the newest
+    stays whole, however large."""
+    def over() -> bool:
+        return sum(c.nbytes for c in _memory.values()) > MEMORY_BYTES
+
+    while len(_memory) > MEMORY_ENTRIES:
+        _memory.popitem(last=False)
+    for older in list(_memory.values())[:-1]:
+        if not over():
+            return
+        older.drop_factors()
+    while len(_memory) > 1 and over():
+        _memory.popitem(last=False)
 
 
 def proxy_key(vertices: np.ndarray, faces: np.ndarray, budget: int) -> str:

@@ -64,6 +64,11 @@ class Compliance:
             self._factors = self._factor_source()
         return self._factors
 
+    def drop_factors(self) -> None:
+        """Free the factors (the rows stay; the factors are built again if a row not known
+        yet is needed)."""
+        self._factors = None
+
     def ensure(self, nodes) -> None:
         """Compute the row blocks of ``nodes`` (int array) that are not known yet, in one
         batch of back-substitutions."""

@@ -288,3 +288,26 @@ def test_unwritable_cache_dir_is_not_fatal(tmp_path):
     clear_memory_cache()
     cd = ContactDeformer(m.vertices, m.faces, 2e5, 0.3, cache_dir=blocker / "sub")
     assert cd.cache_source == "computed"
+
+
+def test_memory_budget_frees_the_older_factors_first(monkeypatch):
+    """Over the memory budget the older compliances lose their factors (LU and G), not their
+    rows; a row they need later is solved from factors built again, to the same values."""
+    from elastic_anim.bem import cache
+
+    m = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    clear_memory_cache()
+    a = ContactDeformer(v, f, 2e5, 0.3)
+    a.prefetch([0, 1])
+    factors = a.compliance.factors().nbytes
+    monkeypatch.setattr(cache, "MEMORY_BYTES", int(1.5 * factors))
+    b = ContactDeformer(v, f, 2e5, 0.35)
+    assert a.compliance.nbytes == 2 * a.compliance.rows[0].nbytes     # rows only
+    assert b.compliance.nbytes == factors                             # the newest keeps them
+    again = ContactDeformer(v, f, 2e5, 0.3)
+    assert again.cache_source == "memory" and again.compliance is a.compliance
+    again.prefetch([2, 3])
+    full = ElastostaticBEM(v, f, 1.0, 0.3).compliance_transposed().reshape(len(v), 3, -1)
+    assert np.allclose(a.compliance.rows[:4], full[:4], rtol=0, atol=1e-12 * np.abs(full).max())
+    clear_memory_cache()
