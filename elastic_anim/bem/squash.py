@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import rotation as rot
+from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import CancelledError
 from .collider_planes import TriangleSurface
 from .contact import ContactDeformer
@@ -92,6 +93,7 @@ class Squash:
         """Number of BEM nodes of the proxy."""
         return len(self.proxy_local)
 
+    @limited(SMALL_WORK_THREADS)       # small products and solves: one BLAS thread (see blas)
     def displacement(self, x: np.ndarray, q: np.ndarray, out: np.ndarray | None = None
                      ) -> np.ndarray | None:
         """Body-frame displacements (n,3) m of the render vertices at pose (x, q), or None
@@ -236,6 +238,23 @@ class Squash:
         return keep_volume(proxy_world, self.proxy_faces, proxy_world + du, points, normals,
                            contact=contact)
 
+    def prefetch(self, positions, orientations) -> None:
+        """Solve at once the compliance rows of the BEM nodes that start inside a plane
+        collider at any of the poses (positions (k, 3) m, quaternions (k, 4)): the contact
+        solves of those frames then find them computed (the few more an active set may
+        add, and the nodes near mesh colliders, are solved when needed)."""
+        if not self.planes or len(positions) == 0:
+            return
+        points = np.array([c.point for c in self.planes])              # (p, 3) world
+        normals = np.array([c.normal for c in self.planes])            # (p, 3) world
+        touched = np.zeros(self.proxy_nodes, dtype=bool)
+        for x, q in zip(np.asarray(positions, dtype=np.float64), orientations):
+            r = rot.to_matrix(rot.normalize(np.asarray(q, dtype=np.float64)))
+            # height of node i over plane j: (local_i r^T + x - point_j) . normal_j
+            height = self.proxy_local @ (normals @ r).T + ((x - points) * normals).sum(axis=1)
+            touched |= (height < 0.0).any(axis=1)
+        self.deformer.prefetch(np.flatnonzero(touched))
+
     def frames(self, trajectory, times, progress=None, dtype=np.float64):
         """Squash of every sampled time in contact.
 
@@ -247,6 +266,7 @@ class Squash:
         """
         pos, ori, contact = trajectory.sample(times)
         idx = np.flatnonzero(contact)
+        self.prefetch(pos[idx], ori[idx])
         n = len(self.render_local)
         out = np.empty((len(idx), n, 3), dtype=dtype)
         keep = np.zeros(len(idx), dtype=bool)
