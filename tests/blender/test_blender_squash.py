@@ -15,7 +15,7 @@ import bpy
 
 from mathutils import Vector
 
-from blender_helpers import baked_world_vertices, expected_motion, triangles
+from blender_helpers import baked_world_vertices, expected_motion, local_vertices, triangles
 from squash_helpers import EA, FLOOR_TOL, REST_TOL, drop_ball, ea_names, key_fcurves, key_offsets
 
 
@@ -36,11 +36,27 @@ def tilted_floor():
     return floor, np.array(floor.matrix_world.translation), normal / np.linalg.norm(normal)
 
 
+def rigid_world_vertices(obj, scene, frames) -> np.ndarray:
+    """(k, n, 3) the rest mesh moved by the object's own (keyframed) world matrix per frame."""
+    local = local_vertices(obj)
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        m = np.array(obj.matrix_world, dtype=np.float64)
+        out.append(local @ m[:3, :3].T + m[:3, 3])
+    scene.frame_set(int(frames[0]))
+    return np.array(out)
+
+
 def check_squash(obj, scene, point=(0, 0, 0), normal=(0, 0, 1)):
     """Every invariant of the evaluated mesh over the range; returns numbers for the caller."""
-    frames, com, rigid, _, _ = expected_motion(obj, scene, plane=(point, normal))
+    frames, com, independent, _, _ = expected_motion(obj, scene, plane=(point, normal))
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     baked = baked_world_vertices(obj, scene, frames)
+    # the bake's rigid motion is the independent run's, to the integration error of two runs
+    # from float32-rounded inputs (a body sliding on a slope: ~1e-5 m at the default tolerance)
+    rigid = rigid_world_vertices(obj, scene, frames)
+    assert np.abs(rigid - independent).max() < FLOOR_TOL
     tris = triangles(obj)
     rest_volume = volume(rigid[0], tris)
     rigid_h = np.array([heights(v, point, normal) for v in rigid])

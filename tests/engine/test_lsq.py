@@ -1,0 +1,54 @@
+"""The refit's Levenberg-Marquardt: its stop rules for targets out of reach change nothing on a
+problem that converges, and end a hopeless one early with the same compromise."""
+
+import numpy as np
+
+from elastic_anim.refit.lsq import levenberg_marquardt
+
+LO, HI = np.array([-5.0, -5.0]), np.array([5.0, 5.0])
+
+
+def rosenbrock(offset: float):
+    """Residuals of Rosenbrock's valley plus a constant ``offset`` no z can remove; counts calls."""
+    calls = []
+
+    def fun(z):
+        calls.append(z.copy())
+        return np.array([10.0 * (z[1] - z[0] ** 2), 1.0 - z[0], offset])
+
+    def jac(z):
+        return np.array([[-20.0 * z[0], 10.0], [-1.0, 0.0], [0.0, 0.0]])
+
+    return fun, jac, calls
+
+
+def within(tol):
+    return lambda r: float(np.abs(r).max()) < tol
+
+
+def run(offset, rules, broyden=False, iterations=200):
+    fun, jac, calls = rosenbrock(offset)
+    kw = {"reachable": within(1e-6)} if rules else {}
+    z, r, it, evals = levenberg_marquardt(fun, jac, np.array([-1.2, 1.0]), LO, HI, within(1e-9),
+                                          iterations, min_relative_decrease=0.0, broyden=broyden, **kw)
+    return z, float(r @ r), it, len(calls)
+
+
+def test_rules_leave_a_converging_fit_alone():
+    for broyden in (False, True):
+        plain, ruled = run(0.0, False, broyden), run(0.0, True, broyden)
+        np.testing.assert_array_equal(plain[0], ruled[0])
+        assert plain[2:] == ruled[2:]
+        np.testing.assert_allclose(ruled[0], [1.0, 1.0], atol=1e-6)
+
+
+def test_out_of_reach_ends_early_at_the_same_compromise():
+    plain, ruled = run(0.5, False), run(0.5, True)
+    assert ruled[3] < plain[3], (ruled[3], plain[3])
+    # the best any z can do is the offset alone: both end within 1 % of its cost
+    assert abs(plain[1] - 0.25) < 0.0025 and abs(ruled[1] - 0.25) < 0.0025
+    # with Broyden updates the model is rougher: the fit may stop within 10 % of |offset|
+    plain, ruled = run(0.5, False, broyden=True), run(0.5, True, broyden=True)
+    assert ruled[3] < plain[3], (ruled[3], plain[3])
+    assert np.sqrt(ruled[1]) < 1.1 * 0.5
+
