@@ -22,7 +22,9 @@ The machine's load average is in the JSON: on a shared machine every number scal
 ``--runs`` times (default 3; caches emptied before each) and prints min and median of the
 bake and of every stage (``ENGINE_STAGES``: proxy decimation, BEM assembly, dense solve,
 interpolation, contact solves, volume keeping; plus rigid simulation and squash writing),
-then Blender's Soft Body of the same mesh from the same height (``--softbody-runs``, default 1).
+then rebakes after kappa or R changed (``WARM_CHANGES``, warm squash caches, min / median of
+``--runs``), then Blender's Soft Body of the same mesh from the same height (``--softbody-runs``,
+default 1).
 """
 
 import argparse
@@ -258,6 +260,30 @@ def min_median(values) -> dict:
             "runs": [round(v, 4) for v in values]}
 
 
+#: The warm rebakes of the soft scenario: one contact constant changed by each factor in turn
+#: (every value new, so the motion is integrated again; the squash caches are warm).
+WARM_CHANGES = {"kappa": (1.05, 1.1, 1.15, 1.2), "damping": (1.05, 1.1, 1.15, 1.2)}
+
+
+def changed_rebakes(obj, timer, ext, name: str, runs: int) -> dict:
+    """Rebakes after ``name`` (a contact constant) changed: min / median seconds of ``runs``
+    (after one untimed rebake that warms the caches for the new contact frames) and each
+    stage's min / median. The constant is restored (and baked) afterwards."""
+    settings = obj.elastic_anim
+    base = getattr(settings, name)
+    factors = WARM_CHANGES[name]
+    timed = []
+    for factor in factors[:runs + 1]:
+        setattr(settings, name, base * factor)
+        timed.append(timed_bake(obj, timer, ext))
+    setattr(settings, name, base)
+    timed_bake(obj, timer, ext)
+    timed = timed[1:]
+    stages = sorted({k for run in timed for k in run[1]})
+    return {"factors": list(factors[1:runs + 1]), "seconds": min_median(run[0] for run in timed),
+            "stages_s": {k: min_median(run[1].get(k, 0.0) for run in timed) for k in stages}}
+
+
 def soft_scenario(args, ext, engine, timer) -> dict:
     """Cold bakes of the ``SOFT`` throw, each stage's min / median, against Soft Body."""
     started = time.perf_counter()
@@ -294,6 +320,8 @@ def soft_scenario(args, ext, engine, timer) -> dict:
     out["cold_squash_counts"] = {k: v for k, v in runs[0][2].items() if isinstance(v, int)}
     rigid = out["cold_stages_s"].get("rigid_simulate", {}).get("median", 0.0)
     out["rigid_share_of_cold_median"] = round(rigid / out["cold_s"]["median"], 4)
+    out["warm_changed"] = {name: changed_rebakes(obj, timer, ext, name, args.runs)
+                           for name in WARM_CHANGES}
     out["load_average_after_ours"] = [round(x, 2) for x in os.getloadavg()]
     reset_scene(args.frames)
     sb = []
@@ -309,6 +337,8 @@ def soft_scenario(args, ext, engine, timer) -> dict:
     out["ratio_softbody_over_cold_median"] = round(
         statistics.median(sb) / out["cold_s"]["median"], 3)
     out["goals"] = {"cold_10x_faster_than_softbody": out["ratio_softbody_over_cold_median"] >= 10}
+    out["goals"].update({f"warm_{name}_changed_under_0.3_s": v["seconds"]["median"] <= 0.3
+                         for name, v in out["warm_changed"].items()})
     out["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     out["bench_seconds"] = round(time.perf_counter() - started, 1)
     return out
