@@ -32,6 +32,10 @@ NORM_TOLERANCE = 0.02
 #: A fit is done when every marker is within this fraction of the tolerance: the final
 #: re-simulation then lands well inside it.
 STOP_FRACTION = 0.1
+#: A fit's linear model that brings every marker within this many tolerances counts the
+#: targets as in reach (``lsq.levenberg_marquardt``'s ``reachable``): a near miss goes on
+#: iterating as a reachable fit; only a clear one stops early as out of reach.
+REACH_MARGIN = 3.0
 
 #: Share of the progress the sequential stage reports (the joint stage and the final run
 #: follow).
@@ -165,7 +169,8 @@ def fit_sequential(seg: SegmentRunner, layout: SegmentLayout, first: State | Non
         z, _, it, _ = levenberg_marquardt(fun, jac, z_init, lo, hi,
                                           reached(targets.size(j), opt.tolerance), opt.max_iterations,
                                           norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                          broyden=True, jac0=guess, trust_updates=False)
+                                          broyden=True, jac0=guess, trust_updates=False,
+                                          reachable=reached(targets.size(j), opt.tolerance, REACH_MARGIN))
         if cache.last_jacobian is not None:
             prev_jac, prev_kinds = cache.last_jacobian, kinds
         fit.iterations += it

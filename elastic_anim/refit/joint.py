@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..dynamics import State
-from .fits import NORM_TOLERANCE, SequentialFit, reached
+from .fits import NORM_TOLERANCE, REACH_MARGIN, SequentialFit, reached
 from .lsq import levenberg_marquardt
 from .options import RefitOptions
 from .segments import EPS, SegmentLayout, SegmentRunner, SegmentTargets, state_members, state_vector
@@ -165,5 +165,6 @@ def fit_joint(seg: SegmentRunner, layout: SegmentLayout, first: State | None,
     z, r, it, _ = levenberg_marquardt(fun, jac, z0, lo, hi, reached(nres, opt.tolerance),
                                       opt.max_iterations, broyden=True,
                                       norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                      trust_updates=True, max_trials=JOINT_MAX_TRIALS)
+                                      trust_updates=True, max_trials=JOINT_MAX_TRIALS,
+                                      reachable=reached(nres, opt.tolerance, REACH_MARGIN))
     return split(z), it, e_start, float(r[:nres] @ r[:nres])

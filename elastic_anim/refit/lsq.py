@@ -17,6 +17,9 @@ LAMBDA_FACTOR = 5.0
 LAMBDA_MIN = 1e-9
 #: Trial steps (each with a larger lambda) before an iteration gives up.
 MAX_TRIALS = 12
+#: Out of reach: the least-damped step of a fresh Jacobian is predicted (linear model) to gain
+#: less than this fraction of |fun| without reaching the targets (``reachable``).
+PLATEAU_GAIN = 0.1
 #: Floor of the cost when the relative decrease is computed (a zero cost is a perfect fit).
 TINY_COST = 1e-300
 
@@ -24,7 +27,7 @@ TINY_COST = 1e-300
 def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
                         min_relative_decrease: float = 1e-3, broyden: bool = False,
                         norm_tolerance: float = 0.0, jac0=None, trust_updates: bool = False,
-                        max_trials: int = MAX_TRIALS):
+                        max_trials: int = MAX_TRIALS, reachable=None):
     """Minimise |fun(z)|^2 over the box lo <= z <= hi.
 
     Args:
@@ -45,6 +48,12 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
             small) without being recomputed first.
         max_trials: damped steps tried per iteration before giving up on it (each costs a
             residual evaluation).
+        reachable: residuals -> bool, the targets count as reachable (e.g. every marker
+            within a few tolerances). When the least-damped step of a freshly computed
+            Jacobian is predicted (linear model) neither to reach them nor to gain
+            ``PLATEAU_GAIN`` of |fun|, the fit is on a plateau out of reach: a failed trial
+            ends it instead of being retried with more damping (every further trial is a
+            shorter step that the model rates lower still).
     Returns (z, residuals, iterations, residual evaluations).
 
     One loop on purpose (longer than our usual function): lambda, the Broyden state
@@ -77,6 +86,13 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         improved = False
         converged = False
         cost_before = cost
+        out_of_reach = False    # this fresh J's least-damped step neither reaches nor gains much
+        if reachable is not None and fresh:
+            dz = np.zeros_like(z)
+            dz[free] = np.linalg.solve(A + LAMBDA_MIN * np.diag(scale), -g[free])
+            best = r + J @ (np.clip(z + dz, lo, hi) - z)
+            out_of_reach = (not reachable(best)
+                            and float(best @ best) > (1.0 - PLATEAU_GAIN) ** 2 * cost)
         for _ in range(max_trials):
             dz = np.zeros_like(z)
             dz[free] = np.linalg.solve(A + lam * np.diag(scale), -g[free])
@@ -100,6 +116,8 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
                 z, r, cost = zn, rn, cn
                 lam = max(lam / LAMBDA_FACTOR, LAMBDA_MIN)
                 improved = True
+                break
+            if out_of_reach:
                 break
             lam *= LAMBDA_FACTOR
         validated = improved
