@@ -17,7 +17,7 @@ LAMBDA_FACTOR = 5.0
 LAMBDA_MIN = 1e-9
 #: Trial steps (each with a larger lambda) before an iteration gives up.
 MAX_TRIALS = 12
-#: Out of reach: the least-damped step of a fresh Jacobian is predicted (linear model) to gain
+#: Out of reach: the least-damped step of the Jacobian is predicted (linear model) to gain
 #: less than this fraction of |fun| without reaching the targets (``reachable``).
 PLATEAU_GAIN = 0.1
 #: Floor of the cost when the relative decrease is computed (a zero cost is a perfect fit).
@@ -49,11 +49,12 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         max_trials: damped steps tried per iteration before giving up on it (each costs a
             residual evaluation).
         reachable: residuals -> bool, the targets count as reachable (e.g. every marker
-            within a few tolerances). When the least-damped step of a freshly computed
-            Jacobian is predicted (linear model) neither to reach them nor to gain
-            ``PLATEAU_GAIN`` of |fun|, the fit is on a plateau out of reach: a failed trial
-            ends it instead of being retried with more damping (every further trial is a
-            shorter step that the model rates lower still).
+            within a few tolerances). When the least-damped step of the Jacobian is
+            predicted (linear model) neither to reach them nor to gain ``PLATEAU_GAIN`` of
+            |fun|, the fit is on a plateau out of reach: a failed trial is not retried with
+            more damping (every further trial is a shorter step that the model rates lower
+            still). With a freshly computed Jacobian that ends the fit; a Broyden-updated
+            one is recomputed first and asked again.
     Returns (z, residuals, iterations, residual evaluations).
 
     One loop on purpose (longer than our usual function): lambda, the Broyden state
@@ -86,8 +87,8 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         improved = False
         converged = False
         cost_before = cost
-        out_of_reach = False    # this fresh J's least-damped step neither reaches nor gains much
-        if reachable is not None and fresh:
+        out_of_reach = False    # J's least-damped step neither reaches nor gains much
+        if reachable is not None:
             dz = np.zeros_like(z)
             dz[free] = np.linalg.solve(A + LAMBDA_MIN * np.diag(scale), -g[free])
             best = r + J @ (np.clip(z + dz, lo, hi) - z)
