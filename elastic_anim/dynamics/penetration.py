@@ -168,6 +168,20 @@ def _penetration_batch(out, height, nb, rotation, position, normal, lowest):
     return np.where(inside, three_v / 3.0, 0.0), centroid
 
 
+def _one_pose(clipper, rotation: np.ndarray, position: np.ndarray):
+    """A batch of one pose by the single-pose clip (half the cost): (volumes (1,), centroids
+    (1,3)), or None where nothing is inside (the batch path then gives the lowest vertex)."""
+    p = clipper._clip(rotation[0], position[0])
+    return (np.array([p.volume]), p.centroid[None]) if p.volume > 0.0 else None
+
+
+def _plane_pose(plane, rotation: np.ndarray, position: np.ndarray):
+    """Heights (B,) m of the centres of mass above ``plane`` and its normal in each pose's
+    body frame (B,3); for one pose (rotation (3,3), position (3,)) a float and (3,)."""
+    h = (position - plane.point) @ plane.normal
+    return (float(h) if np.ndim(h) == 0 else h), plane.normal @ rotation
+
+
 class LocalClip:
     """``ClippingMesh.clip`` and ``lowest_height`` over the faces near a plane (see ``local``).
 
@@ -246,10 +260,9 @@ class LocalClip:
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
-        h = float((position - plane.point) @ plane.normal)
+        h, nb = _plane_pose(plane, rotation, position)
         if h >= self.mesh.bounding_radius:
             return _EMPTY
-        nb = plane.normal @ rotation
         if self._clearance(h, nb) <= 0.0:
             self._build(rotation, position)
         if self.count == 0:
@@ -270,13 +283,10 @@ class LocalClip:
         the cost). Where nothing is inside, the "centroid" is the lowest vertex: the limit of
         the centroid of a vanishing cap, where the contact terms act at touching (V = 0).
         """
-        if len(position) == 1:
-            p = self._clip(rotation[0], position[0])
-            if p.volume > 0.0:
-                return np.array([p.volume]), p.centroid[None]
+        if len(position) == 1 and (one := _one_pose(self, rotation, position)) is not None:
+            return one
         plane = self.plane
-        h = (position - plane.point) @ plane.normal
-        nb = plane.normal @ rotation                                # (B,3)
+        h, nb = _plane_pose(plane, rotation, position)
         if len(position) == 1:
             return np.zeros(1), self._lowest_points(h, nb, rotation, position)
         if min(self._clearance(h[b], nb[b]) for b in range(len(h))) <= 0.0:
@@ -335,10 +345,9 @@ class TreeClip:
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
-        h = float((position - plane.point) @ plane.normal)
+        h, nb = _plane_pose(plane, rotation, position)
         if h >= self.mesh.bounding_radius:
             return _EMPTY
-        nb = plane.normal @ rotation
         band = self.band
         if band is None or band.moved(h, nb, self.tree.radius) >= self.margin:
             band = self.band = TreeBand(self.tree, h, nb, self.margin)
@@ -351,13 +360,10 @@ class TreeClip:
     def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
         """``LocalClip.clip_batch``: volumes (B,), centroids (B,3) (the lowest vertex where
         nothing is inside)."""
-        if len(position) == 1:
-            p = self._clip(rotation[0], position[0])
-            if p.volume > 0.0:
-                return np.array([p.volume]), p.centroid[None]
+        if len(position) == 1 and (one := _one_pose(self, rotation, position)) is not None:
+            return one
         plane = self.plane
-        h = (position - plane.point) @ plane.normal
-        nb = plane.normal @ rotation                                # (B,3)
+        h, nb = _plane_pose(plane, rotation, position)
         lowest = lambda: self._lowest_points(h, nb, rotation, position)  # noqa: E731
         if len(position) == 1:
             return np.zeros(1), lowest()
