@@ -34,8 +34,9 @@ where the surface inside the body is flat, as on a plane); PAPER keeps kappa V F
 the centre of mass and rolls about that normal (``ContactForce._mesh_call``). The colliders'
 pushes add up, each with its own damping and friction (RIGID).
 
-A single simulation is a batch of one; the refit's derivatives integrate a reference member
-and its perturbations together (``contact.integrate_contact``). Flight (V = 0) is in closed
+A single simulation is a batch of one (RIGID on planes: the same law in Python floats,
+``rigid_one``, without numpy's per-call cost); the refit's derivatives integrate a reference
+member and its perturbations together (``contact.integrate_contact``). Flight (V = 0) is in closed
 form in ``flight``.
 """
 
@@ -46,6 +47,7 @@ from typing import Sequence
 import numpy as np
 
 from .. import rotation as rot
+from .rigid_one import rigid_one
 from .state import ContactParams
 
 #: Lengths below this fraction of the body size count as zero (a rolling radius, an arm).
@@ -299,10 +301,14 @@ class RigidContactForce:
             self.normals.append(None if not plane else c.normal if tilt is None else tilt @ c.normal)
         self.tilt = tilt_vectors(params)
         self.volume = np.zeros(len(params))
+        #: Every collider a plane: one member takes the scalar form (``rigid_one``).
+        self.planes_only = all(n is not None for n in self.normals)
 
     def __call__(self, Y: np.ndarray, touching: bool | None = None) -> np.ndarray:
         """dY/dt (B,13) at states Y (B,13); ``touching`` forces the contact terms on/off."""
         B = len(Y)
+        if B == 1 and self.planes_only:
+            return rigid_one(self, Y, touching)
         X, V, Q, L = Y[:, 0:3], Y[:, 3:6], Y[:, 6:10], Y[:, 10:13]
         Q = Q / np.sqrt((Q * Q).sum(axis=1))[:, None]
         # World inverse inertia (B,3,3) = R I^-1 R^T; omega = that times L (one member: 2-D

@@ -296,3 +296,43 @@ def test_rigid_lockstep_members_give_the_derivatives_of_the_contact():
     lockstep, central = lockstep_and_central(model, s)
     scale = np.abs(central).max(axis=0)
     assert np.all(np.abs(lockstep - central) <= 0.02 * scale + 2e-4)
+
+
+@pytest.mark.parametrize("spin, friction, tilt", [((0, 0, 0), 0.5, (0.0, 0.0)),
+                                                  ((3, 1, -2), 0.5, (0.1, -0.05)),
+                                                  ((0, 4, 0), 0.0, (0.0, 0.0))])
+def test_one_member_scalar_law_equals_the_batch_law(spin, friction, tilt):
+    """A simulation's one member takes the force law in Python floats (``rigid_one``); at
+    every recorded state of a real contact (spinning, tilted, frictionless) it gives the
+    numpy batch law's dY/dt to rounding, with the contact terms forced on and by V."""
+    from elastic_anim.dynamics import contact
+    from elastic_anim.dynamics.model import BounceModel as Model
+
+    runs = []
+    original = contact.integrate_contact
+
+    def keep(*args, **kwargs):
+        runs.append(original(*args, **kwargs))
+        return runs[-1]
+
+    model = Model(box(), [PlaneCollider(normal=(0.1, 0.0, 1.0))], G)
+    start = State(0.0, np.array([0.0, 0.0, 0.6]), np.array([1.0, 0.3, -1.0]), quat([0.3, 0.2, 0.1]),
+                  np.array(spin, dtype=float) @ model.body.inertia)
+    import elastic_anim.dynamics.model as model_module
+    model_module.integrate_contact = keep
+    try:
+        model.contact(start, ContactParams(2e5, 0.5, tilt, friction=friction), 0, 5.0)
+    finally:
+        model_module.integrate_contact = original
+    law = runs[0].rhs
+    assert law.planes_only
+    checked = 0
+    for y in runs[0].ys:
+        for touching in (True, None):
+            one = law(y[None], touching)
+            law.planes_only = False
+            batch = law(np.vstack([y, y]), touching)[:1]
+            law.planes_only = True
+            np.testing.assert_allclose(one, batch, rtol=1e-13, atol=1e-13 * np.abs(batch).max())
+            checked += 1
+    assert checked > 20
