@@ -66,7 +66,8 @@ def simulate(inputs: BakeInputs, progress=None) -> BakeResult:
         air_drag=inputs.air_drag,
         duration=inputs.duration,
         progress=progress,
-        contact_model=inputs.contact_model)
+        contact_model=inputs.contact_model,
+        rtol=inputs.rtol)
     return _sampled(traj, inputs)
 
 

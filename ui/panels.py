@@ -97,6 +97,7 @@ class VIEW3D_PT_elastic_anim_physics(ElasticPanel, bpy.types.Panel):
         row.active = settings.contact_model == 'RIGID'     # PAPER has no friction
         row.prop(settings, "friction")
         col.prop(settings, "air_drag")
+        col.prop(settings, "accuracy")
         col.prop(settings, "collider")
         col.prop(settings, "collider_collection")
         col.prop(settings, "physics_proxy")

@@ -78,6 +78,12 @@ class ElasticAnimBakeState(bpy.types.PropertyGroup):
 MODEL_UNSET = 0
 MODEL_RIGID = 1
 MODEL_PAPER = 2
+#: Accuracy of the motion (``Object.elastic_anim.accuracy``); the tolerances are the engine's
+#: (``operators.gather.inputs.ACCURACY_RTOL``).
+ACCURACY_ITEMS = [
+    ('FINAL', "Final", "Contact times within about 1e-5 s of an exact integration (tolerance 1e-8)"),
+    ('DRAFT', "Draft", "About twice as fast; contact times within about 5e-4 s (tolerance 1e-6)"),
+]
 CONTACT_MODEL_ITEMS = (
     ('RIGID', "Rigid", "Physical contact: the push along the floor's normal at the contact, "
      "friction, spin from the torque (every shape bounces forward)", MODEL_RIGID),
@@ -229,6 +235,11 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
     damping: fields.damping_property(
         "Contact damping R (N s/m), acts only while in contact; higher loses more height per "
         "bounce")
+    accuracy: EnumProperty(
+        name="Accuracy", items=ACCURACY_ITEMS, default='FINAL',
+        description="How exactly the motion is integrated: Final (contact times within about "
+                    "1e-5 s, what renders) or Draft (about twice as fast for bakes and refits "
+                    "while directing, contact times within about 5e-4 s)")
     air_drag: FloatProperty(
         name="Air Drag", default=0.0, min=0.0, soft_max=10.0,
         description="Linear air drag in flight (N s/m)")

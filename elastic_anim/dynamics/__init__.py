@@ -26,6 +26,7 @@ from .state import (
                     DEFAULT_CONTACT_MODEL,
                     DEFAULT_FRICTION,
                     DEFAULT_RTOL,
+                    DRAFT_RTOL,
                     MAX_PHASES,
                     ContactParams,
                     ContactPhase,
@@ -35,8 +36,8 @@ from .state import (
 from .trajectory import Contact, Trajectory
 
 __all__ = [
-    "CLIP_BAND", "CONTACT_MODELS", "DEFAULT_CONTACT_MODEL", "DEFAULT_FRICTION", "DEFAULT_RTOL", "EVENT_TOL",
-    "MAX_PHASES", "BounceModel", "ClippingMesh", "Contact", "ContactParams", "ContactPhase",
+    "CLIP_BAND", "CONTACT_MODELS", "DEFAULT_CONTACT_MODEL", "DEFAULT_FRICTION", "DEFAULT_RTOL", "DRAFT_RTOL",
+    "EVENT_TOL", "MAX_PHASES", "BounceModel", "ClippingMesh", "Contact", "ContactParams", "ContactPhase",
     "FlightPhase", "MeshCollider", "Penetration", "PlaneCollider", "State", "Trajectory", "initial_state",
     "clear_prepared_meshes", "params_for_contact", "run", "simulate", "tangent_basis",
 ]

@@ -26,6 +26,9 @@ DEFAULT_FRICTION = 0.5
 #: 1e-5 s of a tight reference over ten damped bounces (``tests/engine/test_accuracy.py``; 1e-6
 #: gave 2e-4 s, 2e-8 1.1e-5 s; tighter gains little, the faceted mesh's kinks set the floor).
 DEFAULT_RTOL = 1e-8
+#: The tolerance that trades accuracy for speed (Blender's Accuracy: Draft, ``"tolerance"`` in a
+#: scene): 0.3-0.5 times the force evaluations, contact times within ~5e-4 s over ten bounces.
+DRAFT_RTOL = 1e-6
 #: The two contact models: 'rigid' (the default) and 'paper' (equation (1) as published).
 CONTACT_MODELS = ("rigid", "paper")
 DEFAULT_CONTACT_MODEL = "rigid"

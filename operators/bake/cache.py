@@ -27,7 +27,8 @@ def fingerprint(inputs) -> str:
     params = [inputs.contact] + list(inputs.segments)
     h.update(repr([(p.kappa, p.damping, tuple(p.tilt), p.friction) for p in params]).encode())
     h.update(collider.fingerprint(inputs.colliders))
-    h.update(repr((inputs.body.mass, inputs.air_drag, len(inputs.segments), inputs.contact_model)).encode())
+    h.update(repr((inputs.body.mass, inputs.air_drag, len(inputs.segments), inputs.contact_model,
+                   inputs.rtol)).encode())
     return h.hexdigest()
 
 

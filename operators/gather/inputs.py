@@ -14,7 +14,7 @@ import numpy as np
 
 import bpy
 
-from ...elastic_anim.dynamics import ContactParams
+from ...elastic_anim.dynamics import DEFAULT_RTOL, DRAFT_RTOL, ContactParams
 from ...elastic_anim.errors import MeshError
 from ...elastic_anim.mesh import PROXY_PROBLEMS, ElasticBody
 from ...elastic_anim.physics_proxy import parts
@@ -23,6 +23,9 @@ from .. import bpy_io, transform
 from ..bake import record
 from . import checks, collider, proxy
 from .errors import BakeInputError
+
+#: Contact tolerance of each ``Object.elastic_anim.accuracy``.
+ACCURACY_RTOL = {'FINAL': DEFAULT_RTOL, 'DRAFT': DRAFT_RTOL}
 
 #: A body may start touching the floor, but not sunk deeper than this fraction of its radius.
 START_DEPTH_LIMIT = 0.02
@@ -51,6 +54,7 @@ class BakeInputs:
     air_drag: float
     segments: list = dataclasses.field(default_factory=list)   # ContactParams per contact
     contact_model: str = "rigid"  # the engine's 'rigid' or 'paper' (Object.elastic_anim.contact_model)
+    rtol: float = DEFAULT_RTOL    # contact tolerance (Object.elastic_anim.accuracy)
     # (n, 3) world vertices of the user's mesh at M0 when ``body`` is a physics proxy of it
     # (Physics Body: Auto on a mesh that is not one closed solid, or Voxel Proxy), else None
     render_vertices: np.ndarray | None = None
@@ -175,4 +179,4 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
         angular_velocity=np.array(settings.initial_angular_velocity, dtype=np.float64),
         contact=base_params(settings), air_drag=float(settings.air_drag),
         segments=engine_segments(settings), contact_model=settings.contact_model.lower(),
-        render_vertices=render)
+        rtol=ACCURACY_RTOL[settings.accuracy], render_vertices=render)

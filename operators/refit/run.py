@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from ...elastic_anim.dynamics import DEFAULT_RTOL, BounceModel, initial_state, run
+from ...elastic_anim.dynamics import BounceModel, initial_state, run
 from ...elastic_anim.refit import RefitOptions, extract_markers, refit, targets_from_moves
 from ...ui import idnames
 from ..bake import cache, record
@@ -28,9 +28,6 @@ from ..markers import guard, pins
 from ..markers import objects as markers
 from ..markers import segments as marker_segments
 
-#: Engine integration tolerance of the bake (``simulate``'s default, so the refit's motion
-#: is the one the rebake writes).
-RTOL = DEFAULT_RTOL
 #: The last refit result per object name (for scripts, tests and tools; not saved).
 LAST_RESULT: dict = {}
 
@@ -41,9 +38,10 @@ def last_result(name: str):
 
 
 def engine_setup(inputs):
-    """(BounceModel, initial State) exactly as ``pipeline.simulate`` builds them."""
+    """(BounceModel, initial State) exactly as ``pipeline.simulate`` builds them (the bake's
+    tolerance, so the refit's motion is the one the rebake writes)."""
     model = BounceModel(inputs.body, list(inputs.colliders),
-                        inputs.gravity, inputs.air_drag, RTOL, contact_model=inputs.contact_model)
+                        inputs.gravity, inputs.air_drag, inputs.rtol, contact_model=inputs.contact_model)
     start = initial_state(inputs.body.center_of_mass, inputs.velocity, (1.0, 0.0, 0.0, 0.0),
                           inputs.angular_velocity)
     return model, start

@@ -57,8 +57,9 @@ def triangles(obj) -> np.ndarray:
     return tris.reshape(-1, 3)
 
 
-def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1))):
-    """Independent engine run from the object's current world geometry and settings.
+def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1)), rtol=None):
+    """Independent engine run from the object's current world geometry and settings
+    (``rtol``: the engine's contact tolerance, default its own default).
 
     Returns ``(frames, com (k,3), world vertices (k,n,3), trajectory, rest world vertices)``.
     """
@@ -77,7 +78,8 @@ def expected_motion(obj, scene, plane=((0, 0, 0), (0, 0, 1))):
         position=body.center_of_mass, velocity=tuple(s.initial_velocity),
         orientation=(1, 0, 0, 0), angular_velocity=tuple(s.initial_angular_velocity),
         contact=eng.dynamics.ContactParams(kappa=s.kappa, damping=s.damping, friction=s.friction),
-        contact_model=s.contact_model.lower(), air_drag=s.air_drag, duration=float(times[-1]))
+        contact_model=s.contact_model.lower(), air_drag=s.air_drag, duration=float(times[-1]),
+        **({} if rtol is None else {"rtol": rtol}))
     pos, quat, _ = traj.sample(times)
     rot = importlib.import_module(EXT_MODULE + ".elastic_anim.rotation").to_matrices(quat)
     verts = np.asarray(pos)[:, None, :] + np.einsum("kij,nj->kni", rot, rest - body.center_of_mass)

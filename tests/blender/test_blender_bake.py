@@ -183,6 +183,29 @@ def test_rebake_is_idempotent_and_deterministic(ext, scene):
     assert _snapshot(obj) == before
 
 
+def test_draft_accuracy_bakes_at_the_draft_tolerance(ext, scene):
+    """Accuracy Draft integrates at the engine's draft tolerance: the motion is that run's, a
+    little off the Final one (within the draft's error), and going back to Final bakes the
+    Final motion again (the motion cache tells the two apart)."""
+    import importlib
+    eng = importlib.import_module(ext.__name__ + ".elastic_anim")
+    obj = add_icosphere(location=(0.2, 0.1, 2.0))
+    s = obj.elastic_anim
+    s.deform = False
+    s.initial_velocity = (1.5, 0.5, 0.0)
+    frames, _, final, _, _ = expected_motion(obj, scene)
+    _, _, draft, traj, _ = expected_motion(obj, scene, rtol=eng.dynamics.DRAFT_RTOL)
+    assert len(traj.contacts) >= 2
+    s.accuracy = 'DRAFT'
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    baked = baked_world_vertices(obj, scene, frames)
+    assert np.abs(baked - draft).max() < TOL
+    assert 1e-7 < np.abs(baked - final).max() < 5e-3
+    s.accuracy = 'FINAL'
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert np.abs(baked_world_vertices(obj, scene, frames) - final).max() < TOL
+
+
 def test_changed_settings_rebake(ext, scene):
     obj = add_icosphere(location=(0.0, 0.0, 2.0))
     bpy.ops.elastic_anim.bake()
@@ -314,7 +337,7 @@ def test_panels_draw_every_setting(ext, scene):
         fake = type("P", (), {"layout": RecordingLayout(log)})()
         cls.draw(fake, bpy.context)
     assert {"elastic_anim.bake", "elastic_anim.clear_bake", "mass", "kappa", "damping",
-            "air_drag", "collider", "initial_velocity", "initial_angular_velocity",
+            "air_drag", "accuracy", "collider", "initial_velocity", "initial_angular_velocity",
             "use_scene_range", "frame_start", "frame_end"} <= set(log)
 
 

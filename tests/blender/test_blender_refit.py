@@ -5,6 +5,7 @@ refit takes about a second or three.
 """
 
 import numpy as np
+import pytest
 
 import bpy
 
@@ -320,12 +321,15 @@ def test_refit_prints_progress_and_a_cancel_changes_nothing(ext, scene, capfd, m
     assert "elastic_anim: refit 100%" in out
 
 
-def test_rebake_writes_the_refit_motion_which_a_fresh_run_reproduces(ext, scene):
+@pytest.mark.parametrize("accuracy", ["FINAL", "DRAFT"])
+def test_rebake_writes_the_refit_motion_which_a_fresh_run_reproduces(ext, scene, accuracy):
     """The refit stores float32 constants and hands its trajectory to the bake cache: the
     rebake writes exactly the refit's motion, and simulating the stored inputs again from
-    scratch gives the same contacts."""
+    scratch gives the same contacts, at either Accuracy (the refit integrates at the bake's
+    tolerance)."""
     obj = ball(subdivisions=2)
     obj.elastic_anim.refit_mode = 'SEQUENTIAL'
+    obj.elastic_anim.accuracy = accuracy
     bpy.ops.elastic_anim.bake()
     drag_last_farther(obj, factor=1.05)
     assert bpy.ops.elastic_anim.refit() == {'FINISHED'}
@@ -334,6 +338,7 @@ def test_rebake_writes_the_refit_motion_which_a_fresh_run_reproduces(ext, scene)
     assert traj is res.trajectory
     eng = mod("elastic_anim")
     model, start = mod("operators.refit.run").engine_setup(inputs)
+    assert model.rtol == {"FINAL": eng.dynamics.DEFAULT_RTOL, "DRAFT": eng.dynamics.DRAFT_RTOL}[accuracy]
     again = eng.dynamics.run(model, start, inputs.contact, list(inputs.segments), inputs.duration)
     assert len(again.contacts) == len(traj.contacts)
     for a, b in zip(again.contacts, traj.contacts):

@@ -16,7 +16,7 @@ from scipy.integrate import solve_ivp
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run
 from elastic_anim.dynamics.force import contact_force
-from elastic_anim.dynamics.state import DEFAULT_RTOL
+from elastic_anim.dynamics.state import DEFAULT_RTOL, DRAFT_RTOL
 from elastic_anim.mesh import ElasticBody, icosphere
 
 G = (0.0, 0.0, -9.81)
@@ -25,8 +25,9 @@ REFERENCE_SECONDS = 8.0                # s simulated: 10 bounces of every case a
 #: The README's figure: contact times within this of the reference over ten bounces at the
 #: default tolerance (``DEFAULT_RTOL``).
 TIME_TOLERANCE = 1e-5                  # s
-#: The tolerance that trades accuracy for speed, and the README's figure for it (s).
-FAST_RTOL = 1e-6
+#: The tolerance that trades accuracy for speed (Blender's Accuracy: Draft), and the README's
+#: figure for it (s).
+FAST_RTOL = DRAFT_RTOL
 FAST_TIME_TOLERANCE = 5e-4
 #: The reference's longest step (s): a flight is a parabola, whose error estimate is 0, so
 #: solve_ivp's steps would grow over the whole flight and miss a touch-down when the flight
