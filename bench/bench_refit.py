@@ -16,7 +16,8 @@ Prints one JSON object. Run: ``.venv/bin/python bench/bench_refit.py [--quick]``
   ``bpy.ops.elastic_anim.refit()`` timed (refit + rebake + squash, the squash caches warm from
   the first bake; each repeat starts from Reset Parameters), and its CPU seconds;
   then the artist's drags (``DRAGS_M``): only the last end marker moved 5 cm, and 2 m (out
-  of reach), each ``refit()`` timed the same way;
+  of reach), each ``refit()`` timed the same way; ``--accuracy DRAFT`` sets the object's
+  Accuracy to Draft first (default Final);
 * cli: ``python -m elastic_anim refit`` in a fresh process (its start included) on the
   5-bounce, 642-vertex scene with every marker of another simulation as a target.
 """
@@ -135,8 +136,8 @@ def stats(xs) -> dict:
             "all": [round(float(x), 3) for x in xs]}
 
 
-def operator_worker(repeats: int, subdivisions: int, bounces: int) -> dict:
-    """Runs inside bpy (see ``operator``)."""
+def operator_worker(repeats: int, subdivisions: int, bounces: int, accuracy: str = "FINAL") -> dict:
+    """Runs inside bpy (see ``operator``); ``accuracy``: ``Object.elastic_anim.accuracy``."""
     import importlib
     sys.path.insert(0, os.path.join(ROOT, "tools"))
     import bpy
@@ -158,6 +159,7 @@ def operator_worker(repeats: int, subdivisions: int, bounces: int) -> dict:
     s.initial_velocity = (1.0, 0.0, 0.0)
     s.kappa, s.damping = CONSTANTS
     s.auto_refit = False
+    s.accuracy = accuracy
     inputs = mod("operators.gather.inputs").gather(bpy.context, obj)
     eng = mod("elastic_anim")
     model, start = mod("operators.refit.run").engine_setup(inputs)
@@ -190,7 +192,8 @@ def operator_worker(repeats: int, subdivisions: int, bounces: int) -> dict:
         rebake.append(walls[-1] - res.seconds)
         errs = [r["error"] for r in res.residuals if r["error"] is not None]
         worst.append(max(errs) / res.bounce_length)
-    out = {"path": "operator", "blender": bpy.app.version_string, "vertices": len(obj.data.vertices),
+    out = {"path": "operator", "blender": bpy.app.version_string, "accuracy": accuracy,
+           "vertices": len(obj.data.vertices),
            "bounces": len(res.segments), "deform": bool(s.deform), "mode": res.mode,
            "first_bake_seconds": round(first_bake, 3), "refit_and_rebake_seconds": stats(walls),
            "cpu_seconds": stats(cpus), "engine_refit_seconds": stats(engine),
@@ -227,12 +230,12 @@ def drag_case(mod, obj, dx: float, repeats: int) -> dict:
             "modes": sorted(set(modes))}
 
 
-def operator(repeats: int, subdivisions: int = 5, bounces: int = 6) -> dict:
+def operator(repeats: int, subdivisions: int = 5, bounces: int = 6, accuracy: str = "FINAL") -> dict:
     """The operator path in a fresh bpy process with a throwaway Blender user folder."""
     with tempfile.TemporaryDirectory(prefix="ea_bench_user_") as user:
         env = dict(os.environ, BLENDER_USER_RESOURCES=user)
         p = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", str(repeats),
-                            str(subdivisions), str(bounces)], env=env, capture_output=True, text=True)
+                            str(subdivisions), str(bounces), accuracy], env=env, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(p.stderr[-2000:])
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -278,7 +281,7 @@ def cli(repeats: int, subdivisions: int = 3, bounces: int = 5) -> dict:
 
 def main():
     if len(sys.argv) > 1 and sys.argv[1] == "--worker":       # inside bpy (``operator``)
-        print(json.dumps(operator_worker(*map(int, sys.argv[2:5]))))
+        print(json.dumps(operator_worker(*map(int, sys.argv[2:5]), accuracy=sys.argv[5])))
         return
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=3)
@@ -289,12 +292,15 @@ def main():
                         help="only what the artist and the CLI wait for: the Blender operator (bpy, "
                              "installed zip) and the CLI (process start included)")
     parser.add_argument("--only", choices=("cli", "operator"), help="with --paths: one path only")
+    parser.add_argument("--accuracy", choices=("FINAL", "DRAFT"), default="FINAL",
+                        help="with --paths: the operator's Accuracy setting")
     args = parser.parse_args()
     if args.paths:
         paths = {"cli": cli, "operator": operator}
         chosen = [args.only] if args.only else list(paths)
         load = os.getloadavg()
-        results = [paths[name](args.repeats) for name in chosen]
+        results = [paths[name](args.repeats, accuracy=args.accuracy) if name == "operator"
+                   else paths[name](args.repeats) for name in chosen]
         print(json.dumps({"benchmark": "refit_paths", "repeats": args.repeats, "load_before": load,
                           "load_after": os.getloadavg(), "results": results}, indent=1))
         return
