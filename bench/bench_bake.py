@@ -17,7 +17,7 @@ are extrapolated linearly to ``--frames`` and marked so), ``--subdivisions S`` (
 icosphere primitive; default 6 = 10242 vertices, 5 is 2562), ``--budgets 400,800,1600``.
 The machine's load average is in the JSON: on a shared machine every number scales with it.
 
-``--scenario soft`` bakes instead the soft, lively throw of ``SOFT`` (kappa 5e4 N/m^3, R 2 N s/m:
+``--scenario soft`` (``bake_soft.py``) bakes instead the soft, lively throw of ``SOFT`` (kappa 5e4 N/m^3, R 2 N s/m:
 18-19 contacts and about 24 squash frames in 250 frames; both counts are in the JSON) cold
 ``--runs`` times (default 3; caches emptied before each) and prints min and median of the
 bake and of every stage (``ENGINE_STAGES``: proxy decimation, BEM assembly, dense solve,
@@ -67,39 +67,6 @@ def install():
     ext = types.SimpleNamespace(**{k: importlib.import_module(f"{EXT}.{v}")
                                    for k, v in MODULES.items()})
     return ext, importlib.import_module(EXT + ".elastic_anim")
-
-
-#: The soft scenario (``--scenario soft``): contact constants and throw.
-SOFT = {"kappa": 5.0e4, "damping": 2.0, "height_m": 1.77, "velocity_m_s": (4.5, 0.0, 0.0)}
-#: Engine stages timed in the soft scenario: (module under the engine package, attribute path,
-#: label). An attribute the installed engine does not have is skipped (older or newer code).
-ENGINE_STAGES = (
-    ("bem.proxy", "decimate", "proxy_decimation"),
-    ("bem.solver", "assemble", "bem_assembly"),
-    ("bem.solver", "ElastostaticBEM.compliance_transposed", "dense_solve"),
-    ("bem.solver", "ElastostaticBEM.compliance_factors", "dense_factor"),
-    ("bem.solver", "ComplianceFactors.row_blocks", "dense_rows"),
-    ("bem.squash", "interpolation_matrix", "interpolation"),
-    ("bem.contact", "ContactDeformer.deform", "contact_solves"),
-    ("bem.squash", "keep_volume", "keep_volume"),
-)
-
-
-def wrap_engine_stages(timer, engine) -> list:
-    """Wrap the ``ENGINE_STAGES`` the installed engine has; returns the labels wrapped."""
-    labels = []
-    for module_name, path, label in ENGINE_STAGES:
-        try:
-            owner = importlib.import_module(f"{engine.__name__}.{module_name}")
-            *parents, name = path.split(".")
-            for part in parents:
-                owner = getattr(owner, part)
-            getattr(owner, name)
-        except (ImportError, AttributeError):
-            continue
-        timer.wrap(owner, name, label)
-        labels.append(label)
-    return labels
 
 
 def wrap_stages(timer, ext) -> None:
@@ -260,90 +227,6 @@ def min_median(values) -> dict:
             "runs": [round(v, 4) for v in values]}
 
 
-#: The warm rebakes of the soft scenario: one contact constant changed by each factor in turn
-#: (every value new, so the motion is integrated again; the squash caches are warm).
-WARM_CHANGES = {"kappa": (1.05, 1.1, 1.15, 1.2), "damping": (1.05, 1.1, 1.15, 1.2)}
-
-
-def changed_rebakes(obj, timer, ext, name: str, runs: int) -> dict:
-    """Rebakes after ``name`` (a contact constant) changed: min / median seconds of ``runs``
-    (after one untimed rebake that warms the caches for the new contact frames) and each
-    stage's min / median. The constant is restored (and baked) afterwards."""
-    settings = obj.elastic_anim
-    base = getattr(settings, name)
-    factors = WARM_CHANGES[name]
-    timed = []
-    for factor in factors[:runs + 1]:
-        setattr(settings, name, base * factor)
-        timed.append(timed_bake(obj, timer, ext))
-    setattr(settings, name, base)
-    timed_bake(obj, timer, ext)
-    timed = timed[1:]
-    stages = sorted({k for run in timed for k in run[1]})
-    return {"factors": list(factors[1:runs + 1]), "seconds": min_median(run[0] for run in timed),
-            "stages_s": {k: min_median(run[1].get(k, 0.0) for run in timed) for k in stages}}
-
-
-def soft_scenario(args, ext, engine, timer) -> dict:
-    """Cold bakes of the ``SOFT`` throw, each stage's min / median, against Soft Body."""
-    started = time.perf_counter()
-    labels = wrap_engine_stages(timer, engine)
-    timer.wrap(ext.squash, "build_proxy", "proxy_build")        # splits + decimation
-    reset_scene(args.frames)
-    obj = add_ball(args.subdivisions, "Ball")
-    obj.location.z = SOFT["height_m"]
-    settings = obj.elastic_anim
-    settings.kappa, settings.damping = SOFT["kappa"], SOFT["damping"]
-    settings.initial_velocity = SOFT["velocity_m_s"]
-    out = {"benchmark": "bake", "scenario": "soft", "machine": platform.machine(),
-           "cpus": os.cpu_count(), "blender": bpy.app.version_string,
-           "vertices": len(obj.data.vertices), "frames": args.frames, "fps": FPS,
-           "throw": {k: SOFT[k] for k in ("height_m", "velocity_m_s")},
-           "kappa": settings.kappa, "damping": settings.damping,
-           "contact_model": settings.contact_model, "friction": round(settings.friction, 4),
-           "poisson_ratio": round(settings.poisson_ratio, 4), "bem_nodes": settings.bem_nodes,
-           "stages_timed": labels, "load_average_start": [round(x, 2) for x in os.getloadavg()]}
-    runs = []
-    for _ in range(args.runs):
-        empty_caches(ext, engine)
-        runs.append(timed_bake(obj, timer, ext))
-    record = obj.elastic_anim.bake
-    out.update({"contacts": int(record.contacts),
-                "squash_frames": int(runs[0][2].get("contact_frames", 0)),
-                "shape_keys": len(obj.data.shape_keys.key_blocks) - 1,
-                "proxy_nodes": record.proxy_nodes,
-                "cold_s": min_median(run[0] for run in runs)})
-    stages = sorted({k for run in runs for k in run[1]})
-    out["cold_stages_s"] = {k: min_median(run[1].get(k, 0.0) for run in runs) for k in stages}
-    squash = sorted({k for run in runs for k, v in run[2].items() if isinstance(v, float)})
-    out["cold_squash_timings_s"] = {k: min_median(run[2][k] for run in runs) for k in squash}
-    out["cold_squash_counts"] = {k: v for k, v in runs[0][2].items() if isinstance(v, int)}
-    rigid = out["cold_stages_s"].get("rigid_simulate", {}).get("median", 0.0)
-    out["rigid_share_of_cold_median"] = round(rigid / out["cold_s"]["median"], 4)
-    out["warm_changed"] = {name: changed_rebakes(obj, timer, ext, name, args.runs)
-                           for name in WARM_CHANGES}
-    out["load_average_after_ours"] = [round(x, 2) for x in os.getloadavg()]
-    reset_scene(args.frames)
-    sb = []
-    for _ in range(args.softbody_runs):
-        reset_scene(args.frames)
-        seconds, low = softbody_bake(args.subdivisions, args.frames, SOFT["height_m"])
-        sb.append(seconds)
-    out["softbody_s"] = min_median(sb)
-    out["softbody"] = {"lowest_z_at_last_frame_m": round(low, 4),
-                       "settings": "Blender defaults, use_goal off, Collision modifier on a "
-                                   f"40 m plane; dropped from {SOFT['height_m']} m at rest"}
-    out["ratio_softbody_over_cold_min"] = round(min(sb) / out["cold_s"]["min"], 3)
-    out["ratio_softbody_over_cold_median"] = round(
-        statistics.median(sb) / out["cold_s"]["median"], 3)
-    out["goals"] = {"cold_10x_faster_than_softbody": out["ratio_softbody_over_cold_median"] >= 10}
-    out["goals"].update({f"warm_{name}_changed_under_0.3_s": v["seconds"]["median"] <= 0.3
-                         for name, v in out["warm_changed"].items()})
-    out["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
-    out["bench_seconds"] = round(time.perf_counter() - started, 1)
-    return out
-
-
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=250)
@@ -359,7 +242,8 @@ def main(argv=None) -> dict:
     timer = StageTimer()
     wrap_stages(timer, ext)
     if args.scenario == "soft":
-        return soft_scenario(args, ext, engine, timer)
+        import bake_soft  # bench/ is on sys.path (the script's folder)
+        return bake_soft.soft_scenario(args, ext, engine, timer, sys.modules[__name__])
 
     reset_scene(args.frames)
     obj = add_ball(args.subdivisions, "Ball")
