@@ -47,7 +47,7 @@ from typing import Sequence
 import numpy as np
 
 from .. import rotation as rot
-from .rigid_one import rigid_one
+from .rigid_one import Scalars, rigid_one
 from .state import ContactParams
 
 #: Lengths below this fraction of the body size count as zero (a rolling radius, an arm).
@@ -301,8 +301,10 @@ class RigidContactForce:
             self.normals.append(None if not plane else c.normal if tilt is None else tilt @ c.normal)
         self.tilt = tilt_vectors(params)
         self.volume = np.zeros(len(params))
-        #: Every collider a plane: one member takes the scalar form (``rigid_one``).
-        self.planes_only = all(n is not None for n in self.normals)
+        #: Every collider a plane: one member takes the scalar form (``rigid_one``), with its
+        #: constants and normals as Python floats once (``rigid_one.Scalars``).
+        self.planes_only = all(n is not None for n in self.normals) and len(params) == 1
+        self.scalars = Scalars.of(self) if self.planes_only else None
 
     def __call__(self, Y: np.ndarray, touching: bool | None = None) -> np.ndarray:
         """dY/dt (B,13) at states Y (B,13); ``touching`` forces the contact terms on/off."""

@@ -13,10 +13,33 @@ holds it to the batch form (a batch of two equal members) to rounding.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from .. import rotation as rot
+
+
+class Scalars(NamedTuple):
+    """A one-member ``RigidContactForce``'s constants as Python floats (read every evaluation):
+    kappa, R, mu, the slip relaxation rate, 1/m, the air drag rate, gravity (3 floats) and each
+    plane's unit normal (3 floats)."""
+
+    kappa: float
+    damping: float
+    friction: float
+    relax_rate: float
+    inv_mass: float
+    drag: float
+    gravity: tuple
+    normals: tuple
+
+    @staticmethod
+    def of(law) -> "Scalars":
+        return Scalars(float(law.kappa[0]), float(law.damping[0]), float(law.friction[0]),
+                       float(law.relax_rate[0]), float(law.inv_mass), float(law.air_drag_rate),
+                       tuple(law.gravity.tolist()),
+                       tuple(tuple(np.reshape(n, 3).tolist()) for n in law.normals))
 
 
 def rigid_one(law, Y: np.ndarray, touching: bool | None) -> np.ndarray:
@@ -39,16 +62,16 @@ def rigid_one(law, Y: np.ndarray, touching: bool | None) -> np.ndarray:
         touching = bool(law.volume[0] > 0.0)
     fx = fy = fz = tx = ty = tz = 0.0
     inv = ((a0, a1, a2), (b0, b1, b2), (c0, c1, c2))
-    for n, clip, vol in zip(law.normals, clips, volumes):
-        n0, n1, n2 = np.reshape(n, 3).tolist()
+    k = law.scalars
+    for (n0, n1, n2), clip, vol in zip(k.normals, clips, volumes):
         cx, cy, cz = clip[1][0].tolist()
         ax, ay, az = cx - x0, cy - x1, cz - x2
         on = touching and (len(clips) == 1 or vol > 0.0)
-        px, py, pz = _push(law, (n0, n1, n2), vol, (ax, ay, az), (v0, v1, v2), (w0, w1, w2), on, inv)
+        px, py, pz = _push(k, (n0, n1, n2), vol, (ax, ay, az), (v0, v1, v2), (w0, w1, w2), on, inv)
         fx, fy, fz = fx + px, fy + py, fz + pz
         tx, ty, tz = tx + (ay * pz - az * py), ty + (az * px - ax * pz), tz + (ax * py - ay * px)
-    g0, g1, g2 = law.gravity.tolist()
-    m, drag = law.inv_mass, law.air_drag_rate
+    g0, g1, g2 = k.gravity
+    m, drag = k.inv_mass, k.drag
     out = np.empty((1, 13))
     out[0] = (v0, v1, v2,
               g0 + fx * m - drag * v0, g1 + fy * m - drag * v1, g2 + fz * m - drag * v2,
@@ -59,12 +82,12 @@ def rigid_one(law, Y: np.ndarray, touching: bool | None) -> np.ndarray:
     return out
 
 
-def _push(law, n, vol, arm, v, w, on, inv) -> tuple:
+def _push(k: Scalars, n, vol, arm, v, w, on, inv) -> tuple:
     """``RigidContactForce._push`` of one member: force (3 floats, N) of one plane with unit
     normal n at the centroid ``arm`` (m from the centre of mass), body velocity v (m/s),
     angular velocity w (rad/s), world inverse inertia ``inv`` (3 rows)."""
     n0, n1, n2 = n
-    normal = float(law.kappa[0]) * vol
+    normal = k.kappa * vol
     if not on:
         return normal * n0, normal * n1, normal * n2
     ax, ay, az = arm
@@ -73,10 +96,10 @@ def _push(law, n, vol, arm, v, w, on, inv) -> tuple:
     py = v[1] + (w2 * ax - w0 * az)
     pz = v[2] + (w0 * ay - w1 * ax)
     vn = px * n0 + py * n1 + pz * n2
-    normal = normal - float(law.damping[0]) * vn
+    normal = normal - k.damping * vn
     sx, sy, sz = px - vn * n0, py - vn * n1, pz - vn * n2
     speed = math.sqrt(sx * sx + sy * sy + sz * sz)
-    mu = float(law.friction[0])
+    mu = k.friction
     if not speed > 0.0 or mu == 0.0:
         return normal * n0, normal * n1, normal * n2
     tx, ty, tz = sx / speed, sy / speed, sz / speed
@@ -84,6 +107,6 @@ def _push(law, n, vol, arm, v, w, on, inv) -> tuple:
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = inv
     turn = (lx * (a0 * lx + a1 * ly + a2 * lz) + ly * (b0 * lx + b1 * ly + b2 * lz)
             + lz * (c0 * lx + c1 * ly + c2 * lz))
-    relaxed = float(law.relax_rate[0]) * speed / (law.inv_mass + turn)
+    relaxed = k.relax_rate * speed / (k.inv_mass + turn)
     grip = min(mu * max(normal, 0.0), relaxed)
     return normal * n0 - grip * tx, normal * n1 - grip * ty, normal * n2 - grip * tz
