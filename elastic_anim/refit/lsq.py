@@ -89,15 +89,11 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         cost_before = cost
         out_of_reach = False    # J's least-damped step neither reaches nor gains much
         if reachable is not None:
-            dz = np.zeros_like(z)
-            dz[free] = np.linalg.solve(A + LAMBDA_MIN * np.diag(scale), -g[free])
-            best = r + J @ (np.clip(z + dz, lo, hi) - z)
+            best = r + J @ (_damped_step(A, scale, g, free, LAMBDA_MIN, z, lo, hi) - z)
             out_of_reach = (not reachable(best)
                             and float(best @ best) > (1.0 - PLATEAU_GAIN) ** 2 * cost)
         for _ in range(max_trials):
-            dz = np.zeros_like(z)
-            dz[free] = np.linalg.solve(A + lam * np.diag(scale), -g[free])
-            zn = np.clip(z + dz, lo, hi)
+            zn = _damped_step(A, scale, g, free, lam, z, lo, hi)
             if np.array_equal(zn, z):
                 break
             if norm_tolerance > 0.0:
@@ -133,3 +129,10 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
             break
     return z, r, it, evals
 
+
+def _damped_step(A, scale, g, free, lam: float, z, lo, hi) -> np.ndarray:
+    """z after the Levenberg-Marquardt step of damping ``lam`` on the ``free`` variables
+    (normal matrix A, its diagonal ``scale``, gradient g), clipped to the box."""
+    dz = np.zeros_like(z)
+    dz[free] = np.linalg.solve(A + lam * np.diag(scale), -g[free])
+    return np.clip(z + dz, lo, hi)
