@@ -87,12 +87,6 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
         model.contact_memo = saved
 
 
-def _single(p: ContactParams) -> ContactParams:
-    """``p`` with kappa, R, tilt and mu rounded to the nearest float32."""
-    f = [float(np.float32(x)) for x in (p.kappa, p.damping, p.tilt[0], p.tilt[1], p.friction)]
-    return ContactParams(f[0], f[1], (f[2], f[3]), friction=f[4])
-
-
 def _bounce_length(model: BounceModel, original, n: int) -> float:
     """Mean distance (m) between consecutive landings of ``original``, at least the body's
     size: the scale of the residuals and of the tolerance."""
@@ -122,6 +116,8 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
     if opt.fit_launch_velocity and ("start", 0) in tgt:
         v0, it = fit_launch(model, start, tgt[("start", 0)], length, duration, reg)
         iterations += it
+    if opt.single_precision:     # what Blender stores, so the fits chain from the stored launch
+        v0 = v0.astype(np.float32).astype(np.float64)
     first = launch_state(model, start, v0, duration)
 
     seq = fit_sequential(seg, layout, first, seg_targets, reg, opt, tick)
@@ -137,9 +133,7 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
             chosen, mode = z_joint, "joint"
 
     tick(FINAL_RUN_AT)
-    fitted = [layout.params(j, z) for j, z in enumerate(chosen)]
-    if opt.single_precision:
-        fitted, v0 = [_single(p) for p in fitted], v0.astype(np.float32).astype(np.float64)
+    fitted = [layout.params(j, z) for j, z in enumerate(chosen)]     # float32 if single
     launch = State(start.t, start.x.copy(), v0.copy(), start.q.copy(), start.omega.copy())
     traj = run(model, launch, contact, fitted, duration)
     residuals, messages, total = report(traj, tgt, length, opt)

@@ -57,7 +57,7 @@ def _segment_blocks(seg: SegmentRunner, layout: SegmentLayout, targets: SegmentT
     per = layout.per
     steps = np.where(z + EPS > hi, -EPS, EPS)
     own = 0 if known is not None else per
-    params = [layout.params(j, z)] + [layout.params(j, z + steps[i] * np.eye(per)[i]) for i in range(own)]
+    params = [layout.exact_params(j, z)] + [layout.exact_params(j, z + steps[i] * np.eye(per)[i]) for i in range(own)]
     y = seg.model.row(state)
     starts = [np.tile(y, (own + 1, 1))]
     chain_on = j > 0

@@ -37,10 +37,11 @@ class RefitOptions:
     ``tolerance``: a marker is reached when its error is below this fraction of the mean bounce
     length; ``max_iterations``: of each Levenberg-Marquardt fit; ``fit_friction``: each
     bounce's friction mu moves too, within [0, ``MAX_FIT_FRICTION``] (RIGID model: a physical
-    way to shorten or lengthen a bounce along the floor); ``single_precision``: the fitted
-    constants and launch velocity are rounded to float32 before the final run, so a host that
+    way to shorten or lengthen a bounce along the floor); ``single_precision``: the constants
+    and launch velocity the fit evaluates (and returns) are rounded to float32, so a host that
     stores them in single precision (Blender's float properties) simulates exactly the
-    returned trajectory again (and may reuse it instead).
+    returned trajectory again (and may reuse it instead), and the final run reuses the
+    contacts the fit integrated.
     """
 
     mode: str = "auto"

@@ -178,11 +178,17 @@ class SegmentLayout:
     z = (log(kappa / kappa_0), R / (m / T_c)[, tilt_x / tilt_max, tilt_y / tilt_max][, mu]):
     ``per`` = 2, plus 2 with a tilt, plus 1 with ``fit_friction``. ``base``: each contact's
     starting ``ContactParams``; ``durations``: each contact's original duration T_c (s);
-    ``mass`` kg.
+    ``mass`` kg. With ``opt.single_precision`` the constants a residual is evaluated at are
+    rounded to float32 (``params``): the fit then simulates exactly what Blender will store,
+    and the refit's final run finds those contacts already integrated (the model's contact
+    memo) instead of integrating every contact again at constants a rounding away. The
+    lockstep derivatives perturb by ``EPS`` (1e-6, below float32's 6e-8 only by 16x), so
+    their members take the unrounded constants (``exact_params``).
     """
 
     def __init__(self, base: list, durations: list, mass: float, opt: RefitOptions):
         self.base = base
+        self.single = bool(opt.single_precision)
         self.tilt_max = np.radians(opt.max_deflection_deg)
         self.tilted = self.tilt_max > 0
         self.fits_friction = bool(opt.fit_friction)
@@ -210,11 +216,23 @@ class SegmentLayout:
         return np.array(lo), np.array(hi)
 
     def params(self, j: int, z: np.ndarray) -> ContactParams:
-        """Segment j's ``ContactParams`` (kappa N/m^3, R N s/m, tilt rad, mu) at z (per,)."""
+        """Segment j's ``ContactParams`` (kappa N/m^3, R N s/m, tilt rad, mu) at z (per,),
+        rounded to float32 with single precision (what a residual is evaluated at)."""
+        p = self.exact_params(j, z)
+        return single_precision(p) if self.single else p
+
+    def exact_params(self, j: int, z: np.ndarray) -> ContactParams:
+        """``params`` without the float32 rounding (the lockstep derivatives' members)."""
         tilt = (float(z[2] * self.tilt_max), float(z[3] * self.tilt_max)) if self.tilted else (0.0, 0.0)
         friction = float(max(z[-1], 0.0)) if self.fits_friction else self.base[j].friction
         return ContactParams(float(self.base[j].kappa * np.exp(z[0])),
                              float(max(z[1], 0.0) * self.r_scale[j]), tilt, friction=friction)
+
+
+def single_precision(p: ContactParams) -> ContactParams:
+    """``p`` with kappa, R, tilt and mu rounded to the nearest float32."""
+    f = [float(np.float32(x)) for x in (p.kappa, p.damping, p.tilt[0], p.tilt[1], p.friction)]
+    return ContactParams(f[0], f[1], (f[2], f[3]), friction=f[4])
 
 
 class SegmentCache:
@@ -266,7 +284,7 @@ def segment_problem(seg: SegmentRunner, layout: SegmentLayout, state: State, j: 
             return hit
         steps = np.where(z + EPS > hi, -EPS, EPS)
         zs = [z] + [z + steps[i] * np.eye(per)[i] for i in range(per)]
-        end_x, nxt, pos = seg.run_batch(state, [layout.params(j, zz) for zz in zs], j)
+        end_x, nxt, pos = seg.run_batch(state, [layout.exact_params(j, zz) for zz in zs], j)
         r0 = seg_residual(j, end_x[0], pos[0])
         J = np.zeros((len(r0), per))
         for i in range(per):

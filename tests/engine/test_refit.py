@@ -90,6 +90,32 @@ def test_refit_recovers_reachable_targets(setup, mode):
     assert res.segments[0].kappa == pytest.approx(truth[0].kappa, rel=0.02)
 
 
+@pytest.mark.parametrize("mode", ["sequential", "joint"])
+def test_single_precision_fits_at_float32_and_its_final_run_reuses_the_fit(setup, mode, monkeypatch):
+    """With single precision (Blender's float properties) the fit evaluates the float32
+    constants it returns, so the final run finds every contact already integrated, and the
+    launch velocity it fits is float32 too."""
+    model, start, original = setup
+    n = len(original.contacts)
+    truth = [ContactParams(2.5e5 * f, d) for f, d in [(1.3, 0.3), (0.8, 0.8), (1.1, 0.4), (1.0, 0.6)]]
+    targets = marker_targets(run(model, start, BASE, truth, DURATION), n)
+    targets[("start", 0)] = original.contacts[0].start_position + [0.001, 0.0, 0.0]
+    integrated = []
+    real = type(model)._integrate
+    monkeypatch.setattr(type(model), "_integrate", lambda m, *a: integrated.append(a[2]) or real(m, *a))
+    final = []
+    import elastic_anim.refit.driver as driver
+    monkeypatch.setattr(driver, "run", lambda *a: final.append(len(integrated)) or run(*a))
+    opts = RefitOptions(mode=mode, single_precision=True, fit_launch_velocity=True)
+    res = refit(model, start, BASE, [], DURATION, original, targets, opts)
+    assert len(final) == 1 and final[0] > 0
+    assert len(integrated) == final[0], "the final run integrated contacts the fit had not"
+    for p in res.segments:
+        assert all(float(np.float32(x)) == x for x in (p.kappa, p.damping, p.friction, *p.tilt))
+    assert np.array_equal(res.launch_velocity.astype(np.float32), res.launch_velocity)
+    assert res.launch_velocity[0] != start.v[0]
+
+
 def test_unreachable_sideways_drag_is_reported(setup):
     model, start, original = setup
     last = original.contacts[-1]
