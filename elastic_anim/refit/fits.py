@@ -29,9 +29,12 @@ from .segments import (
 #: the tolerance (a plateau of unreachable targets).
 NORM_TOLERANCE = 0.02
 
-#: A fit is done when every marker is within this fraction of the tolerance: the final
-#: re-simulation then lands well inside it.
-STOP_FRACTION = 0.1
+#: A fit is done when every marker is within this fraction of the tolerance. The final run
+#: reuses the contacts the fit integrated (the contact memo; with single precision the fit
+#: already evaluates the float32 constants), so it reports exactly the residuals the fit
+#: stopped at; the factor 2 is a margin, not a drift allowance. (At 0.1 a reachable 6-bounce
+#: refit took 21 iterations instead of 13.)
+STOP_FRACTION = 0.5
 #: A fit's linear model that brings every marker within this many tolerances counts the
 #: targets as in reach (``lsq.levenberg_marquardt``'s ``reachable``): a near miss goes on
 #: iterating as a reachable fit; only a clear one stops early as out of reach.

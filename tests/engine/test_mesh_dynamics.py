@@ -379,8 +379,10 @@ def test_refit_reaches_markers_on_a_ramp_mesh():
         targets[("start", c.index)] = c.start_position
         if c.end_time is not None:
             targets[("end", c.index)] = c.end_position
-    res = refit(model, start, base, [], duration, original, targets, RefitOptions(mode="sequential"))
+    # tolerance 2e-4 of a bounce: tight enough to pin kappa, not only the markers
+    res = refit(model, start, base, [], duration, original, targets,
+                RefitOptions(mode="sequential", tolerance=2e-4))
     worst = max(r["error"] for r in res.residuals) / res.bounce_length
     print(f"refit on a ramp mesh: worst marker {worst:.1e} bounce lengths, kappa_0 {res.segments[0].kappa:.4g}")
-    assert worst < 1e-3, res.messages
+    assert worst < 2e-4, res.messages
     assert res.segments[0].kappa == pytest.approx(truth[0].kappa, rel=0.02)

@@ -23,6 +23,9 @@ from elastic_anim.refit import (
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 BASE = ContactParams(2.5e5, 0.5)
 DURATION = 2.2
+#: A marker tolerance (fraction of a bounce) tight enough to pin the constants, not only the
+#: markers, to the true ones.
+TIGHT_TOLERANCE = 2e-4
 
 
 @pytest.fixture(scope="module")
@@ -76,11 +79,14 @@ def test_refit_recovers_reachable_targets(setup, mode):
     truth = [ContactParams(2.5e5 * f, d) for f, d in [(1.6, 0.2), (0.7, 1.0), (1.2, 0.3), (1.0, 0.6)]]
     source = run(model, start, BASE, truth, DURATION)
     targets = marker_targets(source, n)
-    res = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode=mode))
+    # How closely the constants are recovered follows the marker tolerance (a few percent of
+    # kappa moves a marker by a fraction of a millimetre): 2e-4 of a bounce pins kappa to 2 %.
+    res = refit(model, start, BASE, [], DURATION, original, targets,
+                RefitOptions(mode=mode, tolerance=TIGHT_TOLERANCE))
     assert res.mode == mode
     errs = [r["error"] for r in res.residuals]
     assert None not in errs
-    assert max(errs) < 1e-3 * res.bounce_length, res.messages
+    assert max(errs) < TIGHT_TOLERANCE * res.bounce_length, res.messages
     assert res.messages == []
     # the result is a solution of (1) with the fitted constants: re-simulating reproduces it
     # (the refit's contact memo, which its own final run used, is gone again)
