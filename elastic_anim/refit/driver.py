@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from .. import blas
 from ..dynamics import BounceModel, ContactParams, State, params_for_contact, run
 from ..errors import CancelledError, ParameterError
 from .fits import fit_launch, fit_sequential, launch_state, reached
@@ -82,7 +83,11 @@ def refit(model: BounceModel, start: State, contact: ContactParams, segments: li
     saved = model.contact_memo
     model.contact_memo = {}          # the final run finds the contacts the fit integrated
     try:
-        return _refit(model, start, contact, segments, duration, original, targets, opt, tick)
+        # Every product of a refit is small (a clip, a step, a few-parameter solve): BLAS
+        # held to one thread for all of it, not only inside each clip, so its threads do not
+        # wake between clips and spin on the other core (measured: CPU time twice the wall).
+        with blas.Threads(blas.SMALL_WORK_THREADS):
+            return _refit(model, start, contact, segments, duration, original, targets, opt, tick)
     finally:
         model.contact_memo = saved
 
