@@ -275,8 +275,10 @@ class ElasticAnimSettings(bpy.types.PropertyGroup):
         description="Refit and rebake as soon as a dragged marker is released")
     refit_mode: EnumProperty(
         name="Refit Mode", default='AUTO',
-        items=(('AUTO', "Auto", "Bounce by bounce, then all together if that lands closer"),
-               ('JOINT', "Joint", "All bounces at once"),
+        items=(('AUTO', "Auto", "Bounce by bounce, then all together if a marker just misses "
+                                "and that lands closer"),
+               ('JOINT', "Joint", "All bounces at once (also trades the errors of markers "
+                                  "out of reach between bounces)"),
                ('SEQUENTIAL', "Sequential", "Bounce by bounce, as in the paper")),
         description="How the per-bounce constants are fitted to the markers")
     fit_launch_velocity: BoolProperty(

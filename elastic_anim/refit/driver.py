@@ -19,7 +19,8 @@ re-simulation reuses the contacts the fit already integrated.
   fitted segment ends in, minimise the squared distance of its markers to their targets.
 * ``joint``: all segments at once (bounded least squares with a small pull towards the
   starting values); the chain rule carries a change of segment j through the later ones.
-* ``auto`` (default): sequential, then joint from there; keeps joint if it lowers the error.
+* ``auto`` (default): sequential, then joint from there when a marker just misses and a
+  bounce's own fit did not settle (``AUTO_*``); keeps joint if it lowers the error.
 * ``fit_launch_velocity``: the launch velocity also moves, so ``start 0`` can be reached.
 
 This module is the entry point; the pieces are ``segments`` (one segment: evaluation,
@@ -58,6 +59,13 @@ AUTO_ENOUGH = 1.0
 #: leaves farther off needs another freedom (a floor tilt, the launch velocity, a smaller
 #: move), which coupling the bounces does not give; the report says so at once.
 AUTO_JOINT_REACH = 10.0
+#: ... and only when a bounce with a marker left outside the tolerance has a fit that did not
+#: settle (``lsq.Fit.settled``: it ended on its iteration limit or on a Broyden-updated
+#: Jacobian, or its contact never happened). A fit that settled was told by a Jacobian
+#: computed at its constants that no step of them reaches its markers or gains: the joint
+#: fit could then only trade errors between bounces, and did not reach a single marker more
+#: in the drags measured (18 drags of 5-bounce scenes, the joint run in 5: +45 to 100 %
+#: time, the error at most 0.6 % lower). ``joint`` mode makes that trade on request.
 
 
 def refit(model: BounceModel, start: State, contact: ContactParams, segments: list,
@@ -130,7 +138,9 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
     chosen, mode = seq.z, "sequential"
     seq_parts = np.concatenate(seq.parts)
     joint_helps = (not reached(None, opt.tolerance, AUTO_ENOUGH)(seq_parts)
-                   and reached(None, opt.tolerance, AUTO_JOINT_REACH)(seq_parts))
+                   and reached(None, opt.tolerance, AUTO_JOINT_REACH)(seq_parts)
+                   and not all(settled or reached(None, opt.tolerance, AUTO_ENOUGH)(part)
+                               for part, settled in zip(seq.parts, seq.settled)))
     if opt.mode == "joint" or (opt.mode == "auto" and joint_helps):
         z_joint, it, e_seq, e_joint = fit_joint(seg, layout, first, seg_targets, reg, opt, seq)
         iterations += it

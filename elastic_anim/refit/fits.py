@@ -121,17 +121,19 @@ def fit_launch(model: BounceModel, start: State, target: np.ndarray, length: flo
         return np.vstack([J, LAUNCH_PULL * reg * np.eye(3)])
 
     big = np.full(3, LAUNCH_RANGE)
-    z, _, it, _ = levenberg_marquardt(fun, jac, np.zeros(3), -big, big,
-                                      reached(3, LAUNCH_TOLERANCE), LAUNCH_ITERATIONS)
-    return v_init + z * scale, it
+    fit = levenberg_marquardt(fun, jac, np.zeros(3), -big, big, reached(3, LAUNCH_TOLERANCE),
+                              LAUNCH_ITERATIONS)
+    return v_init + fit.z * scale, fit.iterations
 
 
 @dataclass
 class SequentialFit:
     """Per segment j: fitted z (per,), start state (or None: never reached), residuals
-    (3k,), (d residual / dz, d next start / dz) or None; and the LM iterations in all."""
+    (3k,), (d residual / dz, d next start / dz) or None, whether its fit ``settled``
+    (``lsq.Fit``; False for a segment never reached); and the LM iterations in all."""
 
     z: list = field(default_factory=list)
+    settled: list = field(default_factory=list)
     states: list = field(default_factory=list)
     parts: list = field(default_factory=list)
     derivatives: list = field(default_factory=list)
@@ -160,6 +162,7 @@ def fit_sequential(seg: SegmentRunner, layout: SegmentLayout, first: State | Non
             fit.z.append(layout.z0(j))
             fit.parts.append(targets.missing(j))
             fit.derivatives.append(None)
+            fit.settled.append(False)
             continue
         z_init = layout.z0(j)
         lo, hi = layout.bounds(j)
@@ -169,11 +172,13 @@ def fit_sequential(seg: SegmentRunner, layout: SegmentLayout, first: State | Non
         if prev_jac is not None and set(kinds) <= set(prev_kinds):
             rows = [prev_kinds.index(k) * 3 + i for k in kinds for i in range(3)]
             guess = np.vstack([prev_jac[rows], prev_jac[len(prev_kinds) * 3:]])
-        z, _, it, _ = levenberg_marquardt(fun, jac, z_init, lo, hi,
-                                          reached(targets.size(j), opt.tolerance), opt.max_iterations,
-                                          norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                          broyden=True, jac0=guess, trust_updates=False,
-                                          reachable=reached(targets.size(j), opt.tolerance, REACH_MARGIN))
+        fit_j = levenberg_marquardt(fun, jac, z_init, lo, hi,
+                                    reached(targets.size(j), opt.tolerance), opt.max_iterations,
+                                    norm_tolerance=NORM_TOLERANCE * opt.tolerance,
+                                    broyden=True, jac0=guess, trust_updates=False,
+                                    reachable=reached(targets.size(j), opt.tolerance, REACH_MARGIN))
+        z, it = fit_j.z, fit_j.iterations
+        fit.settled.append(fit_j.settled)
         if cache.last_jacobian is not None:
             prev_jac, prev_kinds = cache.last_jacobian, kinds
         fit.iterations += it

@@ -162,9 +162,10 @@ def fit_joint(seg: SegmentRunner, layout: SegmentLayout, first: State | None,
     r_start = fun(z0)
     nres = len(np.concatenate(cache["parts"]))
     e_start = float(r_start[:nres] @ r_start[:nres])
-    z, r, it, _ = levenberg_marquardt(fun, jac, z0, lo, hi, reached(nres, opt.tolerance),
-                                      opt.max_iterations, broyden=True,
-                                      norm_tolerance=NORM_TOLERANCE * opt.tolerance,
-                                      trust_updates=True, max_trials=JOINT_MAX_TRIALS,
-                                      reachable=reached(nres, opt.tolerance, REACH_MARGIN))
-    return split(z), it, e_start, float(r[:nres] @ r[:nres])
+    fit = levenberg_marquardt(fun, jac, z0, lo, hi, reached(nres, opt.tolerance),
+                              opt.max_iterations, broyden=True,
+                              norm_tolerance=NORM_TOLERANCE * opt.tolerance,
+                              trust_updates=True, max_trials=JOINT_MAX_TRIALS,
+                              reachable=reached(nres, opt.tolerance, REACH_MARGIN))
+    r = fit.residuals
+    return split(fit.z), fit.iterations, e_start, float(r[:nres] @ r[:nres])

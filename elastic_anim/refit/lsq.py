@@ -7,6 +7,8 @@ model than the residuals; both are simplest with an explicit loop. Deterministic
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 #: Damping (lambda) of the first step, relative to the diagonal of J^T J.
@@ -22,6 +24,19 @@ MAX_TRIALS = 12
 PLATEAU_GAIN = 0.1
 #: Floor of the cost when the relative decrease is computed (a zero cost is a perfect fit).
 TINY_COST = 1e-300
+
+
+class Fit(NamedTuple):
+    """``levenberg_marquardt``'s result: z (p,), its residuals (m,), the iterations and
+    residual evaluations, and whether the fit ``settled``: it stopped on ``done``, or on a
+    decision taken with a Jacobian computed at its z (no free variable, no step that gains,
+    a plateau), not on an iteration limit or a Broyden-updated Jacobian's say-so."""
+
+    z: np.ndarray
+    residuals: np.ndarray
+    iterations: int
+    evaluations: int
+    settled: bool
 
 
 def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
@@ -55,7 +70,7 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
             more damping (every further trial is a shorter step that the model rates lower
             still). With a freshly computed Jacobian that ends the fit; a Broyden-updated
             one is recomputed first and asked again.
-    Returns (z, residuals, iterations, residual evaluations).
+    Returns a ``Fit``.
 
     One loop on purpose (longer than our usual function): lambda, the Broyden state
     (``fresh``/``validated``) and the three stop tests are shared by the trial steps of an
@@ -70,8 +85,10 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
     J = None if jac0 is None else np.array(jac0, dtype=float)
     fresh = False           # J was computed at z (not a Broyden update)
     validated = False       # the last step with this (updated) J succeeded
+    settled = False
     for it in range(1, max_iterations + 1):
         if done(r):
+            settled = True
             break
         if J is None or not broyden:
             J, fresh = jac(z), True
@@ -80,6 +97,7 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         # the step is solved for the others only (a clipped full step can stall on a bound).
         free = ~(((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0)))
         if not free.any():
+            settled = fresh
             break
         A = J[:, free].T @ J[:, free]
         scale = np.diag(A).copy()
@@ -119,15 +137,18 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
             lam *= LAMBDA_FACTOR
         validated = improved
         if converged:
+            settled = fresh
             break
         if not improved and broyden and not fresh:
             J, fresh = jac(z), True     # the updated Jacobian misled the step: recompute
             continue
         if not improved or decrease < min_relative_decrease:
+            settled = fresh
             break
         if norm_tolerance > 0.0 and np.sqrt(cost_before) - np.sqrt(cost) < norm_tolerance:
+            settled = fresh
             break
-    return z, r, it, evals
+    return Fit(z, r, it, evals, settled)
 
 
 def _damped_step(A, scale, g, free, lam: float, z, lo, hi) -> np.ndarray:

@@ -29,8 +29,8 @@ def within(tol):
 def run(offset, rules, broyden=False, iterations=200):
     fun, jac, calls = rosenbrock(offset)
     kw = {"reachable": within(1e-6)} if rules else {}
-    z, r, it, evals = levenberg_marquardt(fun, jac, np.array([-1.2, 1.0]), LO, HI, within(1e-9),
-                                          iterations, min_relative_decrease=0.0, broyden=broyden, **kw)
+    z, r, it, evals, _ = levenberg_marquardt(fun, jac, np.array([-1.2, 1.0]), LO, HI, within(1e-9),
+                                             iterations, min_relative_decrease=0.0, broyden=broyden, **kw)
     return z, float(r @ r), it, len(calls)
 
 
@@ -52,3 +52,13 @@ def test_out_of_reach_ends_early_at_the_same_compromise():
     assert ruled[3] < plain[3], (ruled[3], plain[3])
     assert np.sqrt(ruled[1]) < 1.1 * 0.5
 
+
+
+def test_a_fit_settles_on_its_own_jacobian_not_on_its_iteration_limit():
+    """``settled``: True when the targets are reached or a Jacobian computed at z finds no
+    step that gains (an offset no z removes), False when the iterations run out first."""
+    for offset, iterations, settled in ((0.0, 200, True), (3.0, 200, True), (0.0, 3, False)):
+        fun, jac, _ = rosenbrock(offset)
+        fit = levenberg_marquardt(fun, jac, np.array([-1.2, 1.0]), LO, HI, within(1e-9), iterations,
+                                  norm_tolerance=1e-12, reachable=within(1e-6))
+        assert fit.settled is settled, (offset, iterations)

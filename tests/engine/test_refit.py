@@ -122,6 +122,26 @@ def test_single_precision_fits_at_float32_and_its_final_run_reuses_the_fit(setup
     assert res.launch_velocity[0] != start.v[0]
 
 
+def test_auto_reports_an_out_of_reach_drag_without_the_joint_fit_once_every_bounce_settled(setup, monkeypatch):
+    """A drag 2 cm past what the constants give: every bounce's fit ends on a Jacobian of its
+    own saying no step reaches or gains, so AUTO reports at once with the sequential answer;
+    when the fits stop on their iteration limit instead, AUTO still tries the joint fit."""
+    import elastic_anim.refit.driver as driver
+
+    model, start, original = setup
+    last = original.contacts[-1]
+    targets = targets_from_moves(original, {("end", last.index): last.end_position + [0.02, 0.0, 0.0]})
+    joint_runs = []
+    real = driver.fit_joint
+    monkeypatch.setattr(driver, "fit_joint", lambda *a: joint_runs.append(1) or real(*a))
+    auto = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="auto"))
+    assert auto.messages and joint_runs == []
+    seq = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="sequential"))
+    assert [(p.kappa, p.damping) for p in auto.segments] == [(p.kappa, p.damping) for p in seq.segments]
+    refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="auto", max_iterations=1))
+    assert joint_runs == [1]
+
+
 def test_unreachable_sideways_drag_is_reported(setup):
     model, start, original = setup
     last = original.contacts[-1]
