@@ -107,7 +107,8 @@ def check_not_sunk(model, x: np.ndarray, t: float):
 
 
 def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_end: float,
-                      h0: float | None = None, record: bool = True) -> ContactRun:
+                      h0: float | None = None, record: bool = True,
+                      rtol: float | None = None) -> ContactRun:
     """Integrate contact ``index`` from Y0 (B,n) at t0 (touching, V = 0) to its end.
 
     ``params``: B ``ContactParams``. Member 0 controls the steps and the end; the run stops
@@ -129,10 +130,11 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     t = t0
     F = on(Y)
     vscale = max(float(np.linalg.norm(Y[0, 3:6])), np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-6)
-    tol = model.rtol * np.concatenate([np.full(3, model.size), np.full(3, vscale), np.full(4, 1.0)])
+    rtol = model.rtol if rtol is None else rtol
+    tol = rtol * np.concatenate([np.full(3, model.size), np.full(3, vscale), np.full(4, 1.0)])
     rigid = None
     if Y.shape[1] > PAPER_STATE:            # RIGID: L, scaled by the largest moment's spin scale
-        rigid = np.full(3, model.rtol * model.inertia_scale * vscale / model.size)
+        rigid = np.full(3, rtol * model.inertia_scale * vscale / model.size)
         tol = np.concatenate([tol, rigid])
     h = h0 if h0 else FIRST_STEP_FRACTION * model.size / vscale
     h_max = max(MAX_STEP, MAX_STEP_GROWTH * h)

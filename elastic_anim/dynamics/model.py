@@ -259,16 +259,17 @@ class BounceModel:
                             first_step=run.first_step, t_needed=run.t_needed, evaluations=run.evaluations)
 
     def contact_batch(self, y0: np.ndarray, t0: float, params: list, index: int, t_end: float,
-                      h0: float | None = None):
+                      h0: float | None = None, rtol: float | None = None):
         """Contact ``index`` for B nearby members in lockstep: y0 (B, state_size) rows
         (``row``) at t0 (s), params
         (B,) ``ContactParams`` -> (B end States, whether member 0's contact ended).
 
         Member 0 is the reference: it controls the steps and its end is located exactly;
         members 1.. are perturbations of it (start state or constants), and each one's end
-        is placed to first order from member 0's. The refit's derivatives.
+        is placed to first order from member 0's. The refit's derivatives. ``rtol``: the
+        step control's tolerance (default the model's).
         """
-        run = integrate_contact(self, y0, t0, params, index, t_end, h0, record=False)
+        run = integrate_contact(self, y0, t0, params, index, t_end, h0, record=False, rtol=rtol)
         times = place_member_ends(self, run)
         Y, F = run.Y, run.F
         ends = [self.state_at(times[b], Y[b], F[b]) for b in range(len(Y))]

@@ -15,12 +15,18 @@ from __future__ import annotations
 import numpy as np
 
 from .. import rotation as rot
-from ..dynamics import BounceModel, ContactParams, State
+from ..dynamics import DEFAULT_RTOL, BounceModel, ContactParams, State
 from .options import MAX_FIT_FRICTION, RefitOptions
 
 #: Perturbation of the scaled constants z (and, times the size / a speed, of a start state)
 #: for lockstep derivatives: small against the fit's steps, large against rtol's noise.
 EPS = 1e-6
+
+#: The lockstep derivatives integrate at this tolerance, or the model's if tighter: at Draft's
+#: 1e-6 the friction-dominated rows are wrong (d end vx / d log kappa of a sliding ball 4.5
+#: times the central difference, against 16 % at 1e-8), and Draft refits of out-of-reach
+#: drags crawled on the steps they misled (segment 0 of a 5 cm drag: 24 trial runs, not 5).
+DERIVATIVE_RTOL = DEFAULT_RTOL
 
 #: The refit looks for contacts up to ``duration + HORIZON_FACTOR * max(1 s, duration)``: a
 #: target may ask for a contact later than the frame range had it.
@@ -143,11 +149,13 @@ class SegmentRunner:
 
         Returns (ends (B,3) m, next start States or None (B,), next start positions (B,3) m);
         the members' contact ends and landings are placed to first order from member 0's.
+        Integrated at ``DERIVATIVE_RTOL`` whatever the model's tolerance.
         """
         model = self.model
         B = len(params)
         y0 = np.tile(model.row(state), (B, 1)) if starts is None else starts
-        ends, ended = model.contact_batch(y0, state.t, params, j, self.horizon)
+        ends, ended = model.contact_batch(y0, state.t, params, j, self.horizon,
+                                          rtol=min(model.rtol, DERIVATIVE_RTOL))
         end_x = np.array([e.x for e in ends])
         if not ended:
             return end_x, [None] * B, end_x.copy()

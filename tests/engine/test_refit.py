@@ -142,6 +142,25 @@ def test_auto_reports_an_out_of_reach_drag_without_the_joint_fit_once_every_boun
     assert joint_runs == [1]
 
 
+def test_lockstep_derivatives_keep_the_default_tolerance_under_a_draft_model(setup):
+    """A Draft model (rtol 1e-6) integrates its residuals at 1e-6 but its lockstep derivatives
+    at the default tolerance: the same members as a default model's, bit for bit, where a
+    1e-6 batch would be several times off in the rows friction drives."""
+    from elastic_anim.dynamics import DRAFT_RTOL
+    from elastic_anim.refit.segments import SegmentRunner
+
+    model, start, original = setup
+    draft = BounceModel(model.body, model.colliders, model.gravity, rtol=DRAFT_RTOL)
+    state = model.flight_state(start, model.next_contact(start, DURATION))
+    members = [ContactParams(2.5e5 * np.exp(e), 0.5, friction=0.5) for e in (0.0, 1e-6)]
+    (ends_a, _, next_a), (ends_b, _, next_b) = [SegmentRunner(m, 10.0).run_batch(state, members, 0)
+                                                for m in (model, draft)]
+    np.testing.assert_array_equal(ends_a, ends_b)
+    np.testing.assert_array_equal(next_a, next_b)
+    phase = draft.contact(state, members[0], 0, 10.0)
+    assert not np.array_equal(phase.end.x, model.contact(state, members[0], 0, 10.0).end.x)
+
+
 def test_unreachable_sideways_drag_is_reported(setup):
     model, start, original = setup
     last = original.contacts[-1]
