@@ -137,10 +137,9 @@ def _refit(model, start, contact, segments, duration, original, targets, opt, ti
     iterations += seq.iterations
     chosen, mode = seq.z, "sequential"
     seq_parts = np.concatenate(seq.parts)
-    joint_helps = (not reached(None, opt.tolerance, AUTO_ENOUGH)(seq_parts)
-                   and reached(None, opt.tolerance, AUTO_JOINT_REACH)(seq_parts)
-                   and not all(settled or reached(None, opt.tolerance, AUTO_ENOUGH)(part)
-                               for part, settled in zip(seq.parts, seq.settled)))
+    enough = reached(None, opt.tolerance, AUTO_ENOUGH)
+    joint_helps = (not enough(seq_parts) and reached(None, opt.tolerance, AUTO_JOINT_REACH)(seq_parts)
+                   and not all(settled or enough(part) for part, settled in zip(seq.parts, seq.settled)))
     if opt.mode == "joint" or (opt.mode == "auto" and joint_helps):
         z_joint, it, e_seq, e_joint = fit_joint(seg, layout, first, seg_targets, reg, opt, seq)
         iterations += it

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from elastic_anim.dynamics import BounceModel, ContactParams, PlaneCollider, initial_state, run
+import elastic_anim.refit.driver as driver
+from elastic_anim.dynamics import DRAFT_RTOL, BounceModel, ContactParams, PlaneCollider, initial_state, run
 from elastic_anim.errors import CancelledError
 from elastic_anim.mesh import ElasticBody, icosphere
 from elastic_anim.refit import (
@@ -19,6 +20,7 @@ from elastic_anim.refit import (
     refit,
     targets_from_moves,
 )
+from elastic_anim.refit.segments import SegmentRunner
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 BASE = ContactParams(2.5e5, 0.5)
@@ -36,6 +38,20 @@ def setup():
     original = run(model, start, BASE, [], DURATION)
     assert len(original.contacts) >= 3
     return model, start, original
+
+
+def spy(monkeypatch, owner, name, note=lambda *a: 1):
+    """Replace ``owner.name`` by a wrapper that calls it and logs ``note(*args)`` per call;
+    returns the log."""
+    calls = []
+    real = getattr(owner, name)
+
+    def wrapper(*a, **k):
+        calls.append(note(*a))
+        return real(*a, **k)
+
+    monkeypatch.setattr(owner, name, wrapper)
+    return calls
 
 
 def marker_targets(traj, n):
@@ -106,12 +122,8 @@ def test_single_precision_fits_at_float32_and_its_final_run_reuses_the_fit(setup
     truth = [ContactParams(2.5e5 * f, d) for f, d in [(1.3, 0.3), (0.8, 0.8), (1.1, 0.4), (1.0, 0.6)]]
     targets = marker_targets(run(model, start, BASE, truth, DURATION), n)
     targets[("start", 0)] = original.contacts[0].start_position + [0.001, 0.0, 0.0]
-    integrated = []
-    real = type(model)._integrate
-    monkeypatch.setattr(type(model), "_integrate", lambda m, *a: integrated.append(a[2]) or real(m, *a))
-    final = []
-    import elastic_anim.refit.driver as driver
-    monkeypatch.setattr(driver, "run", lambda *a: final.append(len(integrated)) or run(*a))
+    integrated = spy(monkeypatch, type(model), "_integrate")
+    final = spy(monkeypatch, driver, "run", lambda *a: len(integrated))
     opts = RefitOptions(mode=mode, single_precision=True, fit_launch_velocity=True)
     res = refit(model, start, BASE, [], DURATION, original, targets, opts)
     assert len(final) == 1 and final[0] > 0
@@ -126,14 +138,10 @@ def test_auto_reports_an_out_of_reach_drag_without_the_joint_fit_once_every_boun
     """A drag 2 cm past what the constants give: every bounce's fit ends on a Jacobian of its
     own saying no step reaches or gains, so AUTO reports at once with the sequential answer;
     when the fits stop on their iteration limit instead, AUTO still tries the joint fit."""
-    import elastic_anim.refit.driver as driver
-
     model, start, original = setup
     last = original.contacts[-1]
     targets = targets_from_moves(original, {("end", last.index): last.end_position + [0.02, 0.0, 0.0]})
-    joint_runs = []
-    real = driver.fit_joint
-    monkeypatch.setattr(driver, "fit_joint", lambda *a: joint_runs.append(1) or real(*a))
+    joint_runs = spy(monkeypatch, driver, "fit_joint")
     auto = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="auto"))
     assert auto.messages and joint_runs == []
     seq = refit(model, start, BASE, [], DURATION, original, targets, RefitOptions(mode="sequential"))
@@ -146,9 +154,6 @@ def test_lockstep_derivatives_keep_the_default_tolerance_under_a_draft_model(set
     """A Draft model (rtol 1e-6) integrates its residuals at 1e-6 but its lockstep derivatives
     at the default tolerance: the same members as a default model's, bit for bit, where a
     1e-6 batch would be several times off in the rows friction drives."""
-    from elastic_anim.dynamics import DRAFT_RTOL
-    from elastic_anim.refit.segments import SegmentRunner
-
     model, start, original = setup
     draft = BounceModel(model.body, model.colliders, model.gravity, rtol=DRAFT_RTOL)
     state = model.flight_state(start, model.next_contact(start, DURATION))
