@@ -11,7 +11,8 @@ Writes ``dist/elastic_anim-<version>-<platform>.zip`` for each platform in
 
 Steps:
 
-1. The runtime wheels the extension bundles (scipy, trimesh and threadpoolctl, the versions pinned in
+1. The runtime wheels the extension bundles (scipy, trimesh, threadpoolctl, and numba with
+   llvmlite where they have wheels: ``JIT_PLATFORMS``; the versions pinned in
    ``requirements.txt``; numpy is never bundled, Blender ships it) are fetched for CPython
    3.11 (Blender 4.2-5.0) and 3.13 (Blender 5.1-5.3) of each platform with
    ``pip download --only-binary=:all: --no-deps`` into ``build/wheels/<platform>/cp3XX/``.
@@ -58,6 +59,15 @@ PLATFORMS: dict[str, tuple[str, ...]] = {
 
 #: Distributions bundled as wheels (numpy is provided by Blender).
 BUNDLED = ("scipy", "trimesh", "threadpoolctl")
+#: The clip's compiler (``elastic_anim/dynamics/clip_kernels.py``), bundled on the platforms
+#: that have wheels of it, with their tags (Linux: manylinux_2_28, which Blender 4.2+ needs
+#: anyway); elsewhere the engine runs its numpy loops.
+JIT_BUNDLED = ("numba", "llvmlite")
+JIT_PLATFORMS: dict[str, tuple[str, ...]] = {
+    "linux-x64": ("manylinux_2_28_x86_64",),
+    "windows-x64": ("win_amd64",),
+    "macos-arm64": ("macosx_12_0_arm64",),
+}
 #: CPython versions of the Blenders we support: 3.11 for 4.2-5.0, 3.13 for 5.1-5.3.
 PYTHON_VERSIONS = ("3.11", "3.13")
 
@@ -107,26 +117,31 @@ def ensure_wheels(platform: str, pins: dict[str, str], cache: str) -> list[str]:
     for python_version in PYTHON_VERSIONS:
         target = os.path.join(cache, platform, python_tag(python_version))
         os.makedirs(target, exist_ok=True)
-        for dist in BUNDLED:
+        jit = JIT_BUNDLED if platform in JIT_PLATFORMS else ()
+        for dist in BUNDLED + jit:
             if dist not in pins:
                 raise SystemExit(f"build_extension: {dist} is not pinned (name==version) "
                                  "in requirements.txt")
-            wheel = ensure_wheel(dist, pins[dist], platform, python_version, target)
+            tags = JIT_PLATFORMS[platform] if dist in jit else PLATFORMS[platform]
+            wheel = ensure_wheel(dist, pins[dist], tags, platform, python_version, target)
             if os.path.basename(wheel) not in {os.path.basename(w) for w in wheels}:
                 wheels.append(wheel)
+    if platform not in JIT_PLATFORMS:
+        log(f"no {' / '.join(JIT_BUNDLED)} wheels for {platform}: its zip runs the numpy clip loops")
     return wheels
 
 
-def ensure_wheel(dist: str, version: str, platform: str, python_version: str,
-                 target: str) -> str:
-    """Path of the one wheel of ``dist==version`` in ``target``, downloaded when missing."""
+def ensure_wheel(dist: str, version: str, tags: tuple[str, ...], platform: str,
+                 python_version: str, target: str) -> str:
+    """Path of the one wheel of ``dist==version`` in ``target``, downloaded (for the pip
+    platform ``tags``) when missing."""
     hits = sorted(glob.glob(os.path.join(target, _wheel_glob(dist, version))))
     if not hits:
         log(f"downloading {dist}=={version} for {platform}, Python {python_version}")
         cmd = [sys.executable, "-m", "pip", "download", "--quiet", "--disable-pip-version-check",
                "--only-binary=:all:", "--no-deps", "--python-version", python_version,
                "--implementation", "cp", "--dest", target]
-        for tag in PLATFORMS[platform]:
+        for tag in tags:
             cmd += ["--platform", tag]
         cmd.append(f"{dist}=={version}")
         subprocess.run(cmd, check=True)

@@ -17,6 +17,8 @@ import functools
 
 import numpy as np
 
+from . import clip_kernels
+
 #: Faces per block of ``FaceBlocks``: small enough that a band's blocks hold few faces
 #: outside it, large enough that the block bounds are a short array.
 BLOCK_FACES = 128
@@ -100,8 +102,9 @@ class FaceSet:
 class DirectBand:
     """A band of faces clipped face by face (every face takes the corner weights): for meshes
     up to ``penetration.TREE_FACES`` faces, where a tree's bookkeeping costs more than it
-    saves, and where this keeps the published arithmetic (the same products in the same
-    order) bit for bit.
+    saves. Its numpy loops keep the published arithmetic (the same products in the same
+    order) bit for bit; where numba is installed the clips run ``clip_kernels``' compiled
+    loops instead (the same terms face by face: equal to rounding, 10-14 times faster).
 
     Args:
         mesh: the whole mesh's ``FaceSet``; faces: (F,) increasing indices of the band's faces.
@@ -116,11 +119,26 @@ class DirectBand:
         self.f1 = np.ascontiguousarray(local[:, [1, 2, 0]])
         self.f2 = np.ascontiguousarray(local[:, [2, 0, 1]])
         self.area, self.offset = mesh.area[faces], mesh.offset[faces]
-        # contiguous, so the products' reshape is a view (a gathered axis-1 copy is not)
-        self.terms, self.centre4 = np.ascontiguousarray(mesh.terms[:, faces]), mesh.centre4[faces]
+        self.centre4 = mesh.centre4[faces]
+        self._mesh, self._faces = mesh, faces
+
+    @functools.cached_property
+    def terms(self) -> np.ndarray:
+        """The band's ``FaceSet.terms`` (3,F,3,4), contiguous (so the products' reshape is a
+        view); only the numpy loops use them, built at their first clip."""
+        return np.ascontiguousarray(self._mesh.terms[:, self._faces])
 
     def __len__(self) -> int:
         return len(self.f0)
+
+    def pose_sums(self, height: float, nb: np.ndarray):
+        """[4 M, 3 V] (4,) at one pose (h m, nb (3,)), or None when no band vertex is below
+        the plane (then nothing is inside)."""
+        if clip_kernels.ENABLED:
+            return clip_kernels.band_sums(self.vertices, self.f0, self.area, self.offset,
+                                          self.centre4, height, nb)
+        s = self.vertices @ nb + height
+        return None if s.min() >= 0.0 else self.sums(s, height, nb)
 
     def sums(self, s, height, nb):
         """[4 M, 3 V] (4,) from the band vertices' heights s (n_band,) (``FaceSet.sums``)."""
@@ -130,6 +148,9 @@ class DirectBand:
 
     def sums_batch(self, s, height, nb):
         """``sums`` for B poses: s (B,n_band), height (B,), nb (B,3) -> (B,4)."""
+        if clip_kernels.ENABLED:
+            return clip_kernels.band_sums_batch(s, self.vertices, self.f0, self.area, self.offset,
+                                                self.centre4, height, nb)
         small, whole = FaceSet.weights(s[:, self.f0], s[:, self.f1], s[:, self.f2], self.offset,
                                        height[:, None] * (nb @ self.area.T))
         return small.reshape(len(height), -1) @ self.terms.reshape(-1, 4) + whole @ self.centre4

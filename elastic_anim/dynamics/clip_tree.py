@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import clip_kernels
 from .clip_faces import FaceSet, morton
 
 #: Faces per leaf: a leaf meeting the plane is clipped face by face, so small leaves keep
@@ -227,6 +228,8 @@ class TreeBand:
         out = base[:4] + h * (base[4:].reshape(4, 3) @ nb)
         if not self.leaves:
             return out
+        if clip_kernels.ENABLED:
+            return clip_kernels.corner_face_sums(self.corners, self.data, h, nb, out)
         s = (nb @ self.columns + h).reshape(-1, 3, LEAF_FACES)               # (k,3,L) m
         b0, b1, b2 = s[:, 0] < 0.0, s[:, 1] < 0.0, s[:, 2] < 0.0
         full = b0 & b1 & b2

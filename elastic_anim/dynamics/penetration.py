@@ -267,10 +267,8 @@ class LocalClip:
             self._build(rotation, position)
         if self.count == 0:
             return _EMPTY
-        s = self.vertices @ nb + h
-        if s.min() >= 0.0:
-            return _EMPTY
-        return _penetration(self.band.sums(s, h, nb), h, nb, rotation, position, plane.normal)
+        out = self.band.pose_sums(h, nb)
+        return _EMPTY if out is None else _penetration(out, h, nb, rotation, position, plane.normal)
 
     clip = limited(SMALL_WORK_THREADS)(_clip)
 
@@ -391,7 +389,7 @@ def _lowest_points(s, vertices, rotation, position):
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
 #: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones
-#: through a ``LocalClip``'s ``DirectBand`` (its published arithmetic, bit for bit).
+#: through a ``LocalClip``'s ``DirectBand``.
 TREE_FACES = 100000
 #: A ``TreeClip``'s band reaches this fraction of the mesh's radius R beyond the plane (the
 #: clips of a 196608-face body's 1000-frame bounce, R 1.3 m: 6 mm cost 14 % less CPU than

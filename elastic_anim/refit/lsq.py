@@ -51,7 +51,8 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         z0, lo, hi: start and bounds (p,).
         done: residuals -> bool, stop when True (e.g. every marker within tolerance).
         broyden: update the Jacobian by rank-one (Broyden) corrections after accepted steps
-            instead of recomputing it; it is recomputed only when a step fails. For
+            instead of recomputing it; it is recomputed only when a step fails or gains
+            less than the stop tests ask (so the fit never stops on a stale one). For
             problems whose Jacobian costs many residual evaluations (the joint fit).
         norm_tolerance: stop when a step lowers |fun| by less than this, and do not even try
             a step whose predicted decrease (linear model) is smaller: on a plateau of
@@ -139,13 +140,14 @@ def levenberg_marquardt(fun, jac, z0, lo, hi, done, max_iterations: int = 20,
         if converged:
             settled = fresh
             break
-        if not improved and broyden and not fresh:
-            J, fresh = jac(z), True     # the updated Jacobian misled the step: recompute
+        small_gain = improved and (decrease < min_relative_decrease or (
+            norm_tolerance > 0.0 and np.sqrt(cost_before) - np.sqrt(cost) < norm_tolerance))
+        if (not improved or small_gain) and broyden and not fresh:
+            # The updated Jacobian misled the step or only crept: recompute it at z, so the
+            # fit stops (or goes on) on a Jacobian of its own, never on a stale one.
+            J, fresh = jac(z), True
             continue
-        if not improved or decrease < min_relative_decrease:
-            settled = fresh
-            break
-        if norm_tolerance > 0.0 and np.sqrt(cost_before) - np.sqrt(cost) < norm_tolerance:
+        if not improved or small_gain:
             settled = fresh
             break
     return Fit(z, r, it, evals, settled)

@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.join(ROOT, "tools"))
 import extension_zip as extension_zip_tools  # noqa: E402
 
 #: top-level packages the extension bundles as wheels (numpy is Blender's own)
-BUNDLED = ("scipy", "trimesh")
+BUNDLED = ("scipy", "trimesh", "numba", "llvmlite")
 
 
 class BundledOnlyFinder(importlib.abc.MetaPathFinder):

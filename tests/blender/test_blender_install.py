@@ -55,6 +55,33 @@ def test_bundled_wheels_unpacked(ext):
     assert scipy.__version__ == _pinned("scipy")
 
 
+def test_the_bundled_numba_compiles_the_clip_loops_inside_blender(ext):
+    """numba and llvmlite come from the zip's wheels for this Python; the engine's clip loops
+    run compiled, equal to its numpy loops to rounding, and numba wrote its disk cache into
+    the installed extension (so a later Blender session does not compile again)."""
+    site = _site_packages(PYTHON)
+    kernels = __import__(EXT_MODULE + ".elastic_anim.dynamics.clip_kernels", fromlist=["x"])
+    faces_mod = __import__(EXT_MODULE + ".elastic_anim.dynamics.clip_faces", fromlist=["x"])
+    mesh_mod = __import__(EXT_MODULE + ".elastic_anim.mesh", fromlist=["x"])
+    assert kernels.ENABLED
+    import llvmlite
+    import numba
+    for module, dist in ((numba, "numba"), (llvmlite, "llvmlite")):
+        assert os.path.realpath(module.__file__).startswith(os.path.realpath(site) + os.sep)
+        assert module.__version__ == _pinned(dist)
+    import numpy as np
+    v, f = mesh_mod.icosphere(1.0, 3)
+    band = faces_mod.DirectBand(faces_mod.FaceSet(v, f), np.arange(len(f)))
+    nb = np.array([0.0, 0.6, -0.8])
+    compiled = band.pose_sums(0.7, nb)
+    s = band.vertices @ nb + 0.7
+    np.testing.assert_allclose(compiled, band.sums(s, 0.7, nb), rtol=1e-12, atol=1e-15)
+    assert compiled[3] > 0.0
+    cache = os.path.join(os.path.dirname(kernels.__file__), "__pycache__")
+    assert any(name.startswith("clip_kernels.") and name.endswith(".nbi")
+               for name in os.listdir(cache)), os.listdir(cache)
+
+
 def test_zip_contents(extension_zip):
     names = zipfile.ZipFile(extension_zip).namelist()
     assert "blender_manifest.toml" in names and "__init__.py" in names
@@ -66,6 +93,11 @@ def test_zip_contents(extension_zip):
         == [f"wheels/trimesh-{_pinned('trimesh')}-py3-none-any.whl"]
     assert [n for n in names if n.startswith("wheels/threadpoolctl-")] \
         == [f"wheels/threadpoolctl-{_pinned('threadpoolctl')}-py3-none-any.whl"]
+    for dist in ("numba", "llvmlite"):
+        jit_wheels = [n for n in names if n.startswith(f"wheels/{dist}-{_pinned(dist)}-")]
+        assert {re.match(rf"wheels/{dist}-[^-]+-(cp\d+)-", n).group(1) for n in jit_wheels} \
+            == ZIP_CP_TAGS, jit_wheels
+        assert all("manylinux_2_28_x86_64" in n for n in jit_wheels)
     assert not any(n.startswith(("tests/", "tools/", ".venv", "build/", "dist/")) for n in names)
     assert not any("numpy" in n for n in names)
     manifest = zipfile.ZipFile(extension_zip).read("blender_manifest.toml").decode()

@@ -62,3 +62,24 @@ def test_a_fit_settles_on_its_own_jacobian_not_on_its_iteration_limit():
         fit = levenberg_marquardt(fun, jac, np.array([-1.2, 1.0]), LO, HI, within(1e-9), iterations,
                                   norm_tolerance=1e-12, reachable=within(1e-6))
         assert fit.settled is settled, (offset, iterations)
+
+
+def test_a_creeping_step_of_an_updated_jacobian_is_checked_on_a_fresh_one():
+    """A Broyden-updated (here: a poor starting) Jacobian whose step only creeps does not end
+    the fit: the Jacobian is recomputed at z first, so the fit reaches the least-squares point
+    of targets out of reach and settles there, on a Jacobian of its own."""
+    a = np.array([[1.0, 0.2], [0.3, 1.0], [1.0, 1.0]])
+    b = np.array([1.0, 2.0, 0.5])                       # no z fits all three rows
+    fresh = []
+
+    def jac(z):
+        fresh.append(z.copy())
+        return a
+
+    poor = np.array([[1.0, 0.2], [0.3, 1.0], [1.0, 1.0]]) * 40.0   # steps 40 times too short
+    fit = levenberg_marquardt(lambda z: a @ z - b, jac, np.zeros(2), LO, HI, within(1e-9), 50,
+                              norm_tolerance=1e-9, broyden=True, jac0=poor)
+    best = np.linalg.lstsq(a, b, rcond=None)[0]
+    assert fresh, "the fit stopped on the poor Jacobian's creeping step"
+    assert fit.settled
+    assert np.allclose(fit.z, best, atol=1e-6)

@@ -1,0 +1,154 @@
+"""Compiled face loops of the exact plane clip, when numba is installed (else None).
+
+The clip of a contact band (``clip_faces.DirectBand``, ``clip_tree.TreeBand``) is a few
+hundred to a few thousand faces, each classified by its three corner heights and adding
+either its whole-face term or a small corner triangle (``clip_tree.crossing_terms``'
+closed form). In numpy that is about twenty array operations per clip, and at the sizes of
+a contact band each costs more in call overhead than in arithmetic: a 572-face band took
+50 us in numpy and 3.6 us in one compiled loop on this project's 2-core machine. The
+integrator makes ~330 such clips per contact, so this is most of a rigid contact's cost.
+
+The loops compute the same closed form as the numpy code (``FaceSet.weights``,
+``crossing_terms``), summed face by face in another order: equal to rounding (the engine
+tests compare both on random poses). numba is optional: the extension bundles it where a
+wheel exists (Linux x64, Windows x64, macOS arm64), a plain install can leave it out, and
+``ELASTIC_ANIM_NO_JIT=1`` in the environment turns it off; the callers then keep their
+numpy path. Compiled code is cached on disk next to this file, or in numba's user cache
+folder where this folder is read-only, so only the first run on a machine compiles (about
+2 s for the three loops).
+
+Shapes: vertices (n,3) m in the body frame, faces (F,3) local vertex indices, area (F,3)
+m^2 area vectors, offset (F,) m^3 (centre . area), centre4 (F,4) [centroid, 1]; the sums
+are [4 M (3), 3 V] (4,) about the apex on the plane (``penetration.ClippingMesh``).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+#: Set (to anything but "" or "0") to keep the numpy loops even where numba is installed.
+DISABLE_ENV = "ELASTIC_ANIM_NO_JIT"
+
+
+def _numba():
+    """The numba module, or None (not installed, or turned off by ``DISABLE_ENV``)."""
+    if os.environ.get(DISABLE_ENV, "") not in ("", "0"):
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba
+
+
+def _compile(numba, function):
+    """``function`` compiled lazily (at its first call) with IEEE arithmetic (no fastmath)
+    and numpy's error model (no Python division checks), cached on disk where numba finds
+    a writable cache folder."""
+    options = {"nogil": True, "error_model": "numpy"}
+    try:
+        return numba.njit(cache=True, **options)(function)
+    except RuntimeError:        # no writable cache folder: compile in every process
+        return numba.njit(cache=False, **options)(function)
+
+
+def _corner_sums(out, s0, s1, s2, p0, p1, p2, d, c0, c1, c2):
+    """Add one face's terms to out (4,): corner heights s0..s2 (m), corners p0..p2 (3,) m,
+    d = offset + h area . nb (m^3), centroid (c0, c1, c2) m. A face wholly inside adds
+    d [centroid, 1]; one with a corner alone on its side adds that corner's small triangle
+    (signed: + when the corner is inside, - when it is outside, and then the whole face)."""
+    code = (1 if s0 < 0.0 else 0) + (2 if s1 < 0.0 else 0) + (4 if s2 < 0.0 else 0)
+    if code == 0:
+        return
+    outside = code == 3 or code == 5 or code == 6       # the lone corner is outside
+    if code == 7 or outside:                            # the whole face counts
+        out[0] += d * c0
+        out[1] += d * c1
+        out[2] += d * c2
+        out[3] += d
+        if code == 7:
+            return
+    # the corner alone on its side, then the next two (corner order kept)
+    if code == 1 or code == 6:
+        sp, sj, sl, pp, pj, pl = s0, s1, s2, p0, p1, p2
+    elif code == 2 or code == 5:
+        sp, sj, sl, pp, pj, pl = s1, s2, s0, p1, p2, p0
+    else:
+        sp, sj, sl, pp, pj, pl = s2, s0, s1, p2, p0, p1
+    tj = sp / (sp - sj)
+    tl = sp / (sp - sl)
+    small = tj * tl * d
+    if outside:
+        small = -small
+    third_j = small * tj / 3.0
+    third_l = small * tl / 3.0
+    wp = small - third_j - third_l
+    for a in range(3):
+        out[a] += wp * pp[a] + third_j * pj[a] + third_l * pl[a]
+    out[3] += small
+
+
+def _band_sums(vertices, faces, area, offset, centre4, h, nb):
+    """[4 M, 3 V] (4,) of a ``DirectBand`` at one pose: h (m) the centre of mass's height,
+    nb (3,) the plane normal in the body frame."""
+    n = vertices.shape[0]
+    s = np.empty(n)
+    for i in range(n):
+        s[i] = vertices[i, 0] * nb[0] + vertices[i, 1] * nb[1] + vertices[i, 2] * nb[2] + h
+    out = np.zeros(4)
+    for f in range(faces.shape[0]):
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        s0, s1, s2 = s[i0], s[i1], s[i2]
+        if s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0:
+            continue
+        d = offset[f] + h * (area[f, 0] * nb[0] + area[f, 1] * nb[1] + area[f, 2] * nb[2])
+        corner_sums(out, s0, s1, s2, vertices[i0], vertices[i1], vertices[i2], d,
+                    centre4[f, 0], centre4[f, 1], centre4[f, 2])
+    return out
+
+
+def _band_sums_batch(s, vertices, faces, area, offset, centre4, h, nb):
+    """``_band_sums`` for B poses from their vertex heights s (B,n) m: h (B,), nb (B,3) ->
+    (B,4)."""
+    b_count = s.shape[0]
+    out = np.zeros((b_count, 4))
+    for b in range(b_count):
+        hb, n0, n1, n2 = h[b], nb[b, 0], nb[b, 1], nb[b, 2]
+        row = out[b]
+        for f in range(faces.shape[0]):
+            i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+            s0, s1, s2 = s[b, i0], s[b, i1], s[b, i2]
+            if s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0:
+                continue
+            d = offset[f] + hb * (area[f, 0] * n0 + area[f, 1] * n1 + area[f, 2] * n2)
+            corner_sums(row, s0, s1, s2, vertices[i0], vertices[i1], vertices[i2], d,
+                        centre4[f, 0], centre4[f, 1], centre4[f, 2])
+    return out
+
+
+def _corner_face_sums(corners, data, h, nb, out):
+    """Add the faces' terms at one pose to out (4,): corners (k,3,3) m, data (k,8) [area
+    (3), offset, centre4 (4)] (``FaceTree.face_data``' layout)."""
+    for f in range(corners.shape[0]):
+        p0, p1, p2 = corners[f, 0], corners[f, 1], corners[f, 2]
+        s0 = p0[0] * nb[0] + p0[1] * nb[1] + p0[2] * nb[2] + h
+        s1 = p1[0] * nb[0] + p1[1] * nb[1] + p1[2] * nb[2] + h
+        s2 = p2[0] * nb[0] + p2[1] * nb[1] + p2[2] * nb[2] + h
+        if s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0:
+            continue
+        d = data[f, 3] + h * (data[f, 0] * nb[0] + data[f, 1] * nb[1] + data[f, 2] * nb[2])
+        corner_sums(out, s0, s1, s2, p0, p1, p2, d, data[f, 4], data[f, 5], data[f, 6])
+    return out
+
+
+_jit = _numba()
+ENABLED = _jit is not None
+if ENABLED:
+    corner_sums = _compile(_jit, _corner_sums)
+    band_sums = _compile(_jit, _band_sums)
+    band_sums_batch = _compile(_jit, _band_sums_batch)
+    corner_face_sums = _compile(_jit, _corner_face_sums)
+else:
+    corner_sums = band_sums = band_sums_batch = corner_face_sums = None

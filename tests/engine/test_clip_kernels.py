@@ -1,0 +1,117 @@
+"""The compiled clip loops (numba) against the numpy loops they replace, on a non-convex mesh:
+the same closed form summed in another order, so equal to rounding; and a whole simulation
+with them against one without them."""
+
+import os
+
+import numpy as np
+import pytest
+
+from elastic_anim import rotation as rot
+from elastic_anim.dynamics import ContactParams, PlaneCollider, clip_kernels, simulate
+from elastic_anim.dynamics.clip_faces import DirectBand, FaceSet
+from elastic_anim.dynamics.clip_tree import FaceTree, TreeBand
+from elastic_anim.mesh import ElasticBody, icosphere
+
+
+def test_the_compiled_loops_are_on_where_numba_is_installed():
+    """The test environment installs numba (requirements.txt): without it every other test
+    here would only compare the numpy loops with themselves."""
+    if os.environ.get(clip_kernels.DISABLE_ENV, "") not in ("", "0"):
+        pytest.skip(f"{clip_kernels.DISABLE_ENV} is set")
+    assert clip_kernels.ENABLED
+
+
+@pytest.fixture(scope="module")
+def blob():
+    """A 5120-face non-convex blob (bumps and a dent) and its ``FaceSet``."""
+    v, f = icosphere(1.0, 4)
+    d = v / np.linalg.norm(v, axis=1, keepdims=True)
+    r = 1.0 + 0.25 * d[:, 0] * d[:, 1] + 0.05 * np.sin(5.0 * d[:, 1]) \
+        - 0.18 * np.exp(-((d[:, 2] - 0.7) ** 2 + d[:, 0] ** 2) / 0.08)
+    body = ElasticBody(d * r[:, None], f, mass=1.0)
+    return body, FaceSet(body.local_vertices, body.faces)
+
+
+def poses(body, count=40, seed=3):
+    """(h m, nb (3,)) from just touching to 0.3 m deep, at random orientations; the last
+    poses put a vertex exactly on the plane (a zero corner height)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(count):
+        nb = rot.normalize(rng.normal(size=3))
+        lowest = float((body.local_vertices @ nb).min())
+        out.append((-lowest - 0.3 * k / count, nb))
+    nb = rot.normalize(np.array([0.2, -0.4, -0.9]))
+    s = body.local_vertices @ nb
+    for q in (0.02, 0.1, 0.4):
+        out.append((-float(np.quantile(s, q)), nb))       # a vertex's height exactly 0
+    return out
+
+
+def numpy_loops(monkeypatch):
+    monkeypatch.setattr(clip_kernels, "ENABLED", False)
+
+
+def test_band_sums_equal_the_numpy_loops(blob, monkeypatch):
+    body, faces = blob
+    for h, nb in poses(body):
+        s_all = body.local_vertices @ nb + h
+        band = DirectBand(faces, np.flatnonzero(s_all[body.faces].min(axis=1) < 0.35))
+        compiled = band.pose_sums(h, nb)
+        with monkeypatch.context() as m:
+            numpy_loops(m)
+            reference = band.pose_sums(h, nb)
+        if reference is None:
+            assert compiled[3] == 0.0
+            continue
+        np.testing.assert_allclose(compiled, reference, rtol=1e-12, atol=1e-15)
+        assert reference[3] > 0.0
+
+
+def test_batch_band_sums_equal_the_numpy_loops(blob, monkeypatch):
+    body, faces = blob
+    group = poses(body)[5:25:4]
+    h = np.array([p[0] for p in group])
+    nb = np.array([p[1] for p in group])
+    band = DirectBand(faces, np.arange(len(body.faces)))
+    s = nb @ band.vertices.T + h[:, None]
+    compiled = band.sums_batch(s, h, nb)
+    with monkeypatch.context() as m:
+        numpy_loops(m)
+        reference = band.sums_batch(s, h, nb)
+    np.testing.assert_allclose(compiled, reference, rtol=1e-12, atol=1e-15)
+    assert (reference[:, 3] > 0.0).all()
+
+
+def test_tree_band_sums_equal_the_numpy_loops(blob, monkeypatch):
+    body, faces = blob
+    tree = FaceTree(faces)
+    for h, nb in poses(body):
+        band = TreeBand(tree, h, nb, 0.01)
+        compiled = band.sums(h + 0.002, nb)
+        with monkeypatch.context() as m:
+            numpy_loops(m)
+            reference = band.sums(h + 0.002, nb)
+        np.testing.assert_allclose(compiled, reference, rtol=1e-12, atol=1e-15)
+
+
+def test_a_simulation_with_the_compiled_loops_matches_one_without(blob, monkeypatch):
+    """Rounding-level differences in the clips flip some of the step control's accept/reject
+    decisions, so the two runs differ by their integration error: far inside the engine's
+    1e-5 s contact-time accuracy (``test_accuracy``) over the contacts of a sliding, spinning
+    blob."""
+    body, _ = blob
+    kw = dict(position=body.center_of_mass + [0.0, 0.0, 1.6], velocity=[1.2, 0.0, 0.0],
+              angular_velocity=[0.0, 1.0, 0.5], contact=ContactParams(1e4, 1.0, friction=0.3),
+              duration=2.0)
+    compiled = simulate(body, [PlaneCollider()], **kw)
+    with monkeypatch.context() as m:
+        numpy_loops(m)
+        reference = simulate(body, [PlaneCollider()], **kw)
+    assert len(compiled.contacts) == len(reference.contacts) >= 3
+    for a, b in zip(compiled.contacts, reference.contacts):
+        assert a.start_time == pytest.approx(b.start_time, abs=1e-7)
+        if b.end_time is not None:
+            assert a.end_time == pytest.approx(b.end_time, abs=1e-7)
+        np.testing.assert_allclose(a.end_position, b.end_position, atol=1e-6)
