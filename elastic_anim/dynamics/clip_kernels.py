@@ -43,15 +43,15 @@ def _numba():
     return numba
 
 
-def _compile(numba, function):
+def compile_kernel(function):
     """``function`` compiled lazily (at its first call) with IEEE arithmetic (no fastmath)
     and numpy's error model (no Python division checks), cached on disk where numba finds
-    a writable cache folder."""
+    a writable cache folder. Only where ``ENABLED``."""
     options = {"nogil": True, "error_model": "numpy"}
     try:
-        return numba.njit(cache=True, **options)(function)
+        return _jit.njit(cache=True, **options)(function)
     except RuntimeError:        # no writable cache folder: compile in every process
-        return numba.njit(cache=False, **options)(function)
+        return _jit.njit(cache=False, **options)(function)
 
 
 def _corner_sums(out, s0, s1, s2, p0, p1, p2, d, c0, c1, c2):
@@ -146,9 +146,9 @@ def _corner_face_sums(corners, data, h, nb, out):
 _jit = _numba()
 ENABLED = _jit is not None
 if ENABLED:
-    corner_sums = _compile(_jit, _corner_sums)
-    band_sums = _compile(_jit, _band_sums)
-    band_sums_batch = _compile(_jit, _band_sums_batch)
-    corner_face_sums = _compile(_jit, _corner_face_sums)
+    corner_sums = compile_kernel(_corner_sums)
+    band_sums = compile_kernel(_band_sums)
+    band_sums_batch = compile_kernel(_band_sums_batch)
+    corner_face_sums = compile_kernel(_corner_face_sums)
 else:
     corner_sums = band_sums = band_sums_batch = corner_face_sums = None

@@ -47,6 +47,7 @@ from typing import Sequence
 import numpy as np
 
 from .. import rotation as rot
+from .rigid_kernel import CompiledPlaneLaw
 from .rigid_one import Scalars, rigid_one
 from .state import ContactParams
 
@@ -305,10 +306,14 @@ class RigidContactForce:
         #: constants and normals as Python floats once (``rigid_one.Scalars``).
         self.planes_only = all(n is not None for n in self.normals) and len(params) == 1
         self.scalars = Scalars.of(self) if self.planes_only else None
+        #: One plane, with numba: the whole law as one compiled call (``rigid_kernel``).
+        self.compiled = CompiledPlaneLaw.of(self)
 
     def __call__(self, Y: np.ndarray, touching: bool | None = None) -> np.ndarray:
         """dY/dt (B,13) at states Y (B,13); ``touching`` forces the contact terms on/off."""
         B = len(Y)
+        if self.compiled is not None and (out := self.compiled(Y, touching)) is not None:
+            return out
         if B == 1 and self.planes_only:
             return rigid_one(self, Y, touching)
         X, V, Q, L = Y[:, 0:3], Y[:, 3:6], Y[:, 6:10], Y[:, 10:13]

@@ -326,6 +326,7 @@ def test_one_member_scalar_law_equals_the_batch_law(spin, friction, tilt):
         model_module.integrate_contact = original
     law = runs[0].rhs
     assert law.planes_only
+    law.compiled = None         # the two Python laws (``test_rigid_kernel``: the compiled one)
     checked = 0
     for y in runs[0].ys:
         for touching in (True, None):

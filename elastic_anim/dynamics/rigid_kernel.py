@@ -1,0 +1,207 @@
+"""The RIGID force law of one member on one plane collider as one compiled call (numba).
+
+A simulation, and every run of a refit, integrates one member, most often against one floor.
+With the clip's face loops compiled (``clip_kernels``), what is left of an evaluation is the
+Python around them: ``rigid_one``'s scalar law, the band's pose and clearance tests and the
+centroid, some forty small calls (~35 us on this project's 2-core machine, against a 4 us
+clip). Here the whole evaluation is one compiled function: quaternion to matrix, omega,
+the pose against the plane, the band's clearance test, the clip sums, the centroid, the
+push, damping and relaxed Coulomb friction, dq/dt and the torque: the same law term for
+term as ``rigid_one`` (``tests/engine/test_rigid_kernel.py`` holds the two equal to rounding).
+
+It leaves to the Python law what changes the band or needs the whole mesh: a pose beyond the
+band's clearance (``STATUS_REBUILD``: the Python clip rebuilds the band there) and a contact
+forced on with nothing inside (``STATUS_PYTHON``: the centroid is then the lowest vertex).
+A batch (the refit's lockstep members) is one call too, member by member.
+
+Shapes: y (13,) [x m, v m/s, q w,x,y,z, L kg m^2/s]; constants (9,) [kappa N/m^3, R N s/m,
+mu, relax 1/s, 1/m 1/kg, air drag 1/s, g (3) m/s^2]; the band's arrays as ``DirectBand``'s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import clip_kernels
+
+#: Results of ``_rigid_plane``: the derivative is valid; the band must be rebuilt at this
+#: pose first; this evaluation needs the Python law (contact on with nothing inside).
+STATUS_OK, STATUS_REBUILD, STATUS_PYTHON = 0, 1, 2
+
+
+def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
+                 vertices, faces, area, offset, centre4, radius, clearance, out):
+    """Fill out (13,) with dY/dt at y; returns (status, V m^3). ``touching``: 1 contact
+    terms on, 0 off, -1 where V > 0. ``clearance`` (5 + 2T,) [h_ref m, nb_ref (3), margin m,
+    then for a fine band T turns and T clearances (m); T = 0 for the coarse bound
+    margin - |dh| - R |dn|] (``LocalClip._clearance``)."""
+    qw, qx, qy, qz = y[6], y[7], y[8], y[9]
+    s = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    qw, qx, qy, qz = qw / s, qx / s, qy / s, qz / s
+    r = np.empty((3, 3))
+    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+    r[1, 0], r[1, 1], r[1, 2] = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+    r[2, 0], r[2, 1], r[2, 2] = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+    ri = np.empty((3, 3))                       # R I^-1, then (R I^-1) R^T: 3x3 by hand
+    for i in range(3):
+        for j in range(3):
+            ri[i, j] = r[i, 0] * inv_inertia[0, j] + r[i, 1] * inv_inertia[1, j] + r[i, 2] * inv_inertia[2, j]
+    inv = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            inv[i, j] = ri[i, 0] * r[j, 0] + ri[i, 1] * r[j, 1] + ri[i, 2] * r[j, 2]
+    w0 = inv[0, 0] * y[10] + inv[0, 1] * y[11] + inv[0, 2] * y[12]
+    w1 = inv[1, 0] * y[10] + inv[1, 1] * y[11] + inv[1, 2] * y[12]
+    w2 = inv[2, 0] * y[10] + inv[2, 1] * y[11] + inv[2, 2] * y[12]
+    x0, x1, x2 = y[0], y[1], y[2]
+    h = (x0 - point[0]) * clip_normal[0] + (x1 - point[1]) * clip_normal[1] + (x2 - point[2]) * clip_normal[2]
+    nb = np.empty(3)
+    for j in range(3):
+        nb[j] = clip_normal[0] * r[0, j] + clip_normal[1] * r[1, j] + clip_normal[2] * r[2, j]
+    volume = 0.0
+    cx = cy = cz = 0.0
+    if h < radius:
+        d0, d1, d2 = nb[0] - clearance[1], nb[1] - clearance[2], nb[2] - clearance[3]
+        dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        turns = (clearance.shape[0] - 5) // 2
+        if turns == 0:
+            clear = clearance[4] - (abs(h - clearance[0]) + radius * dn)
+        else:
+            clear = -np.inf
+            for t in range(turns):
+                if dn <= clearance[5 + t]:
+                    clear = clearance[5 + turns + t] - abs(h - clearance[0])
+                    break
+        if clear <= 0.0:
+            return STATUS_REBUILD, 0.0
+        sums = clip_kernels.band_sums(vertices, faces, area, offset, centre4, h, nb)
+        three_v = sums[3]
+        if three_v > 0.0:                       # (an empty band sums to zero)
+            volume = three_v / 3.0
+            scale = 0.75 / three_v
+            m0 = (sums[0] + three_v * h * nb[0]) * scale
+            m1 = (sums[1] + three_v * h * nb[1]) * scale
+            m2 = (sums[2] + three_v * h * nb[2]) * scale
+            cx = x0 - h * clip_normal[0] + (r[0, 0] * m0 + r[0, 1] * m1 + r[0, 2] * m2)
+            cy = x1 - h * clip_normal[1] + (r[1, 0] * m0 + r[1, 1] * m1 + r[1, 2] * m2)
+            cz = x2 - h * clip_normal[2] + (r[2, 0] * m0 + r[2, 1] * m1 + r[2, 2] * m2)
+    on = volume > 0.0 if touching < 0 else touching == 1
+    if on and volume <= 0.0:
+        return STATUS_PYTHON, 0.0
+    n0, n1, n2 = push_normal[0], push_normal[1], push_normal[2]
+    normal = k[0] * volume
+    fx, fy, fz = normal * n0, normal * n1, normal * n2
+    ax, ay, az = cx - x0, cy - x1, cz - x2         # the push's arm (zero push where V = 0)
+    if on:
+        px = y[3] + (w1 * az - w2 * ay)              # velocity of the centroid point
+        py = y[4] + (w2 * ax - w0 * az)
+        pz = y[5] + (w0 * ay - w1 * ax)
+        vn = px * n0 + py * n1 + pz * n2
+        normal = normal - k[1] * vn
+        fx, fy, fz = normal * n0, normal * n1, normal * n2
+        sx, sy, sz = px - vn * n0, py - vn * n1, pz - vn * n2
+        speed = math.sqrt(sx * sx + sy * sy + sz * sz)
+        if speed > 0.0 and k[2] != 0.0:
+            ux, uy, uz = sx / speed, sy / speed, sz / speed
+            lx, ly, lz = ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux
+            turn = (lx * (inv[0, 0] * lx + inv[0, 1] * ly + inv[0, 2] * lz)
+                    + ly * (inv[1, 0] * lx + inv[1, 1] * ly + inv[1, 2] * lz)
+                    + lz * (inv[2, 0] * lx + inv[2, 1] * ly + inv[2, 2] * lz))
+            relaxed = k[3] * speed / (k[4] + turn)
+            grip = min(k[2] * max(normal, 0.0), relaxed)
+            fx, fy, fz = fx - grip * ux, fy - grip * uy, fz - grip * uz
+    if volume > 0.0:
+        tx, ty, tz = ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx
+    else:
+        tx = ty = tz = 0.0
+    out[0], out[1], out[2] = y[3], y[4], y[5]
+    out[3] = k[6] + fx * k[4] - k[5] * y[3]
+    out[4] = k[7] + fy * k[4] - k[5] * y[4]
+    out[5] = k[8] + fz * k[4] - k[5] * y[5]
+    out[6] = 0.5 * (-w0 * qx - w1 * qy - w2 * qz)
+    out[7] = 0.5 * (w0 * qw + w1 * qz - w2 * qy)
+    out[8] = 0.5 * (-w0 * qz + w1 * qw + w2 * qx)
+    out[9] = 0.5 * (w0 * qy - w1 * qx + w2 * qw)
+    out[10], out[11], out[12] = tx, ty, tz
+    return STATUS_OK, volume
+
+
+def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touching,
+                       vertices, faces, area, offset, centre4, radius, clearance, out, volumes):
+    """``_rigid_plane`` for B members Y (B,13) with constants K (B,9) and push normals (B,3):
+    out (B,13), volumes (B,) m^3; the contact terms switch for every member as member 0's
+    do (``touching`` -1: where member 0's V > 0). Returns the first status that is not
+    ``STATUS_OK`` (the batch is then left to the Python law), else ``STATUS_OK``."""
+    flag = touching
+    for b in range(Y.shape[0]):
+        status, volume = _rigid_plane_one(Y[b], K[b], inv_inertia, clip_normal, push_normals[b], point,
+                                          flag, vertices, faces, area, offset, centre4, radius,
+                                          clearance, out[b])
+        if status != STATUS_OK:
+            return status
+        volumes[b] = volume
+        if b == 0 and flag < 0:
+            flag = 1 if volume > 0.0 else 0
+    return STATUS_OK
+
+
+if clip_kernels.ENABLED:
+    _rigid_plane_one = clip_kernels.compile_kernel(_rigid_plane)
+    rigid_plane_batch = clip_kernels.compile_kernel(_rigid_plane_batch)
+else:
+    rigid_plane_batch = None
+
+
+class CompiledPlaneLaw:
+    """A ``RigidContactForce`` on one plane whose clipper is a ``LocalClip``, as one call of
+    ``rigid_plane_batch`` (``of`` returns None for any other law, or without numba)."""
+
+    def __init__(self, law, clipper):
+        count = len(law.kappa)
+        self.law, self.clipper = law, clipper
+        self.constants = np.column_stack([
+            law.kappa, law.damping, law.friction, law.relax_rate,
+            np.full(count, float(law.inv_mass)), np.full(count, float(law.air_drag_rate)),
+            np.tile(np.asarray(law.gravity, dtype=np.float64), (count, 1))])
+        self.inv_inertia = np.ascontiguousarray(law.inv_inertia, dtype=np.float64)
+        self.clip_normal = np.ascontiguousarray(clipper.plane.normal, dtype=np.float64)
+        self.push_normals = np.ascontiguousarray(np.broadcast_to(law.normals[0], (count, 3)), dtype=np.float64)
+        self.point = np.ascontiguousarray(clipper.plane.point, dtype=np.float64)
+        self._band_id = None
+
+    @staticmethod
+    def of(law):
+        from .penetration import LocalClip
+        if rigid_plane_batch is None or len(law.clippers) != 1 or law.normals[0] is None:
+            return None
+        clipper = law.clippers[0]
+        return CompiledPlaneLaw(law, clipper) if type(clipper) is LocalClip else None
+
+    def _band(self):
+        """The clipper's current band arrays and clearance (refreshed after a rebuild)."""
+        c = self.clipper
+        if self._band_id != c.rebuilds:
+            b = c.band
+            fine = [*c.turns, *c.clear] if c.fine else []
+            self.clearance = np.array([c.h_ref, *c.nb_ref, c.margin, *fine], dtype=np.float64)
+            self.arrays = (b.vertices, b.f0, b.area, b.offset, b.centre4)
+            self._band_id = c.rebuilds
+        return self.arrays
+
+    def __call__(self, Y: np.ndarray, touching: bool | None):
+        """dY/dt (B,13) at Y (B,13), or None where the Python law must answer (the band is
+        to be rebuilt, or a contact forced on with nothing inside)."""
+        vertices, faces, area, offset, centre4 = self._band()
+        out = np.empty(Y.shape)
+        volumes = np.empty(len(Y))
+        status = rigid_plane_batch(np.ascontiguousarray(Y), self.constants, self.inv_inertia,
+                                   self.clip_normal, self.push_normals, self.point,
+                                   -1 if touching is None else int(bool(touching)), vertices, faces,
+                                   area, offset, centre4, self.clipper.mesh.bounding_radius,
+                                   self.clearance, out, volumes)
+        if status != STATUS_OK:
+            return None
+        self.law.volume = volumes
+        return out

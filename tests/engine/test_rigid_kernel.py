@@ -1,0 +1,121 @@
+"""The compiled RIGID law on one plane (``rigid_kernel``) against the Python laws it stands in
+for: the scalar one-member law (``rigid_one``) and the numpy batch law, at every recorded state
+of real contacts (spinning, tilted floor and tilted push, friction on and off, a faceted box
+and a fine ball), with the contact terms forced on and switched by V."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from elastic_anim import rotation as rot
+from elastic_anim.dynamics import ContactParams, PlaneCollider, State, clip_kernels, contact
+from elastic_anim.dynamics import model as model_module
+from elastic_anim.dynamics.model import BounceModel
+from elastic_anim.dynamics.rigid_kernel import STATUS_OK, CompiledPlaneLaw
+from elastic_anim.mesh import ElasticBody, icosphere
+
+G = np.array([0.0, 0.0, -9.81])
+
+pytestmark = pytest.mark.skipif(not clip_kernels.ENABLED, reason="numba is not installed or turned off")
+
+
+def box():
+    m = trimesh.creation.box(extents=(0.6, 0.4, 0.3))
+    return ElasticBody(np.asarray(m.vertices), np.asarray(m.faces), mass=2.0)
+
+
+def ball():
+    v, f = icosphere(0.5, 4)
+    return ElasticBody(v, f, mass=1.0)
+
+
+def recorded_contact(monkeypatch, body, normal, params, spin):
+    """The force law and the recorded states (k,13) of one contact from a drop."""
+    runs = []
+    original = contact.integrate_contact
+
+    def keep(*args, **kwargs):
+        runs.append(original(*args, **kwargs))
+        return runs[-1]
+
+    model = BounceModel(body, [PlaneCollider(normal=normal)], G)
+    start = State(0.0, np.array([0.0, 0.0, 0.62]), np.array([1.0, 0.3, -1.0]),
+                  rot.from_rotation_vector(np.array([0.3, 0.2, 0.1])),
+                  np.array(spin, dtype=float) @ model.body.inertia)
+    monkeypatch.setattr(model_module, "integrate_contact", keep)
+    model.contact(start, params, 0, 5.0)
+    return runs[0].rhs, np.array(runs[0].ys)
+
+
+CASES = [
+    (box, (0.1, 0.0, 1.0), ContactParams(2e5, 0.5, (0.1, -0.05), friction=0.5), (3, 1, -2)),
+    (box, (0.0, 0.0, 1.0), ContactParams(2e5, 0.5, friction=0.0), (0, 4, 0)),
+    (ball, (0.0, 0.2, 1.0), ContactParams(1e4, 2.0, friction=0.3), (0, 2, 1)),
+]
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_the_compiled_law_equals_the_python_laws(monkeypatch, case):
+    shape, normal, params, spin = CASES[case]
+    law, states = recorded_contact(monkeypatch, shape(), normal, params, spin)
+    compiled = law.compiled
+    assert isinstance(compiled, CompiledPlaneLaw)
+    checked = 0
+    for y in states:
+        for touching in (True, None):
+            law.compiled = None             # the Python law first: it rebuilds the band here
+            slow = law(y[None], touching)
+            slow_volume = law.volume.copy()
+            law.compiled = compiled
+            fast = compiled(y[None], touching)
+            if fast is None:                # declined only where nothing is inside
+                assert slow_volume[0] == 0.0
+                continue
+            np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-12 * np.abs(slow).max())
+            np.testing.assert_allclose(law.volume, slow_volume, rtol=1e-12, atol=1e-18)
+            checked += 1
+    assert checked > 20
+
+
+def test_a_batch_of_members_equals_the_numpy_batch_law(monkeypatch):
+    """Lockstep members (other kappa, R, mu and tilts) in one compiled call: each member as
+    the numpy batch law gives it, the contact terms switched by member 0."""
+    body = box()
+    members = [ContactParams(2e5, 0.5, (0.05, 0.0), friction=0.5),
+               ContactParams(2.2e5, 0.5, (0.05, 0.0), friction=0.5),
+               ContactParams(2e5, 0.6, (0.0, 0.02), friction=0.4)]
+    law, states = recorded_contact(monkeypatch, body, (0.1, 0.0, 1.0), members[0], (3, 1, -2))
+    model = BounceModel(body, [PlaneCollider(normal=(0.1, 0.0, 1.0))], G)
+    batch = contact.contact_force(model, members, 0, law.clippers)
+    assert batch.compiled is not None
+    checked = 0
+    for y in states[::3]:
+        members_y = np.vstack([y, y + 1e-4 * np.arange(13) / 13.0, y])
+        compiled, batch.compiled = batch.compiled, None
+        slow = batch(members_y, None)               # the numpy law first: it rebuilds the band here
+        slow_volume = batch.volume.copy()
+        batch.compiled = compiled
+        fast = compiled(members_y, None)
+        if fast is None:
+            assert (slow_volume == 0.0).any()
+            continue
+        np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-12 * np.abs(slow).max())
+        checked += 1
+    assert checked > 5
+
+
+def test_poses_the_kernel_leaves_to_python_get_the_python_law(monkeypatch):
+    """Far beyond the band (a rebuild) and a contact forced on with nothing inside: the
+    compiled call declines and the law answers through the Python path, as without it."""
+    law, states = recorded_contact(monkeypatch, box(), (0.0, 0.0, 1.0), ContactParams(2e5, 0.5), (0, 0, 0))
+    above = states[0].copy()
+    above[2] += 0.05                                     # lifted off: V = 0, terms forced on
+    assert law.compiled(above[None], True) is None
+    turned = states[len(states) // 2].copy()
+    turned[6:10] = rot.normalize(turned[6:10] + np.array([0.0, 0.4, 0.0, 0.0]))
+    assert law.compiled(turned[None], None) is None       # turned far beyond the band
+    for y in (above, turned):
+        got = law(y[None], True)
+        law.compiled = None
+        np.testing.assert_array_equal(got, law(y[None], True))
+    assert STATUS_OK == 0
