@@ -167,7 +167,9 @@ class CompiledPlaneLaw:
             np.tile(np.asarray(law.gravity, dtype=np.float64), (count, 1))])
         self.inv_inertia = np.ascontiguousarray(law.inv_inertia, dtype=np.float64)
         self.clip_normal = np.ascontiguousarray(clipper.plane.normal, dtype=np.float64)
-        self.push_normals = np.ascontiguousarray(np.broadcast_to(law.normals[0], (count, 3)), dtype=np.float64)
+        # a writable C-ordered copy always (a read-only or Fortran-ordered array would be
+        # another compiled signature: another compile)
+        self.push_normals = np.array(np.broadcast_to(law.normals[0], (count, 3)), dtype=np.float64, order="C")
         self.point = np.ascontiguousarray(clipper.plane.point, dtype=np.float64)
         self._band_id = None
 
