@@ -123,6 +123,14 @@ class DirectBand:
         self._mesh, self._faces = mesh, faces
 
     @functools.cached_property
+    def corner_data(self) -> tuple[np.ndarray, np.ndarray]:
+        """The band's faces in ``FaceTree``'s layout for the compiled law (``rigid_kernel``):
+        corners (F,3,3) m and (F,8) [area (3), offset, centre4 (4)], contiguous."""
+        corners = np.ascontiguousarray(self.vertices[self.f0])
+        data = np.ascontiguousarray(np.concatenate([self.area, self.offset[:, None], self.centre4], axis=1))
+        return corners, data
+
+    @functools.cached_property
     def terms(self) -> np.ndarray:
         """The band's ``FaceSet.terms`` (3,F,3,4), contiguous (so the products' reshape is a
         view); only the numpy loops use them, built at their first clip."""

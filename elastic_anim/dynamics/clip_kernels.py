@@ -55,10 +55,12 @@ def compile_kernel(function):
 
 
 def _corner_sums(out, s0, s1, s2, p0, p1, p2, d, c0, c1, c2):
-    """Add one face's terms to out (4,): corner heights s0..s2 (m), corners p0..p2 (3,) m,
-    d = offset + h area . nb (m^3), centroid (c0, c1, c2) m. A face wholly inside adds
-    d [centroid, 1]; one with a corner alone on its side adds that corner's small triangle
-    (signed: + when the corner is inside, - when it is outside, and then the whole face)."""
+    """Add one face's terms to out (4,): corner heights s0..s2 (m), corners p0..p2 (3 floats
+    each, m), d = offset + h area . nb (m^3), centroid (c0, c1, c2) m. A face wholly inside
+    adds d [centroid, 1]; one with a corner alone on its side adds that corner's small
+    triangle (signed: + when the corner is inside, - when it is outside, and then the whole
+    face). Corners travel as floats, not array views: a view per face costs more than the
+    face's arithmetic."""
     code = (1 if s0 < 0.0 else 0) + (2 if s1 < 0.0 else 0) + (4 if s2 < 0.0 else 0)
     if code == 0:
         return
@@ -85,8 +87,9 @@ def _corner_sums(out, s0, s1, s2, p0, p1, p2, d, c0, c1, c2):
     third_j = small * tj / 3.0
     third_l = small * tl / 3.0
     wp = small - third_j - third_l
-    for a in range(3):
-        out[a] += wp * pp[a] + third_j * pj[a] + third_l * pl[a]
+    out[0] += wp * pp[0] + third_j * pj[0] + third_l * pl[0]
+    out[1] += wp * pp[1] + third_j * pj[1] + third_l * pl[1]
+    out[2] += wp * pp[2] + third_j * pj[2] + third_l * pl[2]
     out[3] += small
 
 
@@ -104,8 +107,8 @@ def _band_sums(vertices, faces, area, offset, centre4, h, nb):
         if s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0:
             continue
         d = offset[f] + h * (area[f, 0] * nb[0] + area[f, 1] * nb[1] + area[f, 2] * nb[2])
-        corner_sums(out, s0, s1, s2, vertices[i0], vertices[i1], vertices[i2], d,
-                    centre4[f, 0], centre4[f, 1], centre4[f, 2])
+        corner_sums(out, s0, s1, s2, _point(vertices, i0), _point(vertices, i1), _point(vertices, i2),
+                    d, centre4[f, 0], centre4[f, 1], centre4[f, 2])
     return out
 
 
@@ -114,38 +117,47 @@ def _band_sums_batch(s, vertices, faces, area, offset, centre4, h, nb):
     (B,4)."""
     b_count = s.shape[0]
     out = np.zeros((b_count, 4))
+    row = np.zeros(4)
     for b in range(b_count):
         hb, n0, n1, n2 = h[b], nb[b, 0], nb[b, 1], nb[b, 2]
-        row = out[b]
+        row[:] = 0.0
         for f in range(faces.shape[0]):
             i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
             s0, s1, s2 = s[b, i0], s[b, i1], s[b, i2]
             if s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0:
                 continue
             d = offset[f] + hb * (area[f, 0] * n0 + area[f, 1] * n1 + area[f, 2] * n2)
-            corner_sums(row, s0, s1, s2, vertices[i0], vertices[i1], vertices[i2], d,
-                        centre4[f, 0], centre4[f, 1], centre4[f, 2])
+            corner_sums(row, s0, s1, s2, _point(vertices, i0), _point(vertices, i1),
+                        _point(vertices, i2), d, centre4[f, 0], centre4[f, 1], centre4[f, 2])
+        out[b] = row
     return out
 
 
 def _corner_face_sums(corners, data, h, nb, out):
     """Add the faces' terms at one pose to out (4,): corners (k,3,3) m, data (k,8) [area
     (3), offset, centre4 (4)] (``FaceTree.face_data``' layout)."""
+    n0, n1, n2 = nb[0], nb[1], nb[2]
     for f in range(corners.shape[0]):
-        p0, p1, p2 = corners[f, 0], corners[f, 1], corners[f, 2]
-        s0 = p0[0] * nb[0] + p0[1] * nb[1] + p0[2] * nb[2] + h
-        s1 = p1[0] * nb[0] + p1[1] * nb[1] + p1[2] * nb[2] + h
-        s2 = p2[0] * nb[0] + p2[1] * nb[1] + p2[2] * nb[2] + h
+        s0 = corners[f, 0, 0] * n0 + corners[f, 0, 1] * n1 + corners[f, 0, 2] * n2 + h
+        s1 = corners[f, 1, 0] * n0 + corners[f, 1, 1] * n1 + corners[f, 1, 2] * n2 + h
+        s2 = corners[f, 2, 0] * n0 + corners[f, 2, 1] * n1 + corners[f, 2, 2] * n2 + h
         if s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0:
             continue
-        d = data[f, 3] + h * (data[f, 0] * nb[0] + data[f, 1] * nb[1] + data[f, 2] * nb[2])
-        corner_sums(out, s0, s1, s2, p0, p1, p2, d, data[f, 4], data[f, 5], data[f, 6])
+        d = data[f, 3] + h * (data[f, 0] * n0 + data[f, 1] * n1 + data[f, 2] * n2)
+        corner_sums(out, s0, s1, s2, _point(corners[f], 0), _point(corners[f], 1),
+                    _point(corners[f], 2), d, data[f, 4], data[f, 5], data[f, 6])
     return out
+
+
+def _point(rows, i):
+    """Row i of a (k,3) array as a tuple of three floats."""
+    return rows[i, 0], rows[i, 1], rows[i, 2]
 
 
 _jit = _numba()
 ENABLED = _jit is not None
 if ENABLED:
+    _point = compile_kernel(_point)
     corner_sums = compile_kernel(_corner_sums)
     band_sums = compile_kernel(_band_sums)
     band_sums_batch = compile_kernel(_band_sums_batch)

@@ -391,10 +391,12 @@ BAND_PER_DEPTH = 1.0
 #: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones
 #: through a ``LocalClip``'s ``DirectBand``.
 TREE_FACES = 100000
-#: A ``TreeClip``'s band reaches this fraction of the mesh's radius R beyond the plane (the
-#: clips of a 196608-face body's 1000-frame bounce, R 1.3 m: 6 mm cost 14 % less CPU than
-#: walking the tree at every pose, 10 mm 7 % less, 15 mm 8 % more: more faces classified).
-TREE_BAND_MARGIN = 0.005
+#: A ``TreeClip``'s band reaches this fraction of the mesh's radius R beyond the plane. The
+#: wider the band, the more faces each clip classifies and the fewer rebuilds (a walk of the
+#: tree, ~0.24 ms at 196608 faces). A 196608-face body's 1000-frame bounce with the compiled
+#: loops (``clip_kernels``; R 1.3 m): 0.005 4.71 s, 0.01 4.17 s, 0.02 4.33 s, 0.04 4.57 s
+#: (the numpy loops, 10x dearer per face, were quickest at 0.005).
+TREE_BAND_MARGIN = 0.01
 #: Bands of meshes with more faces than this rebuild by the per-vertex clearances
 #: (``LocalClip._clearances``: a 20480-face ball rolling on a floor rebuilt 207 times instead
 #: of 357 in 10 s); smaller meshes keep the bound |dh| + R |dn| < m, so their clips (and

@@ -32,11 +32,14 @@ STATUS_OK, STATUS_REBUILD, STATUS_PYTHON = 0, 1, 2
 
 
 def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
-                 vertices, faces, area, offset, centre4, radius, clearance, out):
+                 corners, data, base, radius, clearance, out):
     """Fill out (13,) with dY/dt at y; returns (status, V m^3). ``touching``: 1 contact
-    terms on, 0 off, -1 where V > 0. ``clearance`` (5 + 2T,) [h_ref m, nb_ref (3), margin m,
-    then for a fine band T turns and T clearances (m); T = 0 for the coarse bound
-    margin - |dh| - R |dn|] (``LocalClip._clearance``)."""
+    terms on, 0 off, -1 where V > 0. The band: corners (F,3,3) m and data (F,8) of its faces
+    (``FaceTree.face_data``' layout) and base (16,) the whole-face sums of the faces deeper
+    than it (``TreeBand.base``; zeros for a ``DirectBand``). ``radius`` (m): nothing is
+    inside above it. ``clearance`` (6 + 2T,) [h_ref m, nb_ref (3), margin m, R m, then for a
+    fine band T turns and T clearances (m); T = 0 for the bound margin - |dh| - R |dn|]
+    (``LocalClip._clearance``, ``TreeBand.moved``)."""
     qw, qx, qy, qz = y[6], y[7], y[8], y[9]
     s = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     qw, qx, qy, qz = qw / s, qx / s, qy / s, qz / s
@@ -65,18 +68,22 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
     if h < radius:
         d0, d1, d2 = nb[0] - clearance[1], nb[1] - clearance[2], nb[2] - clearance[3]
         dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        turns = (clearance.shape[0] - 5) // 2
+        turns = (clearance.shape[0] - 6) // 2
         if turns == 0:
-            clear = clearance[4] - (abs(h - clearance[0]) + radius * dn)
+            clear = clearance[4] - (abs(h - clearance[0]) + clearance[5] * dn)
         else:
             clear = -np.inf
             for t in range(turns):
-                if dn <= clearance[5 + t]:
-                    clear = clearance[5 + turns + t] - abs(h - clearance[0])
+                if dn <= clearance[6 + t]:
+                    clear = clearance[6 + turns + t] - abs(h - clearance[0])
                     break
         if clear <= 0.0:
             return STATUS_REBUILD, 0.0
-        sums = clip_kernels.band_sums(vertices, faces, area, offset, centre4, h, nb)
+        sums = np.empty(4)
+        for i in range(4):
+            sums[i] = base[i] + h * (base[4 + 3 * i] * nb[0] + base[5 + 3 * i] * nb[1]
+                                     + base[6 + 3 * i] * nb[2])
+        clip_kernels.corner_face_sums(corners, data, h, nb, sums)
         three_v = sums[3]
         if three_v > 0.0:                       # (an empty band sums to zero)
             volume = three_v / 3.0
@@ -129,7 +136,7 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
 
 
 def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touching,
-                       vertices, faces, area, offset, centre4, radius, clearance, out, volumes):
+                       corners, data, base, radius, clearance, out, volumes):
     """``_rigid_plane`` for B members Y (B,13) with constants K (B,9) and push normals (B,3):
     out (B,13), volumes (B,) m^3; the contact terms switch for every member as member 0's
     do (``touching`` -1: where member 0's V > 0). Returns the first status that is not
@@ -137,8 +144,7 @@ def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touc
     flag = touching
     for b in range(Y.shape[0]):
         status, volume = _rigid_plane_one(Y[b], K[b], inv_inertia, clip_normal, push_normals[b], point,
-                                          flag, vertices, faces, area, offset, centre4, radius,
-                                          clearance, out[b])
+                                          flag, corners, data, base, radius, clearance, out[b])
         if status != STATUS_OK:
             return status
         volumes[b] = volume
@@ -175,35 +181,51 @@ class CompiledPlaneLaw:
 
     @staticmethod
     def of(law):
-        from .penetration import LocalClip
+        from .penetration import LocalClip, TreeClip
         if rigid_plane_batch is None or len(law.clippers) != 1 or law.normals[0] is None:
             return None
         clipper = law.clippers[0]
-        return CompiledPlaneLaw(law, clipper) if type(clipper) is LocalClip else None
+        # A TreeClip's batches walk the whole tree at every pose (no band): Python's.
+        if type(clipper) is LocalClip or (type(clipper) is TreeClip and len(law.kappa) == 1):
+            return CompiledPlaneLaw(law, clipper)
+        return None
 
     def _band(self):
-        """The clipper's current band arrays and clearance (refreshed after a rebuild)."""
+        """The clipper's current band (corners, data, base) and clearance, refreshed after
+        a rebuild; None before a ``TreeClip`` has built its first band."""
         c = self.clipper
         if self._band_id != c.rebuilds:
-            b = c.band
-            fine = [*c.turns, *c.clear] if c.fine else []
-            self.clearance = np.array([c.h_ref, *c.nb_ref, c.margin, *fine], dtype=np.float64)
-            self.arrays = (b.vertices, b.f0, b.area, b.offset, b.centre4)
+            if c.band is None:
+                return None
+            if hasattr(c.band, "base"):             # a TreeClip's TreeBand
+                b = c.band
+                self.clearance = np.array([b.h_ref, *b.nb_ref, b.margin, c.tree.radius])
+                self.arrays = (b.corners, b.data, b.base)
+            else:                                   # a LocalClip's DirectBand
+                fine = [*c.turns, *c.clear] if c.fine else []
+                self.clearance = np.array([c.h_ref, *c.nb_ref, c.margin, c.mesh.bounding_radius, *fine],
+                                          dtype=np.float64)
+                self.arrays = (*c.band.corner_data, NO_BASE)
             self._band_id = c.rebuilds
         return self.arrays
 
     def __call__(self, Y: np.ndarray, touching: bool | None):
         """dY/dt (B,13) at Y (B,13), or None where the Python law must answer (the band is
-        to be rebuilt, or a contact forced on with nothing inside)."""
-        vertices, faces, area, offset, centre4 = self._band()
+        to be (re)built, or a contact forced on with nothing inside)."""
+        band = self._band()
+        if band is None:
+            return None
         out = np.empty(Y.shape)
         volumes = np.empty(len(Y))
         status = rigid_plane_batch(np.ascontiguousarray(Y), self.constants, self.inv_inertia,
                                    self.clip_normal, self.push_normals, self.point,
-                                   -1 if touching is None else int(bool(touching)), vertices, faces,
-                                   area, offset, centre4, self.clipper.mesh.bounding_radius,
-                                   self.clearance, out, volumes)
+                                   -1 if touching is None else int(bool(touching)), *band,
+                                   self.clipper.mesh.bounding_radius, self.clearance, out, volumes)
         if status != STATUS_OK:
             return None
         self.law.volume = volumes
         return out
+
+
+#: The whole-face sums below a ``DirectBand``: none (it holds every face that may be inside).
+NO_BASE = np.zeros(16)

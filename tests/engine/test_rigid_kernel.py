@@ -8,7 +8,15 @@ import pytest
 import trimesh
 
 from elastic_anim import rotation as rot
-from elastic_anim.dynamics import ContactParams, PlaneCollider, State, clip_kernels, contact
+from elastic_anim.dynamics import (
+    ContactParams,
+    PlaneCollider,
+    State,
+    clear_prepared_meshes,
+    clip_kernels,
+    contact,
+    penetration,
+)
 from elastic_anim.dynamics import model as model_module
 from elastic_anim.dynamics.model import BounceModel
 from elastic_anim.dynamics.rigid_kernel import STATUS_OK, CompiledPlaneLaw
@@ -54,12 +62,20 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("tree", [False, True], ids=["band", "tree"])
 @pytest.mark.parametrize("case", range(len(CASES)))
-def test_the_compiled_law_equals_the_python_laws(monkeypatch, case):
+def test_the_compiled_law_equals_the_python_laws(monkeypatch, case, tree):
+    """``tree``: the mesh clips through a ``FaceTree``'s ``TreeBand`` (the product's
+    threshold is for much larger meshes, too slow here), else through a ``DirectBand``."""
     shape, normal, params, spin = CASES[case]
+    if tree:
+        monkeypatch.setattr(penetration, "TREE_FACES", 10)
+        clear_prepared_meshes()
     law, states = recorded_contact(monkeypatch, shape(), normal, params, spin)
+    clear_prepared_meshes()
     compiled = law.compiled
     assert isinstance(compiled, CompiledPlaneLaw)
+    assert isinstance(law.clippers[0], penetration.TreeClip if tree else penetration.LocalClip)
     checked = 0
     for y in states:
         for touching in (True, None):
