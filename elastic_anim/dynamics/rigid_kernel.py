@@ -187,6 +187,7 @@ class CompiledPlaneLaw:
         clipper = law.clippers[0]
         # A TreeClip's batches walk the whole tree at every pose (no band): Python's.
         if type(clipper) is LocalClip or (type(clipper) is TreeClip and len(law.kappa) == 1):
+            warm_up()
             return CompiledPlaneLaw(law, clipper)
         return None
 
@@ -229,3 +230,27 @@ class CompiledPlaneLaw:
 
 #: The whole-face sums below a ``DirectBand``: none (it holds every face that may be inside).
 NO_BASE = np.zeros(16)
+_warm = [False]
+
+
+def warm_up() -> None:
+    """Compile (the first run on a machine, ~2.5 s) or load from numba's cache (~0.3 s, the
+    first call in a process) every compiled loop once per process, called on arguments of the
+    types the engine passes: the first contact of a bake pays it, not a refit in the middle of
+    a drag (a lockstep batch or a Python fallback would otherwise compile its own loop then)."""
+    if _warm[0] or rigid_plane_batch is None:
+        return
+    _warm[0] = True
+    from .clip_faces import DirectBand, FaceSet
+    corners = np.array([[-0.25, -0.25, -0.25], [0.75, -0.25, -0.25], [-0.25, 0.75, -0.25], [-0.25, -0.25, 0.75]])
+    band = DirectBand(FaceSet(corners, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])), np.arange(4))
+    nb = np.array([0.0, 0.0, -1.0])
+    band.pose_sums(0.1, nb)
+    band.sums_batch(np.ascontiguousarray(band.vertices @ nb + 0.1)[None], np.array([0.1]), nb[None])
+    face_corners, data = band.corner_data
+    clip_kernels.corner_face_sums(face_corners, data, 0.1, nb, np.zeros(4))
+    y = np.array([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    constants = np.array([[1e4, 1.0, 0.5, 10.0, 1.0, 0.0, 0.0, 0.0, -9.81]])
+    rigid_plane_batch(y, constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3), -1,
+                      face_corners, data, NO_BASE, 1.0, np.array([0.1, *nb, 0.5, 1.0]),
+                      np.empty((1, 13)), np.empty(1))

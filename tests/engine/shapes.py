@@ -1,4 +1,5 @@
-"""Test and benchmark bodies with sharp edges: unions of unit cubes (boxes, L prisms)."""
+"""Test and benchmark bodies: unions of unit cubes with sharp edges (boxes, L prisms) and a
+bumpy, dented blob (non-convex, star-shaped)."""
 
 import numpy as np
 
@@ -33,3 +34,14 @@ def voxel_surface(cells, k: int) -> tuple[np.ndarray, np.ndarray]:
     q = inv.reshape(-1, 4)
     v = pts[idx]
     return v - v.mean(axis=0), np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+
+
+def bumpy_blob(subdivisions: int):
+    """A non-convex blob of radius ~1 m and 1 kg: an icosphere with radial bumps and a dent
+    (``ElasticBody``; 20 * 4**subdivisions faces)."""
+    from elastic_anim.mesh import ElasticBody, icosphere
+    v, f = icosphere(1.0, subdivisions)
+    d = v / np.linalg.norm(v, axis=1, keepdims=True)
+    r = 1.0 + 0.25 * d[:, 0] * d[:, 1] + 0.05 * np.sin(5.0 * d[:, 1]) \
+        - 0.18 * np.exp(-((d[:, 2] - 0.7) ** 2 + d[:, 0] ** 2) / 0.08)
+    return ElasticBody(d * r[:, None], f, mass=1.0)

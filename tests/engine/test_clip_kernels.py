@@ -6,12 +6,12 @@ import os
 
 import numpy as np
 import pytest
+from shapes import bumpy_blob
 
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import ContactParams, PlaneCollider, clip_kernels, simulate
 from elastic_anim.dynamics.clip_faces import DirectBand, FaceSet
 from elastic_anim.dynamics.clip_tree import FaceTree, TreeBand
-from elastic_anim.mesh import ElasticBody, icosphere
 
 
 def test_the_compiled_loops_are_on_where_numba_is_installed():
@@ -25,11 +25,7 @@ def test_the_compiled_loops_are_on_where_numba_is_installed():
 @pytest.fixture(scope="module")
 def blob():
     """A 5120-face non-convex blob (bumps and a dent) and its ``FaceSet``."""
-    v, f = icosphere(1.0, 4)
-    d = v / np.linalg.norm(v, axis=1, keepdims=True)
-    r = 1.0 + 0.25 * d[:, 0] * d[:, 1] + 0.05 * np.sin(5.0 * d[:, 1]) \
-        - 0.18 * np.exp(-((d[:, 2] - 0.7) ** 2 + d[:, 0] ** 2) / 0.08)
-    body = ElasticBody(d * r[:, None], f, mass=1.0)
+    body = bumpy_blob(4)
     return body, FaceSet(body.local_vertices, body.faces)
 
 

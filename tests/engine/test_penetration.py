@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import ConvexHull, Delaunay
+from shapes import bumpy_blob
 
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import ClippingMesh, PlaneCollider
@@ -143,11 +144,7 @@ def direct_mesh(body):
 @pytest.fixture(scope="module")
 def bumpy():
     """A 20480-face non-convex blob (icosphere, radial bumps and a dent)."""
-    v, f = icosphere(1.0, 5)
-    d = v / np.linalg.norm(v, axis=1, keepdims=True)
-    r = 1.0 + 0.25 * d[:, 0] * d[:, 1] + 0.05 * np.sin(5.0 * d[:, 1]) \
-        - 0.18 * np.exp(-((d[:, 2] - 0.7) ** 2 + d[:, 0] ** 2) / 0.08)
-    return ElasticBody(d * r[:, None], f, mass=1.0)
+    return bumpy_blob(5)
 
 
 def rolling_poses(body, plane, count=60, seed=5):
