@@ -126,6 +126,8 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     clippers = [model.clipper(i, r0, x0, CLIP_BAND * model.size) for i in range(len(model.colliders))]
     rhs = contact_force(model, params, dominant, clippers)
     on = ContactEquation(rhs)
+    # The compiled law on one plane also takes whole steps in one call (``rigid_kernel``).
+    compiled = getattr(rhs, "compiled", None) if TABLEAU.fsal and len(TABLEAU.errors) == 1 else None
     lowest = lowest_through(clippers)
     t = t0
     F = on(Y)
@@ -149,7 +151,12 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
             break
         run.t_needed = max(run.t_needed, t + min(h, h_max))
         h = min(h, t_end - t, h_max)
-        Y_new, F_new, errs = rk_step(TABLEAU, on, Y, F, h)
+        step = None if compiled is None else compiled.step(TABLEAU, Y, F, h)
+        if step is None:
+            Y_new, F_new, errs = rk_step(TABLEAU, on, Y, F, h)
+        else:
+            Y_new, F_new, errs = step
+            on.evaluations += TABLEAU.stages - 1
         norm = error_norm if rigid is None else rigid_error_norm
         en = TABLEAU.norm([norm(err[0], tol) for err in errs])
         if not np.isfinite(en):

@@ -153,11 +153,48 @@ def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touc
     return STATUS_OK
 
 
+def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point,
+               corners, data, base, radius, clearance, Y_new, F_new, err, volumes):
+    """One step of size h (s) of a first-same-as-last Runge-Kutta pair (a (s,s) its stage
+    coefficients, lower triangle; e (s,) its error weights) from Y (B,13), F = dY/dt there,
+    with the contact terms on (``contact.ContactEquation``): fills Y_new, F_new (its last
+    stage), err (B,13) and the last stage's volumes (B,). ``integrator.rk_step``'s sums, in
+    one call instead of one per stage. Returns the first status that is not ``STATUS_OK``
+    (the step is then left to Python), else ``STATUS_OK``."""
+    stages = a.shape[0]
+    count, n = Y.shape
+    k = np.empty((stages, count, n))
+    k[0] = F
+    stage = np.empty((count, n))
+    for i in range(1, stages):
+        for b in range(count):
+            for c in range(n):
+                acc = 0.0
+                for j in range(i):
+                    acc += a[i, j] * k[j, b, c]
+                stage[b, c] = Y[b, c] + h * acc
+        status = _rigid_plane_batch(stage, K, inv_inertia, clip_normal, push_normals, point, 1,
+                                    corners, data, base, radius, clearance, k[i], volumes)
+        if status != STATUS_OK:
+            return status
+    for b in range(count):
+        for c in range(n):
+            acc = 0.0
+            for j in range(stages):
+                acc += e[j] * k[j, b, c]
+            err[b, c] = h * acc
+            Y_new[b, c] = stage[b, c]
+            F_new[b, c] = k[stages - 1, b, c]
+    return STATUS_OK
+
+
 if clip_kernels.ENABLED:
     _rigid_plane_one = clip_kernels.compile_kernel(_rigid_plane)
-    rigid_plane_batch = clip_kernels.compile_kernel(_rigid_plane_batch)
+    _rigid_plane_batch = clip_kernels.compile_kernel(_rigid_plane_batch)
+    rigid_plane_batch = _rigid_plane_batch
+    fsal_step = clip_kernels.compile_kernel(_fsal_step)
 else:
-    rigid_plane_batch = None
+    rigid_plane_batch = fsal_step = None
 
 
 class CompiledPlaneLaw:
@@ -227,6 +264,39 @@ class CompiledPlaneLaw:
         self.law.volume = volumes
         return out
 
+    def step(self, tableau, Y: np.ndarray, F: np.ndarray, h: float):
+        """``integrator.rk_step`` of a first-same-as-last ``tableau`` with one error estimate,
+        the contact terms on, in one compiled call: (Y_new, F_new, [err]), or None where a
+        stage needs the Python law (the step is then taken by ``rk_step``)."""
+        band = self._band()
+        if band is None:
+            return None
+        a, e = _coefficients(tableau)
+        Y_new, F_new, err = np.empty(Y.shape), np.empty(Y.shape), np.empty(Y.shape)
+        volumes = np.empty(len(Y))
+        status = fsal_step(a, e, np.ascontiguousarray(Y), np.ascontiguousarray(F), float(h),
+                           self.constants, self.inv_inertia, self.clip_normal, self.push_normals,
+                           self.point, *band, self.clipper.mesh.bounding_radius, self.clearance,
+                           Y_new, F_new, err, volumes)
+        if status != STATUS_OK:
+            return None
+        self.law.volume = volumes
+        return Y_new, F_new, [err]
+
+
+_TABLES = {}
+
+
+def _coefficients(tableau):
+    """(a (s,s) lower-triangular stage coefficients, e (s,) error weights) of a tableau."""
+    if tableau.name not in _TABLES:
+        s = tableau.stages
+        a = np.zeros((s, s))
+        for i, row in enumerate(tableau.rows):
+            a[i, :len(row)] = row
+        _TABLES[tableau.name] = (a, np.ascontiguousarray(tableau.errors[0], dtype=np.float64))
+    return _TABLES[tableau.name]
+
 
 #: The whole-face sums below a ``DirectBand``: none (it holds every face that may be inside).
 NO_BASE = np.zeros(16)
@@ -251,6 +321,10 @@ def warm_up() -> None:
     clip_kernels.corner_face_sums(face_corners, data, 0.1, nb, np.zeros(4))
     y = np.array([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
     constants = np.array([[1e4, 1.0, 0.5, 10.0, 1.0, 0.0, 0.0, 0.0, -9.81]])
-    rigid_plane_batch(y, constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3), -1,
-                      face_corners, data, NO_BASE, 1.0, np.array([0.1, *nb, 0.5, 1.0]),
-                      np.empty((1, 13)), np.empty(1))
+    args = (constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3))
+    band_args = (face_corners, data, NO_BASE, 1.0, np.array([0.1, *nb, 0.5, 1.0]))
+    out = np.empty((1, 13))
+    rigid_plane_batch(y, *args, -1, *band_args, out, np.empty(1))
+    from .tableaus import DOPRI5
+    fsal_step(*_coefficients(DOPRI5), y, out, 1e-4, *args, *band_args, np.empty((1, 13)),
+              np.empty((1, 13)), np.empty((1, 13)), np.empty(1))

@@ -146,8 +146,8 @@ def test_a_bake_and_a_refit_compile_nothing_after_the_warm_up():
 
     rigid_kernel.warm_up()
     dispatchers = [clip_kernels.band_sums, clip_kernels.band_sums_batch, clip_kernels.corner_face_sums,
-                   rigid_kernel.rigid_plane_batch]
-    assert [len(d.signatures) for d in dispatchers] == [1, 1, 1, 1]
+                   rigid_kernel.rigid_plane_batch, rigid_kernel.fsal_step]
+    assert [len(d.signatures) for d in dispatchers] == [1] * 5
     v, f = icosphere(0.5, 2)
     model = BounceModel(ElasticBody(v, f, mass=1.0), [PlaneCollider()], G)
     start = initial_state([0, 0, 1.2], [1.0, 0, 0], [1, 0, 0, 0], [0, 0, 0])
@@ -156,4 +156,40 @@ def test_a_bake_and_a_refit_compile_nothing_after_the_warm_up():
     last = original.contacts[-1]
     targets = targets_from_moves(original, {("end", last.index): last.end_position + [0.01, 0.0, 0.0]})
     refit(model, start, base, [], 2.2, original, targets, RefitOptions(mode="joint"))
-    assert [len(d.signatures) for d in dispatchers] == [1, 1, 1, 1]
+    assert [len(d.signatures) for d in dispatchers] == [1] * 5
+
+
+@pytest.mark.parametrize("members", [1, 3])
+def test_a_compiled_step_equals_the_runge_kutta_step(monkeypatch, members):
+    """``CompiledPlaneLaw.step`` against ``integrator.rk_step`` on the same law (DOPRI5, the
+    contact terms on) from recorded states of a tumbling box: the same stages summed in
+    another order, so the same step to rounding; lockstep members too."""
+    from elastic_anim.dynamics.integrator import rk_step
+    from elastic_anim.dynamics.tableaus import DOPRI5
+
+    body = box()
+    law, states = recorded_contact(monkeypatch, body, (0.1, 0.0, 1.0),
+                                   ContactParams(2e5, 0.5, (0.1, -0.05), friction=0.5), (3, 1, -2))
+    if members > 1:
+        model = BounceModel(body, [PlaneCollider(normal=(0.1, 0.0, 1.0))], G)
+        law = contact.contact_force(model, [ContactParams(2e5 * (1 + 0.01 * b), 0.5, friction=0.5)
+                                            for b in range(members)], 0, law.clippers)
+    compiled = law.compiled
+    on = contact.ContactEquation(law)
+    checked = 0
+    for y in states[1:-1:2]:
+        ys = np.repeat(y[None], members, axis=0)
+        law.compiled = None
+        fs = on(ys)
+        reference = rk_step(DOPRI5, on, ys, fs, 2e-3)        # the Python law (it rebuilds)
+        law.compiled = compiled
+        fast = compiled.step(DOPRI5, ys, fs, 2e-3)
+        if fast is None:
+            continue
+        for got, want in zip(fast[:2], reference[:2]):
+            np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.abs(want).max())
+        # the error estimate is a difference of stages: equal to the rounding of h |F|
+        np.testing.assert_allclose(fast[2][0], reference[2][0], rtol=0.0, atol=1e-13 * 2e-3 * np.abs(fs).max())
+        assert np.abs(reference[2][0]).max() > 1e3 * 1e-13 * 2e-3 * np.abs(fs).max()
+        checked += 1
+    assert checked > 5
