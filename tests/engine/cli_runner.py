@@ -3,7 +3,9 @@
 ``run_cli(argv)`` starts ``python cli_runner.py MARKER argv...`` with RLIMIT_AS (the memory
 cap, bytes) set in the child and a wall-clock ``timeout`` (s) after which the child is
 killed; it returns the exit code, stderr, seconds, the child's own peak resident memory
-(bytes, from ``os.wait4``) and whether the engine reached the integrator (a flight or
+(bytes: its ``VmHWM``, written at exit; ``os.wait4``'s ru_maxrss where it wrote none, e.g.
+killed: that figure also counts the parent's resident memory at the fork, which the child
+shares until it execs) and whether the engine reached the integrator (a flight or
 contact phase was computed: the child writes MARKER then).
 
 As a script it installs that marker hook on ``BounceModel`` and runs ``elastic_anim.cli``.
@@ -11,6 +13,7 @@ As a script it installs that marker hook on ``BounceModel`` and runs ``elastic_a
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import os
 import resource
@@ -24,6 +27,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 #: Hard limits of one example: wall clock (s) and address space (bytes).
 HARD_SECONDS = 10.0
 HARD_MEMORY = 1024 ** 3
+#: The child's peak memory file, next to its marker.
+HWM_SUFFIX = ".hwm"
 
 
 @dataclasses.dataclass
@@ -64,8 +69,11 @@ def run_cli(argv, timeout: float = HARD_SECONDS, memory: int = HARD_MEMORY) -> O
             seconds = time.perf_counter() - t0
         with open(err_path) as err:
             stderr = err.read()
-        return Outcome(child.returncode, stderr, seconds, usage.ru_maxrss * 1024,
-                       os.path.exists(marker), killed.is_set())
+        peak = usage.ru_maxrss * 1024
+        if os.path.exists(marker + HWM_SUFFIX):
+            with open(marker + HWM_SUFFIX) as fh:
+                peak = int(fh.read())
+        return Outcome(child.returncode, stderr, seconds, peak, os.path.exists(marker), killed.is_set())
 
 
 def _install_marker(path: str) -> None:
@@ -85,8 +93,23 @@ def _install_marker(path: str) -> None:
         wrap(name)
 
 
+def _report_peak(path: str) -> None:
+    """At exit, write this process's own peak resident memory (bytes, /proc's VmHWM) to
+    ``path`` (Linux; elsewhere nothing, and the parent keeps ru_maxrss)."""
+    def write():
+        try:
+            with open("/proc/self/status") as fh:
+                kb = next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:"))
+        except (OSError, StopIteration, ValueError):
+            return
+        with open(path, "w") as fh:
+            fh.write(str(kb * 1024))
+    atexit.register(write)
+
+
 if __name__ == "__main__":
     sys.path.insert(0, ROOT)
+    _report_peak(sys.argv[1] + HWM_SUFFIX)
     _install_marker(sys.argv[1])
     from elastic_anim.cli import main
     sys.exit(main(sys.argv[2:]))
