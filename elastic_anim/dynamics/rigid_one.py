@@ -7,7 +7,10 @@ operations on 3-vectors (measured ~60 us per evaluation on this project's machin
 push kappa V n at the centroid, damping of the centroid point's normal velocity, the relaxed
 Coulomb friction on its slip, omega = R I^-1 R^T L, dq/dt = [0, omega] q / 2, dL/dt the
 torque, in scalar arithmetic (~15 us). The clips stay numpy. ``tests/engine/test_rigid.py``
-holds it to the batch form (a batch of two equal members) to rounding.
+holds it to the batch form (a batch of two equal members) to rounding. Where numba is
+installed, a law on one plane runs compiled instead (``rigid_kernel``); this one then answers
+several planes, the evaluations that rebuild a band, and contacts forced on with nothing
+inside.
 """
 
 from __future__ import annotations
