@@ -35,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from . import far_kernel
 from .geometry import closest_point_barycentric, face_normals_areas
 from .kernels import U_PAIRS, kelvin_stack
 from .quadrature import duffy_rule, subdivided_rule, triangle_rule
@@ -110,6 +111,11 @@ def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
     n, nf, m = len(v), len(f), layout.m
     x = layout.points
     bary, w = triangle_rule(FAR_DEGREE)
+    if far_kernel.far_pass is not None:        # compiled: ranges of points on the threads
+        size = -(-m // (4 * WORKERS))
+        _run_blocks(lambda s: far_kernel.far_pass(v, f, normals, areas, nu, x, layout.corner_copy, bary, w,
+                                                  ht, gt, s, min(m, s + size)), range(0, m, size))
+        return
     q = len(w)
     y = np.einsum("qa,fad->dqf", bary, v[f]).reshape(3, q * nf, 1)    # (3, Q, 1)
     point = np.arange(q * nf).reshape(q, 1, nf)                         # (q, 1, F): q*F + e

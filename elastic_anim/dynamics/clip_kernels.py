@@ -10,12 +10,8 @@ integrator makes ~330 such clips per contact, so this is most of a rigid contact
 
 The loops compute the same closed form as the numpy code (``FaceSet.weights``,
 ``crossing_terms``), summed face by face in another order: equal to rounding (the engine
-tests compare both on random poses). numba is optional: the extension bundles it where a
-wheel exists (Linux x64, Windows x64, macOS arm64), a plain install can leave it out, and
-``ELASTIC_ANIM_NO_JIT=1`` in the environment turns it off; the callers then keep their
-numpy path. Compiled code is cached on disk next to this file, or in numba's user cache
-folder where this folder is read-only, so only the first run on a machine compiles (about
-2 s for the three loops).
+tests compare both on random poses). Where numba is missing or turned off (``jit``) these
+are None and the callers keep their numpy path.
 
 Shapes: vertices (n,3) m in the body frame, faces (F,3) local vertex indices, area (F,3)
 m^2 area vectors, offset (F,) m^3 (centre . area), centre4 (F,4) [centroid, 1]; the sums
@@ -24,34 +20,9 @@ are [4 M (3), 3 V] (4,) about the apex on the plane (``penetration.ClippingMesh`
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-#: Set (to anything but "" or "0") to keep the numpy loops even where numba is installed.
-DISABLE_ENV = "ELASTIC_ANIM_NO_JIT"
-
-
-def _numba():
-    """The numba module, or None (not installed, or turned off by ``DISABLE_ENV``)."""
-    if os.environ.get(DISABLE_ENV, "") not in ("", "0"):
-        return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba
-
-
-def compile_kernel(function):
-    """``function`` compiled lazily (at its first call) with IEEE arithmetic (no fastmath)
-    and numpy's error model (no Python division checks), cached on disk where numba finds
-    a writable cache folder. Only where ``ENABLED``."""
-    options = {"nogil": True, "error_model": "numpy"}
-    try:
-        return _jit.njit(cache=True, **options)(function)
-    except RuntimeError:        # no writable cache folder: compile in every process
-        return _jit.njit(cache=False, **options)(function)
+from .. import jit
 
 
 def _corner_sums(out, s0, s1, s2, p0, p1, p2, d, c0, c1, c2):
@@ -154,13 +125,14 @@ def _point(rows, i):
     return rows[i, 0], rows[i, 1], rows[i, 2]
 
 
-_jit = _numba()
-ENABLED = _jit is not None
+#: The compiled loops are in use (numba installed and not turned off: ``jit``); a test sets
+#: it False to run the numpy loops instead.
+ENABLED = jit.ENABLED
 if ENABLED:
-    _point = compile_kernel(_point)
-    corner_sums = compile_kernel(_corner_sums)
-    band_sums = compile_kernel(_band_sums)
-    band_sums_batch = compile_kernel(_band_sums_batch)
-    corner_face_sums = compile_kernel(_corner_face_sums)
+    _point = jit.compile_kernel(_point)
+    corner_sums = jit.compile_kernel(_corner_sums)
+    band_sums = jit.compile_kernel(_band_sums)
+    band_sums_batch = jit.compile_kernel(_band_sums_batch)
+    corner_face_sums = jit.compile_kernel(_corner_face_sums)
 else:
     corner_sums = band_sums = band_sums_batch = corner_face_sums = None

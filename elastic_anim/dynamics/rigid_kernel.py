@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from .. import jit
 from . import clip_kernels
 
 #: Results of ``_rigid_plane``: the derivative is valid; the band must be rebuilt at this
@@ -153,11 +154,12 @@ def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touc
     return STATUS_OK
 
 
-def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point,
+def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point, touching,
                corners, data, base, radius, clearance, Y_new, F_new, err, volumes):
     """One step of size h (s) of a first-same-as-last Runge-Kutta pair (a (s,s) its stage
     coefficients, lower triangle; e (s,) its error weights) from Y (B,13), F = dY/dt there,
-    with the contact terms on (``contact.ContactEquation``): fills Y_new, F_new (its last
+    with the contact terms as ``touching`` says (1 on, as ``contact.ContactEquation`` has
+    them; an argument, not a constant, so the law is compiled once for both): fills Y_new, F_new (its last
     stage), err (B,13) and the last stage's volumes (B,). ``integrator.rk_step``'s sums, in
     one call instead of one per stage. Returns the first status that is not ``STATUS_OK``
     (the step is then left to Python), else ``STATUS_OK``."""
@@ -173,7 +175,7 @@ def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point,
                 for j in range(i):
                     acc += a[i, j] * k[j, b, c]
                 stage[b, c] = Y[b, c] + h * acc
-        status = _rigid_plane_batch(stage, K, inv_inertia, clip_normal, push_normals, point, 1,
+        status = _rigid_plane_batch(stage, K, inv_inertia, clip_normal, push_normals, point, touching,
                                     corners, data, base, radius, clearance, k[i], volumes)
         if status != STATUS_OK:
             return status
@@ -188,11 +190,11 @@ def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point,
     return STATUS_OK
 
 
-if clip_kernels.ENABLED:
-    _rigid_plane_one = clip_kernels.compile_kernel(_rigid_plane)
-    _rigid_plane_batch = clip_kernels.compile_kernel(_rigid_plane_batch)
+if jit.ENABLED:
+    _rigid_plane_one = jit.compile_kernel(_rigid_plane)
+    _rigid_plane_batch = jit.compile_kernel(_rigid_plane_batch)
     rigid_plane_batch = _rigid_plane_batch
-    fsal_step = clip_kernels.compile_kernel(_fsal_step)
+    fsal_step = jit.compile_kernel(_fsal_step)
 else:
     rigid_plane_batch = fsal_step = None
 
@@ -276,7 +278,7 @@ class CompiledPlaneLaw:
         volumes = np.empty(len(Y))
         status = fsal_step(a, e, np.ascontiguousarray(Y), np.ascontiguousarray(F), float(h),
                            self.constants, self.inv_inertia, self.clip_normal, self.push_normals,
-                           self.point, *band, self.clipper.mesh.bounding_radius, self.clearance,
+                           self.point, 1, *band, self.clipper.mesh.bounding_radius, self.clearance,
                            Y_new, F_new, err, volumes)
         if status != STATUS_OK:
             return None
@@ -326,5 +328,5 @@ def warm_up() -> None:
     out = np.empty((1, 13))
     rigid_plane_batch(y, *args, -1, *band_args, out, np.empty(1))
     from .tableaus import DOPRI5
-    fsal_step(*_coefficients(DOPRI5), y, out, 1e-4, *args, *band_args, np.empty((1, 13)),
+    fsal_step(*_coefficients(DOPRI5), y, out, 1e-4, *args, 1, *band_args, np.empty((1, 13)),
               np.empty((1, 13)), np.empty((1, 13)), np.empty(1))

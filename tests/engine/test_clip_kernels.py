@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from shapes import bumpy_blob
 
+from elastic_anim import jit
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import ContactParams, PlaneCollider, clip_kernels, simulate
 from elastic_anim.dynamics.clip_faces import DirectBand, FaceSet
@@ -17,8 +18,8 @@ from elastic_anim.dynamics.clip_tree import FaceTree, TreeBand
 def test_the_compiled_loops_are_on_where_numba_is_installed():
     """The test environment installs numba (requirements.txt): without it every other test
     here would only compare the numpy loops with themselves."""
-    if os.environ.get(clip_kernels.DISABLE_ENV, "") not in ("", "0"):
-        pytest.skip(f"{clip_kernels.DISABLE_ENV} is set")
+    if os.environ.get(jit.DISABLE_ENV, "") not in ("", "0"):
+        pytest.skip(f"{jit.DISABLE_ENV} is set")
     assert clip_kernels.ENABLED
 
 

@@ -138,8 +138,8 @@ def test_poses_the_kernel_leaves_to_python_get_the_python_law(monkeypatch):
 
 
 def test_a_bake_and_a_refit_compile_nothing_after_the_warm_up():
-    """Every compiled loop has one signature, the one ``warm_up`` gave it: a simulation, its
-    refit (lockstep batches, Python fallbacks) and a large mesh's tree band add none, so no
+    """A simulation and its refit (lockstep batches, Python fallbacks) call every compiled
+    loop with the argument types ``warm_up`` compiled it for: they add no signature, so no
     compile can land in the middle of a drag."""
     from elastic_anim.dynamics import BounceModel, initial_state, rigid_kernel, run
     from elastic_anim.refit import RefitOptions, refit, targets_from_moves
@@ -147,7 +147,8 @@ def test_a_bake_and_a_refit_compile_nothing_after_the_warm_up():
     rigid_kernel.warm_up()
     dispatchers = [clip_kernels.band_sums, clip_kernels.band_sums_batch, clip_kernels.corner_face_sums,
                    rigid_kernel.rigid_plane_batch, rigid_kernel.fsal_step]
-    assert [len(d.signatures) for d in dispatchers] == [1] * 5
+    warmed = [list(d.signatures) for d in dispatchers]     # (other tests may add their own)
+    assert all(warmed)
     v, f = icosphere(0.5, 2)
     model = BounceModel(ElasticBody(v, f, mass=1.0), [PlaneCollider()], G)
     start = initial_state([0, 0, 1.2], [1.0, 0, 0], [1, 0, 0, 0], [0, 0, 0])
@@ -156,7 +157,7 @@ def test_a_bake_and_a_refit_compile_nothing_after_the_warm_up():
     last = original.contacts[-1]
     targets = targets_from_moves(original, {("end", last.index): last.end_position + [0.01, 0.0, 0.0]})
     refit(model, start, base, [], 2.2, original, targets, RefitOptions(mode="joint"))
-    assert [len(d.signatures) for d in dispatchers] == [1] * 5
+    assert [list(d.signatures) for d in dispatchers] == warmed
 
 
 @pytest.mark.parametrize("members", [1, 3])

@@ -1,0 +1,43 @@
+"""numba, where it is installed: the engine's compiled loops (``dynamics.clip_kernels``,
+``dynamics.rigid_kernel``, ``bem.far_kernel``) are compiled with ``compile_kernel``.
+
+numba is optional. The extension bundles it where a wheel exists (Linux x64, Windows x64,
+macOS arm64); a plain install can leave it out, and ``ELASTIC_ANIM_NO_JIT=1`` in the
+environment turns it off. Where ``ENABLED`` is False the callers keep their numpy code.
+Compiled code is cached on disk next to the source files, or in numba's user cache folder
+where that is read-only, so only the first run on a machine compiles.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: Set (to anything but "" or "0") to keep the numpy loops even where numba is installed.
+DISABLE_ENV = "ELASTIC_ANIM_NO_JIT"
+
+
+def _numba():
+    """The numba module, or None (not installed, or turned off by ``DISABLE_ENV``)."""
+    if os.environ.get(DISABLE_ENV, "") not in ("", "0"):
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba
+
+
+def compile_kernel(function):
+    """``function`` compiled lazily (at its first call) with IEEE arithmetic (no fastmath)
+    and numpy's error model (no Python division checks), cached on disk where numba finds
+    a writable cache folder. Only where ``ENABLED``."""
+    options = {"nogil": True, "error_model": "numpy"}
+    try:
+        return _jit.njit(cache=True, **options)(function)
+    except RuntimeError:        # no writable cache folder: compile in every process
+        return _jit.njit(cache=False, **options)(function)
+
+
+_jit = _numba()
+#: numba is importable and not turned off.
+ENABLED = _jit is not None

@@ -1,0 +1,32 @@
+"""The compiled far pass of the BEM assembly (``bem.far_kernel``) against the numpy pass it
+replaces, on a smooth sphere (nodal tractions) and on a box (traction copies at its sharp
+edges, m != n): the same terms summed in another order, so H and G agree to rounding."""
+
+import numpy as np
+import pytest
+from shapes import voxel_surface
+
+from elastic_anim.bem import assembly, far_kernel
+from elastic_anim.bem.sharp import traction_layout
+from elastic_anim.dynamics import clip_kernels
+from elastic_anim.mesh import icosphere
+
+pytestmark = pytest.mark.skipif(not clip_kernels.ENABLED, reason="numba is not installed or turned off")
+
+
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_the_compiled_far_pass_equals_the_numpy_pass(shape, monkeypatch):
+    if shape == "sphere":
+        v, f = icosphere(0.5, 2)
+        layout = None
+    else:
+        v, f = voxel_surface([(0, 0, 0), (1, 0, 0)], 2)
+        layout = traction_layout(v, f)
+        assert layout.m > len(v)                    # copies at the sharp edges
+    f = np.asarray(f, dtype=np.int64)
+    h_fast, g_fast = assembly.assemble(v, f, 0.3, layout)
+    monkeypatch.setattr(far_kernel, "far_pass", None)
+    h_ref, g_ref = assembly.assemble(v, f, 0.3, layout)
+    assert np.abs(h_fast - h_ref).max() <= 1e-13 * np.abs(h_ref).max()
+    assert np.abs(g_fast - g_ref).max() <= 1e-13 * np.abs(g_ref).max()
+    assert np.abs(h_ref).max() > 0.0 and np.abs(g_ref).max() > 0.0
