@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from .. import jit
+from .. import rotation as rot
 from . import clip_kernels
 
 #: Results of ``_rigid_plane``: the derivative is valid; the band must be rebuilt at this
@@ -33,11 +34,13 @@ STATUS_OK, STATUS_REBUILD, STATUS_PYTHON = 0, 1, 2
 
 
 def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
-                 corners, data, base, radius, clearance, out):
+                 corners, data, base, vertices, radius, clearance, out):
     """Fill out (13,) with dY/dt at y; returns (status, V m^3). ``touching``: 1 contact
     terms on, 0 off, -1 where V > 0. The band: corners (F,3,3) m and data (F,8) of its faces
     (``FaceTree.face_data``' layout) and base (16,) the whole-face sums of the faces deeper
-    than it (``TreeBand.base``; zeros for a ``DirectBand``). ``radius`` (m): nothing is
+    than it (``TreeBand.base``; zeros for a ``DirectBand``) and vertices (k,3) m its vertices
+    (a ``DirectBand``'s: the lowest of them is the body's lowest while the clearance is
+    positive; none for a ``TreeBand``). ``radius`` (m): nothing is
     inside above it. ``clearance`` (6 + 2T,) [h_ref m, nb_ref (3), margin m, R m, then for a
     fine band T turns and T clearances (m); T = 0 for the bound margin - |dh| - R |dn|]
     (``LocalClip._clearance``, ``TreeBand.moved``)."""
@@ -66,6 +69,7 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
         nb[j] = clip_normal[0] * r[0, j] + clip_normal[1] * r[1, j] + clip_normal[2] * r[2, j]
     volume = 0.0
     cx = cy = cz = 0.0
+    clear = -np.inf
     if h < radius:
         d0, d1, d2 = nb[0] - clearance[1], nb[1] - clearance[2], nb[2] - clearance[3]
         dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
@@ -97,7 +101,19 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
             cz = x2 - h * clip_normal[2] + (r[2, 0] * m0 + r[2, 1] * m1 + r[2, 2] * m2)
     on = volume > 0.0 if touching < 0 else touching == 1
     if on and volume <= 0.0:
-        return STATUS_PYTHON, 0.0
+        # Nothing inside, the terms on: they act at the lowest vertex (the limit of the
+        # centroid as V -> 0), the band's lowest when no vertex left out can be lower.
+        best, low = -1, np.inf
+        for i in range(vertices.shape[0]):
+            s = vertices[i, 0] * nb[0] + vertices[i, 1] * nb[1] + vertices[i, 2] * nb[2] + h
+            if s < low:
+                best, low = i, s
+        if best < 0 or not low < clear:
+            return STATUS_PYTHON, 0.0
+        p0, p1, p2 = vertices[best, 0], vertices[best, 1], vertices[best, 2]
+        cx = x0 + (r[0, 0] * p0 + r[0, 1] * p1 + r[0, 2] * p2)
+        cy = x1 + (r[1, 0] * p0 + r[1, 1] * p1 + r[1, 2] * p2)
+        cz = x2 + (r[2, 0] * p0 + r[2, 1] * p1 + r[2, 2] * p2)
     n0, n1, n2 = push_normal[0], push_normal[1], push_normal[2]
     normal = k[0] * volume
     fx, fy, fz = normal * n0, normal * n1, normal * n2
@@ -120,7 +136,7 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
             relaxed = k[3] * speed / (k[4] + turn)
             grip = min(k[2] * max(normal, 0.0), relaxed)
             fx, fy, fz = fx - grip * ux, fy - grip * uy, fz - grip * uz
-    if volume > 0.0:
+    if volume > 0.0 or on:
         tx, ty, tz = ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx
     else:
         tx = ty = tz = 0.0
@@ -137,7 +153,7 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
 
 
 def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touching,
-                       corners, data, base, radius, clearance, out, volumes):
+                       corners, data, base, vertices, radius, clearance, out, volumes):
     """``_rigid_plane`` for B members Y (B,13) with constants K (B,9) and push normals (B,3):
     out (B,13), volumes (B,) m^3; the contact terms switch for every member as member 0's
     do (``touching`` -1: where member 0's V > 0). Returns the first status that is not
@@ -145,7 +161,7 @@ def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touc
     flag = touching
     for b in range(Y.shape[0]):
         status, volume = _rigid_plane_one(Y[b], K[b], inv_inertia, clip_normal, push_normals[b], point,
-                                          flag, corners, data, base, radius, clearance, out[b])
+                                          flag, corners, data, base, vertices, radius, clearance, out[b])
         if status != STATUS_OK:
             return status
         volumes[b] = volume
@@ -155,7 +171,7 @@ def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touc
 
 
 def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point, touching,
-               corners, data, base, radius, clearance, Y_new, F_new, err, volumes):
+               corners, data, base, vertices, radius, clearance, Y_new, F_new, err, volumes):
     """One step of size h (s) of a first-same-as-last Runge-Kutta pair (a (s,s) its stage
     coefficients, lower triangle; e (s,) its error weights) from Y (B,13), F = dY/dt there,
     with the contact terms as ``touching`` says (1 on, as ``contact.ContactEquation`` has
@@ -176,7 +192,7 @@ def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point, 
                     acc += a[i, j] * k[j, b, c]
                 stage[b, c] = Y[b, c] + h * acc
         status = _rigid_plane_batch(stage, K, inv_inertia, clip_normal, push_normals, point, touching,
-                                    corners, data, base, radius, clearance, k[i], volumes)
+                                    corners, data, base, vertices, radius, clearance, k[i], volumes)
         if status != STATUS_OK:
             return status
     for b in range(count):
@@ -240,12 +256,12 @@ class CompiledPlaneLaw:
             if hasattr(c.band, "base"):             # a TreeClip's TreeBand
                 b = c.band
                 self.clearance = np.array([b.h_ref, *b.nb_ref, b.margin, c.tree.radius])
-                self.arrays = (b.corners, b.data, b.base)
+                self.arrays = (b.corners, b.data, b.base, NO_VERTICES)
             else:                                   # a LocalClip's DirectBand
                 fine = [*c.turns, *c.clear] if c.fine else []
                 self.clearance = np.array([c.h_ref, *c.nb_ref, c.margin, c.mesh.bounding_radius, *fine],
                                           dtype=np.float64)
-                self.arrays = (*c.band.corner_data, NO_BASE)
+                self.arrays = (*c.band.corner_data, NO_BASE, c.band.vertices)
             self._band_id = c.rebuilds
         return self.arrays
 
@@ -270,20 +286,27 @@ class CompiledPlaneLaw:
         """``integrator.rk_step`` of a first-same-as-last ``tableau`` with one error estimate,
         the contact terms on, in one compiled call: (Y_new, F_new, [err]), or None where a
         stage needs the Python law (the step is then taken by ``rk_step``)."""
-        band = self._band()
-        if band is None:
-            return None
         a, e = _coefficients(tableau)
         Y_new, F_new, err = np.empty(Y.shape), np.empty(Y.shape), np.empty(Y.shape)
         volumes = np.empty(len(Y))
-        status = fsal_step(a, e, np.ascontiguousarray(Y), np.ascontiguousarray(F), float(h),
-                           self.constants, self.inv_inertia, self.clip_normal, self.push_normals,
-                           self.point, 1, *band, self.clipper.mesh.bounding_radius, self.clearance,
-                           Y_new, F_new, err, volumes)
-        if status != STATUS_OK:
-            return None
-        self.law.volume = volumes
-        return Y_new, F_new, [err]
+        for attempt in range(2):
+            band = self._band()
+            if band is None:
+                return None
+            status = fsal_step(a, e, np.ascontiguousarray(Y), np.ascontiguousarray(F), float(h),
+                               self.constants, self.inv_inertia, self.clip_normal, self.push_normals,
+                               self.point, 1, *band, self.clipper.mesh.bounding_radius, self.clearance,
+                               Y_new, F_new, err, volumes)
+            if status == STATUS_OK:
+                self.law.volume = volumes
+                return Y_new, F_new, [err]
+            if status != STATUS_REBUILD or len(Y) > 1 or not hasattr(self.clipper, "_build") or attempt:
+                return None
+            # A stage left the band: rebuild it at the step's start (a band is exact at any
+            # pose within its clearance) and take the step again.
+            q = Y[0, 6:10] / np.sqrt(Y[0, 6:10] @ Y[0, 6:10])
+            self.clipper._build(rot.to_matrix(q.tolist()), Y[0, 0:3])
+        return None
 
 
 _TABLES = {}
@@ -302,6 +325,8 @@ def _coefficients(tableau):
 
 #: The whole-face sums below a ``DirectBand``: none (it holds every face that may be inside).
 NO_BASE = np.zeros(16)
+#: A ``TreeBand``'s vertices for the lowest-vertex search: none (its tree walk answers).
+NO_VERTICES = np.zeros((0, 3))
 _warm = [False]
 
 
@@ -324,7 +349,7 @@ def warm_up() -> None:
     y = np.array([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
     constants = np.array([[1e4, 1.0, 0.5, 10.0, 1.0, 0.0, 0.0, 0.0, -9.81]])
     args = (constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3))
-    band_args = (face_corners, data, NO_BASE, 1.0, np.array([0.1, *nb, 0.5, 1.0]))
+    band_args = (face_corners, data, NO_BASE, band.vertices, 1.0, np.array([0.1, *nb, 0.5, 1.0]))
     out = np.empty((1, 13))
     rigid_plane_batch(y, *args, -1, *band_args, out, np.empty(1))
     from .tableaus import DOPRI5

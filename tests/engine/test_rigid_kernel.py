@@ -76,7 +76,7 @@ def test_the_compiled_law_equals_the_python_laws(monkeypatch, case, tree):
     compiled = law.compiled
     assert isinstance(compiled, CompiledPlaneLaw)
     assert isinstance(law.clippers[0], penetration.TreeClip if tree else penetration.LocalClip)
-    checked = 0
+    checked = empty_on = 0
     for y in states:
         for touching in (True, None):
             law.compiled = None             # the Python law first: it rebuilds the band here
@@ -90,7 +90,11 @@ def test_the_compiled_law_equals_the_python_laws(monkeypatch, case, tree):
             np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-12 * np.abs(slow).max())
             np.testing.assert_allclose(law.volume, slow_volume, rtol=1e-12, atol=1e-18)
             checked += 1
+            empty_on += touching is True and slow_volume[0] == 0.0
     assert checked > 20
+    # the contact's first state: on, nothing inside yet (the terms act at the lowest vertex;
+    # a large mesh's tree band leaves that to Python)
+    assert empty_on >= (0 if tree else 1)
 
 
 def test_a_batch_of_members_equals_the_numpy_batch_law(monkeypatch):
