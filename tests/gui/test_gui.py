@@ -326,7 +326,10 @@ def test_status_bar_shows_the_progress_of_a_long_bake(window):
         w.screenshot(name, crop=bar)
         if w.pixels_differ("status_bar_idle", name) >= MIN_STATUS_PIXELS:
             shown.append((name, s["progress"][0]))
-        if len(shown) >= 2 and w.pixels_differ(shown[0][0], shown[-1][0]) >= MIN_STATUS_PIXELS:
+        # until the text changed and the fraction rose (one stage of the bake, the BEM
+        # precompute, holds the fraction while its text moves on)
+        if (len(shown) >= 2 and w.pixels_differ(shown[0][0], shown[-1][0]) >= MIN_STATUS_PIXELS
+                and shown[-1][1]["fraction"] > shown[0][1]["fraction"]):
             break
         time.sleep(0.3)
     w.screenshot("modal_bake_status_bar")
