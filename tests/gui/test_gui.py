@@ -306,7 +306,9 @@ def test_status_bar_shows_the_progress_of_a_long_bake(window):
     the status bar (pixels of screenshots, which lag the state by a redraw) shows a text that
     is not there at rest and that changes as the bake goes on."""
     w = window
-    w.command("scene", subdivisions=5, deform=True)
+    # 400 frames: long enough that the bake's stepped phases outlast several screenshots (at 96
+    # frames the compiled contact loops finish the rigid phase between two of them)
+    w.command("scene", subdivisions=5, deform=True, frame_end=400)
     w.command("view")
     w.xdo("mousemove", 600, 500)
     s = w.fresh_state()
