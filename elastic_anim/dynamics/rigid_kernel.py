@@ -11,8 +11,9 @@ term as ``rigid_one`` (``tests/engine/test_rigid_kernel.py`` holds the two equal
 
 It leaves to the Python law what changes the band or needs the whole mesh: a pose beyond the
 band's clearance (``STATUS_REBUILD``: the Python clip rebuilds the band there) and a contact
-forced on with nothing inside (``STATUS_PYTHON``: the centroid is then the lowest vertex).
-A batch (the refit's lockstep members) is one call too, member by member.
+forced on with nothing inside whose lowest vertex the band cannot vouch for (``STATUS_PYTHON``;
+a ``TreeBand`` never can). A batch (the refit's lockstep members) is one call too, member by
+member, and ``_fsal_step`` takes a whole DOPRI5 step in one call.
 
 Shapes: y (13,) [x m, v m/s, q w,x,y,z, L kg m^2/s]; constants (9,) [kappa N/m^3, R N s/m,
 mu, relax 1/s, 1/m 1/kg, air drag 1/s, g (3) m/s^2]; the band's arrays as ``DirectBand``'s.
