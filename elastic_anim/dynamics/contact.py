@@ -24,6 +24,15 @@ import numpy as np
 
 from .. import rotation as rot
 from ..errors import SimulationError
+from .contact_kernel import (
+    PENETRATED,
+    STOP_CHUNK,
+    STOP_END,
+    STOP_END_TIME,
+    STOP_SUNK,
+    TAKEN,
+    ContactSteps,
+)
 from .force import PAPER_STATE, contact_force
 from .integrator import (
     NONFINITE_FACTOR,
@@ -145,10 +154,35 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         run.ts.append(t), run.ys.append(Y[0]), run.fs.append(F[0])
     penetrated = False
     deadline = Deadline(model.time_limit)
-    for n_step in range(MAX_STEPS_PER_CONTACT):
+    # Runs of plain steps as one compiled call (``contact_kernel``); Python takes the rest.
+    plain = None if rigid is None else ContactSteps.of(compiled, TABLEAU, tol)
+    n_step = 0
+    while True:
+        if n_step >= MAX_STEPS_PER_CONTACT:
+            raise SimulationError(
+                f"contact {index} needed more than {MAX_STEPS_PER_CONTACT} steps; the contact is "
+                f"too stiff for the mass (lower kappa or raise the mass)")
         deadline.check(f"contact {index}", n_step)
         if t >= t_end:
             break
+        if plain is not None:
+            clock = np.array([t, h, run.t_needed, run.first_step, run.peak_volume, penetrated, 0.0, 0.0])
+            done = plain.run(Y, F, clock, t_end, h_max, MAX_STEPS_PER_CONTACT - n_step)
+            if done is not None:
+                stop, Y, F, ts, ys, fs = done
+                t, h, run.t_needed, run.first_step, run.peak_volume = (float(v) for v in clock[:5])
+                penetrated = bool(clock[PENETRATED])
+                taken = int(clock[TAKEN])
+                on.evaluations += (TABLEAU.stages - 1) * taken
+                if record and len(ts):
+                    run.ts.extend(ts.tolist()), run.ys.extend(ys), run.fs.extend(fs)
+                deadline.check_clock(f"contact {index}")
+                if stop in (STOP_CHUNK, STOP_END_TIME):
+                    n_step += taken
+                    continue
+                # the step that stopped it (ended, sunk, or for the Python law) is taken below
+                n_step += taken - (stop in (STOP_END, STOP_SUNK))
+        n_step += 1
         run.t_needed = max(run.t_needed, t + min(h, h_max))
         h = min(h, t_end - t, h_max)
         step = None if compiled is None else compiled.step(TABLEAU, Y, F, h)
@@ -186,10 +220,6 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
             run.ts.append(t_new), run.ys.append(Y_new[0]), run.fs.append(F_new[0])
         t, Y, F = t_new, Y_new, F_new
         h *= grow_factor(en, TABLEAU.exponent)
-    else:
-        raise SimulationError(
-            f"contact {index} needed more than {MAX_STEPS_PER_CONTACT} steps; the contact is "
-            f"too stiff for the mass (lower kappa or raise the mass)")
     run.t, run.Y, run.F = t, Y, F
     run.first_step = run.first_step or h
     run.rhs, run.lowest = rhs, lowest

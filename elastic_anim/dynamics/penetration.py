@@ -248,7 +248,8 @@ class LocalClip:
     def _clearance(self, h: float, nb: np.ndarray) -> float:
         """Lower bound (m) on the height above the plane of every vertex left out of the
         band, at the pose (h m, nb (3,)): margin - |dh| - R |dn| on a small mesh, else from
-        ``_clearances`` (-inf when the pose turned beyond ``turns``)."""
+        ``_clearances`` (-inf when the pose turned beyond ``turns``; there only sinking
+        counts: rising lifts every vertex)."""
         dn = nb - self.nb_ref
         dn = float(np.sqrt(dn @ dn))
         if not self.fine:
@@ -256,7 +257,7 @@ class LocalClip:
         k = int(np.searchsorted(self.turns, dn, side="left"))
         if k >= len(self.turns):
             return -np.inf
-        return float(self.clear[k]) - abs(h - self.h_ref)
+        return float(self.clear[k]) - max(0.0, self.h_ref - h)
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane

@@ -34,6 +34,21 @@ from . import clip_kernels
 STATUS_OK, STATUS_REBUILD, STATUS_PYTHON = 0, 1, 2
 
 
+def _band_clearance(h, b0, b1, b2, clearance):
+    """Lower bound (m) on the height above the plane of every vertex left out of the band
+    at the pose (h m, body-frame plane normal (b0, b1, b2)), -inf beyond the band's turns
+    (``LocalClip._clearance``, ``TreeBand.moved``; ``clearance`` as ``_rigid_plane``'s)."""
+    d0, d1, d2 = b0 - clearance[1], b1 - clearance[2], b2 - clearance[3]
+    dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    turns = (clearance.shape[0] - 6) // 2
+    if turns == 0:
+        return clearance[4] - (abs(h - clearance[0]) + clearance[5] * dn)
+    for t in range(turns):
+        if dn <= clearance[6 + t]:
+            return clearance[6 + turns + t] - max(0.0, clearance[0] - h)
+    return -np.inf
+
+
 def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
                  corners, data, base, vertices, radius, clearance, out):
     """Fill out (13,) with dY/dt at y; returns (status, V m^3). ``touching``: 1 contact
@@ -70,19 +85,9 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
         nb[j] = clip_normal[0] * r[0, j] + clip_normal[1] * r[1, j] + clip_normal[2] * r[2, j]
     volume = 0.0
     cx = cy = cz = 0.0
-    clear = -np.inf
+    # (also above the radius: a contact forced on there acts at the band's lowest vertex)
+    clear = band_clearance(h, nb[0], nb[1], nb[2], clearance)
     if h < radius:
-        d0, d1, d2 = nb[0] - clearance[1], nb[1] - clearance[2], nb[2] - clearance[3]
-        dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        turns = (clearance.shape[0] - 6) // 2
-        if turns == 0:
-            clear = clearance[4] - (abs(h - clearance[0]) + clearance[5] * dn)
-        else:
-            clear = -np.inf
-            for t in range(turns):
-                if dn <= clearance[6 + t]:
-                    clear = clearance[6 + turns + t] - abs(h - clearance[0])
-                    break
         if clear <= 0.0:
             return STATUS_REBUILD, 0.0
         sums = np.empty(4)
@@ -208,11 +213,13 @@ def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point, 
 
 
 if jit.ENABLED:
+    band_clearance = jit.compile_kernel(_band_clearance)
     _rigid_plane_one = jit.compile_kernel(_rigid_plane)
     _rigid_plane_batch = jit.compile_kernel(_rigid_plane_batch)
     rigid_plane_batch = _rigid_plane_batch
     fsal_step = jit.compile_kernel(_fsal_step)
 else:
+    band_clearance = _band_clearance
     rigid_plane_batch = fsal_step = None
 
 
@@ -287,7 +294,7 @@ class CompiledPlaneLaw:
         """``integrator.rk_step`` of a first-same-as-last ``tableau`` with one error estimate,
         the contact terms on, in one compiled call: (Y_new, F_new, [err]), or None where a
         stage needs the Python law (the step is then taken by ``rk_step``)."""
-        a, e = _coefficients(tableau)
+        a, e = coefficients(tableau)
         Y_new, F_new, err = np.empty(Y.shape), np.empty(Y.shape), np.empty(Y.shape)
         volumes = np.empty(len(Y))
         for attempt in range(2):
@@ -313,7 +320,7 @@ class CompiledPlaneLaw:
 _TABLES = {}
 
 
-def _coefficients(tableau):
+def coefficients(tableau):
     """(a (s,s) lower-triangular stage coefficients, e (s,) error weights) of a tableau."""
     if tableau.name not in _TABLES:
         s = tableau.stages
@@ -328,6 +335,7 @@ def _coefficients(tableau):
 NO_BASE = np.zeros(16)
 #: A ``TreeBand``'s vertices for the lowest-vertex search: none (its tree walk answers).
 NO_VERTICES = np.zeros((0, 3))
+#: [done, then the sample arguments it used (``sample_arguments``)].
 _warm = [False]
 
 
@@ -354,5 +362,14 @@ def warm_up() -> None:
     out = np.empty((1, 13))
     rigid_plane_batch(y, *args, -1, *band_args, out, np.empty(1))
     from .tableaus import DOPRI5
-    fsal_step(*_coefficients(DOPRI5), y, out, 1e-4, *args, 1, *band_args, np.empty((1, 13)),
+    fsal_step(*coefficients(DOPRI5), y, out, 1e-4, *args, 1, *band_args, np.empty((1, 13)),
               np.empty((1, 13)), np.empty((1, 13)), np.empty(1))
+    _warm[1:] = [(coefficients(DOPRI5), args, band_args, y, out)]
+
+
+def sample_arguments():
+    """The arguments ``warm_up`` called the loops with (after it ran; None without numba):
+    (tableau coefficients (a, e), the law's args, the band's args, y (1,13), dY/dt (1,13)),
+    for the loops built on these (``contact_kernel.warm_up``)."""
+    warm_up()
+    return _warm[1] if len(_warm) > 1 else None

@@ -124,6 +124,11 @@ class Deadline:
     def check(self, what: str, n_step: int):
         """Raise SimulationError once the budget is spent (reads the clock every
         ``DEADLINE_STRIDE`` calls only)."""
-        if n_step % DEADLINE_STRIDE == DEADLINE_STRIDE - 1 and time.perf_counter() > self.at:
+        if n_step % DEADLINE_STRIDE == DEADLINE_STRIDE - 1:
+            self.check_clock(what)
+
+    def check_clock(self, what: str):
+        """Raise SimulationError if the budget is spent (reads the clock now)."""
+        if time.perf_counter() > self.at:
             raise SimulationError(f"{what} took longer than {self.limit:g} s; the contact is "
                                   f"too stiff for the mass or the range too long")

@@ -297,6 +297,31 @@ def test_direct_band_of_a_large_mesh_rebuilds_by_its_vertex_clearances(bumpy):
     assert band.rebuilds > 1
 
 
+def test_a_fine_bands_clearance_bounds_every_vertex_left_out(bumpy):
+    """``LocalClip._clearance`` of a 20480-face band against the true heights of the
+    vertices it left out, at poses around its reference pose: sunk, lifted well beyond
+    the margin (rising only lifts vertices, so it counts one way) and turned."""
+    mesh = direct_mesh(bumpy)
+    plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])
+    r0, x0 = rolling_poses(bumpy, plane)[20]
+    band = mesh.local(r0, x0, plane, 0.02)
+    assert band.fine and band.rebuilds == 1
+    inside = {tuple(v) for v in band.vertices}
+    out = np.array([v for v in bumpy.local_vertices if tuple(v) not in inside])
+    rng = np.random.default_rng(4)
+    lifted = 0
+    for k in range(300):
+        turn = rot.from_rotation_vector(rng.normal(size=3) * 0.004 * (k % 10))
+        r = r0 @ rot.to_matrix(turn)
+        x = x0 + plane.normal * rng.uniform(-0.05, 0.3)
+        h, nb = float((x - plane.point) @ plane.normal), plane.normal @ r
+        bound = band._clearance(h, nb)
+        assert bound <= float((out @ nb).min()) + h + 1e-12
+        # lifted beyond the margin, the band still holds (|dh| would have rebuilt it)
+        lifted += h - band.h_ref > band.margin and bound > 0.0
+    assert lifted > 20
+
+
 def test_prepared_meshes_are_shared_by_content_and_private():
     """A second ClippingMesh of the same arrays' content reuses the prepared data (a rebake
     with new constants); changing the caller's arrays afterwards changes no clip."""

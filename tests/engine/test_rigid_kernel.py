@@ -145,12 +145,12 @@ def test_a_bake_and_a_refit_compile_nothing_after_the_warm_up():
     """A simulation and its refit (lockstep batches, Python fallbacks) call every compiled
     loop with the argument types ``warm_up`` compiled it for: they add no signature, so no
     compile can land in the middle of a drag."""
-    from elastic_anim.dynamics import BounceModel, initial_state, rigid_kernel, run
+    from elastic_anim.dynamics import BounceModel, contact_kernel, initial_state, rigid_kernel, run
     from elastic_anim.refit import RefitOptions, refit, targets_from_moves
 
-    rigid_kernel.warm_up()
+    contact_kernel.warm_up()
     dispatchers = [clip_kernels.band_sums, clip_kernels.band_sums_batch, clip_kernels.corner_face_sums,
-                   rigid_kernel.rigid_plane_batch, rigid_kernel.fsal_step]
+                   rigid_kernel.rigid_plane_batch, rigid_kernel.fsal_step, contact_kernel.advance_kernel]
     warmed = [list(d.signatures) for d in dispatchers]     # (other tests may add their own)
     assert all(warmed)
     v, f = icosphere(0.5, 2)
