@@ -27,11 +27,14 @@ def _numba():
     return numba
 
 
-def compile_kernel(function):
+def compile_kernel(function, inline: bool = False):
     """``function`` compiled lazily (at its first call) with IEEE arithmetic (no fastmath)
     and numpy's error model (no Python division checks), cached on disk where numba finds
-    a writable cache folder. Only where ``ENABLED``."""
+    a writable cache folder. ``inline``: a small helper written into each compiled caller
+    (its arrays then stay in registers there). Only where ``ENABLED``."""
     options = {"nogil": True, "error_model": "numpy"}
+    if inline:
+        options["inline"] = "always"
     try:
         return _jit.njit(cache=True, **options)(function)
     except RuntimeError:        # no writable cache folder: compile in every process

@@ -89,10 +89,15 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
     ht = np.zeros((3 * n, 3 * m))
     gt = np.zeros((3 * m, 3 * m))
     _far_pass(v, f, normals, areas, nu, layout, ht, gt)
-    rows, gcols, hcols, gvals, hvals = _correction_terms(v, f, normals, areas, nu, layout)
-    # added in place (a bincount would build and add a second dense matrix of each)
-    np.add.at(gt.reshape(-1), gcols * (3 * m) + rows, gvals)
-    np.add.at(ht.reshape(-1), hcols * (3 * m) + rows, hvals)
+    if far_kernel.pair_pass is not None:       # compiled: each rule's pairs added in place
+        for node, face, bary, w, (gs, hs) in _correction_rules(v, f, layout):
+            far_kernel.pair_pass(v, f, normals, areas, nu, layout.points, layout.corner_copy,
+                                 node, face, bary, w, gs, hs, ht, gt)
+    else:
+        rows, gcols, hcols, gvals, hvals = _correction_terms(v, f, normals, areas, nu, layout)
+        # added in place (a bincount would build and add a second dense matrix of each)
+        np.add.at(gt.reshape(-1), gcols * (3 * m) + rows, gvals)
+        np.add.at(ht.reshape(-1), hcols * (3 * m) + rows, hvals)
     _rigid_body_diagonal(ht, f, layout)
     return ht.T, gt.T
 
@@ -111,10 +116,11 @@ def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
     n, nf, m = len(v), len(f), layout.m
     x = layout.points
     bary, w = triangle_rule(FAR_DEGREE)
-    if far_kernel.far_pass is not None:        # compiled: ranges of points on the threads
-        size = -(-m // (4 * WORKERS))
-        _run_blocks(lambda s: far_kernel.far_pass(v, f, normals, areas, nu, x, layout.corner_copy, bary, w,
-                                                  ht, gt, s, min(m, s + size)), range(0, m, size))
+    if far_kernel.far_pass is not None:
+        # compiled: on one thread. Its time is the updates of H and G's rows (each entry
+        # about six times): two threads each took twice as long here (0.40 s against 0.22 s
+        # at 800 nodes on this project's 2-core machine), so the pass runs alone.
+        far_kernel.far_pass(v, f, normals, areas, nu, x, layout.corner_copy, bary, w, ht, gt, 0, m)
         return
     q = len(w)
     y = np.einsum("qa,fad->dqf", bary, v[f]).reshape(3, q * nf, 1)    # (3, Q, 1)
@@ -281,10 +287,11 @@ def _offnode_rule(c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return bary, np.concatenate(w), bary - b
 
 
-def _correction_terms(v, f, normals, areas, nu, layout):
-    """Near, touching and own-face corrections: accurate rule minus the far rule already added."""
+def _correction_rules(v, f, layout):
+    """The near, touching and own-face corrections (accurate rule minus the far rule already
+    added), as (point (P,), face (P,), bary (q,3), signed weights (q,), (G shapes, H shapes)
+    (q,3) each) per rule."""
     fb, fw = triangle_rule(FAR_DEGREE)
-    parts = []
     node, face, cls = near_pairs(v, f, layout)
     for c, (_, level, degree) in enumerate(NEAR_CLASSES):
         sel = cls == c
@@ -292,26 +299,27 @@ def _correction_terms(v, f, normals, areas, nu, layout):
             continue
         sb, sw = subdivided_rule(level, degree)
         bary = np.concatenate([sb, fb])
-        w = np.concatenate([sw, -fw])
-        parts.append(_pair_terms(v, f, normals, areas, nu, layout, node[sel], face[sel], bary, w))
+        yield node[sel], face[sel], bary, np.concatenate([sw, -fw]), (bary, bary)
     db, dw = duffy_rule(DUFFY_ORDER)
     allf = np.arange(len(f))
     for a in range(3):
         perm = [(j - a) % 3 for j in range(3)]
         bary = np.concatenate([db[:, perm], fb])
-        w = np.concatenate([dw, -fw])
         nodal = layout.face[f[:, a]] < 0          # the vertex is its own collocation point
-        parts.append(_pair_terms(v, f, normals, areas, nu, layout, f[nodal, a], allf[nodal],
-                                 bary, w))
+        yield f[nodal, a], allf[nodal], bary, np.concatenate([dw, -fw]), (bary, bary)
     for c in range(3):
         src = np.flatnonzero(layout.corner == c)
         if len(src) == 0:
             continue
         ob, ow, oh = _offnode_rule(c)
         bary = np.concatenate([ob, fb])
-        shapes = (bary, np.concatenate([oh, fb]))
-        parts.append(_pair_terms(v, f, normals, areas, nu, layout, src, layout.face[src], bary,
-                                 np.concatenate([ow, -fw]), shapes))
+        yield src, layout.face[src], bary, np.concatenate([ow, -fw]), (bary, np.concatenate([oh, fb]))
+
+
+def _correction_terms(v, f, normals, areas, nu, layout):
+    """``_correction_rules``' terms as rows, G cols, H cols, G and H values (numpy)."""
+    parts = [_pair_terms(v, f, normals, areas, nu, layout, node, face, bary, w, shapes)
+             for node, face, bary, w, shapes in _correction_rules(v, f, layout)]
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
 
 

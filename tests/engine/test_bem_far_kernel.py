@@ -1,6 +1,7 @@
-"""The compiled far pass of the BEM assembly (``bem.far_kernel``) against the numpy pass it
-replaces, on a smooth sphere (nodal tractions) and on a box (traction copies at its sharp
-edges, m != n): the same terms summed in another order, so H and G agree to rounding."""
+"""The compiled passes of the BEM assembly (``bem.far_kernel``: the far rule, and the near,
+touching and own-face corrections) against the numpy passes they replace, on a smooth sphere
+(nodal tractions) and on a box (traction copies at its sharp edges, m != n): the same terms
+summed in another order, so H and G agree to rounding."""
 
 import numpy as np
 import pytest
@@ -14,8 +15,9 @@ from elastic_anim.mesh import icosphere
 pytestmark = pytest.mark.skipif(not clip_kernels.ENABLED, reason="numba is not installed or turned off")
 
 
+@pytest.mark.parametrize("passes", [("far_pass",), ("pair_pass",), ("far_pass", "pair_pass")])
 @pytest.mark.parametrize("shape", ["sphere", "box"])
-def test_the_compiled_far_pass_equals_the_numpy_pass(shape, monkeypatch):
+def test_the_compiled_passes_equal_the_numpy_passes(shape, passes, monkeypatch):
     if shape == "sphere":
         v, f = icosphere(0.5, 2)
         layout = None
@@ -25,7 +27,8 @@ def test_the_compiled_far_pass_equals_the_numpy_pass(shape, monkeypatch):
         assert layout.m > len(v)                    # copies at the sharp edges
     f = np.asarray(f, dtype=np.int64)
     h_fast, g_fast = assembly.assemble(v, f, 0.3, layout)
-    monkeypatch.setattr(far_kernel, "far_pass", None)
+    for name in passes:
+        monkeypatch.setattr(far_kernel, name, None)
     h_ref, g_ref = assembly.assemble(v, f, 0.3, layout)
     assert np.abs(h_fast - h_ref).max() <= 1e-13 * np.abs(h_ref).max()
     assert np.abs(g_fast - g_ref).max() <= 1e-13 * np.abs(g_ref).max()
