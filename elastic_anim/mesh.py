@@ -10,6 +10,9 @@ closed physics proxy of a mesh that is not a closed solid itself.
 
 from __future__ import annotations
 
+import collections
+import hashlib
+
 import numpy as np
 
 from .errors import MeshError, ParameterError
@@ -204,6 +207,36 @@ def mass_properties(vertices: np.ndarray, faces: np.ndarray) -> tuple[float, np.
     return float(volume), centre + origin, cov
 
 
+#: The checked solids of the last few meshes, by content (``_solid``): a rebake or a refit
+#: builds the body of the same mesh again (the check and the mass properties: ~20 ms at
+#: 10242 vertices, the hash ~1 ms).
+_SOLIDS: collections.OrderedDict = collections.OrderedDict()
+SOLID_CACHE_SIZE = 8
+
+
+def _solid(vertices, faces):
+    """``validate_mesh`` and ``mass_properties`` of a mesh: (vertices (n,3), faces (F,3),
+    volume m^3, centre of mass (3,) m, second moment (3,3)), new arrays on every call;
+    kept by content for float64 / integer arrays (anything else is checked every time)."""
+    key = None
+    if (isinstance(vertices, np.ndarray) and isinstance(faces, np.ndarray)
+            and vertices.dtype == np.float64 and faces.dtype.kind in "iu"):
+        digest = hashlib.blake2b(np.ascontiguousarray(vertices).tobytes(), digest_size=16)
+        digest.update(np.ascontiguousarray(faces).tobytes())
+        key = (vertices.shape, faces.shape, faces.dtype.str, digest.digest())
+    hit = _SOLIDS.get(key) if key is not None else None
+    if hit is None:
+        v, f = validate_mesh(vertices, faces)
+        hit = (v, f, *mass_properties(v, f))
+        if key is not None:
+            _SOLIDS[key] = tuple(x.copy() if isinstance(x, np.ndarray) else x for x in hit)
+            while len(_SOLIDS) > SOLID_CACHE_SIZE:
+                _SOLIDS.popitem(last=False)
+        return hit
+    _SOLIDS.move_to_end(key)
+    return tuple(x.copy() if isinstance(x, np.ndarray) else x for x in hit)
+
+
 class ElasticBody:
     """A closed mesh as a rigid body of uniform density.
 
@@ -220,8 +253,7 @@ class ElasticBody:
     """
 
     def __init__(self, vertices, faces, mass: float | None = None, density: float | None = None):
-        self.vertices, self.faces = validate_mesh(vertices, faces)
-        self.volume, self.center_of_mass, second_moment = mass_properties(self.vertices, self.faces)
+        self.vertices, self.faces, self.volume, self.center_of_mass, second_moment = _solid(vertices, faces)
         if (mass is None) == (density is None):
             raise ParameterError("mass", "give exactly one of mass (kg) or density (kg/m^3)")
         if mass is not None:

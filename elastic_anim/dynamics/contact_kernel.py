@@ -28,6 +28,7 @@ import numpy as np
 from .. import jit
 from . import rigid_kernel
 from .integrator import ERROR_FLOOR, MAX_FACTOR, MIN_FACTOR, NONFINITE_FACTOR, SAFETY
+from .penetration import LocalClip
 
 STOP_END_TIME, STOP_CHUNK, STOP_END, STOP_SUNK, STOP_STEP = 0, 1, 2, 3, 4
 #: Accepted steps per call at most: the record's buffers (then Python checks the clock).
@@ -172,7 +173,6 @@ class ContactSteps:
 
     @staticmethod
     def of(compiled, tableau, tol: np.ndarray):
-        from .penetration import LocalClip
         if (advance_kernel is None or compiled is None or type(compiled.clipper) is not LocalClip
                 or not tableau.fsal or len(tableau.errors) != 1 or np.shape(tol) != (13,)):
             return None

@@ -194,7 +194,9 @@ class LocalClip:
     def __init__(self, mesh: ClippingMesh, plane: PlaneCollider, margin: float, rotation, position):
         self.mesh = mesh
         self.plane = plane
-        self.margin = self.base_margin = float(margin)
+        self.fine = len(mesh.faces) > FINE_CLEARANCE_FACES
+        self.margin = self.base_margin = float(margin) * (FINE_BAND_WIDTH if self.fine else 1.0)
+        self.per_depth = FINE_BAND_PER_DEPTH if self.fine else BAND_PER_DEPTH
         self.rebuilds = 0
         self._build(rotation, position)
 
@@ -204,13 +206,12 @@ class LocalClip:
         nb = plane.normal @ rotation
         s = mesh.local_vertices @ nb + h
         # The band grows with the depth, so deep contacts do not rebuild at every step.
-        m = self.margin = max(self.base_margin, BAND_PER_DEPTH * -float(s.min()))
+        m = self.margin = max(self.base_margin, self.per_depth * -float(s.min()))
         cand = mesh.blocks.below(mesh.blocks.centres @ nb + h, m)
         heights = np.stack([s[column[cand]] for column in mesh.columns], axis=1)   # (F,3)
         near = heights.min(axis=1) < m
         self.h_ref, self.nb_ref = h, nb
         self.band = DirectBand(mesh.face_set, cand[near])
-        self.fine = len(mesh.faces) > FINE_CLEARANCE_FACES
         if self.fine:
             self._clearances(s, h, m)
         #: The band's vertices: every vertex below m (the lowest is among them while the
@@ -258,6 +259,18 @@ class LocalClip:
         if k >= len(self.turns):
             return -np.inf
         return float(self.clear[k]) - max(0.0, self.h_ref - h)
+
+    def rebuild(self, rotation: np.ndarray, position: np.ndarray) -> None:
+        """Build the band again at the pose (rotation (3,3), position (3,) m)."""
+        self._build(rotation, position)
+
+    def compiled_band(self):
+        """The band for the compiled law (``rigid_kernel._rigid_plane``): ((corners (F,3,3)
+        m, data (F,8), base (16,) zeros, vertices (k,3) m), clearance (6 + 2T,))."""
+        fine = [*self.turns, *self.clear] if self.fine else []
+        clearance = np.array([self.h_ref, *self.nb_ref, self.margin, self.mesh.bounding_radius, *fine],
+                             dtype=np.float64)
+        return (*self.band.corner_data, NO_BASE, self.band.vertices), clearance
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
@@ -342,6 +355,14 @@ class TreeClip:
         self.band = None
         self.margin = TREE_BAND_MARGIN * self.tree.radius
 
+    def compiled_band(self):
+        """``LocalClip.compiled_band`` of the current ``TreeBand`` (no vertices: the tree
+        answers the lowest vertex), or None before the first clip built one."""
+        b = self.band
+        if b is None:
+            return None
+        return (b.corners, b.data, b.base, NO_VERTICES), np.array([b.h_ref, *b.nb_ref, b.margin, self.tree.radius])
+
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
         h, nb = _plane_pose(plane, rotation, position)
@@ -387,6 +408,10 @@ def _lowest_points(s, vertices, rotation, position):
     return position + np.matmul(rotation, low[:, :, None])[:, :, 0]
 
 
+#: The whole-face sums below a ``DirectBand``: none (it holds every face that may be inside).
+NO_BASE = np.zeros(16)
+#: A ``TreeBand``'s vertices for the lowest-vertex search: none (its tree walk answers).
+NO_VERTICES = np.zeros((0, 3))
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
 #: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones
@@ -403,6 +428,13 @@ TREE_BAND_MARGIN = 0.01
 #: of 357 in 10 s); smaller meshes keep the bound |dh| + R |dn| < m, so their clips (and
 #: the published PAPER numbers) stay bit for bit (another band sums in another order).
 FINE_CLEARANCE_FACES = 5000
+#: A fine band (``FINE_CLEARANCE_FACES``) starts this many times wider than asked and
+#: reaches twice the depth: with the compiled clip (a few ns per face) a wider band costs
+#: less than the rebuilds it saves (~0.5 ms each at 20480 faces). A 20480-face ball's soft
+#: 250-frame throw (19 contacts): 1x and 1x depth 89 rebuilds, 0.128 s; 4x and 2x depth 42,
+#: 0.104 s; at 5120 faces 0.068 s and 0.063 s.
+FINE_BAND_WIDTH = 4.0
+FINE_BAND_PER_DEPTH = 2.0
 #: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
 #: that it is rebuilt; more steps cost each rebuild more than they save).
 CLEAR_TURNS = 4

@@ -28,6 +28,7 @@ import numpy as np
 from .. import jit
 from .. import rotation as rot
 from . import clip_kernels
+from .penetration import NO_BASE, LocalClip, TreeClip
 
 #: Results of ``_rigid_plane``: the derivative is valid; the band must be rebuilt at this
 #: pose first; this evaluation needs the Python law (contact on with nothing inside).
@@ -223,6 +224,13 @@ else:
     rigid_plane_batch = fsal_step = None
 
 
+def _own(array) -> np.ndarray:
+    """A writable C-ordered float64 copy: every constant array the compiled law takes has
+    this one type (a read-only or Fortran-ordered array would be another compiled signature,
+    so another compile in the middle of a drag)."""
+    return np.array(array, dtype=np.float64, order="C")
+
+
 class CompiledPlaneLaw:
     """A ``RigidContactForce`` on one plane whose clipper is a ``LocalClip``, as one call of
     ``rigid_plane_batch`` (``of`` returns None for any other law, or without numba)."""
@@ -230,21 +238,18 @@ class CompiledPlaneLaw:
     def __init__(self, law, clipper):
         count = len(law.kappa)
         self.law, self.clipper = law, clipper
-        self.constants = np.column_stack([
+        self.constants = _own(np.column_stack([
             law.kappa, law.damping, law.friction, law.relax_rate,
             np.full(count, float(law.inv_mass)), np.full(count, float(law.air_drag_rate)),
-            np.tile(np.asarray(law.gravity, dtype=np.float64), (count, 1))])
-        self.inv_inertia = np.ascontiguousarray(law.inv_inertia, dtype=np.float64)
-        self.clip_normal = np.ascontiguousarray(clipper.plane.normal, dtype=np.float64)
-        # a writable C-ordered copy always (a read-only or Fortran-ordered array would be
-        # another compiled signature: another compile)
-        self.push_normals = np.array(np.broadcast_to(law.normals[0], (count, 3)), dtype=np.float64, order="C")
-        self.point = np.ascontiguousarray(clipper.plane.point, dtype=np.float64)
+            np.tile(np.asarray(law.gravity, dtype=np.float64), (count, 1))]))
+        self.inv_inertia = _own(law.inv_inertia)
+        self.clip_normal = _own(clipper.plane.normal)
+        self.push_normals = _own(np.broadcast_to(law.normals[0], (count, 3)))
+        self.point = _own(clipper.plane.point)
         self._band_id = None
 
     @staticmethod
     def of(law):
-        from .penetration import LocalClip, TreeClip
         if rigid_plane_batch is None or len(law.clippers) != 1 or law.normals[0] is None:
             return None
         clipper = law.clippers[0]
@@ -255,21 +260,15 @@ class CompiledPlaneLaw:
         return None
 
     def _band(self):
-        """The clipper's current band (corners, data, base) and clearance, refreshed after
-        a rebuild; None before a ``TreeClip`` has built its first band."""
+        """The clipper's current band arrays (corners, data, base, vertices), with
+        ``self.clearance`` refreshed after a rebuild; None before a ``TreeClip`` has built
+        its first band."""
         c = self.clipper
         if self._band_id != c.rebuilds:
-            if c.band is None:
+            band = c.compiled_band()
+            if band is None:
                 return None
-            if hasattr(c.band, "base"):             # a TreeClip's TreeBand
-                b = c.band
-                self.clearance = np.array([b.h_ref, *b.nb_ref, b.margin, c.tree.radius])
-                self.arrays = (b.corners, b.data, b.base, NO_VERTICES)
-            else:                                   # a LocalClip's DirectBand
-                fine = [*c.turns, *c.clear] if c.fine else []
-                self.clearance = np.array([c.h_ref, *c.nb_ref, c.margin, c.mesh.bounding_radius, *fine],
-                                          dtype=np.float64)
-                self.arrays = (*c.band.corner_data, NO_BASE, c.band.vertices)
+            self.arrays, self.clearance = band
             self._band_id = c.rebuilds
         return self.arrays
 
@@ -308,12 +307,12 @@ class CompiledPlaneLaw:
             if status == STATUS_OK:
                 self.law.volume = volumes
                 return Y_new, F_new, [err]
-            if status != STATUS_REBUILD or len(Y) > 1 or not hasattr(self.clipper, "_build") or attempt:
+            if status != STATUS_REBUILD or len(Y) > 1 or type(self.clipper) is not LocalClip or attempt:
                 return None
             # A stage left the band: rebuild it at the step's start (a band is exact at any
             # pose within its clearance) and take the step again.
             q = Y[0, 6:10] / np.sqrt(Y[0, 6:10] @ Y[0, 6:10])
-            self.clipper._build(rot.to_matrix(q.tolist()), Y[0, 0:3])
+            self.clipper.rebuild(rot.to_matrix(q.tolist()), Y[0, 0:3])
         return None
 
 
@@ -331,10 +330,6 @@ def coefficients(tableau):
     return _TABLES[tableau.name]
 
 
-#: The whole-face sums below a ``DirectBand``: none (it holds every face that may be inside).
-NO_BASE = np.zeros(16)
-#: A ``TreeBand``'s vertices for the lowest-vertex search: none (its tree walk answers).
-NO_VERTICES = np.zeros((0, 3))
 #: [done, then the sample arguments it used (``sample_arguments``)].
 _warm = [False]
 

@@ -187,3 +187,28 @@ def test_icosphere_equals_trimesh_bit_for_bit(radius, subdivisions):
     assert np.array_equal(v, reference.vertices)
     assert np.array_equal(f, reference.faces)
     assert v.dtype == np.float64 and f.dtype == np.int64
+
+
+def test_bodies_of_the_same_mesh_are_checked_once_and_stay_apart():
+    """A second body of the same arrays' content reuses the checked solid (a rebake or a
+    refit), with arrays of its own; a mesh of the same shape but other content is checked
+    again (an open one still fails)."""
+    from elastic_anim import mesh as mesh_module
+
+    v, f = icosphere(0.5, 2)
+    a = ElasticBody(v, f, mass=2.0)
+    b = ElasticBody(v.copy(), f.copy(), density=100.0)
+    assert a.volume == b.volume
+    np.testing.assert_allclose(a.inertia / a.mass, b.inertia / b.mass, rtol=1e-14)
+    np.testing.assert_array_equal(a.center_of_mass, b.center_of_mass)
+    assert b.mass == pytest.approx(100.0 * a.volume)
+    b.vertices += 1.0                       # a caller mutating the arrays of a reused body
+    c = ElasticBody(v, f, mass=2.0)
+    np.testing.assert_array_equal(c.vertices, a.vertices)
+    assert len(mesh_module._SOLIDS) >= 1
+    holed = f.copy()
+    holed[0] = holed[1]                                   # same shapes, a repeated face
+    with pytest.raises(MeshError):
+        ElasticBody(v, holed, mass=1.0)
+    moved = v * 2.0
+    assert ElasticBody(moved, f, mass=1.0).volume == pytest.approx(8.0 * a.volume)
