@@ -196,7 +196,6 @@ class LocalClip:
         self.plane = plane
         self.fine = len(mesh.faces) > FINE_CLEARANCE_FACES
         self.margin = self.base_margin = float(margin) * (FINE_BAND_WIDTH if self.fine else 1.0)
-        self.per_depth = FINE_BAND_PER_DEPTH if self.fine else BAND_PER_DEPTH
         self.rebuilds = 0
         self._build(rotation, position)
 
@@ -206,7 +205,7 @@ class LocalClip:
         nb = plane.normal @ rotation
         s = mesh.local_vertices @ nb + h
         # The band grows with the depth, so deep contacts do not rebuild at every step.
-        m = self.margin = max(self.base_margin, self.per_depth * -float(s.min()))
+        m = self.margin = max(self.base_margin, BAND_PER_DEPTH * -float(s.min()))
         cand = mesh.blocks.below(mesh.blocks.centres @ nb + h, m)
         heights = np.stack([s[column[cand]] for column in mesh.columns], axis=1)   # (F,3)
         near = heights.min(axis=1) < m
@@ -428,13 +427,13 @@ TREE_BAND_MARGIN = 0.01
 #: of 357 in 10 s); smaller meshes keep the bound |dh| + R |dn| < m, so their clips (and
 #: the published PAPER numbers) stay bit for bit (another band sums in another order).
 FINE_CLEARANCE_FACES = 5000
-#: A fine band (``FINE_CLEARANCE_FACES``) starts this many times wider than asked and
-#: reaches twice the depth: with the compiled clip (a few ns per face) a wider band costs
-#: less than the rebuilds it saves (~0.5 ms each at 20480 faces). A 20480-face ball's soft
-#: 250-frame throw (19 contacts): 1x and 1x depth 89 rebuilds, 0.128 s; 4x and 2x depth 42,
-#: 0.104 s; at 5120 faces 0.068 s and 0.063 s.
+#: A fine band (``FINE_CLEARANCE_FACES``) starts this many times wider than asked: with the
+#: compiled clip (a few ns per face) a wider band costs less than the rebuilds it saves
+#: (~0.5 ms each at 20480 faces). A 20480-face ball's soft 250-frame throw (19 contacts):
+#: 89 rebuilds at 1x, 0.115-0.118 s; 42 at 4x, 0.107 s. Reaching twice the depth as well
+#: tripled a refit's out-of-reach drag (its lockstep batches clip the whole band at every
+#: pose).
 FINE_BAND_WIDTH = 4.0
-FINE_BAND_PER_DEPTH = 2.0
 #: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
 #: that it is rebuilt; more steps cost each rebuild more than they save).
 CLEAR_TURNS = 4
