@@ -20,6 +20,8 @@ are [4 M (3), 3 V] (4,) about the apex on the plane (``penetration.ClippingMesh`
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .. import jit
@@ -125,6 +127,27 @@ def _point(rows, i):
     return rows[i, 0], rows[i, 1], rows[i, 2]
 
 
+def _clearances(s, norms2, h, m, top, turns, out):
+    """``penetration.LocalClip._clearances``' per-vertex bound in one pass: out (T,) the
+    least of s - rho turn - |s - h| turn^2 / 2 over the vertices with heights m <= s < top
+    (s (n,) m, norms2 (n,) m^2 their squared distances from the centre of mass, h m the
+    centre's height, turns (T,)); inf where there is none."""
+    count = turns.shape[0]
+    for t in range(count):
+        out[t] = np.inf
+    for i in range(s.shape[0]):
+        si = s[i]
+        if si >= m and si < top:
+            along = si - h
+            rho = math.sqrt(max(norms2[i] - along * along, 0.0))
+            half = 0.5 * abs(along)
+            for t in range(count):
+                turn = turns[t]
+                value = si - rho * turn - half * (turn * turn)
+                if value < out[t]:
+                    out[t] = value
+
+
 #: The compiled loops are in use (numba installed and not turned off: ``jit``); a test sets
 #: it False to run the numpy loops instead.
 ENABLED = jit.ENABLED
@@ -134,5 +157,6 @@ if ENABLED:
     band_sums = jit.compile_kernel(_band_sums)
     band_sums_batch = jit.compile_kernel(_band_sums_batch)
     corner_face_sums = jit.compile_kernel(_corner_face_sums)
+    clearances = jit.compile_kernel(_clearances)
 else:
-    corner_sums = band_sums = band_sums_batch = corner_face_sums = None
+    corner_sums = band_sums = band_sums_batch = corner_face_sums = clearances = None

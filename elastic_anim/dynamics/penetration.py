@@ -15,7 +15,7 @@ import numpy as np
 
 from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError
-from . import clip_cache
+from . import clip_cache, clip_kernels
 from .clip_faces import DirectBand, FaceBlocks, FaceSet
 from .clip_tree import TreeBand
 
@@ -234,11 +234,16 @@ class LocalClip:
         self.turns = (m / radius) * 2.0 ** np.arange(CLEAR_TURNS) if radius > 0.0 else np.zeros(CLEAR_TURNS)
         big = float(self.turns[-1])
         top = m + 2.0 * radius * (big + big * big)
+        far = top - radius * (self.turns + 0.5 * self.turns ** 2)                   # (k,)
+        if clip_kernels.ENABLED:
+            near = np.empty(len(self.turns))
+            clip_kernels.clearances(s, self.mesh.norms2, h, m, top, self.turns, near)
+            self.clear = np.minimum(far, near)
+            return
         pick = (s >= m) & (s < top)
         su = s[pick]
         along = su - h
         rho = np.sqrt(np.maximum(self.mesh.norms2[pick] - along * along, 0.0))
-        far = top - radius * (self.turns + 0.5 * self.turns ** 2)                   # (k,)
         if len(su):
             near = (su[None, :] - rho[None, :] * self.turns[:, None]
                     - 0.5 * np.abs(along)[None, :] * (self.turns ** 2)[:, None]).min(axis=1)

@@ -350,6 +350,7 @@ def warm_up() -> None:
     band.sums_batch(np.ascontiguousarray(band.vertices @ nb + 0.1)[None], np.array([0.1]), nb[None])
     face_corners, data = band.corner_data
     clip_kernels.corner_face_sums(face_corners, data, 0.1, nb, np.zeros(4))
+    clip_kernels.clearances(band.vertices @ nb + 0.1, np.ones(4), 0.1, 0.05, 1.0, np.ones(4), np.empty(4))
     y = np.array([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
     constants = np.array([[1e4, 1.0, 0.5, 10.0, 1.0, 0.0, 0.0, 0.0, -9.81]])
     args = (constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3))

@@ -112,3 +112,26 @@ def test_a_simulation_with_the_compiled_loops_matches_one_without(blob, monkeypa
         if b.end_time is not None:
             assert a.end_time == pytest.approx(b.end_time, abs=1e-7)
         np.testing.assert_allclose(a.end_position, b.end_position, atol=1e-6)
+
+
+def test_the_band_clearances_equal_the_numpy_loops(monkeypatch):
+    """``LocalClip._clearances`` (a 20480-face band's per-vertex bounds) compiled and in
+    numpy, at bands built at several poses: the same minimum of the same terms."""
+    from elastic_anim.dynamics.penetration import ClippingMesh
+
+    body = bumpy_blob(5)
+    mesh = ClippingMesh(body.local_vertices, body.faces)
+    mesh.tree = None
+    plane = PlaneCollider([0.0, 0.0, 0.02], [0.1, -0.2, 1.0])
+    rng = np.random.default_rng(8)
+    for _ in range(6):
+        r = rot.to_matrix(rot.normalize(rng.normal(size=4)))
+        low = float((body.local_vertices @ (plane.normal @ r)).min())
+        x = plane.point + plane.normal * (-low - rng.uniform(0.0, 0.08))
+        band = mesh.local(r, x, plane, 0.02)
+        assert band.fine and np.isfinite(band.clear).all()
+        fast = band.clear.copy()
+        with monkeypatch.context() as m:
+            numpy_loops(m)
+            band.rebuild(r, x)
+        np.testing.assert_array_equal(fast, band.clear)
