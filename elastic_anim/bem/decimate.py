@@ -14,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..mesh import edges_of
+from . import decimate_kernel
 
 LENGTH_WEIGHT = 0.05     # weight of |edge|^2 * mean face area in the collapse cost
 MIN_QUALITY = 0.08       # reject collapses creating triangles worse than this (4 sqrt3 A / sum l^2)
@@ -47,7 +48,13 @@ def _quadrics(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 
 def _collapse_targets(v, q, edges, mean_area):
-    """Best positions (m, 3) and costs (m,) of collapsing each edge."""
+    """Best positions (m, 3) and costs (m,) of collapsing each edge (compiled where numba is:
+    ``decimate_kernel``)."""
+    if decimate_kernel.collapse_targets is not None:
+        x, cost = np.empty((len(edges), 3)), np.empty(len(edges))
+        decimate_kernel.collapse_targets(v, q, edges, TARGET_REGULARIZATION * mean_area, TINY,
+                                         LENGTH_WEIGHT * mean_area, x, cost)
+        return x, cost
     a, b = edges[:, 0], edges[:, 1]
     qe = q[a] + q[b]
     mid = 0.5 * (v[a] + v[b])
@@ -103,8 +110,15 @@ def _valid(v, f, edges, x, adj, vertex_faces=None):
     Quality: the worst triangle of the new star must be at least MIN_QUALITY, or, where the
     star already had a worse one (the slivers at the poles of a UV sphere), not worse than
     that one: collapsing such a region improves it instead of being blocked forever.
-    ``vertex_faces``: :func:`_vertex_faces` of ``f`` when the caller has it.
+    ``vertex_faces``: :func:`_vertex_faces` of ``f`` when the caller has it. Compiled
+    where numba is (``decimate_kernel.valid``, the same results).
     """
+    if decimate_kernel.valid is not None:
+        vf_face, start = vertex_faces if vertex_faces is not None else _vertex_faces(f, len(v))
+        ok = np.empty(len(edges), dtype=np.bool_)
+        decimate_kernel.valid(v, f, edges, x, adj.indptr, adj.indices, vf_face, start,
+                              MIN_QUALITY, MIN_NORMAL_DOT, TINY, ok)
+        return ok
     a, b = edges[:, 0], edges[:, 1]
     common = np.asarray(adj[a].multiply(adj[b]).sum(axis=1)).ravel()
     ok = common == 2

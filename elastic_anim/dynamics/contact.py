@@ -124,8 +124,10 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     at ``t_end`` if the contact lasts longer (``ended`` False). ``h0``: first step (s), e.g.
     the previous contact's. ``record`` keeps member 0's step ends for dense output.
     The loop is bounded by ``MAX_STEPS_PER_CONTACT`` and the model's wall-clock limit.
-    It is one function on purpose (about 70 lines): the accept/reject decision, the end
-    check, the sunk check and the recording act on the same step and read best together.
+    It is one function on purpose (about 90 lines): the accept/reject decision, the end
+    check, the sunk check and the recording act on the same step and read best together;
+    with the compiled law, runs of plain steps are one call of ``contact_kernel`` (the same
+    decisions, compiled), and the loop here takes each step that call stops before.
     """
     Y = np.array(Y0, dtype=np.float64)
     x0, q0 = Y[0, 0:3], Y[0, 6:10] / np.linalg.norm(Y[0, 6:10])
