@@ -1,4 +1,5 @@
 """The soft scenario of ``bench/bench_bake.py --scenario soft`` (see that module's docstring):
+a first bake (``first_bake_s``: on a fresh install it also compiles the numba loops), then
 cold bakes of a soft, lively throw with every stage's min and median, rebakes after kappa or R
 changed, and Blender's Soft Body of the same mesh. Runs inside bench_bake's bpy process, with
 its helpers passed in (``bench``); not a benchmark on its own.
@@ -90,6 +91,10 @@ def soft_scenario(args, ext, engine, timer, bench) -> dict:
            "contact_model": settings.contact_model, "friction": round(settings.friction, 4),
            "poisson_ratio": round(settings.poisson_ratio, 4), "bem_nodes": settings.bem_nodes,
            "stages_timed": labels, "load_average_start": [round(x, 2) for x in os.getloadavg()]}
+    # The first bake of a fresh install also compiles the numba loops (once per machine and
+    # Python): timed on its own, so the cold runs measure empty caches, not the compiler.
+    bench.empty_caches(ext, engine)
+    out["first_bake_s"] = round(bench.timed_bake(obj, timer, ext)[0], 4)
     runs = []
     for _ in range(args.runs):
         bench.empty_caches(ext, engine)

@@ -18,7 +18,8 @@ icosphere primitive; default 6 = 10242 vertices, 5 is 2562), ``--budgets 400,800
 The machine's load average is in the JSON: on a shared machine every number scales with it.
 
 ``--scenario soft`` (``bake_soft.py``) bakes instead the soft, lively throw of ``SOFT`` (kappa 5e4 N/m^3, R 2 N s/m:
-18-19 contacts and about 24 squash frames in 250 frames; both counts are in the JSON) cold
+18-19 contacts and about 24 squash frames in 250 frames; both counts are in the JSON) once
+(``first_bake_s``: on a fresh install it compiles the numba loops), then cold
 ``--runs`` times (default 3; caches emptied before each) and prints min and median of the
 bake and of every stage (``ENGINE_STAGES``: proxy decimation, BEM assembly, dense solve,
 interpolation, contact solves, volume keeping; plus rigid simulation and squash writing),

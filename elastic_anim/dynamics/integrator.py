@@ -76,7 +76,8 @@ def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):
     """Quintic Hermite interpolation of position and velocity on a step.
 
     x*, v*, a* (3,) position, velocity and acceleration at the step ends, h the step (s),
-    s (k,) fractions in [0,1]. Returns (k,3) positions and (k,3) velocities.
+    s (k,) fractions in [0,1]. Returns (k,3) positions and (k,3) velocities. (Samples on k
+    different steps: x*, v*, a* (k,3) and h (k,1).)
     """
     s = np.asarray(s, dtype=np.float64)[:, None]
     s2, s3 = s * s, s * s * s
@@ -99,7 +100,8 @@ def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):
 
 
 def hermite_cubic(y0, dy0, y1, dy1, h: float, s: np.ndarray):
-    """Cubic Hermite of (m,) values with slopes over a step h at fractions s (k,) -> (k,m)."""
+    """Cubic Hermite of (m,) values with slopes over a step h at fractions s (k,) -> (k,m)
+    (or of (k,m) values on k steps h (k,1))."""
     s = np.asarray(s, dtype=np.float64)[:, None]
     s2, s3 = s * s, s * s * s
     return ((2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * dy0

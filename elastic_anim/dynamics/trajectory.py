@@ -102,18 +102,14 @@ def _sample_contact(p: ContactPhase, times: np.ndarray):
     """Quintic Hermite positions and normalised cubic Hermite orientations inside a contact."""
     tt = np.clip(times, p.t[0], p.t[-1])
     k = np.clip(np.searchsorted(p.t, tt, side="right") - 1, 0, max(len(p.t) - 2, 0))
-    x = np.empty((len(tt), 3))
-    q = np.empty((len(tt), 4))
     if len(p.t) == 1:
-        x[:] = p.x[0]
-        q[:] = p.q[0]
-        return x, q
-    for j in np.unique(k):
-        sel = np.flatnonzero(k == j)
-        h = p.t[j + 1] - p.t[j]
-        s = (tt[sel] - p.t[j]) / h
-        x[sel], _ = hermite_quintic(p.x[j], p.v[j], p.a[j], p.x[j + 1], p.v[j + 1], p.a[j + 1], h, s)
-        q[sel] = hermite_cubic(p.q[j], p.qdot[j], p.q[j + 1], p.qdot[j + 1], h, s)
+        return np.tile(p.x[0], (len(tt), 1)), np.tile(p.q[0], (len(tt), 1))
+    # every sample on its own step at once (each step's h and ends per sample: the same
+    # arithmetic as one step at a time, without a Python loop over the steps)
+    h = p.t[k + 1] - p.t[k]
+    s = (tt - p.t[k]) / h
+    x, _ = hermite_quintic(p.x[k], p.v[k], p.a[k], p.x[k + 1], p.v[k + 1], p.a[k + 1], h[:, None], s)
+    q = hermite_cubic(p.q[k], p.qdot[k], p.q[k + 1], p.qdot[k + 1], h[:, None], s)
     return x, rot.normalize(q)
 
 
@@ -124,11 +120,8 @@ def _contact_velocities(p: ContactPhase, times: np.ndarray):
     if len(p.t) == 1:
         return np.tile(p.v[0], (len(tt), 1)), np.tile(w[0], (len(tt), 1))
     k = np.clip(np.searchsorted(p.t, tt, side="right") - 1, 0, len(p.t) - 2)
-    vel = np.empty((len(tt), 3))
-    for j in np.unique(k):
-        sel = np.flatnonzero(k == j)
-        h = p.t[j + 1] - p.t[j]
-        _, vel[sel] = hermite_quintic(p.x[j], p.v[j], p.a[j], p.x[j + 1], p.v[j + 1], p.a[j + 1], h,
-                                      (tt[sel] - p.t[j]) / h)
+    h = p.t[k + 1] - p.t[k]
+    _, vel = hermite_quintic(p.x[k], p.v[k], p.a[k], p.x[k + 1], p.v[k + 1], p.a[k + 1], h[:, None],
+                             (tt - p.t[k]) / h)
     s = ((tt - p.t[k]) / (p.t[k + 1] - p.t[k]))[:, None]
     return vel, (1 - s) * w[k] + s * w[k + 1]
