@@ -139,7 +139,9 @@ def test_huge_contact_index_in_targets(tmp_path):
 
 
 def test_time_limit_flag_ends_a_long_run(tmp_path):
-    data = scene(**{"time.duration": 200, "contact.damping": 5.0})
+    # a body resting on its floor for 500 s: about 3 s uninterrupted at 10242 vertices here
+    # (the run must outlast the 1 s budget on a faster machine too)
+    data = scene(**{"time.duration": 500, "contact.damping": 5.0, "body.mesh.subdivisions": 5})
     out = run_cli(["simulate", _write(tmp_path, data), "-o", str(tmp_path / "out.json"),
                    "--time-limit", "1"], timeout=ENDS_WITHIN)
     assert out.rc == 2 and out.seconds < 5.0
