@@ -335,8 +335,8 @@ _warm = [False]
 
 
 def warm_up() -> None:
-    """Compile (the first run on a machine, ~2.5 s) or load from numba's cache (~0.3 s, the
-    first call in a process) every compiled loop once per process, called on arguments of the
+    """Compile (the first run on a machine, several seconds) or load from numba's cache (~0.3 s,
+    the first call in a process) every compiled loop once per process, called on arguments of the
     types the engine passes: the first contact of a bake pays it, not a refit in the middle of
     a drag (a lockstep batch or a Python fallback would otherwise compile its own loop then)."""
     if _warm[0] or rigid_plane_batch is None:
