@@ -111,20 +111,21 @@ STOP_SLACK = 4.0
 
 
 def test_time_budget_ends_one_long_contact(ext, scene, prefs):
-    """A body resting on its floor for 1000 s is one contact phase of ~5e4 steps (a minute):
-    the budget ends it from inside the phase, not at its end."""
+    """A body resting on its floor for 1000 s is one contact phase of ~6e4 steps (about
+    0.8 s of engine work with the compiled contact loop, a minute without): a quarter-second
+    budget ends it from inside the phase, not at its end."""
     if not mod("operators.bake.watchdog").ASYNC_RAISE_SAFE:
         pytest.skip("Python 3.13: the watchdog is off, the budget is checked between phases")
     obj = ball("Ball", (0.0, 0.0, 1.0))                   # touching the floor: it rests
     obj.elastic_anim.use_scene_range = False
     obj.elastic_anim["frame_start"], obj.elastic_anim["frame_end"] = 1, 24_000
-    prefs.time_limit = 1.0
+    prefs.time_limit = 0.25
     select_only(obj)
     before = scene_state()
     t0 = time.perf_counter()
-    with pytest.raises(RuntimeError, match=r"'Ball': the bake took longer than the 1 s time budget"):
+    with pytest.raises(RuntimeError, match=r"'Ball': the bake took longer than the 0.25 s time budget"):
         bpy.ops.elastic_anim.bake()
-    assert time.perf_counter() - t0 < 1.0 + STOP_SLACK
+    assert time.perf_counter() - t0 < 0.25 + STOP_SLACK
     assert_same(before, scene_state())
 
 
