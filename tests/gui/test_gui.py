@@ -306,9 +306,9 @@ def test_status_bar_shows_the_progress_of_a_long_bake(window):
     the status bar (pixels of screenshots, which lag the state by a redraw) shows a text that
     is not there at rest and that changes as the bake goes on."""
     w = window
-    # 400 frames: long enough that the bake's stepped phases outlast several screenshots (at 96
-    # frames the compiled contact loops finish the rigid phase between two of them)
-    w.command("scene", subdivisions=5, deform=True, frame_end=400)
+    # 800 frames: the bake's stepped phases outlast a few screenshots (at 96 frames the compiled
+    # contact loops finish the rigid phase between two of them)
+    w.command("scene", subdivisions=5, deform=True, frame_end=800)
     w.command("view")
     w.xdo("mousemove", 600, 500)
     s = w.fresh_state()
@@ -318,7 +318,10 @@ def test_status_bar_shows_the_progress_of_a_long_bake(window):
         bar = [wx, wy + wh - 30, ww, 30]
     w.screenshot("status_bar_idle", crop=bar)
     assert w.command("bake", modal=True) == ["RUNNING_MODAL"]
-    w.wait(lambda s: s["progress"] and s["progress"][0]["calls"] > 0, 60, "the modal bake's progress")
+    # the first progress the UI reported: the fraction must rise from it (the screenshots with
+    # a status text may all fall in the BEM precompute, which holds the fraction)
+    start = w.wait(lambda s: s["progress"] and s["progress"][0]["calls"] > 0, 60,
+                   "the modal bake's progress")["progress"][0]
     shown = []                                    # (screenshot, progress) with a status text
     for i in range(1, 200):
         s = w.state()
@@ -331,21 +334,21 @@ def test_status_bar_shows_the_progress_of_a_long_bake(window):
         # until the text changed and the fraction rose (one stage of the bake, the BEM
         # precompute, holds the fraction while its text moves on)
         if (len(shown) >= 2 and w.pixels_differ(shown[0][0], shown[-1][0]) >= MIN_STATUS_PIXELS
-                and shown[-1][1]["fraction"] > shown[0][1]["fraction"]):
+                and shown[-1][1]["fraction"] > start["fraction"]):
             break
         time.sleep(0.3)
     w.screenshot("modal_bake_status_bar")
-    w.timings["bake_progress"] = {"shown": shown, "statusbar": bar, "areas": s.get("areas")}
+    w.timings["bake_progress"] = {"start": start, "shown": shown, "statusbar": bar, "areas": s.get("areas")}
     if (w.state() or {}).get("progress"):
         w.xdo("key", "Escape")
     w.wait(lambda s: not s["progress"] and not s["modal"], 60, "the end of the bake")
     assert len(shown) >= 2, f"the status bar showed no progress text: {shown}"
     (first, a), (last, b) = shown[0], shown[-1]
     assert w.pixels_differ(first, last) >= MIN_STATUS_PIXELS, "the status bar did not change"
-    assert a["operator"] == b["operator"] and "bake" in a["operator"].lower()
+    assert start["operator"] == a["operator"] == b["operator"] and "bake" in a["operator"].lower()
     assert a["window_manager"] and b["window_manager"], "no window-manager progress"
-    assert 0.0 <= a["fraction"] < b["fraction"] <= 1.0
-    assert b["calls"] > a["calls"]
+    assert 0.0 <= start["fraction"] <= a["fraction"] <= b["fraction"] <= 1.0
+    assert start["fraction"] < b["fraction"] and b["calls"] > start["calls"]
 
 
 def test_zz_write_timings(window):
