@@ -57,6 +57,11 @@ WORKERS = min(2, os.cpu_count() or 1)
 #: taking turns at the GIL on cores other jobs hold are slower than one (measured at load
 #: ~4 on 2 cores, 800 nodes: 1.0 s with one worker, 1.33-1.57 s with two)
 IDLE_CORE = 0.5
+#: threads of the compiled far pass: each takes a contiguous range of collocation points,
+#: whose columns of H and G no other thread writes, so the matrices are the same bit for bit
+#: with any count. (800 nodes on this project's 2-core machine: 0.153 s on one thread,
+#: 0.078-0.091 s on two, with the matrices' pages touched beforehand, see ``zeroed``.)
+FAR_THREADS = min(2, os.cpu_count() or 1)
 #: near-pair search: faces bucketed by size at these quantiles of the face size
 SIZE_QUANTILES = (0.5, 0.9, 0.99)
 
@@ -86,25 +91,82 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
     normals, areas = face_normals_areas(v, f)
     # filled as their C-ordered transposes, returned as Fortran-ordered views: LAPACK
     # factorises them (and takes G as right-hand sides) without transposing copies
-    ht = np.zeros((3 * n, 3 * m))
-    gt = np.zeros((3 * m, 3 * m))
-    _far_pass(v, f, normals, areas, nu, layout, ht, gt)
-    if far_kernel.pair_pass is not None:       # compiled: each rule's pairs added in place
-        for node, face, bary, w, (gs, hs) in _correction_rules(v, f, layout):
-            far_kernel.pair_pass(v, f, normals, areas, nu, layout.points, layout.corner_copy,
-                                 node, face, bary, w, gs, hs, ht, gt)
-    else:
-        rows, gcols, hcols, gvals, hvals = _correction_terms(v, f, normals, areas, nu, layout)
-        # added in place (a bincount would build and add a second dense matrix of each)
-        np.add.at(gt.reshape(-1), gcols * (3 * m) + rows, gvals)
-        np.add.at(ht.reshape(-1), hcols * (3 * m) + rows, hvals)
+    ht = zeroed((3 * n, 3 * m))
+    gt = zeroed((3 * m, 3 * m))
+    if far_kernel.far_pass is not None and far_kernel.pair_pass is not None:
+        _compiled_passes(v, f, normals, areas, nu, layout, ht, gt)
+    else:       # numpy (numba off), or one pass compiled and the other not (tests)
+        _far_pass(v, f, normals, areas, nu, layout, ht, gt)
+        if far_kernel.pair_pass is not None:
+            _compiled_passes(v, f, normals, areas, nu, layout, ht, gt, far=False)
+        else:
+            rows, gcols, hcols, gvals, hvals = _correction_terms(v, f, normals, areas, nu, layout)
+            # added in place (a bincount would build and add a second dense matrix of each)
+            np.add.at(gt.reshape(-1), gcols * (3 * m) + rows, gvals)
+            np.add.at(ht.reshape(-1), hcols * (3 * m) + rows, hvals)
+    return _finished(ht, gt, f, layout)
+
+
+def _finished(ht, gt, f, layout) -> tuple[np.ndarray, np.ndarray]:
+    """H and G (Fortran-ordered views) once the rigid-body identity completed H's diagonal."""
     _rigid_body_diagonal(ht, f, layout)
     return ht.T, gt.T
 
 
+def zeroed(shape) -> np.ndarray:
+    """A float64 array of zeros whose pages are all mapped now, in address order.
+
+    ``np.zeros`` maps a large array's pages lazily, at the first write to each: the far pass
+    writes H and G in scattered rows, and those first writes cost it 0.07 s of 0.22 s at 800
+    nodes (92 MB), far more than one sequential fill (0.017 s); from two threads at once they
+    made the pass three times slower than from one."""
+    out = np.empty(shape)
+    out.fill(0.0)
+    return out
+
+
+def _compiled_passes(v, f, normals, areas, nu, layout, ht, gt, far: bool = True) -> None:
+    """The far pass and the corrections (``far_kernel``), each on ``FAR_THREADS`` threads
+    that own contiguous ranges of collocation points (their columns of ``ht`` and ``gt``).
+
+    Every entry gets its terms in the serial order (far rule, then the correction rules in
+    turn, pairs in order), so the matrices are the same bit for bit with any thread count.
+    The correction pairs are found (Python and scipy, holding the GIL) while the far pass
+    runs (compiled, without it). ``far`` False: the corrections only."""
+    m = layout.m
+    count = FAR_THREADS if m >= 2 * FAR_THREADS else 1
+    bounds = np.linspace(0, m, count + 1).round().astype(np.int64)
+    ranges = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+    x, corner = layout.points, layout.corner_copy
+    bary, w = triangle_rule(FAR_DEGREE)
+
+    def far_rule(span):
+        far_kernel.far_pass(v, f, normals, areas, nu, x, corner, bary, w, ht, gt, *span)
+
+    def corrections(span, rules):
+        for node, face, rb, rw, (gs, hs) in rules:
+            mine = (node >= span[0]) & (node < span[1])
+            far_kernel.pair_pass(v, f, normals, areas, nu, x, corner, node[mine], face[mine],
+                                 rb, rw, gs, hs, ht, gt)
+
+    if count == 1:
+        if far:
+            far_rule(ranges[0])
+        corrections(ranges[0], _correction_rules(v, f, layout))
+        return
+    with ThreadPoolExecutor(max_workers=count) as pool:
+        running = [pool.submit(far_rule, span) for span in ranges] if far else []
+        rules = list(_correction_rules(v, f, layout))
+        for job in running:
+            job.result()
+        for job in [pool.submit(corrections, span, rules) for span in ranges]:
+            job.result()
+
+
 def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
     """Every (collocation point, element) pair with the far rule, in blocks of consecutive
-    points.
+    points (numpy, or the compiled pass on one thread; ``_compiled_passes`` where numba is
+    installed).
 
     Kernel arrays are (quadrature point, source) with the short source axis innermost: each
     kernel component is then one C-ordered (Q, mm) slab, and a sparse (nodes, Q) matrix of
@@ -117,9 +179,6 @@ def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
     x = layout.points
     bary, w = triangle_rule(FAR_DEGREE)
     if far_kernel.far_pass is not None:
-        # compiled: on one thread. Its time is the updates of H and G's rows (each entry
-        # about six times): two threads each took twice as long here (0.40 s against 0.22 s
-        # at 800 nodes on this project's 2-core machine), so the pass runs alone.
         far_kernel.far_pass(v, f, normals, areas, nu, x, layout.corner_copy, bary, w, ht, gt, 0, m)
         return
     q = len(w)

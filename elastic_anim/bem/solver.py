@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import scipy.linalg as sla
 
@@ -13,13 +15,14 @@ from .material import check_material
 from .rigid import RigidBody
 from .sharp import traction_layout
 
-#: BLAS threads of the compliance's dense LU and back-substitutions: one. Measured on this
-#: project's 2-core machine shared with other jobs (load ~2.7, 3 runs each, 800 nodes): LU
-#: 0.24-0.43 s and the rows of 141 nodes 0.12-0.15 s at one thread, 0.53-0.82 s and
-#: 0.15-0.28 s at the library's two. A fixed count also keeps the compliance's bits
-#: independent of how many threads the library was started with (each count sums in its
-#: own order).
-DENSE_THREADS = 1
+#: BLAS threads of the compliance's dense LU and back-substitutions: the machine's cores, at
+#: most four (a fixed count per machine, so the compliance's bits do not depend on how many
+#: threads the library was started with or on the load: each count sums in its own order).
+#: Measured on this project's 2-core machine at 2406 unknowns, min of 3: idle, LU 0.163 s on
+#: one thread and 0.099 s on two, the rows of 141 nodes 0.099 s and 0.052 s; shared with
+#: other jobs (load ~2.7) two threads were slower, LU 0.53-0.82 s against 0.24-0.43 s. A
+#: bake mostly runs on an artist's machine with idle cores, so the idle case decides.
+DENSE_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 def check_field(values, n: int, name: str) -> np.ndarray:

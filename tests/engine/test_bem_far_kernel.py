@@ -33,3 +33,22 @@ def test_the_compiled_passes_equal_the_numpy_passes(shape, passes, monkeypatch):
     assert np.abs(h_fast - h_ref).max() <= 1e-13 * np.abs(h_ref).max()
     assert np.abs(g_fast - g_ref).max() <= 1e-13 * np.abs(g_ref).max()
     assert np.abs(h_ref).max() > 0.0 and np.abs(g_ref).max() > 0.0
+
+
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_the_compiled_passes_give_the_same_bits_on_any_number_of_threads(shape, monkeypatch):
+    # each thread owns the columns of a range of collocation points and adds their terms in
+    # the serial order, so H and G must not change in a single bit with the thread count
+    if shape == "sphere":
+        v, f = icosphere(0.5, 2)
+        layout = None
+    else:
+        v, f = voxel_surface([(0, 0, 0), (1, 0, 0)], 2)
+        layout = traction_layout(v, f)
+    f = np.asarray(f, dtype=np.int64)
+    results = []
+    for threads in (1, 2, 3):
+        monkeypatch.setattr(assembly, "FAR_THREADS", threads)
+        results.append(assembly.assemble(v, f, 0.3, layout))
+    for h, g in results[1:]:
+        assert np.array_equal(h, results[0][0]) and np.array_equal(g, results[0][1])
