@@ -60,13 +60,16 @@ def _libraries() -> list:
 
 class Threads:
     """``with Threads(n):`` BLAS uses at most ``n`` threads inside the block (None: unchanged),
-    the previous counts restored after it. A class, not a generator: it wraps calls of
-    ~0.1 ms in the hot loop, so its own cost (~2 us) matters."""
+    the previous counts restored after it; ``exact``: exactly ``n``, also inside a block
+    that set fewer (a factorisation's bits depend on its thread count, so dense work that
+    must give the same bits wherever it is called from sets its own). A class, not a
+    generator: it wraps calls of ~0.1 ms in the hot loop, so its own cost (~2 us) matters."""
 
-    __slots__ = ("n", "changed", "outer")
+    __slots__ = ("n", "exact", "changed", "outer")
 
-    def __init__(self, n: int | None):
+    def __init__(self, n: int | None, exact: bool = False):
         self.n = n
+        self.exact = exact
         self.changed = []
         self.outer = None
 
@@ -74,11 +77,12 @@ class Threads:
         # Inside a block that already holds BLAS to n threads or fewer there is nothing to
         # do: the hot loop's nested calls (a clip inside a capped simulation) skip asking
         # every library for its count (~2 us a call, tens of thousands of calls a refit).
-        if self.n is None or (_state["cap"] is not None and _state["cap"] <= self.n):
+        if self.n is None or (not self.exact and _state["cap"] is not None
+                              and _state["cap"] <= self.n):
             return self
         for lib in _libraries():
             count = lib.get_num_threads()
-            if count is not None and count > self.n:
+            if count is not None and (count > self.n or (self.exact and count != self.n)):
                 lib.set_num_threads(self.n)
                 self.changed.append((lib, count))
         self.outer, _state["cap"] = _state["cap"], self.n
@@ -94,12 +98,12 @@ class Threads:
         return False
 
 
-def limited(n: int | None):
-    """Decorator: the function runs inside ``Threads(n)``."""
+def limited(n: int | None, exact: bool = False):
+    """Decorator: the function runs inside ``Threads(n, exact)``."""
     def wrap(fn):
         @functools.wraps(fn)
         def inner(*args, **kwargs):
-            with Threads(n):
+            with Threads(n, exact):
                 return fn(*args, **kwargs)
         return inner
     return wrap

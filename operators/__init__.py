@@ -16,6 +16,7 @@ from .gather import problem_edges
 from .markers import handler
 from .refit import operator as refit_operator
 from .refit import pin, reset
+from .squash import ahead
 
 CLASSES = (operator.CLASSES + clear.CLASSES + refit_operator.CLASSES + reset.CLASSES
            + pin.CLASSES + problem_edges.CLASSES)
@@ -31,3 +32,4 @@ def unregister_handlers() -> None:
     versioning.unregister()
     handler.unregister()
     clear_prepared_meshes()       # the prepared clip data of the last bodies (tens of MB at 10^5 faces)
+    ahead.shutdown()              # the squash precompute's worker thread

@@ -81,10 +81,12 @@ def _write(path: str, key: str, **arrays) -> None:
 
 
 def cached_compliance(key: str, n: int, factors: Callable,
-                      cache_dir: str | os.PathLike | None) -> tuple[Compliance, str]:
+                      cache_dir: str | os.PathLike | None, eager: bool = True
+                      ) -> tuple[Compliance, str]:
     """The :class:`.compliance.Compliance` of ``n`` nodes for ``key``: from memory, from
     ``cache_dir`` (the row blocks computed before; the others from ``factors()`` when
-    needed), or new (``factors()``, the assembly and LU, called at once).
+    needed), or new (``factors()``, the assembly and LU, called at once; with ``eager``
+    False at the first row needed, as for the others).
 
     Returns (compliance, source) with source one of "memory", "disk", "computed". New row
     blocks are written to ``cache_dir`` as they are computed.
@@ -112,7 +114,7 @@ def cached_compliance(key: str, n: int, factors: Callable,
         _write(path, key, nodes=nodes.astype(np.int64), rows=comp.rows[nodes])
 
     comp = Compliance(n, factors, rows, known, write if path is not None else None)
-    if source == "computed":
+    if source == "computed" and eager:
         comp.factors()                # the assembly and LU belong to the precompute
     _memory[key] = comp
     _trim_memory()

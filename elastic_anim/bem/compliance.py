@@ -58,6 +58,11 @@ class Compliance:
         held = int(self.known.sum()) * self.rows[0].nbytes
         return held + (self._factors.nbytes if self._factors is not None else 0)
 
+    @property
+    def has_factors(self) -> bool:
+        """The factors are built (a row block not known yet costs only its solve)."""
+        return self._factors is not None
+
     def factors(self):
         """The ``ComplianceFactors`` (built on first use)."""
         if self._factors is None:

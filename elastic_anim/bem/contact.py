@@ -66,6 +66,8 @@ class ContactDeformer:
         youngs_modulus: E [Pa] (only scales the pressures).
         poisson_ratio: nu in [0, NU_MAX] (see :mod:`.material`).
         cache_dir: folder for the .npz compliance cache, or None for memory-only caching.
+        defer_factors: a compliance with no row known yet is factorised when its first row
+            is needed, not here (:meth:`assemble` can take the assembly ahead of that).
 
     Attributes after :meth:`deform`: ``peak_pressure`` [Pa], ``pressures`` (n,) nodal contact
     pressure [Pa] (summed over planes), ``contact_nodes`` (m,) int, ``iterations``.
@@ -73,15 +75,17 @@ class ContactDeformer:
     :class:`.compliance.Compliance` (shared by every deformer of the same proxy and nu).
     """
 
-    def __init__(self, vertices, faces, youngs_modulus, poisson_ratio, cache_dir=None):
+    def __init__(self, vertices, faces, youngs_modulus, poisson_ratio, cache_dir=None,
+                 defer_factors: bool = False):
         self.youngs_modulus, self.poisson_ratio = check_material(youngs_modulus, poisson_ratio)
         self.vertices, self.faces = as_mesh(vertices, faces)
         self.n = len(self.vertices)
         self.body = RigidBody(self.vertices, self.faces)
         self.size = float(np.linalg.norm(np.ptp(self.vertices, axis=0)))
         key = compliance_key(self.vertices, self.faces, self.poisson_ratio)
+        self._assembled = None
         self.compliance, self.cache_source = cached_compliance(
-            key, self.n, self._factors, cache_dir)
+            key, self.n, self._factors, cache_dir, eager=not defer_factors)
         self.peak_pressure = 0.0
         self.pressures = np.zeros(self.n)
         self.contact_nodes = np.zeros(0, dtype=np.int64)
@@ -89,9 +93,21 @@ class ContactDeformer:
         self._response = None
 
     def _factors(self):
-        """Assembly and LU of the proxy's BEM: what its compliance rows are solved from."""
-        bem = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
+        """Assembly (unless :meth:`assemble` did it) and LU of the proxy's BEM: what its
+        compliance rows are solved from."""
+        bem, self._assembled = self._assembled, None
+        if bem is None:
+            bem = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
         return bem.compliance_factors()
+
+    def assemble(self) -> None:
+        """Assemble the BEM now (no LU: its BLAS threads are the caller's to choose) when
+        the compliance was computed afresh and is not factorised yet; its factors are then
+        only the LU. A bake runs this in a thread while the rigid motion is integrated.
+        Memory: H and G, 2 x (3n)^2 float64, held until the factors are built."""
+        if self.cache_source == "computed" and not self.compliance.has_factors \
+                and self._assembled is None:
+            self._assembled = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
 
     def prefetch(self, nodes) -> None:
         """Solve the compliance rows of ``nodes`` (int array) not known yet in one batch

@@ -16,8 +16,9 @@ from .rigid import RigidBody
 from .sharp import traction_layout
 
 #: BLAS threads of the compliance's dense LU and back-substitutions: the machine's cores, at
-#: most four (a fixed count per machine, so the compliance's bits do not depend on how many
-#: threads the library was started with or on the load: each count sums in its own order).
+#: most four, set exactly wherever the work is called from (a fixed count per machine, so the
+#: compliance's bits do not depend on how many threads the library was started with, on the
+#: load or on the caller: each count sums in its own order).
 #: Measured on this project's 2-core machine at 2406 unknowns, min of 3: idle, LU 0.163 s on
 #: one thread and 0.099 s on two, the rows of 141 nodes 0.099 s and 0.052 s; shared with
 #: other jobs (load ~2.7) two threads were slower, LU 0.53-0.82 s against 0.24-0.43 s. A
@@ -146,7 +147,7 @@ class ElastostaticBEM:
         field (3n,) of a unit traction l at vertex j [m/Pa, E = 1 Pa]."""
         return self.compliance_factors().row_blocks(np.arange(self.n)).reshape(3 * self.n, -1)
 
-    @limited(DENSE_THREADS)
+    @limited(DENSE_THREADS, exact=True)
     def compliance_factors(self) -> "ComplianceFactors":
         """What any rows of :meth:`compliance_transposed` are computed from (one LU)."""
         if self._aug_lu is None:
@@ -189,7 +190,7 @@ class ComplianceFactors:
     def nbytes(self) -> int:
         return int(self.lu[0].nbytes + self.gp.nbytes + self.left.nbytes + self.q.nbytes)
 
-    @limited(DENSE_THREADS)
+    @limited(DENSE_THREADS, exact=True)
     def row_blocks(self, nodes: np.ndarray) -> np.ndarray:
         """Row blocks (k, 3, 3n) of the transposed compliance for ``nodes`` (k,) int."""
         n3 = self.gp.shape[0]

@@ -56,20 +56,23 @@ class Squash:
         node_budget: proxy size when the mesh is larger (or badly shaped).
         cache_dir: folder for the compliance cache (None: memory only).
         proxy: optional (vertices (p,3), faces (q,3)) in the frame of ``body.vertices``.
+        defer_factors: a new compliance is factorised at its first row, not here
+            (``ContactDeformer``).
 
     After :meth:`displacement` in contact, ``squashed_nodes`` holds the squashed BEM nodes
     (p, 3) in world space [m].
     """
 
     def __init__(self, body, colliders, youngs_modulus: float = 1e5, poisson_ratio: float = 0.45,
-                 node_budget: int = 800, cache_dir: str | None = None, proxy=None):
+                 node_budget: int = 800, cache_dir: str | None = None, proxy=None,
+                 defer_factors: bool = False):
         pv, pf = proxy if proxy is not None else build_proxy(body.vertices, body.faces, node_budget)
         pv = np.asarray(pv, dtype=np.float64)
         self.colliders = list(colliders)
         self.proxy_faces = np.asarray(pf, dtype=np.int64)
         self.proxy_local = pv - body.center_of_mass
         self.deformer = ContactDeformer(self.proxy_local, self.proxy_faces, youngs_modulus,
-                                        poisson_ratio, cache_dir)
+                                        poisson_ratio, cache_dir, defer_factors=defer_factors)
         self.weights = interpolation_matrix(pv, self.proxy_faces, body.vertices)
         self.render_local = body.local_vertices
         self.size = float(np.linalg.norm(np.ptp(self.render_local, axis=0)))

@@ -27,6 +27,7 @@ from ..gather import inputs as gather_inputs
 from ..gather.errors import BakeInputError, MeshInputError
 from ..markers import objects as markers
 from ..markers import segments as marker_segments
+from ..squash import ahead as squash_ahead
 from ..squash import compute as squash
 from ..squash import keys as shape_keys
 from . import record
@@ -134,28 +135,44 @@ class BakeJob:
                 deliver(item)
 
     def _compute_item(self, item, progress, base: float, span: float) -> None:
-        """Rigid motion, then the squash, of one object over progress ``base`` .. ``+ span``."""
+        """Rigid motion, then the squash, of one object over progress ``base`` .. ``+ span``
+        (the squash's precompute started with the rigid motion, see ``squash.ahead``)."""
         with self.gate.open():
             obj = bpy.data.objects.get(item.name)
             split = squash.progress_split(obj)
+            # the squash's proxy and assembly, in a thread while the rigid motion is computed
+            ahead = squash_ahead.start(obj, item.inputs)
+        try:
+            self._simulate_item(item, progress, base, span * split)
+            self._squash_item(item, progress, base + span * split, base + span, ahead)
+        finally:
+            if ahead is not None:
+                ahead.cancel()     # nothing if it was used; stops it if the bake failed
+
+    def _simulate_item(self, item, progress, base: float, span: float) -> None:
+        """The rigid motion of one object over progress ``base`` .. ``+ span``."""
         try:
             item.result = pipeline.simulate(item.inputs, within(
-                progress.sub(base, base + span * split), self._started, self.time_limit))
+                progress.sub(base, base + span), self._started, self.time_limit))
         except ElasticAnimError as err:
             if isinstance(err, CancelledError):
                 raise
             raise _named(item.name, err) from None
         if progress.cancelled:     # asked during the engine's last step
             raise CancelledError("bake cancelled")
+
+    def _squash_item(self, item, progress, start: float, end: float, ahead) -> None:
+        """The squash of one object over progress ``start`` .. ``end`` (``ahead``: its
+        precompute started with the bake, or None)."""
         with self.gate.open() as gate:
             obj = bpy.data.objects.get(item.name)
-            stage = progress.stage(base + span * split, base + span, "squash")
+            stage = progress.stage(start, end, "squash")
 
             def squash_progress(fraction, _stage=stage, _gate=gate):
                 _gate.leave()          # the squash reads Blender data before its first call
                 return within(_stage, self._started, self.time_limit)(fraction)
             try:
-                item.squash = squash.compute(obj, item.inputs, item.result, squash_progress)
+                item.squash = squash.compute(obj, item.inputs, item.result, squash_progress, ahead)
             except (ElasticAnimError, BakeInputError) as err:
                 if isinstance(err, CancelledError):
                     raise

@@ -99,30 +99,60 @@ def unshifted_body(obj, inputs) -> ElasticBody:
     return body
 
 
-def _squash(body, youngs: float, nu: float, budget: int, folder, render=None) -> tuple[Squash, float]:
-    """The engine ``Squash`` of this body and material (from memory when there), and the
-    ``perf_counter`` time when its proxy was ready. ``render``: the (n, 3) vertices of the
-    user's mesh when ``body`` is a physics proxy of it (they follow it), else None."""
-    memo = (proxy_key(body.vertices, body.faces, budget), youngs, nu,
+def squash_memo(body, youngs: float, nu: float, budget: int, render) -> tuple:
+    """The ``_SQUASH_MEMORY`` key of a body, material and node budget."""
+    return (proxy_key(body.vertices, body.faces, budget), youngs, nu,
             None if render is None else proxy_key(render, body.faces, 0))
-    squash = _SQUASH_MEMORY.get(memo)
-    if squash is not None:
-        _SQUASH_MEMORY.move_to_end(memo)
-        return squash, time.perf_counter()
+
+
+def in_memory(memo: tuple) -> bool:
+    """A ``Squash`` of this ``squash_memo`` key is held in memory."""
+    return memo in _SQUASH_MEMORY
+
+
+def new_squash(body, youngs: float, nu: float, budget: int, folder, render,
+                defer_factors: bool = False) -> tuple[Squash, float]:
+    """A new engine ``Squash`` (its proxy from the caches when there) and the ``perf_counter``
+    time when its proxy was ready. Touches no Blender data."""
     proxy = cached_proxy(body.vertices, body.faces, budget, build_proxy, folder)
     proxy_ready = time.perf_counter()
     squash = Squash(body if render is None else FollowerBody(body, render), [], youngs_modulus=youngs,
-                    poisson_ratio=nu, node_budget=budget, cache_dir=folder, proxy=proxy)
+                    poisson_ratio=nu, node_budget=budget, cache_dir=folder, proxy=proxy,
+                    defer_factors=defer_factors)
+    return squash, proxy_ready
+
+
+def _squash(body, youngs: float, nu: float, budget: int, folder, render=None,
+            ahead=None, poll=None) -> tuple[Squash, float, float]:
+    """The engine ``Squash`` of this body and material (from memory when there, else the one
+    ``ahead`` (an ``ahead.SquashAhead``) built for the same key, else built now), the
+    ``perf_counter`` time when its proxy was ready and the seconds spent waiting for
+    ``ahead`` (``poll``: its cancel check). ``render``: the (n, 3) vertices of the user's
+    mesh when ``body`` is a physics proxy of it (they follow it), else None."""
+    memo = squash_memo(body, youngs, nu, budget, render)
+    squash = _SQUASH_MEMORY.get(memo)
+    if squash is not None:
+        _SQUASH_MEMORY.move_to_end(memo)
+        if ahead is not None:
+            ahead.cancel()
+        return squash, time.perf_counter(), 0.0
+    built = ahead.result(memo, poll) if ahead is not None else None
+    if built is not None:
+        squash, proxy_ready, waited = built
+    else:
+        (squash, proxy_ready), waited = new_squash(body, youngs, nu, budget, folder, render), 0.0
     _SQUASH_MEMORY[memo] = squash
     while len(_SQUASH_MEMORY) > 1 and (len(_SQUASH_MEMORY) > SQUASH_MEMORY_ENTRIES or sum(
             q.deformer.compliance.nbytes for q in _SQUASH_MEMORY.values())
             > disk_cache.CACHE_BYTES):
         _SQUASH_MEMORY.popitem(last=False)    # the newest stays, however large
-    return squash, proxy_ready
+    return squash, proxy_ready, waited
 
 
-def compute(obj, inputs, result, progress=None) -> SquashBake | None:
+def compute(obj, inputs, result, progress=None, ahead=None) -> SquashBake | None:
     """Squash of every frame in contact (None with Deform off). Changes nothing in Blender.
+    ``ahead``: the ``ahead.SquashAhead`` started for this bake, or None (the caller cancels
+    it if this raises).
 
     Raises:
         BakeInputError: the mesh cannot carry our shape keys (shared, absolute keys).
@@ -150,7 +180,8 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
     if progress is not None and progress(0.0):
         raise CancelledError("squash cancelled")
     t0 = time.perf_counter()
-    squash, t1 = _squash(body, youngs, nu, budget, folder, render)
+    squash, t1, waited = _squash(body, youngs, nu, budget, folder, render, ahead,
+                                 None if progress is None else lambda: progress(0.0))
     squash.colliders = list(inputs.colliders)        # the bake's planes and meshes
     squash.peak_pressure = 0.0
     t2 = time.perf_counter()
@@ -167,7 +198,9 @@ def compute(obj, inputs, result, progress=None) -> SquashBake | None:
         cage, fallback = build_cage(squash.proxy_local, squash.proxy_faces, squash.render_local,
                                     rest, triangles, offsets)
     disk_cache.prune_cache(folder)
-    LAST_TIMINGS.update(proxy=t1 - t0, precompute=t2 - t1, frames=t3 - t2,
+    # with ``ahead`` the proxy was ready before or while the bake's thread waited
+    LAST_TIMINGS.update(proxy=max(0.0, t1 - t0), precompute=t2 - max(t0, t1), waited=waited,
+                        ahead=ahead is not None, frames=t3 - t2,
                         contact_frames=len(indices), offsets=time.perf_counter() - t3,
                         compliance_nodes=int(squash.deformer.compliance.known.sum()),
                         compliance_batches=int(squash.deformer.compliance.batches))

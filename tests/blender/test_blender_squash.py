@@ -8,8 +8,11 @@ bake survives save/reload (the exporters: test_blender_squash_export.py).
 """
 
 import math
+import shutil
+from importlib import import_module
 
 import numpy as np
+import pytest
 
 import bpy
 
@@ -313,3 +316,60 @@ def test_bake_in_edit_mode_writes_the_keys(ext, scene):
     bpy.ops.object.mode_set(mode='OBJECT')                # the edit mesh did not overwrite them
     names = ea_names(obj)
     assert names and np.abs(key_offsets(obj, names)).max() > 5e-3
+
+
+def _cold(ext, engine):
+    """No squash, compliance, proxy or motion in memory and no cache file: a first bake."""
+    import_module(ext.__name__ + ".operators.squash.compute").clear_memory()
+    engine.bem.clear_memory_cache()
+    import_module(ext.__name__ + ".operators.bake.cache")._LAST_BAKE.clear()
+    folder = import_module(ext.__name__ + ".operators.squash.disk_cache").cache_folder()
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def test_the_squash_precomputed_during_the_rigid_motion_is_the_same_bit_for_bit(ext, engine, scene,
+                                                                              monkeypatch):
+    sk = squash_module(ext)
+    ahead = import_module(ext.__name__ + ".operators.squash.ahead")
+    obj = drop_ball(subdivisions=5)         # 2562 vertices: a decimated proxy
+    _cold(ext, engine)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert sk.LAST_TIMINGS["ahead"] is True and sk.LAST_TIMINGS["compliance_nodes"] > 0
+    names = ea_names(obj)
+    overlapped = key_offsets(obj, names)
+    assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
+    _cold(ext, engine)
+    monkeypatch.setattr(ahead, "start", lambda obj, inputs: None)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert sk.LAST_TIMINGS["ahead"] is False
+    assert ea_names(obj) == names and np.array_equal(key_offsets(obj, names), overlapped)
+
+
+def test_a_failed_rigid_motion_stops_the_squash_precompute(ext, engine, scene, monkeypatch):
+    pipeline = import_module(ext.__name__ + ".operators.pipeline")
+    ahead = import_module(ext.__name__ + ".operators.squash.ahead")
+    errors = import_module(ext.__name__ + ".elastic_anim.errors")
+    obj = drop_ball(subdivisions=4)
+    _cold(ext, engine)
+    started = []
+    real_start = ahead.start
+    monkeypatch.setattr(ahead, "start", lambda o, i: started.append(real_start(o, i)) or started[-1])
+
+    def failing(inputs, progress):
+        raise errors.SimulationError("the rigid motion failed")
+    real_simulate = pipeline.simulate
+    monkeypatch.setattr(pipeline, "simulate", failing)
+    with pytest.raises(RuntimeError, match="the rigid motion failed"):
+        bpy.ops.elastic_anim.bake()
+    assert started and started[0] is not None and started[0]._stop.is_set()
+    assert not obj.elastic_anim.bake.baked and obj.data.shape_keys is None
+    # the next bake is whole and equals a bake with no precompute ahead
+    monkeypatch.setattr(pipeline, "simulate", real_simulate)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    names = ea_names(obj)
+    first = key_offsets(obj, names)
+    assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
+    _cold(ext, engine)
+    monkeypatch.setattr(ahead, "start", lambda o, i: None)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert np.array_equal(key_offsets(obj, names), first)

@@ -311,3 +311,31 @@ def test_memory_budget_frees_the_older_factors_first(monkeypatch):
     full = ElastostaticBEM(v, f, 1.0, 0.3).compliance_transposed().reshape(len(v), 3, -1)
     assert np.allclose(a.compliance.rows[:4], full[:4], rtol=0, atol=1e-12 * np.abs(full).max())
     clear_memory_cache()
+
+
+def test_a_deferred_factorisation_assembled_ahead_gives_the_same_rows():
+    """``defer_factors`` leaves a new compliance unfactorised, ``assemble`` takes only the
+    assembly ahead, and the rows solved afterwards are the eager deformer's, bit for bit."""
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    world = v + [0.0, 0.0, 0.5]
+    plane = [0.0, 0.0, world[:, 2].min() + 0.03]
+    clear_memory_cache()
+    eager = ContactDeformer(v, f, 2e5, 0.35)
+    assert eager.compliance.has_factors
+    expected = eager.deform(world, plane, [0, 0, 1])
+    rows = eager.compliance.rows[eager.compliance.known]
+    for ahead in (True, False):
+        clear_memory_cache()
+        late = ContactDeformer(v, f, 2e5, 0.35, defer_factors=True)
+        assert late.cache_source == "computed" and not late.compliance.has_factors
+        if ahead:
+            late.assemble()
+            assert late._assembled is not None and not late.compliance.has_factors
+        assert np.array_equal(late.deform(world, plane, [0, 0, 1]), expected)
+        assert late.compliance.has_factors and late._assembled is None   # H and G let go
+        assert np.array_equal(late.compliance.rows[late.compliance.known], rows)
+    # nothing to take ahead once the factors exist, or for a compliance not computed here
+    late.assemble()
+    assert late._assembled is None
+    assert ContactDeformer(v, f, 2e5, 0.35, defer_factors=True).cache_source == "memory"

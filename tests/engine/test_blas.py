@@ -45,3 +45,17 @@ def test_no_cap_changes_nothing():
     before = counts()
     with blas.Threads(None):
         assert counts() == before
+
+
+@pytest.mark.skipif(not blas.info(), reason="threadpoolctl or a BLAS library is not loaded")
+def test_an_exact_count_holds_inside_a_lower_cap_and_the_cap_comes_back():
+    # dense work must run on its own count wherever it is called from (its bits depend on it)
+    before = counts()
+    with blas.Threads(1):
+        with blas.Threads(2, exact=True):
+            assert all(c == 2 for c in counts())
+            with blas.Threads(1):                # a cap inside it still holds
+                assert all(c == 1 for c in counts())
+            assert all(c == 2 for c in counts())
+        assert all(c == 1 for c in counts())
+    assert counts() == before
