@@ -93,7 +93,7 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
     # factorises them (and takes G as right-hand sides) without transposing copies
     ht = zeroed((3 * n, 3 * m))
     gt = zeroed((3 * m, 3 * m))
-    if far_kernel.far_pass is not None and far_kernel.pair_pass is not None:
+    if _far_compiled() and far_kernel.pair_pass is not None:
         _compiled_passes(v, f, normals, areas, nu, layout, ht, gt)
     else:       # numpy (numba off), or one pass compiled and the other not (tests)
         _far_pass(v, f, normals, areas, nu, layout, ht, gt)
@@ -111,6 +111,11 @@ def _finished(ht, gt, f, layout) -> tuple[np.ndarray, np.ndarray]:
     """H and G (Fortran-ordered views) once the rigid-body identity completed H's diagonal."""
     _rigid_body_diagonal(ht, f, layout)
     return ht.T, gt.T
+
+
+def _far_compiled() -> bool:
+    """The compiled far pass is there and written for the far rule's number of points."""
+    return far_kernel.far_pass is not None and len(triangle_rule(FAR_DEGREE)[1]) == far_kernel.FAR_POINTS
 
 
 def zeroed(shape) -> np.ndarray:
@@ -178,7 +183,7 @@ def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
     n, nf, m = len(v), len(f), layout.m
     x = layout.points
     bary, w = triangle_rule(FAR_DEGREE)
-    if far_kernel.far_pass is not None:
+    if _far_compiled():
         far_kernel.far_pass(v, f, normals, areas, nu, x, layout.corner_copy, bary, w, ht, gt, 0, m)
         return
     q = len(w)

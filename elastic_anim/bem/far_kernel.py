@@ -4,10 +4,10 @@ when it is installed.
 ``assembly._far_pass`` evaluates the Kelvin kernels (``kernels.kelvin_stack``) of every
 (collocation point, quadrature point) pair as dense numpy blocks and takes them to the nodes
 with sparse products: ~15 temporaries of (quadrature points x points) each, so its time is
-memory traffic. Here each face is taken at once: its quadrature points' kernels for one
-collocation point are summed with the shape-function weights in registers and added to the
-face's three corner rows of H and G, which stay in cache while the collocation points run
-along them. The near, touching and own-face corrections (``assembly._correction_rules``)
+memory traffic. Here each face is taken at once: its three quadrature points' kernels for
+one collocation point (tuples: registers, not arrays) are summed with the shape-function
+weights and added to the face's three corner rows of H and G, which stay in cache while the
+collocation points run along them. The near, touching and own-face corrections (``assembly._correction_rules``)
 are added pair by pair the same way (``_pair_pass``), in place of numpy's kernel blocks and
 ``np.add.at``. The same closed form summed in another order: equal to rounding
 (``tests/engine/test_bem_far_kernel.py``). Without numba (``jit.ENABLED`` false)
@@ -26,6 +26,9 @@ import numpy as np
 
 from .. import jit
 
+#: quadrature points of the far rule the compiled far pass is written for (degree 2)
+FAR_POINTS = 3
+
 
 def _constants(nu):
     """(3 - 4 nu, 1 - 2 nu, U's factor, T's factor) of Poisson's ratio nu (``_kelvin``)."""
@@ -33,10 +36,11 @@ def _constants(nu):
             -1.0 / (8.0 * math.pi * (1.0 - nu)))
 
 
-def _kelvin(d0, d1, d2, n0, n1, n2, weight, a_coef, b_coef, cu0, ct0, k):
-    """Fill k (15,) with ``kernels.kelvin_stack``'s weighted U (6) and T (9, row-major) of
-    one (point, quadrature point) pair: d = y - x (m), n the face's unit normal, ``weight``
-    the quadrature weight times the face's area (m^2); the constants are ``_constants``'."""
+def _kelvin(d0, d1, d2, n0, n1, n2, weight, a_coef, b_coef, cu0, ct0):
+    """``kernels.kelvin_stack``'s weighted U (6) and T (9, row-major) of one (point,
+    quadrature point) pair, as a 15-tuple (kept in registers by the compiled callers): d = y
+    - x (m), n the face's unit normal, ``weight`` the quadrature weight times the face's
+    area (m^2); the constants are ``_constants``'."""
     ir = 1.0 / math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     e0, e1, e2 = d0 * ir, d1 * ir, d2 * ir
     gu = ir * (weight * cu0)
@@ -45,58 +49,69 @@ def _kelvin(d0, d1, d2, n0, n1, n2, weight, a_coef, b_coef, cu0, ct0, k):
     gtd3, gtb, gtdb = gtd * 3.0, gt_ * b_coef, gtd * b_coef
     xx, yy, zz, xy, xz, yz = e0 * e0, e1 * e1, e2 * e2, e0 * e1, e0 * e2, e1 * e2
     sxy, sxz, syz = (e0 * n1 - e1 * n0) * gtb, (e0 * n2 - e2 * n0) * gtb, (e1 * n2 - e2 * n1) * gtb
-    k[0], k[1], k[2] = gu * (xx + a_coef), gu * (yy + a_coef), gu * (zz + a_coef)
-    k[3], k[4], k[5] = gu * xy, gu * xz, gu * yz
-    k[6], k[7], k[8] = gtd3 * xx + gtdb, gtd3 * xy - sxy, gtd3 * xz - sxz
-    k[9], k[10], k[11] = gtd3 * xy + sxy, gtd3 * yy + gtdb, gtd3 * yz - syz
-    k[12], k[13], k[14] = gtd3 * xz + sxz, gtd3 * yz + syz, gtd3 * zz + gtdb
+    return (gu * (xx + a_coef), gu * (yy + a_coef), gu * (zz + a_coef), gu * xy, gu * xz, gu * yz,
+            gtd3 * xx + gtdb, gtd3 * xy - sxy, gtd3 * xz - sxz,
+            gtd3 * xy + sxy, gtd3 * yy + gtdb, gtd3 * yz - syz,
+            gtd3 * xz + sxz, gtd3 * yz + syz, gtd3 * zz + gtdb)
 
 
-def _add_corners(acc, i, e, f, corner_copy, ht, gt):
-    """Add a face e's per-corner sums acc (3,15) for collocation point i to its columns of
-    gt (the copies' rows, U symmetric) and ht (the vertices' rows)."""
-    col = 3 * i
-    for c in range(3):
-        g = 3 * corner_copy[e, c]
-        gt[g, col] += acc[c, 0]
-        gt[g + 1, col + 1] += acc[c, 1]
-        gt[g + 2, col + 2] += acc[c, 2]
-        gt[g + 1, col] += acc[c, 3]
-        gt[g, col + 1] += acc[c, 3]
-        gt[g + 2, col] += acc[c, 4]
-        gt[g, col + 2] += acc[c, 4]
-        gt[g + 2, col + 1] += acc[c, 5]
-        gt[g + 1, col + 2] += acc[c, 5]
-        h = 3 * f[e, c]
-        for kk in range(3):
-            for ll in range(3):
-                ht[h + ll, col + kk] += acc[c, 6 + 3 * kk + ll]
+def _add_corner(ht, gt, g, h, col, u, t):
+    """Add one corner's weighted sums for the collocation point of columns col .. col + 2:
+    U (6-tuple: xx, yy, zz, xy, xz, yz) to the copy's rows g .. g + 2 of gt (U symmetric)
+    and T (9-tuple, row-major) to the vertex's rows h .. h + 2 of ht."""
+    gt[g, col] += u[0]
+    gt[g + 1, col + 1] += u[1]
+    gt[g + 2, col + 2] += u[2]
+    gt[g + 1, col] += u[3]
+    gt[g, col + 1] += u[3]
+    gt[g + 2, col] += u[4]
+    gt[g, col + 2] += u[4]
+    gt[g + 2, col + 1] += u[5]
+    gt[g + 1, col + 2] += u[5]
+    for kk in range(3):
+        for ll in range(3):
+            ht[h + ll, col + kk] += t[3 * kk + ll]
+
+
+def _corner_sums(w0, w1, w2, ka, kb, kc):
+    """U (6-tuple) and T (9-tuple) of one corner from the 3-point rule's kernels ka, kb, kc
+    and the corner's shape functions w0, w1, w2 at the three points (summed in point order
+    from zero, as an accumulator would)."""
+    u = (0.0 + w0 * ka[0] + w1 * kb[0] + w2 * kc[0], 0.0 + w0 * ka[1] + w1 * kb[1] + w2 * kc[1],
+         0.0 + w0 * ka[2] + w1 * kb[2] + w2 * kc[2], 0.0 + w0 * ka[3] + w1 * kb[3] + w2 * kc[3],
+         0.0 + w0 * ka[4] + w1 * kb[4] + w2 * kc[4], 0.0 + w0 * ka[5] + w1 * kb[5] + w2 * kc[5])
+    t = (0.0 + w0 * ka[6] + w1 * kb[6] + w2 * kc[6], 0.0 + w0 * ka[7] + w1 * kb[7] + w2 * kc[7],
+         0.0 + w0 * ka[8] + w1 * kb[8] + w2 * kc[8], 0.0 + w0 * ka[9] + w1 * kb[9] + w2 * kc[9],
+         0.0 + w0 * ka[10] + w1 * kb[10] + w2 * kc[10], 0.0 + w0 * ka[11] + w1 * kb[11] + w2 * kc[11],
+         0.0 + w0 * ka[12] + w1 * kb[12] + w2 * kc[12], 0.0 + w0 * ka[13] + w1 * kb[13] + w2 * kc[13],
+         0.0 + w0 * ka[14] + w1 * kb[14] + w2 * kc[14])
+    return u, t
 
 
 def _far_pass(v, f, normals, areas, nu, points, corner_copy, bary, w, ht, gt, first, last):
     """Add to ht and gt the far-rule terms of every face for the collocation points first ..
-    last - 1 (their columns only: ranges of points can run on threads at once)."""
+    last - 1 (their columns only: ranges of points can run on threads at once). The rule
+    (bary (3,3), w (3,)) has three points (``assembly.FAR_DEGREE`` 2): its three kernels
+    and the corner sums stay in registers."""
     a_coef, b_coef, cu0, ct0 = _constants(nu)
-    nq = w.shape[0]
-    ys = np.empty((nq, 4))              # a face's quadrature points (3) and weights x area
-    acc = np.empty((3, 15))             # per corner: weighted U (6) and T (9, row-major)
-    k = np.empty(15)
+    ys = np.empty((3, 4))               # a face's quadrature points (3) and weights x area
     for e in range(f.shape[0]):
         n0, n1, n2 = normals[e, 0], normals[e, 1], normals[e, 2]
-        for q in range(nq):
+        for q in range(3):
             for d in range(3):
                 ys[q, d] = bary[q, 0] * v[f[e, 0], d] + bary[q, 1] * v[f[e, 1], d] + bary[q, 2] * v[f[e, 2], d]
             ys[q, 3] = w[q] * areas[e]
         for i in range(first, last):
-            acc[:] = 0.0
-            for q in range(nq):
-                _kelvin(ys[q, 0] - points[i, 0], ys[q, 1] - points[i, 1], ys[q, 2] - points[i, 2],
-                        n0, n1, n2, ys[q, 3], a_coef, b_coef, cu0, ct0, k)
-                for c in range(3):
-                    wq = bary[q, c]
-                    for r in range(15):
-                        acc[c, r] += wq * k[r]
-            _add_corners(acc, i, e, f, corner_copy, ht, gt)
+            p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
+            ka = _kelvin(ys[0, 0] - p0, ys[0, 1] - p1, ys[0, 2] - p2, n0, n1, n2, ys[0, 3],
+                         a_coef, b_coef, cu0, ct0)
+            kb = _kelvin(ys[1, 0] - p0, ys[1, 1] - p1, ys[1, 2] - p2, n0, n1, n2, ys[1, 3],
+                         a_coef, b_coef, cu0, ct0)
+            kc = _kelvin(ys[2, 0] - p0, ys[2, 1] - p1, ys[2, 2] - p2, n0, n1, n2, ys[2, 3],
+                         a_coef, b_coef, cu0, ct0)
+            for c in range(3):
+                u, t = _corner_sums(bary[0, c], bary[1, c], bary[2, c], ka, kb, kc)
+                _add_corner(ht, gt, 3 * corner_copy[e, c], 3 * f[e, c], 3 * i, u, t)
 
 
 def _pair_pass(v, f, normals, areas, nu, points, corner_copy, node, face, bary, w, gs, hs, ht, gt):
@@ -105,8 +120,7 @@ def _pair_pass(v, f, normals, areas, nu, points, corner_copy, node, face, bary, 
     (q,3) for H (``assembly._pair_terms``); in pair order, on one thread."""
     a_coef, b_coef, cu0, ct0 = _constants(nu)
     nq = w.shape[0]
-    acc = np.empty((3, 15))
-    k = np.empty(15)
+    acc = np.empty((3, 15))             # per corner: weighted U (6) and T (9, row-major)
     for p in range(node.shape[0]):
         i, e = node[p], face[p]
         n0, n1, n2 = normals[e, 0], normals[e, 1], normals[e, 2]
@@ -115,20 +129,25 @@ def _pair_pass(v, f, normals, areas, nu, points, corner_copy, node, face, bary, 
             y0 = bary[q, 0] * v[f[e, 0], 0] + bary[q, 1] * v[f[e, 1], 0] + bary[q, 2] * v[f[e, 2], 0]
             y1 = bary[q, 0] * v[f[e, 0], 1] + bary[q, 1] * v[f[e, 1], 1] + bary[q, 2] * v[f[e, 2], 1]
             y2 = bary[q, 0] * v[f[e, 0], 2] + bary[q, 1] * v[f[e, 1], 2] + bary[q, 2] * v[f[e, 2], 2]
-            _kelvin(y0 - points[i, 0], y1 - points[i, 1], y2 - points[i, 2], n0, n1, n2,
-                    w[q] * areas[e], a_coef, b_coef, cu0, ct0, k)
+            k = _kelvin(y0 - points[i, 0], y1 - points[i, 1], y2 - points[i, 2], n0, n1, n2,
+                        w[q] * areas[e], a_coef, b_coef, cu0, ct0)
             for c in range(3):
                 for r in range(6):
                     acc[c, r] += gs[q, c] * k[r]
                 for r in range(6, 15):
                     acc[c, r] += hs[q, c] * k[r]
-        _add_corners(acc, i, e, f, corner_copy, ht, gt)
+        for c in range(3):
+            a = acc[c]
+            _add_corner(ht, gt, 3 * corner_copy[e, c], 3 * f[e, c], 3 * i,
+                        (a[0], a[1], a[2], a[3], a[4], a[5]),
+                        (a[6], a[7], a[8], a[9], a[10], a[11], a[12], a[13], a[14]))
 
 
 if jit.ENABLED:
     _constants = jit.compile_kernel(_constants, inline=True)
     _kelvin = jit.compile_kernel(_kelvin, inline=True)
-    _add_corners = jit.compile_kernel(_add_corners, inline=True)
+    _corner_sums = jit.compile_kernel(_corner_sums, inline=True)
+    _add_corner = jit.compile_kernel(_add_corner, inline=True)
     far_pass = jit.compile_kernel(_far_pass)
     pair_pass = jit.compile_kernel(_pair_pass)
 else:
