@@ -20,6 +20,7 @@ SOFT = {"kappa": 5.0e4, "damping": 2.0, "height_m": 1.77, "velocity_m_s": (4.5, 
 ENGINE_STAGES = (
     ("bem.proxy", "decimate", "proxy_decimation"),
     ("bem.solver", "assemble", "bem_assembly"),
+    ("bem.assembly", "zeroed", "bem_matrix_pages"),
     ("bem.solver", "ElastostaticBEM.compliance_transposed", "dense_solve"),
     ("bem.solver", "ElastostaticBEM.compliance_factors", "dense_factor"),
     ("bem.solver", "ComplianceFactors.row_blocks", "dense_rows"),

@@ -73,10 +73,13 @@ def settings() -> tuple:
 
 
 def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
-             layout: TractionLayout | None = None) -> tuple[np.ndarray, np.ndarray]:
+             layout: TractionLayout | None = None, border: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Assemble H (3m, 3n) [-] and G (3m, 3m) [m/Pa for E = 1 Pa] for a closed surface.
 
-    Both are returned Fortran-ordered (row 3i+k: collocation point i, component k).
+    Both are returned Fortran-ordered (row 3i+k: collocation point i, component k). With
+    ``border`` > 0, H is the top-left block of a zeroed Fortran-ordered (3m + border, 3n +
+    border) array (``H.base``, its transpose): a bordered system can then be factorised in
+    H's own memory (``ElastostaticBEM.compliance_factors``) without a copy.
 
     Args:
         vertices: (n, 3) node coordinates [m], validated by :func:`.geometry.as_mesh`.
@@ -91,7 +94,7 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
     normals, areas = face_normals_areas(v, f)
     # filled as their C-ordered transposes, returned as Fortran-ordered views: LAPACK
     # factorises them (and takes G as right-hand sides) without transposing copies
-    ht = zeroed((3 * n, 3 * m))
+    ht = zeroed((3 * n + border, 3 * m + border))[:3 * n, :3 * m] if border else zeroed((3 * n, 3 * m))
     gt = zeroed((3 * m, 3 * m))
     if _far_compiled() and far_kernel.pair_pass is not None:
         _compiled_passes(v, f, normals, areas, nu, layout, ht, gt)
@@ -102,8 +105,8 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
         else:
             rows, gcols, hcols, gvals, hvals = _correction_terms(v, f, normals, areas, nu, layout)
             # added in place (a bincount would build and add a second dense matrix of each)
-            np.add.at(gt.reshape(-1), gcols * (3 * m) + rows, gvals)
-            np.add.at(ht.reshape(-1), hcols * (3 * m) + rows, hvals)
+            np.add.at(gt, (gcols, rows), gvals)
+            np.add.at(ht, (hcols, rows), hvals)
     return _finished(ht, gt, f, layout)
 
 
@@ -116,6 +119,15 @@ def _finished(ht, gt, f, layout) -> tuple[np.ndarray, np.ndarray]:
 def _far_compiled() -> bool:
     """The compiled far pass is there and written for the far rule's number of points."""
     return far_kernel.far_pass is not None and len(triangle_rule(FAR_DEGREE)[1]) == far_kernel.FAR_POINTS
+
+
+def blocks(a: np.ndarray, shape) -> np.ndarray:
+    """``a`` reshaped to ``shape`` as a view (writes reach ``a``; H inside a bordered array is
+    not contiguous, and a reshape that had to copy would lose them)."""
+    out = a.reshape(shape)
+    if out.size and not np.may_share_memory(out, a):
+        raise RuntimeError("internal: a BEM matrix block view would be a copy")
+    return out
 
 
 def zeroed(shape) -> np.ndarray:
@@ -195,8 +207,8 @@ def _far_pass(v, f, normals, areas, nu, layout, ht, gt) -> None:
                              shape=(n, q * nf))                         # (n, Q)
     gweights = sp.csr_matrix((weight, (np.broadcast_to(layout.corner_copy.T, (q, 3, nf)).ravel(),
                                        point)), shape=(m, q * nf))      # (m, Q)
-    g4 = gt.reshape(m, 3, m, 3)          # [c, l, i, k] = G[3i+k, 3c+l]
-    h4 = ht.reshape(n, 3, m, 3)          # [j, l, i, k] = H[3i+k, 3j+l]
+    g4 = blocks(gt, (m, 3, m, 3))        # [c, l, i, k] = G[3i+k, 3c+l]
+    h4 = blocks(ht, (n, 3, m, 3))        # [j, l, i, k] = H[3i+k, 3j+l]
     step = max(1, _CHUNK_POINTS // (nf * q))
     nrm = np.tile(normals.T, (1, q))[:, :, None]                        # (3, Q, 1)
     wj = (w[:, None] * areas[None, :]).reshape(q * nf, 1)               # (Q, 1)
@@ -395,7 +407,7 @@ def _rigid_body_diagonal(ht: np.ndarray, f: np.ndarray, layout: TractionLayout) 
     by the shape functions at the point. ``ht`` is H transposed (C order, (3n, 3m)).
     """
     n, m = layout.n, layout.m
-    h4 = ht.reshape(n, 3, m, 3)          # [j, l, i, k]
+    h4 = blocks(ht, (n, 3, m, 3))        # [j, l, i, k]
     nodal = np.flatnonzero(layout.face < 0)
     jv = layout.vertex[nodal]
     h4[jv, :, nodal, :] = 0.0

@@ -98,7 +98,7 @@ class ContactDeformer:
         bem, self._assembled = self._assembled, None
         if bem is None:
             bem = ElastostaticBEM(self.vertices, self.faces, 1.0, self.poisson_ratio)
-        return bem.compliance_factors()
+        return bem.compliance_factors(consume_h=True)      # factorised in H's memory
 
     def assemble(self) -> None:
         """Assemble the BEM now (no LU: its BLAS threads are the caller's to choose) when

@@ -24,6 +24,8 @@ from .sharp import traction_layout
 #: other jobs (load ~2.7) two threads were slower, LU 0.53-0.82 s against 0.24-0.43 s. A
 #: bake mostly runs on an artist's machine with idle cores, so the idle case decides.
 DENSE_THREADS = max(1, min(4, os.cpu_count() or 1))
+#: rows and columns of the bordered system beyond H's: the six rigid modes
+BORDER = 6
 
 
 def check_field(values, n: int, name: str) -> np.ndarray:
@@ -67,7 +69,11 @@ class ElastostaticBEM:
         self.layout = traction_layout(self.vertices, self.faces)
         self.m = self.layout.m
         self._expansion = self.layout.expansion()      # P (3m, 3n): copies take their vertex's value
-        self.H, self.G1 = assemble(self.vertices, self.faces, self.poisson_ratio, self.layout)
+        # nodal layout: H inside the bordered system's storage (factorised there, no copy)
+        border = 0 if self.layout.split else BORDER
+        self.H, self.G1 = assemble(self.vertices, self.faces, self.poisson_ratio, self.layout,
+                                   border=border)
+        self._bordered = self.H.base.T if border else None
         self.body = RigidBody(self.vertices, self.faces)
         self._g_lu = None
         self._aug_lu = None
@@ -79,7 +85,7 @@ class ElastostaticBEM:
         u = check_field(u, self.n, "u")
         if self._g_lu is None:
             self._g_lu = sla.lu_factor(self.G1, check_finite=False)
-        t = sla.lu_solve(self._g_lu, self.H @ u.ravel(), check_finite=False)
+        t = sla.lu_solve(self._g_lu, self._h() @ u.ravel(), check_finite=False)
         return (self.youngs_modulus * t).reshape(self.m, 3)
 
     def tractions_from_displacements(self, u) -> np.ndarray:
@@ -93,17 +99,29 @@ class ElastostaticBEM:
         """Sum the equations (rows, 3m) of each vertex's copies: (3m, k) -> (3n, k)."""
         return self._expansion.T @ a if self.layout.split else a
 
-    def _augmented(self) -> np.ndarray:
-        """[[H, R], [R^T, 0]] (3n+6, 3n+6): H (its rows summed per vertex) bordered by scaled
-        rigid modes (fixes the gauge)."""
+    def _augmented(self, consume_h: bool = False) -> np.ndarray:
+        """[[H, R], [R^T, 0]] (3n+6, 3n+6) Fortran-ordered: H (its rows summed per vertex)
+        bordered by scaled rigid modes (fixes the gauge). ``consume_h``: built in H's own
+        storage where it has the border (the nodal layout), and H is gone afterwards."""
         n3 = 3 * self.n
         modes = self.body.modes / np.sqrt(self.n)
         modes = modes / np.linalg.norm(modes, axis=0)
-        aug = np.zeros((n3 + 6, n3 + 6), order="F")
-        aug[:n3, :n3] = self._rows(self.H)
+        if consume_h and self._bordered is not None:
+            aug, self._bordered, self.H = self._bordered, None, None
+        else:
+            aug = np.zeros((n3 + 6, n3 + 6), order="F")
+            aug[:n3, :n3] = self._rows(self._h())
         aug[:n3, n3:] = modes
         aug[n3:, :n3] = modes.T
+        aug[n3:, n3:] = 0.0
         return aug
+
+    def _h(self) -> np.ndarray:
+        """H, unless ``compliance_factors(consume_h=True)`` factorised it in place."""
+        if self.H is None:
+            raise ParameterError("H", "was factorised in place (compliance_factors(consume_h="
+                                 "True)); build another ElastostaticBEM for the Dirichlet solve")
+        return self.H
 
     def _copies(self, t) -> np.ndarray:
         """Copy tractions (3m,) from (n, 3) per-vertex or (m, 3) per-copy tractions [Pa]."""
@@ -148,10 +166,13 @@ class ElastostaticBEM:
         return self.compliance_factors().row_blocks(np.arange(self.n)).reshape(3 * self.n, -1)
 
     @limited(DENSE_THREADS, exact=True)
-    def compliance_factors(self) -> "ComplianceFactors":
-        """What any rows of :meth:`compliance_transposed` are computed from (one LU)."""
+    def compliance_factors(self, consume_h: bool = False) -> "ComplianceFactors":
+        """What any rows of :meth:`compliance_transposed` are computed from (one LU).
+        ``consume_h``: factorise in H's own memory (no (3n+6)^2 copy; for a caller that needs
+        nothing else of this object, as ``ContactDeformer``: the Dirichlet solve then fails)."""
         if self._aug_lu is None:
-            self._aug_lu = sla.lu_factor(self._augmented(), overwrite_a=True, check_finite=False)
+            self._aug_lu = sla.lu_factor(self._augmented(consume_h), overwrite_a=True,
+                                         check_finite=False)
         lay = self.layout
         if lay.split:
             pmat = self._expansion

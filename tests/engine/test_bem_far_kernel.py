@@ -52,3 +52,35 @@ def test_the_compiled_passes_give_the_same_bits_on_any_number_of_threads(shape, 
         results.append(assembly.assemble(v, f, 0.3, layout))
     for h, g in results[1:]:
         assert np.array_equal(h, results[0][0]) and np.array_equal(g, results[0][1])
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_h_assembled_inside_a_border_is_the_same_and_the_border_stays_zero(compiled, monkeypatch):
+    # the nodal layout's H is assembled inside the bordered system's storage so the LU can
+    # run there; its block views must reach that storage on both the compiled and numpy paths
+    if not compiled:
+        monkeypatch.setattr(far_kernel, "far_pass", None)
+        monkeypatch.setattr(far_kernel, "pair_pass", None)
+    v, f = icosphere(0.5, 2)
+    f = np.asarray(f, dtype=np.int64)
+    h, g = assembly.assemble(v, f, 0.3)
+    hb, gb = assembly.assemble(v, f, 0.3, border=6)
+    assert np.array_equal(h, hb) and np.array_equal(g, gb)
+    full = hb.base.T
+    assert full.shape == (h.shape[0] + 6, h.shape[1] + 6) and full.flags["F_CONTIGUOUS"]
+    assert np.shares_memory(full, hb) and np.array_equal(full[:h.shape[0], :h.shape[1]], h)
+    assert not full[h.shape[0]:].any() and not full[:, h.shape[1]:].any()
+
+
+def test_a_compliance_factorised_in_h_s_memory_is_the_same_and_h_is_gone():
+    from elastic_anim.bem.solver import ElastostaticBEM
+    from elastic_anim.errors import ParameterError
+    v, f = icosphere(0.5, 2)
+    kept, consumed = ElastostaticBEM(v, f, 1.0, 0.3), ElastostaticBEM(v, f, 1.0, 0.3)
+    nodes = np.arange(0, len(v), 7)
+    expected = kept.compliance_factors().row_blocks(nodes)
+    assert np.array_equal(consumed.compliance_factors(consume_h=True).row_blocks(nodes), expected)
+    assert kept.H is not None and consumed.H is None
+    kept.tractions_from_displacements(np.zeros((len(v), 3)))        # H still there
+    with pytest.raises(ParameterError, match="factorised in place"):
+        consumed.tractions_from_displacements(np.zeros((len(v), 3)))
