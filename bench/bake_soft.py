@@ -21,6 +21,7 @@ ENGINE_STAGES = (
     ("bem.proxy", "decimate", "proxy_decimation"),
     ("bem.solver", "assemble", "bem_assembly"),
     ("bem.assembly", "zeroed", "bem_matrix_pages"),
+    ("bem.solver", "zeroed", "bem_matrix_pages"),
     ("bem.solver", "ElastostaticBEM.compliance_transposed", "dense_solve"),
     ("bem.solver", "ElastostaticBEM.compliance_factors", "dense_factor"),
     ("bem.solver", "ComplianceFactors.row_blocks", "dense_rows"),

@@ -38,6 +38,7 @@ from scipy.spatial import cKDTree
 from . import far_kernel
 from .geometry import closest_point_barycentric, face_normals_areas
 from .kernels import U_PAIRS, kelvin_stack
+from .memory import zeroed
 from .quadrature import duffy_rule, subdivided_rule, triangle_rule
 from .sharp import COLLOCATION_SHIFT, SHARP_ANGLE, TractionLayout, offnode_bary, traction_layout
 
@@ -60,7 +61,8 @@ IDLE_CORE = 0.5
 #: threads of the compiled far pass: each takes a contiguous range of collocation points,
 #: whose columns of H and G no other thread writes, so the matrices are the same bit for bit
 #: with any count. (800 nodes on this project's 2-core machine: 0.153 s on one thread,
-#: 0.078-0.091 s on two, with the matrices' pages touched beforehand, see ``zeroed``.)
+#: 0.078-0.091 s on two, with the matrices' pages mapped beforehand, see ``memory.zeroed``:
+#: first writes to lazily mapped pages from two threads at once made it three times slower.)
 FAR_THREADS = min(2, os.cpu_count() or 1)
 #: near-pair search: faces bucketed by size at these quantiles of the face size
 SIZE_QUANTILES = (0.5, 0.9, 0.99)
@@ -73,13 +75,14 @@ def settings() -> tuple:
 
 
 def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
-             layout: TractionLayout | None = None, border: int = 0) -> tuple[np.ndarray, np.ndarray]:
+             layout: TractionLayout | None = None,
+             h_storage: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Assemble H (3m, 3n) [-] and G (3m, 3m) [m/Pa for E = 1 Pa] for a closed surface.
 
-    Both are returned Fortran-ordered (row 3i+k: collocation point i, component k). With
-    ``border`` > 0, H is the top-left block of a zeroed Fortran-ordered (3m + border, 3n +
-    border) array (``H.base``, its transpose): a bordered system can then be factorised in
-    H's own memory (``ElastostaticBEM.compliance_factors``) without a copy.
+    Both are returned Fortran-ordered (row 3i+k: collocation point i, component k).
+    ``h_storage``: a zeroed C-ordered (3n + b, 3m + b) array (``memory.zeroed``) whose
+    top-left block receives H's transpose, so a system bordered by b rows and columns can be
+    factorised in H's own memory (``ElastostaticBEM.compliance_factors``) without a copy.
 
     Args:
         vertices: (n, 3) node coordinates [m], validated by :func:`.geometry.as_mesh`.
@@ -94,7 +97,7 @@ def assemble(vertices: np.ndarray, faces: np.ndarray, nu: float,
     normals, areas = face_normals_areas(v, f)
     # filled as their C-ordered transposes, returned as Fortran-ordered views: LAPACK
     # factorises them (and takes G as right-hand sides) without transposing copies
-    ht = zeroed((3 * n + border, 3 * m + border))[:3 * n, :3 * m] if border else zeroed((3 * n, 3 * m))
+    ht = zeroed((3 * n, 3 * m)) if h_storage is None else h_storage[:3 * n, :3 * m]
     gt = zeroed((3 * m, 3 * m))
     if _far_compiled() and far_kernel.pair_pass is not None:
         _compiled_passes(v, f, normals, areas, nu, layout, ht, gt)
@@ -127,18 +130,6 @@ def blocks(a: np.ndarray, shape) -> np.ndarray:
     out = a.reshape(shape)
     if out.size and not np.may_share_memory(out, a):
         raise RuntimeError("internal: a BEM matrix block view would be a copy")
-    return out
-
-
-def zeroed(shape) -> np.ndarray:
-    """A float64 array of zeros whose pages are all mapped now, in address order.
-
-    ``np.zeros`` maps a large array's pages lazily, at the first write to each: the far pass
-    writes H and G in scattered rows, and those first writes cost it 0.07 s of 0.22 s at 800
-    nodes (92 MB), far more than one sequential fill (0.017 s); from two threads at once they
-    made the pass three times slower than from one."""
-    out = np.empty(shape)
-    out.fill(0.0)
     return out
 
 

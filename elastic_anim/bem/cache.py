@@ -26,6 +26,7 @@ import numpy as np
 
 from . import assembly
 from .compliance import Compliance
+from .memory import lazy_zeros
 
 #: 2: compliances of faceted bodies with tractions that jump across sharp edges (entries of
 #: version 1 are recomputed); 3: the row blocks computed so far, not the whole matrix
@@ -105,7 +106,7 @@ def cached_compliance(key: str, n: int, factors: Callable,
                     and block.shape == (len(nodes), 3, 3 * n)
                     and (len(nodes) == 0 or (nodes.min() >= 0 and nodes.max() < n))
                     and np.all(np.isfinite(block))):
-                rows, known = np.zeros((n, 3, 3 * n)), np.zeros(n, dtype=bool)
+                rows, known = lazy_zeros((n, 3, 3 * n)), np.zeros(n, dtype=bool)
                 rows[nodes], known[nodes] = block, True
     source = "disk" if rows is not None else "computed"
 

@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import ParameterError
+from .memory import lazy_zeros
 
 
 class Compliance:
@@ -42,8 +43,8 @@ class Compliance:
         self.n = int(n)
         self._factor_source = factors
         self._factors = None
-        # np.zeros maps pages lazily: rows never computed cost no memory
-        self.rows = np.zeros((self.n, 3, 3 * self.n)) if rows is None else rows
+        # pages mapped lazily (small ones): rows never computed cost no memory
+        self.rows = lazy_zeros((self.n, 3, 3 * self.n)) if rows is None else rows
         self.known = np.zeros(self.n, dtype=bool) if known is None else known
         if self.rows.shape != (self.n, 3, 3 * self.n) or self.known.shape != (self.n,):
             raise ParameterError("rows", f"expected ({self.n}, 3, {3 * self.n}) row blocks "

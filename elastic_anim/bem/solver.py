@@ -12,6 +12,7 @@ from ..errors import ParameterError
 from .assembly import assemble
 from .geometry import as_mesh
 from .material import check_material
+from .memory import zeroed
 from .rigid import RigidBody
 from .sharp import traction_layout
 
@@ -70,10 +71,11 @@ class ElastostaticBEM:
         self.m = self.layout.m
         self._expansion = self.layout.expansion()      # P (3m, 3n): copies take their vertex's value
         # nodal layout: H inside the bordered system's storage (factorised there, no copy)
-        border = 0 if self.layout.split else BORDER
+        n3 = 3 * self.n
+        storage = None if self.layout.split else zeroed((n3 + BORDER, n3 + BORDER))
         self.H, self.G1 = assemble(self.vertices, self.faces, self.poisson_ratio, self.layout,
-                                   border=border)
-        self._bordered = self.H.base.T if border else None
+                                   h_storage=storage)
+        self._bordered = None if storage is None else storage.T     # Fortran-ordered
         self.body = RigidBody(self.vertices, self.faces)
         self._g_lu = None
         self._aug_lu = None
@@ -216,7 +218,7 @@ class ComplianceFactors:
         """Row blocks (k, 3, 3n) of the transposed compliance for ``nodes`` (k,) int."""
         n3 = self.gp.shape[0]
         cols = (3 * np.asarray(nodes, dtype=np.int64)[:, None] + np.arange(3)).ravel()
-        rhs = np.zeros((n3 + 6, len(cols)), order="F")
+        rhs = zeroed((len(cols), n3 + 6)).T                                 # Fortran-ordered
         rhs[:n3] = self.gp[:, cols]
         c = sla.lu_solve(self.lu, rhs, check_finite=False, overwrite_b=True)[:n3]  # (3n, 3k)
         qj = self.q[:, cols]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from shapes import voxel_surface
 
-from elastic_anim.bem import assembly, far_kernel
+from elastic_anim.bem import assembly, far_kernel, memory
 from elastic_anim.bem.sharp import traction_layout
 from elastic_anim.dynamics import clip_kernels
 from elastic_anim.mesh import icosphere
@@ -64,9 +64,10 @@ def test_h_assembled_inside_a_border_is_the_same_and_the_border_stays_zero(compi
     v, f = icosphere(0.5, 2)
     f = np.asarray(f, dtype=np.int64)
     h, g = assembly.assemble(v, f, 0.3)
-    hb, gb = assembly.assemble(v, f, 0.3, border=6)
+    storage = memory.zeroed((h.shape[1] + 6, h.shape[0] + 6))
+    hb, gb = assembly.assemble(v, f, 0.3, h_storage=storage)
     assert np.array_equal(h, hb) and np.array_equal(g, gb)
-    full = hb.base.T
+    full = storage.T
     assert full.shape == (h.shape[0] + 6, h.shape[1] + 6) and full.flags["F_CONTIGUOUS"]
     assert np.shares_memory(full, hb) and np.array_equal(full[:h.shape[0], :h.shape[1]], h)
     assert not full[h.shape[0]:].any() and not full[:, h.shape[1]:].any()
