@@ -46,13 +46,9 @@ def _lowest_height(y, point, normal, vertices, all_vertices, clearance):
     """Height (m) above the plane of member 0's lowest vertex at y (13,), its quaternion
     normalised: the band's lowest while it is below the band's clearance, else the whole
     mesh's (``LocalClip.lowest_height``)."""
-    qw, qx, qy, qz = y[6], y[7], y[8], y[9]
-    s = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw / s, qx / s, qy / s, qz / s
-    # the plane normal in the body frame: normal . R (``rotation.to_matrix``'s R)
-    r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-    r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-    r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+    qw, qx, qy, qz = rigid_kernel.unit_quaternion(y[6], y[7], y[8], y[9])
+    # the plane normal in the body frame: normal . R
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rigid_kernel.rotation_matrix(qw, qx, qy, qz)
     n0, n1, n2 = normal[0], normal[1], normal[2]
     b0, b1, b2 = n0 * r00 + n1 * r10 + n2 * r20, n0 * r01 + n1 * r11 + n2 * r21, n0 * r02 + n1 * r12 + n2 * r22
     h = (y[0] - point[0]) * n0 + (y[1] - point[1]) * n1 + (y[2] - point[2]) * n2

@@ -50,6 +50,20 @@ def _band_clearance(h, b0, b1, b2, clearance):
     return -np.inf
 
 
+def unit_quaternion(qw, qx, qy, qz):
+    """(w, x, y, z) divided by its norm (``rotation.normalize``), as a 4-tuple."""
+    s = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return qw / s, qx / s, qy / s, qz / s
+
+
+def rotation_matrix(qw, qx, qy, qz):
+    """The rotation of a unit quaternion as a row-major 9-tuple (``rotation.to_matrix``'s
+    matrix, the same arithmetic; kept in registers by the compiled callers)."""
+    return (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
+            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
+            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
+
+
 def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
                  corners, data, base, vertices, radius, clearance, out):
     """Fill out (13,) with dY/dt at y; returns (status, V m^3). ``touching``: 1 contact
@@ -61,13 +75,12 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
     inside above it. ``clearance`` (6 + 2T,) [h_ref m, nb_ref (3), margin m, R m, then for a
     fine band T turns and T clearances (m); T = 0 for the bound margin - |dh| - R |dn|]
     (``LocalClip._clearance``, ``TreeBand.moved``)."""
-    qw, qx, qy, qz = y[6], y[7], y[8], y[9]
-    s = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw / s, qx / s, qy / s, qz / s
+    qw, qx, qy, qz = unit_quaternion(y[6], y[7], y[8], y[9])
+    m = rotation_matrix(qw, qx, qy, qz)
     r = np.empty((3, 3))
-    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-    r[1, 0], r[1, 1], r[1, 2] = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-    r[2, 0], r[2, 1], r[2, 2] = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+    r[0, 0], r[0, 1], r[0, 2] = m[0], m[1], m[2]
+    r[1, 0], r[1, 1], r[1, 2] = m[3], m[4], m[5]
+    r[2, 0], r[2, 1], r[2, 2] = m[6], m[7], m[8]
     ri = np.empty((3, 3))                       # R I^-1, then (R I^-1) R^T: 3x3 by hand
     for i in range(3):
         for j in range(3):
@@ -214,6 +227,8 @@ def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point, 
 
 
 if jit.ENABLED:
+    unit_quaternion = jit.compile_kernel(unit_quaternion, inline=True)
+    rotation_matrix = jit.compile_kernel(rotation_matrix, inline=True)
     band_clearance = jit.compile_kernel(_band_clearance)
     _rigid_plane_one = jit.compile_kernel(_rigid_plane)
     _rigid_plane_batch = jit.compile_kernel(_rigid_plane_batch)
