@@ -327,22 +327,28 @@ def _cold(ext, engine):
     shutil.rmtree(folder, ignore_errors=True)
 
 
+def _same_as_a_bake_without_precompute(ext, engine, obj, monkeypatch):
+    """The baked keys of ``obj`` equal, bit for bit, a cold bake whose squash is computed
+    after the rigid motion (no precompute started ahead)."""
+    names = ea_names(obj)
+    first = key_offsets(obj, names)
+    assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
+    _cold(ext, engine)
+    monkeypatch.setattr(import_module(ext.__name__ + ".operators.squash.ahead"), "start",
+                        lambda o, i: None)
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    assert squash_module(ext).LAST_TIMINGS["ahead"] is False
+    assert ea_names(obj) == names and np.array_equal(key_offsets(obj, names), first)
+
+
 def test_the_squash_precomputed_during_the_rigid_motion_is_the_same_bit_for_bit(ext, engine, scene,
                                                                               monkeypatch):
     sk = squash_module(ext)
-    ahead = import_module(ext.__name__ + ".operators.squash.ahead")
     obj = drop_ball(subdivisions=5)         # 2562 vertices: a decimated proxy
     _cold(ext, engine)
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
     assert sk.LAST_TIMINGS["ahead"] is True and sk.LAST_TIMINGS["compliance_nodes"] > 0
-    names = ea_names(obj)
-    overlapped = key_offsets(obj, names)
-    assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
-    _cold(ext, engine)
-    monkeypatch.setattr(ahead, "start", lambda obj, inputs: None)
-    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-    assert sk.LAST_TIMINGS["ahead"] is False
-    assert ea_names(obj) == names and np.array_equal(key_offsets(obj, names), overlapped)
+    _same_as_a_bake_without_precompute(ext, engine, obj, monkeypatch)
 
 
 def test_a_failed_rigid_motion_stops_the_squash_precompute(ext, engine, scene, monkeypatch):
@@ -366,10 +372,4 @@ def test_a_failed_rigid_motion_stops_the_squash_precompute(ext, engine, scene, m
     # the next bake is whole and equals a bake with no precompute ahead
     monkeypatch.setattr(pipeline, "simulate", real_simulate)
     assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-    names = ea_names(obj)
-    first = key_offsets(obj, names)
-    assert bpy.ops.elastic_anim.clear_bake() == {'FINISHED'}
-    _cold(ext, engine)
-    monkeypatch.setattr(ahead, "start", lambda o, i: None)
-    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-    assert np.array_equal(key_offsets(obj, names), first)
+    _same_as_a_bake_without_precompute(ext, engine, obj, monkeypatch)

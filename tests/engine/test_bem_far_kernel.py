@@ -15,17 +15,23 @@ from elastic_anim.mesh import icosphere
 pytestmark = pytest.mark.skipif(not clip_kernels.ENABLED, reason="numba is not installed or turned off")
 
 
-@pytest.mark.parametrize("passes", [("far_pass",), ("pair_pass",), ("far_pass", "pair_pass")])
-@pytest.mark.parametrize("shape", ["sphere", "box"])
-def test_the_compiled_passes_equal_the_numpy_passes(shape, passes, monkeypatch):
+def surface(shape: str):
+    """(vertices, faces int64, layout): a smooth sphere (nodal layout: None) or a box of two
+    cubes with traction copies at its sharp edges (m > n)."""
     if shape == "sphere":
         v, f = icosphere(0.5, 2)
         layout = None
     else:
         v, f = voxel_surface([(0, 0, 0), (1, 0, 0)], 2)
         layout = traction_layout(v, f)
-        assert layout.m > len(v)                    # copies at the sharp edges
-    f = np.asarray(f, dtype=np.int64)
+        assert layout.m > len(v)
+    return v, np.asarray(f, dtype=np.int64), layout
+
+
+@pytest.mark.parametrize("passes", [("far_pass",), ("pair_pass",), ("far_pass", "pair_pass")])
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_the_compiled_passes_equal_the_numpy_passes(shape, passes, monkeypatch):
+    v, f, layout = surface(shape)
     h_fast, g_fast = assembly.assemble(v, f, 0.3, layout)
     for name in passes:
         monkeypatch.setattr(far_kernel, name, None)
@@ -39,13 +45,7 @@ def test_the_compiled_passes_equal_the_numpy_passes(shape, passes, monkeypatch):
 def test_the_compiled_passes_give_the_same_bits_on_any_number_of_threads(shape, monkeypatch):
     # each thread owns the columns of a range of collocation points and adds their terms in
     # the serial order, so H and G must not change in a single bit with the thread count
-    if shape == "sphere":
-        v, f = icosphere(0.5, 2)
-        layout = None
-    else:
-        v, f = voxel_surface([(0, 0, 0), (1, 0, 0)], 2)
-        layout = traction_layout(v, f)
-    f = np.asarray(f, dtype=np.int64)
+    v, f, layout = surface(shape)
     results = []
     for threads in (1, 2, 3):
         monkeypatch.setattr(assembly, "FAR_THREADS", threads)
@@ -61,8 +61,7 @@ def test_h_assembled_inside_a_border_is_the_same_and_the_border_stays_zero(compi
     if not compiled:
         monkeypatch.setattr(far_kernel, "far_pass", None)
         monkeypatch.setattr(far_kernel, "pair_pass", None)
-    v, f = icosphere(0.5, 2)
-    f = np.asarray(f, dtype=np.int64)
+    v, f, _ = surface("sphere")
     h, g = assembly.assemble(v, f, 0.3)
     storage = memory.zeroed((h.shape[1] + 6, h.shape[0] + 6))
     hb, gb = assembly.assemble(v, f, 0.3, h_storage=storage)
