@@ -148,6 +148,50 @@ def _clearances(s, norms2, h, m, top, turns, out):
                     out[t] = value
 
 
+def _slab_bounds(centres, normals, thick, radii, i, h, n0, n1, n2):
+    """Lowest and highest heights (m) over the plane that slab i's points can have:
+    ``clip_tree.slab_reach`` around its centre's height."""
+    s = centres[i, 0] * n0 + centres[i, 1] * n1 + centres[i, 2] * n2 + h
+    c = normals[i, 0] * n0 + normals[i, 1] * n1 + normals[i, 2] * n2
+    r = thick[i] * abs(c) + radii[i] * math.sqrt(max(1.0 - c * c, 0.0))
+    return s - r, s + r
+
+
+def _tree_lowest(top_centres, top_normals, top_thick, top_radii, leaf_centres, leaf_normals,
+                 leaf_thick, leaf_radii, group, corners, h, n0, n1, n2):
+    """``FaceTree.lowest`` in one pass: (height m, index into corners (K2 * C, 3) of the
+    lowest corner) over the leaves, grouped ``group`` per top block, whose bounds can reach
+    below the lowest top of the blocks (then of the leaves) met; corners (K2, C, 3). The
+    contact loop asks it at every step of a large mesh's contact: 20 us here against 80-97 us
+    for the numpy walk at 2e5 faces (1536 top blocks)."""
+    k1 = top_centres.shape[0]
+    low1 = np.empty(k1)
+    best = np.inf
+    for t in range(k1):
+        low1[t], high = _slab_bounds(top_centres, top_normals, top_thick, top_radii, t, h, n0, n1, n2)
+        best = min(best, high)
+    top = best
+    low2 = np.empty(k1 * group)
+    best = np.inf
+    for t in range(k1):
+        if low1[t] <= top:
+            for leaf in range(t * group, (t + 1) * group):
+                low2[leaf], high = _slab_bounds(leaf_centres, leaf_normals, leaf_thick,
+                                                leaf_radii, leaf, h, n0, n1, n2)
+                best = min(best, high)
+    low, arg = np.inf, -1
+    per = corners.shape[1]
+    for t in range(k1):
+        if low1[t] <= top:
+            for leaf in range(t * group, (t + 1) * group):
+                if low2[leaf] <= best:
+                    for c in range(per):
+                        s = corners[leaf, c, 0] * n0 + corners[leaf, c, 1] * n1 + corners[leaf, c, 2] * n2
+                        if s < low:
+                            low, arg = s, leaf * per + c
+    return h + low, arg
+
+
 #: The compiled loops are in use (numba installed and not turned off: ``jit``); a test sets
 #: it False to run the numpy loops instead.
 ENABLED = jit.ENABLED
@@ -158,5 +202,7 @@ if ENABLED:
     band_sums_batch = jit.compile_kernel(_band_sums_batch)
     corner_face_sums = jit.compile_kernel(_corner_face_sums)
     clearances = jit.compile_kernel(_clearances)
+    _slab_bounds = jit.compile_kernel(_slab_bounds, inline=True)
+    tree_lowest = jit.compile_kernel(_tree_lowest)
 else:
-    corner_sums = band_sums = band_sums_batch = corner_face_sums = clearances = None
+    corner_sums = band_sums = band_sums_batch = corner_face_sums = clearances = tree_lowest = None

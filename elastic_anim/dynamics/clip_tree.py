@@ -175,6 +175,12 @@ class FaceTree:
     def lowest(self, h: float, nb: np.ndarray) -> tuple[float, np.ndarray]:
         """Height (m) above the plane of the lowest corner at one pose, and that corner (3,)
         in the body frame: only leaves whose sphere reaches below the lowest leaf top."""
+        if clip_kernels.ENABLED:
+            low, k = clip_kernels.tree_lowest(
+                self.top_centres, self.top_normals, self.top_thick, self.top_radii,
+                self.leaf_centres, self.leaf_normals, self.leaf_thick, self.leaf_radii,
+                LEAF_GROUP, self.corners, h, nb[0], nb[1], nb[2])
+            return low, self.corners.reshape(-1, 3)[k]
         s1 = self.top_centres @ nb + h
         r1 = slab_reach(self.top_normals @ nb, self.top_thick, self.top_radii)
         tops = np.flatnonzero(s1 - r1 <= (s1 + r1).min())

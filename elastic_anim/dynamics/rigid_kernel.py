@@ -359,13 +359,16 @@ def warm_up() -> None:
     _warm[0] = True
     from .clip_faces import DirectBand, FaceSet
     corners = np.array([[-0.25, -0.25, -0.25], [0.75, -0.25, -0.25], [-0.25, 0.75, -0.25], [-0.25, -0.25, 0.75]])
-    band = DirectBand(FaceSet(corners, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])), np.arange(4))
+    tetra = FaceSet(corners, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+    band = DirectBand(tetra, np.arange(4))
     nb = np.array([0.0, 0.0, -1.0])
     band.pose_sums(0.1, nb)
     band.sums_batch(np.ascontiguousarray(band.vertices @ nb + 0.1)[None], np.array([0.1]), nb[None])
     face_corners, data = band.corner_data
     clip_kernels.corner_face_sums(face_corners, data, 0.1, nb, np.zeros(4))
     clip_kernels.clearances(band.vertices @ nb + 0.1, np.ones(4), 0.1, 0.05, 1.0, np.ones(4), np.empty(4))
+    from .clip_tree import FaceTree
+    FaceTree(tetra).lowest(0.1, nb)                  # a large mesh's lowest vertex
     y = np.array([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
     constants = np.array([[1e4, 1.0, 0.5, 10.0, 1.0, 0.0, 0.0, 0.0, -9.81]])
     args = (constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3))

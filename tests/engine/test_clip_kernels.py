@@ -135,3 +135,20 @@ def test_the_band_clearances_equal_the_numpy_loops(monkeypatch):
             numpy_loops(m)
             band.rebuild(r, x)
         np.testing.assert_array_equal(fast, band.clear)
+
+
+def test_the_tree_lowest_corner_equals_the_numpy_walk_and_the_brute_force(blob, monkeypatch):
+    body, faces = blob
+    tree = FaceTree(faces)
+    rng = np.random.default_rng(11)
+    cases = [(h, nb) for h, nb in poses(body)]
+    cases += [(float(rng.uniform(-1.0, 2.0)), rot.normalize(rng.normal(size=3))) for _ in range(60)]
+    for h, nb in cases:
+        low, corner = tree.lowest(h, nb)
+        with monkeypatch.context() as m:
+            numpy_loops(m)
+            ref_low, ref_corner = tree.lowest(h, nb)
+        brute = h + float((body.local_vertices @ nb).min())
+        assert low == pytest.approx(ref_low, abs=1e-15) and low == pytest.approx(brute, abs=1e-15)
+        assert corner @ nb + h == pytest.approx(low, abs=1e-15)       # the corner it names
+        assert np.min(np.linalg.norm(body.local_vertices - corner, axis=1)) == 0.0
