@@ -192,6 +192,34 @@ def _tree_lowest(top_centres, top_normals, top_thick, top_radii, leaf_centres, l
     return h + low, arg
 
 
+def _tree_band(top_centres, top_normals, top_thick, top_radii, top_sums, leaf_centres,
+               leaf_normals, leaf_thick, leaf_radii, leaf_sums, group, h, n0, n1, n2, margin,
+               base, leaves):
+    """``clip_tree.TreeBand``'s walk in one pass: fills base (16,) with the sums of the top
+    blocks, then of the leaves of the blocks met, lying deeper than their reach plus
+    ``margin`` (m) below the plane, and leaves (K2,) with the leaves within it, in order;
+    returns how many leaves it kept."""
+    for j in range(16):
+        base[j] = 0.0
+    kept = 0
+    for t in range(top_centres.shape[0]):
+        low, high = _slab_bounds(top_centres, top_normals, top_thick, top_radii, t, h, n0, n1, n2)
+        if high < -margin:                    # s + r < -margin: the block is wholly inside
+            for j in range(16):
+                base[j] += top_sums[t, j]
+        elif low <= margin:                   # it may meet the plane within the margin
+            for leaf in range(t * group, (t + 1) * group):
+                low2, high2 = _slab_bounds(leaf_centres, leaf_normals, leaf_thick, leaf_radii,
+                                           leaf, h, n0, n1, n2)
+                if high2 < -margin:
+                    for j in range(16):
+                        base[j] += leaf_sums[leaf, j]
+                elif low2 <= margin:
+                    leaves[kept] = leaf
+                    kept += 1
+    return kept
+
+
 #: The compiled loops are in use (numba installed and not turned off: ``jit``); a test sets
 #: it False to run the numpy loops instead.
 ENABLED = jit.ENABLED
@@ -204,5 +232,7 @@ if ENABLED:
     clearances = jit.compile_kernel(_clearances)
     _slab_bounds = jit.compile_kernel(_slab_bounds, inline=True)
     tree_lowest = jit.compile_kernel(_tree_lowest)
+    tree_band = jit.compile_kernel(_tree_band)
 else:
-    corner_sums = band_sums = band_sums_batch = corner_face_sums = clearances = tree_lowest = None
+    corner_sums = band_sums = band_sums_batch = corner_face_sums = clearances = None
+    tree_lowest = tree_band = None

@@ -19,6 +19,8 @@ Shapes: F faces, K2 leaves, K1 top blocks; sums are the 16 whole-face columns
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import clip_kernels
@@ -208,20 +210,36 @@ class TreeBand:
 
     def __init__(self, tree: FaceTree, h: float, nb: np.ndarray, margin: float):
         self.h_ref, self.nb_ref, self.margin = h, nb, margin
-        s1 = tree.top_centres @ nb + h
-        r1 = slab_reach(tree.top_normals @ nb, tree.top_thick, tree.top_radii) + margin
-        base = (s1 < -r1).astype(np.float64) @ tree.top_sums
-        leaves = tree._leaves(s1, np.abs(s1) <= r1)
-        s2 = tree.leaf_centres[leaves] @ nb + h
-        r2 = slab_reach(tree.leaf_normals[leaves] @ nb, tree.leaf_thick[leaves], tree.leaf_radii[leaves]) + margin
-        self.base = base + (s2 < -r2).astype(np.float64) @ tree.leaf_sums[leaves]   # (16,)
-        leaves = leaves[np.abs(s2) <= r2]
-        #: The band's leaves' corners (k,3,3L) by coordinate, (k L,3,3) by face, and face
-        #: data (k L,8) (``FaceTree``'s layouts), contiguous.
-        self.columns = tree.columns[leaves]
+        self._tree = tree
+        if clip_kernels.ENABLED:      # the walk in one compiled pass (~20 us instead of ~250)
+            self.base = np.empty(16)
+            found = np.empty(len(tree.leaf_centres), dtype=np.int64)
+            count = clip_kernels.tree_band(
+                tree.top_centres, tree.top_normals, tree.top_thick, tree.top_radii, tree.top_sums,
+                tree.leaf_centres, tree.leaf_normals, tree.leaf_thick, tree.leaf_radii,
+                tree.leaf_sums, LEAF_GROUP, h, nb[0], nb[1], nb[2], margin, self.base, found)
+            leaves = found[:count]
+        else:
+            s1 = tree.top_centres @ nb + h
+            r1 = slab_reach(tree.top_normals @ nb, tree.top_thick, tree.top_radii) + margin
+            base = (s1 < -r1).astype(np.float64) @ tree.top_sums
+            leaves = tree._leaves(s1, np.abs(s1) <= r1)
+            s2 = tree.leaf_centres[leaves] @ nb + h
+            r2 = slab_reach(tree.leaf_normals[leaves] @ nb, tree.leaf_thick[leaves],
+                            tree.leaf_radii[leaves]) + margin
+            self.base = base + (s2 < -r2).astype(np.float64) @ tree.leaf_sums[leaves]   # (16,)
+            leaves = leaves[np.abs(s2) <= r2]
+        #: The band's leaves (k,) int, their corners (k L,3,3) by face and face data (k L,8)
+        #: (``FaceTree``'s layouts), contiguous.
+        self.leaf_ids = leaves
         self.corners = tree.face_corners.reshape(-1, LEAF_FACES, 3, 3)[leaves].reshape(-1, 3, 3)
         self.data = tree.face_data[leaves].reshape(-1, 8)
         self.leaves = len(leaves)
+
+    @functools.cached_property
+    def columns(self) -> np.ndarray:
+        """The band's leaves' corners (k,3,3L) by coordinate (the numpy clip's layout)."""
+        return self._tree.columns[self.leaf_ids]
 
     def moved(self, h: float, nb: np.ndarray, radius: float) -> float:
         """Bound (m) on how far any vertex moved from the reference pose (radius R, m)."""

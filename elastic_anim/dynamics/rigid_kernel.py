@@ -367,8 +367,10 @@ def warm_up() -> None:
     face_corners, data = band.corner_data
     clip_kernels.corner_face_sums(face_corners, data, 0.1, nb, np.zeros(4))
     clip_kernels.clearances(band.vertices @ nb + 0.1, np.ones(4), 0.1, 0.05, 1.0, np.ones(4), np.empty(4))
-    from .clip_tree import FaceTree
-    FaceTree(tetra).lowest(0.1, nb)                  # a large mesh's lowest vertex
+    from .clip_tree import FaceTree, TreeBand
+    tree = FaceTree(tetra)                           # a large mesh's lowest vertex and band
+    tree.lowest(0.1, nb)
+    TreeBand(tree, 0.1, nb, 0.01)
     y = np.array([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
     constants = np.array([[1e4, 1.0, 0.5, 10.0, 1.0, 0.0, 0.0, 0.0, -9.81]])
     args = (constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3))

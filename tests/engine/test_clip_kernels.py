@@ -152,3 +152,19 @@ def test_the_tree_lowest_corner_equals_the_numpy_walk_and_the_brute_force(blob, 
         assert low == pytest.approx(ref_low, abs=1e-15) and low == pytest.approx(brute, abs=1e-15)
         assert corner @ nb + h == pytest.approx(low, abs=1e-15)       # the corner it names
         assert np.min(np.linalg.norm(body.local_vertices - corner, axis=1)) == 0.0
+
+
+def test_a_tree_band_walked_compiled_keeps_the_numpy_walks_leaves_and_sums(blob, monkeypatch):
+    body, faces = blob
+    tree = FaceTree(faces)
+    for h, nb in poses(body):
+        for margin in (0.0, 0.01, 0.05):
+            band = TreeBand(tree, h, nb, margin)
+            with monkeypatch.context() as m:
+                numpy_loops(m)
+                reference = TreeBand(tree, h, nb, margin)
+                expected = reference.sums(h + 0.5 * margin, nb)
+            assert np.array_equal(band.leaf_ids, reference.leaf_ids)
+            np.testing.assert_allclose(band.base, reference.base, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(band.sums(h + 0.5 * margin, nb), expected, rtol=1e-12, atol=1e-15)
+            assert np.array_equal(band.columns, reference.columns)
