@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import validate_mesh
+from . import geometry_kernel
 
 
 def as_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -38,21 +39,34 @@ def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return acc / np.linalg.norm(acc, axis=1, keepdims=True)
 
 
+def _dot3(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Row dot products (m,) of (m, 3) arrays, summed x, y, z in turn (einsum pairs the terms
+    in an order of its own, which the compiled loop could not follow on every numpy)."""
+    return x[..., 0] * y[..., 0] + x[..., 1] * y[..., 1] + x[..., 2] * y[..., 2]
+
+
 def closest_point_barycentric(p: np.ndarray, a: np.ndarray, b: np.ndarray,
                               c: np.ndarray) -> np.ndarray:
     """Barycentric coordinates (m, 3) of the closest point on triangles (a, b, c) to points p.
 
     All inputs (m, 3) (broadcastable). Region tests of the Voronoi diagram of the triangle
-    (vertices, edges, face), evaluated for all rows at once.
+    (vertices, edges, face), evaluated for all rows at once (one compiled loop where numba
+    is installed: ``geometry_kernel``, the same bits).
     """
+    if geometry_kernel.closest is not None:
+        arrays = [np.asarray(x, dtype=np.float64) for x in (p, a, b, c)]
+        shape = np.broadcast_shapes(*(x.shape for x in arrays))
+        if len(shape) == 2 and shape[1] == 3:
+            # full-size strided views as they are (read in place), broadcast ones copied out
+            rows = [x if x.shape == shape else np.ascontiguousarray(np.broadcast_to(x, shape))
+                    for x in arrays]
+            out = np.empty(shape)
+            geometry_kernel.closest(*rows, out)
+            return out
     ab, ac, ap = b - a, c - a, p - a
     bp, cp = p - b, p - c
-    d1 = np.einsum("ij,ij->i", ab, ap)
-    d2 = np.einsum("ij,ij->i", ac, ap)
-    d3 = np.einsum("ij,ij->i", ab, bp)
-    d4 = np.einsum("ij,ij->i", ac, bp)
-    d5 = np.einsum("ij,ij->i", ab, cp)
-    d6 = np.einsum("ij,ij->i", ac, cp)
+    d1, d2, d3 = _dot3(ab, ap), _dot3(ac, ap), _dot3(ab, bp)
+    d4, d5, d6 = _dot3(ac, bp), _dot3(ab, cp), _dot3(ac, cp)
     vc = d1 * d4 - d3 * d2
     vb = d5 * d2 - d1 * d6
     va = d3 * d6 - d5 * d4
