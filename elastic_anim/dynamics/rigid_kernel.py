@@ -353,24 +353,22 @@ def warm_up() -> None:
     """Compile (the first run on a machine, several seconds) or load from numba's cache (~0.3 s,
     the first call in a process) every compiled loop once per process, called on arguments of the
     types the engine passes: the first contact of a bake pays it, not a refit in the middle of
-    a drag (a lockstep batch or a Python fallback would otherwise compile its own loop then)."""
+    a drag (a lockstep batch or a Python fallback would otherwise compile its own loop then).
+    A large mesh's tree walks (``clip_kernels.tree_lowest``, ``tree_band``) are left to its
+    first bake: every process would pay ~50 ms to load them, and a fresh install 1.4 s to
+    compile them, for meshes that mostly never need them."""
     if _warm[0] or rigid_plane_batch is None:
         return
     _warm[0] = True
     from .clip_faces import DirectBand, FaceSet
     corners = np.array([[-0.25, -0.25, -0.25], [0.75, -0.25, -0.25], [-0.25, 0.75, -0.25], [-0.25, -0.25, 0.75]])
-    tetra = FaceSet(corners, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
-    band = DirectBand(tetra, np.arange(4))
+    band = DirectBand(FaceSet(corners, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])), np.arange(4))
     nb = np.array([0.0, 0.0, -1.0])
     band.pose_sums(0.1, nb)
     band.sums_batch(np.ascontiguousarray(band.vertices @ nb + 0.1)[None], np.array([0.1]), nb[None])
     face_corners, data = band.corner_data
     clip_kernels.corner_face_sums(face_corners, data, 0.1, nb, np.zeros(4))
     clip_kernels.clearances(band.vertices @ nb + 0.1, np.ones(4), 0.1, 0.05, 1.0, np.ones(4), np.empty(4))
-    from .clip_tree import FaceTree, TreeBand
-    tree = FaceTree(tetra)                           # a large mesh's lowest vertex and band
-    tree.lowest(0.1, nb)
-    TreeBand(tree, 0.1, nb, 0.01)
     y = np.array([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
     constants = np.array([[1e4, 1.0, 0.5, 10.0, 1.0, 0.0, 0.0, 0.0, -9.81]])
     args = (constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3))

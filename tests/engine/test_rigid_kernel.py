@@ -150,7 +150,7 @@ def test_a_bake_and_a_refit_compile_nothing_after_the_warm_up():
 
     contact_kernel.warm_up()
     dispatchers = [clip_kernels.band_sums, clip_kernels.band_sums_batch, clip_kernels.corner_face_sums,
-                   clip_kernels.clearances, clip_kernels.tree_lowest, clip_kernels.tree_band,
+                   clip_kernels.clearances,
                    rigid_kernel.rigid_plane_batch, rigid_kernel.fsal_step, contact_kernel.advance_kernel]
     warmed = [list(d.signatures) for d in dispatchers]     # (other tests may add their own)
     assert all(warmed)
