@@ -24,7 +24,6 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
 
-from ...elastic_anim.bem import check_material
 from ...elastic_anim.errors import CancelledError, ElasticAnimError
 from ..gather.errors import BakeInputError
 from . import compute, disk_cache
@@ -102,20 +101,12 @@ def start(obj, inputs) -> SquashAhead | None:
     mesh and settings). None when there is nothing to precompute: Deform off, the squash in
     memory already, or an input ``compute`` will refuse (it raises the error then, in its
     place in the bake)."""
-    settings = obj.elastic_anim
-    if not settings.deform:
+    if not obj.elastic_anim.deform:
         return None
-    youngs, nu = float(settings.youngs_modulus), float(settings.poisson_ratio)
-    render = inputs.render_vertices
     try:
-        compute.check_mesh(obj)
-        check_material(youngs, nu)
-        if len(inputs.body.vertices if render is None else render) != len(obj.data.vertices):
-            return None
-        body = compute.unshifted_body(obj, inputs) if render is None else inputs.body
+        body, youngs, nu, budget, render = compute.squash_inputs(obj, inputs)
     except (BakeInputError, ElasticAnimError):
         return None
-    budget = int(settings.bem_nodes)
     memo = compute.squash_memo(body, youngs, nu, budget, render)
     if compute.in_memory(memo):
         return None

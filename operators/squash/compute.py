@@ -99,6 +99,25 @@ def unshifted_body(obj, inputs) -> ElasticBody:
     return body
 
 
+def squash_inputs(obj, inputs) -> tuple:
+    """(body, E Pa, nu, node budget, render vertices or None) of the squash of ``obj``
+    (reads the mesh and settings), shared by ``compute`` and the precompute ``ahead.start``.
+
+    Raises:
+        BakeInputError: the mesh cannot carry our shape keys, or changed during the bake.
+        ParameterError: Young's modulus or Poisson's ratio out of range.
+    """
+    settings = obj.elastic_anim
+    check_mesh(obj)
+    youngs, nu = float(settings.youngs_modulus), float(settings.poisson_ratio)
+    check_material(youngs, nu)
+    render = inputs.render_vertices
+    if len(inputs.body.vertices if render is None else render) != len(obj.data.vertices):
+        raise BakeInputError(f"'{obj.name}': the mesh changed during the bake; bake again")
+    body = unshifted_body(obj, inputs) if render is None else inputs.body
+    return body, youngs, nu, int(settings.bem_nodes), render
+
+
 def squash_memo(body, youngs: float, nu: float, budget: int, render) -> tuple:
     """The ``_SQUASH_MEMORY`` key of a body, material and node budget."""
     return (proxy_key(body.vertices, body.faces, budget), youngs, nu,
@@ -163,15 +182,8 @@ def compute(obj, inputs, result, progress=None, ahead=None) -> SquashBake | None
     LAST_TIMINGS.clear()
     if not settings.deform:
         return None
-    check_mesh(obj)
-    youngs, nu = float(settings.youngs_modulus), float(settings.poisson_ratio)
-    check_material(youngs, nu)
-    render = inputs.render_vertices
-    if len(inputs.body.vertices if render is None else render) != len(obj.data.vertices):
-        raise BakeInputError(f"'{obj.name}': the mesh changed during the bake; bake again")
-    body = unshifted_body(obj, inputs) if render is None else inputs.body
+    body, youngs, nu, budget, render = squash_inputs(obj, inputs)
     folder = disk_cache.cache_folder()
-    budget = int(settings.bem_nodes)
     storage = resolved_storage_code(settings)
     compact = storage == STORAGE_COMPACT
     triangles = bpy_io.mesh_triangles(obj.data) if compact else None
