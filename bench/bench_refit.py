@@ -260,6 +260,9 @@ def cli(repeats: int, subdivisions: int = 3, bounces: int = 5) -> dict:
     targets = {"markers": [{"contact": m.contact, "kind": m.kind, "position": m.position.tolist()}
                            for m in extract_markers(other) if m.kind != "launch"], "mode": "auto"}
     walls = []
+    # the package's bytecode first, as pip writes it at install: with PYTHONDONTWRITEBYTECODE
+    # set (as on CI machines), a source checkout would otherwise compile every module per run
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "elastic_anim"], check=True, cwd=ROOT)
     with tempfile.TemporaryDirectory(prefix="ea_bench_cli_") as d:
         for name, data in (("scene.json", scene), ("targets.json", targets)):
             with open(os.path.join(d, name), "w") as fh:
