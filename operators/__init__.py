@@ -9,6 +9,7 @@ versions), ``transform`` (trajectory -> channels, numpy), ``progress``, ``select
 objects an operator works on).
 """
 
+from ..elastic_anim.bem import flush_cache_writes
 from ..elastic_anim.dynamics import clear_prepared_meshes
 from . import versioning
 from .bake import clear, operator
@@ -33,3 +34,4 @@ def unregister_handlers() -> None:
     handler.unregister()
     clear_prepared_meshes()       # the prepared clip data of the last bodies (tens of MB at 10^5 faces)
     ahead.shutdown()              # the squash precompute's worker thread
+    flush_cache_writes()          # the compliance files still being written

@@ -18,6 +18,7 @@ Public API (outside code imports these names from ``elastic_anim.bem``, nothing 
     squash = Squash(body, colliders, youngs_modulus, poisson_ratio, node_budget, cache_dir)
     E, nu = check_material(E, nu)                # ParameterError outside E > 0, 0 <= nu <= NU_MAX
     clear_memory_cache()                         # forget cached compliances and proxies
+    flush_cache_writes()                         # wait for the compliance files written in the background
     compliance_key(v, f, nu)                     # name of a compliance cache entry
     triangle_quality(v, f); closest_point_barycentric(p, a, b, c)   # mesh measures
     du = keep_volume(rest_v, f, squashed_v, plane_point, plane_normal)  # (n, 3) m, volume kept
@@ -26,6 +27,7 @@ Public API (outside code imports these names from ``elastic_anim.bem``, nothing 
 
 from .assembly import assemble
 from .cache import cached_proxy, clear_memory_cache, compliance_key, proxy_key
+from .cache import flush_writes as flush_cache_writes
 from .contact import ContactDeformer
 from .decimate import triangle_quality
 from .geometry import closest_point_barycentric
@@ -37,5 +39,5 @@ from .volume import VOLUME_NU_MIN, keep_volume
 
 __all__ = ["ElastostaticBEM", "ContactDeformer", "Squash", "NU_MAX", "assemble",
            "build_proxy", "cached_proxy", "check_material", "clear_memory_cache",
-           "closest_point_barycentric", "compliance_key", "interpolation_matrix", "proxy_key",
-           "triangle_quality", "VOLUME_NU_MIN", "keep_volume"]
+           "closest_point_barycentric", "compliance_key", "flush_cache_writes",
+           "interpolation_matrix", "proxy_key", "triangle_quality", "VOLUME_NU_MIN", "keep_volume"]

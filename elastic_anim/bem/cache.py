@@ -11,6 +11,13 @@ computed). The key is the SHA-256 of the format version, Poisson's ratio, the qu
 settings and the bytes of the proxy vertices (float64) and faces (int64).
 Files that cannot be read, are of another version, key or shape, or hold non-finite values
 are ignored and rewritten. Files are written atomically (temporary file + rename).
+
+A compliance file is written by one background thread (``_RowWriter``), so the squash that
+solved new rows does not wait for ~10 MB to reach the disk (30 ms here at 800 nodes, more on
+a slow disk): rows once known never change, so the writer reads them from the live
+``Compliance`` while the squash goes on; a newer request for the same file replaces one not
+started yet. ``flush_writes`` waits for every pending write; this module calls it before it
+reads a compliance file or forgets its memory, and the interpreter's exit waits for it too.
 """
 
 from __future__ import annotations
@@ -18,8 +25,10 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import threading
 import zipfile
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import numpy as np
@@ -81,6 +90,50 @@ def _write(path: str, key: str, **arrays) -> None:
             os.remove(tmp)
 
 
+class _RowWriter:
+    """Writes the known row blocks of compliances to their files in one worker thread
+    (non-daemon: the interpreter's exit waits for it). ``submit`` takes the nodes known now
+    (the rows themselves are read in the worker: known rows never change)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._pending: dict = {}        # path -> (key, compliance, nodes) not started yet
+        self._futures: list = []
+        self._pool = None
+
+    def submit(self, path: str, key: str, comp: Compliance) -> None:
+        nodes = np.flatnonzero(comp.known).astype(np.int64)
+        with self._lock:
+            queued = path in self._pending
+            self._pending[path] = (key, comp, nodes)
+            if queued:                  # the job queued for this file writes the newest nodes
+                return
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="elastic_anim-cache")
+            self._futures = [f for f in self._futures if not f.done()]
+            self._futures.append(self._pool.submit(self._run, path))
+
+    def _run(self, path: str) -> None:
+        with self._lock:
+            key, comp, nodes = self._pending.pop(path)
+        _write(path, key, nodes=nodes, rows=comp.rows[nodes])
+
+    def flush(self) -> None:
+        """Wait until every write submitted so far is on disk."""
+        with self._lock:
+            futures = list(self._futures)
+        for future in futures:
+            future.result()
+
+
+_ROW_WRITER = _RowWriter()
+
+
+def flush_writes() -> None:
+    """Wait for the compliance files still being written in the background."""
+    _ROW_WRITER.flush()
+
+
 def cached_compliance(key: str, n: int, factors: Callable,
                       cache_dir: str | os.PathLike | None, eager: bool = True
                       ) -> tuple[Compliance, str]:
@@ -98,6 +151,8 @@ def cached_compliance(key: str, n: int, factors: Callable,
         return hit, "memory"
     path = os.path.join(os.fspath(cache_dir), f"{key}.npz") if cache_dir is not None else None
     rows = known = None
+    if path is not None:
+        flush_writes()                  # the file as this process last wrote it
     if path is not None and os.path.exists(path):
         data = _read(path, key, ("nodes", "rows"))
         if data is not None:
@@ -111,8 +166,7 @@ def cached_compliance(key: str, n: int, factors: Callable,
     source = "disk" if rows is not None else "computed"
 
     def write(comp: Compliance) -> None:
-        nodes = np.flatnonzero(comp.known)
-        _write(path, key, nodes=nodes.astype(np.int64), rows=comp.rows[nodes])
+        _ROW_WRITER.submit(path, key, comp)
 
     comp = Compliance(n, factors, rows, known, write if path is not None else None)
     if source == "computed" and eager:
@@ -180,6 +234,8 @@ def cached_proxy(vertices: np.ndarray, faces: np.ndarray, budget: int,
 
 
 def clear_memory_cache() -> None:
-    """Forget the in-memory entries (compliances and proxies; disk files stay)."""
+    """Forget the in-memory entries (compliances and proxies; disk files stay, every pending
+    write finished)."""
+    flush_writes()
     _memory.clear()
     _proxy_memory.clear()

@@ -53,6 +53,14 @@ class FaceSet:
         self.whole_rows = np.ascontiguousarray(np.concatenate([self.whole_const, self.whole_area], axis=1).T)
 
     @functools.cached_property
+    def corner_data(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every face's corners (F,3,3) m and [area (3), offset, centre4 (4)] (F,8), contiguous:
+        the compiled law's layout, gathered by each ``DirectBand``."""
+        corners = np.ascontiguousarray(self.vertices[self.f0])
+        data = np.ascontiguousarray(np.concatenate([self.area, self.offset[:, None], self.centre4], axis=1))
+        return corners, data
+
+    @functools.cached_property
     def terms(self) -> np.ndarray:
         """(3,F,3,4) products with the corner weights giving the moment (x, y, z) and 3 V
         (last column): [small triangle at each corner, times t_j, times t_l]. Built on first
@@ -111,24 +119,47 @@ class DirectBand:
     """
 
     def __init__(self, mesh: FaceSet, faces: np.ndarray):
-        corners = mesh.f0[faces]
-        keep, local = np.unique(corners, return_inverse=True)
-        local = local.reshape(-1, 3)
-        self.vertices = mesh.vertices[keep]                          # (n_band,3) m
-        self.f0 = local
-        self.f1 = np.ascontiguousarray(local[:, [1, 2, 0]])
-        self.f2 = np.ascontiguousarray(local[:, [2, 0, 1]])
-        self.area, self.offset = mesh.area[faces], mesh.offset[faces]
-        self.centre4 = mesh.centre4[faces]
+        corners = np.take(mesh.f0, faces, axis=0)        # (np.take: 3x an index's speed here)
+        # np.unique(corners, return_inverse=True) by a mark per mesh vertex: the same sorted
+        # vertices and local indices without sorting the band's corners at every rebuild.
+        used = np.zeros(len(mesh.vertices), dtype=bool)
+        used[corners] = True
+        keep = np.flatnonzero(used)
+        slot = np.empty(len(mesh.vertices), dtype=np.intp)
+        slot[keep] = np.arange(len(keep))
+        self.vertices = np.take(mesh.vertices, keep, axis=0)        # (n_band,3) m
+        self.f0 = np.take(slot, corners)                             # (F,3) local indices
         self._mesh, self._faces = mesh, faces
+
+    # The rest is built at first use: a contact with the compiled law reads only the
+    # vertices and ``corner_data`` of its bands (rebuilt a few times per contact).
+    @functools.cached_property
+    def f1(self) -> np.ndarray:
+        return np.ascontiguousarray(self.f0[:, [1, 2, 0]])
+
+    @functools.cached_property
+    def f2(self) -> np.ndarray:
+        return np.ascontiguousarray(self.f0[:, [2, 0, 1]])
+
+    @functools.cached_property
+    def area(self) -> np.ndarray:
+        return self._mesh.area[self._faces]
+
+    @functools.cached_property
+    def offset(self) -> np.ndarray:
+        return self._mesh.offset[self._faces]
+
+    @functools.cached_property
+    def centre4(self) -> np.ndarray:
+        return self._mesh.centre4[self._faces]
 
     @functools.cached_property
     def corner_data(self) -> tuple[np.ndarray, np.ndarray]:
         """The band's faces in ``FaceTree``'s layout for the compiled law (``rigid_kernel``):
-        corners (F,3,3) m and (F,8) [area (3), offset, centre4 (4)], contiguous."""
-        corners = np.ascontiguousarray(self.vertices[self.f0])
-        data = np.ascontiguousarray(np.concatenate([self.area, self.offset[:, None], self.centre4], axis=1))
-        return corners, data
+        corners (F,3,3) m and (F,8) [area (3), offset, centre4 (4)], contiguous (rows of the
+        whole mesh's ``FaceSet.corner_data``)."""
+        corners, data = self._mesh.corner_data
+        return np.take(corners, self._faces, axis=0), np.take(data, self._faces, axis=0)
 
     @functools.cached_property
     def terms(self) -> np.ndarray:
@@ -176,6 +207,7 @@ class FaceBlocks:
         corners = vertices[faces]                                    # (F,3,3)
         order = np.argsort(morton(corners.mean(axis=1)), kind="stable")
         k = -(-len(faces) // BLOCK_FACES)
+        self.face_count = len(faces)
         #: (K, BLOCK_FACES) face indices per block, -1 padding the last block.
         self.members = np.full(k * BLOCK_FACES, -1, dtype=np.int64)
         self.members[:len(faces)] = order
@@ -190,7 +222,10 @@ class FaceBlocks:
         """Faces (index array, increasing) of the blocks that may reach below ``level``
         (m), given the signed heights (K,) of the block centres."""
         hit = self.members[s_centres - self.radii < level].reshape(-1)
-        return np.sort(hit[hit >= 0])
+        # a face is in one block only: marking them gives them in increasing order unsorted
+        mark = np.zeros(self.face_count, dtype=bool)
+        mark[hit[hit >= 0]] = True
+        return np.flatnonzero(mark)
 
 
 def morton(points: np.ndarray) -> np.ndarray:

@@ -139,7 +139,6 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     on = ContactEquation(rhs)
     # The compiled law on one plane also takes whole steps in one call (``rigid_kernel``).
     compiled = getattr(rhs, "compiled", None) if TABLEAU.fsal and len(TABLEAU.errors) == 1 else None
-    lowest = lowest_through(clippers)
     t = t0
     F = on(Y)
     vscale = max(float(np.linalg.norm(Y[0, 3:6])), np.sqrt(np.linalg.norm(model.gravity) * model.size), 1e-6)
@@ -158,6 +157,9 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     deadline = Deadline(model.time_limit)
     # Runs of plain steps as one compiled call (``contact_kernel``); Python takes the rest.
     plain = None if rigid is None else ContactSteps.of(compiled, TABLEAU, tol)
+    # With the compiled loop every lowest height is its measure, so both loops end alike.
+    lowest = lowest_through(clippers) if plain is None else plain.lowest_height(lowest_through(clippers))
+    end_step = None if plain is None else (lambda Y, F, h: compiled.step(TABLEAU, Y, F, h))
     n_step = 0
     while True:
         if n_step >= MAX_STEPS_PER_CONTACT:
@@ -207,7 +209,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         Y_new[:, 6:10] /= np.linalg.norm(Y_new[:, 6:10], axis=1)[:, None]
         g_new = lowest(Y_new[0, 0:3], Y_new[0, 6:10])
         if penetrated and g_new >= 0.0:
-            t, Y, F = locate_end(model, on, lowest, t, Y, F, t_new, Y_new, F_new)
+            t, Y, F = locate_end(model, on, lowest, t, Y, F, t_new, Y_new, F_new, plain, end_step)
             run.ended = True
             if record:
                 run.ts.append(t), run.ys.append(Y[0]), run.fs.append(F[0])
@@ -258,11 +260,13 @@ def rigid_error_norm(err: np.ndarray, tol: np.ndarray) -> float:
     return float(np.sqrt(((err / tol) ** 2).sum() / PAPER_STATE))
 
 
-def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1):
+def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1, plain=None, step=None):
     """End of contact inside the step [t0, t1] (s) where member 0's lowest height goes
     from < 0 to >= 0: bracket it on member 0's dense output to ``EVENT_TOL``, then take
     one exact step of every member to the bracket's late end; if that lands still inside
-    (interpolation error), move later (``retry_end``), never past t1. -> (t, Y, F)."""
+    (interpolation error), move later (``retry_end``), never past t1. -> (t, Y, F).
+    ``plain`` (a ``ContactSteps``) measures the dense output's heights compiled, ``step``
+    (Y, F, h) -> (Y, F, errors) or None takes the exact steps compiled (else ``rk_step``)."""
     h = t1 - t0
     y0, f0, y1, f1 = Y0[0], F0[0], Y1[0], F1[0]
 
@@ -272,10 +276,16 @@ def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1):
         q = hermite_cubic(y0[6:10], f0[6:10], y1[6:10], f1[6:10], h, sfrac)[0]
         return lowest(x[0], q)
 
+    if plain is not None:
+        height = plain.step_height(t0, h, y0, f0, y1, f1, height)
     _, b = bracket_root(height, t0, height(t0), t1, height(t1), EVENT_TOL)
     nudge = [EVENT_TOL]
     for _ in range(END_RETRIES):
-        Y_e, F_e, _ = rk_step(TABLEAU, rhs, Y0, F0, b - t0)
+        exact = None if step is None else step(Y0, F0, b - t0)
+        if exact is None:
+            Y_e, F_e, _ = rk_step(TABLEAU, rhs, Y0, F0, b - t0)
+        else:
+            (Y_e, F_e, _), rhs.evaluations = exact, rhs.evaluations + TABLEAU.stages - 1
         Y_e[:, 6:10] /= np.linalg.norm(Y_e[:, 6:10], axis=1)[:, None]
         g_e = lowest(Y_e[0, 0:3], Y_e[0, 6:10])
         if g_e >= 0.0:

@@ -66,6 +66,27 @@ def _lowest_height(y, point, normal, vertices, all_vertices, clearance):
     return h + low
 
 
+def _end_height(s, h, y0, f0, y1, f1, point, normal, vertices, all_vertices, clearance, y):
+    """Member 0's lowest height (m, ``_lowest_height``) at the fraction s of a step of h (s)
+    from y0, f0 to y1, f1 (13,): the position on the step's quintic Hermite
+    (``integrator.hermite_quintic``), the quaternion on its cubic (``hermite_cubic``), the
+    same products in the same order; y (13,) is scratch."""
+    s2, s3 = s * s, s * s * s
+    h00 = 1 - 10 * s3 + 15 * s3 * s - 6 * s3 * s2
+    h10 = s - 6 * s3 + 8 * s3 * s - 3 * s3 * s2
+    h20 = 0.5 * s2 - 1.5 * s3 + 1.5 * s3 * s - 0.5 * s3 * s2
+    h01 = 10 * s3 - 15 * s3 * s + 6 * s3 * s2
+    h11 = -4 * s3 + 7 * s3 * s - 3 * s3 * s2
+    h21 = 0.5 * s3 - s3 * s + 0.5 * s3 * s2
+    for c in range(3):
+        y[c] = (h00 * y0[c] + h * h10 * y0[3 + c] + h * h * h20 * f0[3 + c] + h01 * y1[c]
+                + h * h11 * y1[3 + c] + h * h * h21 * f1[3 + c])
+    c0, c1, c2, c3 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h, -2 * s3 + 3 * s2, (s3 - s2) * h
+    for c in range(6, 10):
+        y[c] = c0 * y0[c] + c1 * f0[c] + c2 * y1[c] + c3 * f1[c]
+    return _lowest_height(y, point, normal, vertices, all_vertices, clearance)
+
+
 def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inertia, clip_normal,
              push_normals, point, corners, data, base, vertices, all_vertices, radius, clearance,
              Y_new, F_new, err, volumes, ts, ys, fs):
@@ -141,9 +162,11 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
 
 if jit.ENABLED:
     _lowest_height = jit.compile_kernel(_lowest_height)
+    lowest_kernel = _lowest_height
+    end_height_kernel = jit.compile_kernel(_end_height)
     advance_kernel = jit.compile_kernel(_advance)
 else:
-    advance_kernel = None
+    advance_kernel = lowest_kernel = end_height_kernel = None
 
 
 def readonly(array: np.ndarray) -> np.ndarray:
@@ -174,6 +197,35 @@ class ContactSteps:
             return None
         warm_up()
         return ContactSteps(compiled, tableau, tol)
+
+    def lowest_height(self, fallback):
+        """lowest(x (3,), q (4,)) -> m: member 0's lowest height as ``_advance`` measures it,
+        so this loop and the compiled one agree on where a contact ends (``fallback``, the
+        Python measure, before the band is built)."""
+        law, y = self.compiled, np.zeros(13)
+
+        def lowest(x, q):
+            band = law._band()
+            if band is None:
+                return fallback(x, q)
+            y[0:3], y[6:10] = x, q
+            return lowest_kernel(y, law.point, law.clip_normal, band[3], self.all_vertices, law.clearance)
+        return lowest
+
+    def step_height(self, t0: float, h: float, y0, f0, y1, f1, fallback):
+        """height(t) -> m: member 0's lowest height at time t (s) on the dense output of the
+        step of h (s) from t0, y0, f0 to y1, f1 (13,) (``_end_height``; ``fallback(t)``
+        before the band is built)."""
+        law, y = self.compiled, np.zeros(13)
+        ends = [np.array(v, dtype=np.float64) for v in (y0, f0, y1, f1)]     # one signature
+
+        def height(t):
+            band = law._band()
+            if band is None:
+                return fallback(t)
+            return end_height_kernel((t - t0) / h, h, *ends, law.point, law.clip_normal, band[3],
+                                     self.all_vertices, law.clearance, y)
+        return height
 
     def run(self, Y: np.ndarray, F: np.ndarray, clock: np.ndarray, t_end: float, h_max: float,
             tries: int):
@@ -218,3 +270,7 @@ def warm_up() -> None:
                    *args, corners, data, base, vertices, readonly(vertices), radius, clearance,
                    *scratch, np.zeros(1), np.empty(CAPACITY), np.empty((CAPACITY, 13)),
                    np.empty((CAPACITY, 13)))
+    point, normal, row, slope = args[4], args[2], np.ascontiguousarray(y[0]), np.ascontiguousarray(f[0])
+    lowest_kernel(np.zeros(13), point, normal, vertices, readonly(vertices), clearance)
+    end_height_kernel(0.5, 1e-4, row, slope, row, slope, point, normal, vertices, readonly(vertices),
+                      clearance, np.zeros(13))

@@ -23,6 +23,9 @@ g m/s^2, omega rad/s, q w,x,y,z; t s.
   spin times the radius), so no contact is stepped over at any speed; the crossing is
   bracketed by ``bracket_flight`` to ``EVENT_TOL`` s and its early end returned (V = 0 there).
 
+Over planes only, without drag and at a constant spin, the advancement runs compiled
+(``flight_kernel``: the same steps to rounding).
+
 ``BounceModel.flight`` / ``next_contact`` delegate here. This module does not import the
 model; it only uses its attributes and its ``lowest_height``.
 """
@@ -35,6 +38,7 @@ import numpy as np
 
 from .. import rotation as rot
 from ..errors import SimulationError
+from . import flight_kernel
 from .contact import EVENT_TOL
 from .integrator import bracket_root
 from .state import Deadline
@@ -111,10 +115,13 @@ def next_contact(model, s, t_end: float) -> float | None:
     normals = np.array([c.normal for c, plane in zip(model.colliders, model.is_plane) if plane])
     # A mesh collider can be met from any direction: bound the approach by the full speed.
     any_way = model.has_mesh
-    g, _ = flight_height(model, s, t)
     # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
     min_dt = MIN_ADVANCE * model.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * model.size) + 1e-12)
     deadline = Deadline(model.time_limit)
+    compiled = flight_kernel.PlaneSearch.of(model, s)
+    if compiled is not None:
+        return compiled_search(compiled, t, t_end, spin, accel, min_dt, deadline)
+    g, _ = flight_height(model, s, t)
     jump = model.drag_rate == 0.0
     for n_iter in range(MAX_SEARCH_STEPS):
         deadline.check("the contact search", n_iter)
@@ -137,6 +144,22 @@ def next_contact(model, s, t_end: float) -> float | None:
             if t_safe > t:
                 t = t_safe
                 g, _ = flight_height(model, s, t)
+    raise SimulationError("contact search did not converge; check the initial state")
+
+
+def compiled_search(compiled, t: float, t_end: float, spin: float, accel: float, min_dt: float,
+                    deadline) -> float | None:
+    """``next_contact``'s advancement in compiled chunks (``flight_kernel.PlaneSearch``),
+    then the crossing bracketed on its heights."""
+    g = compiled.height(t)
+    for n_iter in range(0, MAX_SEARCH_STEPS, flight_kernel.CHUNK):
+        deadline.check_clock("the contact search")
+        outcome, t, g = compiled.steps(t, g, t_end, spin, accel, min_dt, JUMP_BACKOFF)
+        if outcome == flight_kernel.SEARCH_END:
+            return None
+        if outcome == flight_kernel.SEARCH_FOUND:
+            a, b = t, g
+            return bracket_root(compiled.height, a, compiled.height(a), b, compiled.height(b), EVENT_TOL)[0]
     raise SimulationError("contact search did not converge; check the initial state")
 
 

@@ -207,8 +207,8 @@ class LocalClip:
         # The band grows with the depth, so deep contacts do not rebuild at every step.
         m = self.margin = max(self.base_margin, BAND_PER_DEPTH * -float(s.min()))
         cand = mesh.blocks.below(mesh.blocks.centres @ nb + h, m)
-        heights = np.stack([s[column[cand]] for column in mesh.columns], axis=1)   # (F,3)
-        near = heights.min(axis=1) < m
+        h0, h1, h2 = (s[column[cand]] for column in mesh.columns)            # corner heights (F,)
+        near = np.minimum(np.minimum(h0, h1), h2) < m
         self.h_ref, self.nb_ref = h, nb
         self.band = DirectBand(mesh.face_set, cand[near])
         if self.fine:

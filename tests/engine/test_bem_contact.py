@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 import pytest
 import trimesh
 
-from elastic_anim.bem import ContactDeformer, ElastostaticBEM, clear_memory_cache, compliance_key
+from elastic_anim.bem import ContactDeformer, ElastostaticBEM, clear_memory_cache, compliance_key, flush_cache_writes
 from elastic_anim.errors import ParameterError
 
 E = 1.0e6
@@ -169,6 +170,8 @@ def test_deform_validation():
 
 
 def npz_files(folder) -> list:
+    """The cache files in ``folder`` once the background writes are done."""
+    flush_cache_writes()
     return sorted(p for p in os.listdir(folder) if p.endswith(".npz"))
 
 
@@ -230,6 +233,7 @@ def test_corrupt_cache_file_is_rewritten(tmp_path):
     # a valid file under the wrong key is ignored
     other = ContactDeformer(v * 1.01, f, 2e5, 0.3, cache_dir=tmp_path)
     other.prefetch([0])
+    flush_cache_writes()
     os.replace(tmp_path / f"{compliance_key(other.vertices, f, 0.3)}.npz", path)
     clear_memory_cache()
     assert ContactDeformer(v, f, 2e5, 0.3, cache_dir=tmp_path).cache_source == "computed"
@@ -339,3 +343,38 @@ def test_a_deferred_factorisation_assembled_ahead_gives_the_same_rows():
     late.assemble()
     assert late._assembled is None
     assert ContactDeformer(v, f, 2e5, 0.35, defer_factors=True).cache_source == "memory"
+
+
+def test_the_squash_does_not_wait_for_the_cache_file(tmp_path, monkeypatch):
+    """New rows are written by the background writer: the deform returns while the write is
+    held, and the file holds every row known once the writer is released and flushed; the
+    requests made while one is held are merged into one write of the newest rows."""
+    from elastic_anim.bem import cache
+
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    clear_memory_cache()
+    release, started, writes = threading.Event(), threading.Event(), []
+    original = cache._write
+
+    def held_write(path, key, **arrays):
+        started.set()
+        assert release.wait(30.0)
+        writes.append(len(arrays["nodes"]))
+        original(path, key, **arrays)
+
+    monkeypatch.setattr(cache, "_write", held_write)
+    a = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
+    world = v + [0.0, 0.0, 0.5]
+    a.deform(world, [0.0, 0.0, world[:, 2].min() + 0.03], [0, 0, 1])     # returns: not blocked
+    assert started.wait(30.0) and not release.is_set()
+    a.prefetch([0, 1, 2])                       # two more requests while the first is held
+    a.prefetch([3, 4, 5])
+    release.set()
+    flush_cache_writes()
+    assert writes == [writes[0], int(a.compliance.known.sum())]    # the held one, then one merged
+    monkeypatch.setattr(cache, "_write", original)
+    clear_memory_cache()
+    b = ContactDeformer(v, f, 2e5, 0.35, cache_dir=tmp_path)
+    assert b.cache_source == "disk" and np.array_equal(b.compliance.known, a.compliance.known)
+    assert np.array_equal(b.compliance.rows[b.compliance.known], a.compliance.rows[a.compliance.known])
