@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import rotation as rot
-from ..blas import SMALL_WORK_THREADS, limited
+from ..blas import SMALL_WORK_THREADS, Threads, limited
 from ..errors import CancelledError
 from .collider_planes import TriangleSurface
 from .contact import ContactDeformer
@@ -273,10 +273,13 @@ class Squash:
         n = len(self.render_local)
         out = np.empty((len(idx), n, 3), dtype=dtype)
         keep = np.zeros(len(idx), dtype=bool)
-        for count, i in enumerate(idx):
-            keep[count] = self.displacement(pos[i], ori[i], out=out[count]) is not None
-            if progress is not None and progress((count + 1) / len(idx)):
-                raise CancelledError("squash cancelled")
+        # one BLAS cap around every frame (each displacement's own is then a no-op: asking
+        # the libraries for their counts costs ~0.1 ms a frame)
+        with Threads(SMALL_WORK_THREADS):
+            for count, i in enumerate(idx):
+                keep[count] = self.displacement(pos[i], ori[i], out=out[count]) is not None
+                if progress is not None and progress((count + 1) / len(idx)):
+                    raise CancelledError("squash cancelled")
         if not np.all(keep):
             out = out[keep]
         return idx[keep].astype(np.int64), out

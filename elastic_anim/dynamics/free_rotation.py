@@ -15,11 +15,16 @@ stored step's). q is (4,) w,x,y,z; t s.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .. import jit
 from .. import rotation as rot
 from ..errors import SimulationError
 from .integrator import dopri_step, grow_factor, shrink_factor
+from .rigid_kernel import coefficients
+from .tableaus import DOPRI5
 
 #: Absolute error allowed per step on the unit quaternion (the flight's orientation).
 ROTATION_TOL = 1e-12
@@ -79,13 +84,23 @@ class FreeRotation:
         k = int(np.searchsorted(self.ts, t, side="right")) - 1
         if self.ts[k] == t:
             return self.qs[k].copy()
-        q, _, _ = dopri_step(self._rhs, self.qs[k], self.fs[k], t - self.ts[k])
+        q, _, _ = self._step(self.qs[k], self.fs[k], t - self.ts[k])
         return q / np.linalg.norm(q)
+
+    def _step(self, q: np.ndarray, f: np.ndarray, h: float):
+        """``integrator.dopri_step`` of this rotation from q, f (4,) over h (s): (q, f, err),
+        compiled where numba is (``_rotation_step``: the same sums, one call for the six
+        stages)."""
+        if rotation_step is None:
+            return dopri_step(self._rhs, q, f, h)
+        out = np.empty((3, 4))
+        rotation_step(*coefficients(DOPRI5), q, f, float(h), self.inv_inertia, self.momentum, out)
+        return out[0], out[1], out[2]
 
     def _extend(self):
         """One more accepted step past the last stored one."""
         for _ in range(MAX_ROTATION_STEPS):
-            q, f, err = dopri_step(self._rhs, self.qs[-1], self.fs[-1], self.h)
+            q, f, err = self._step(self.qs[-1], self.fs[-1], self.h)
             en = float(np.sqrt(np.mean((err / ROTATION_TOL) ** 2)))
             if en <= 1.0:
                 norm = np.linalg.norm(q)
@@ -96,3 +111,58 @@ class FreeRotation:
                 return
             self.h *= shrink_factor(en)
         raise SimulationError("the free rotation of the body did not converge")
+
+
+def _rotation_rhs(q, inv_inertia, momentum, out):
+    """``FreeRotation._rhs`` at q (4,) into out (4,): omega = R I^-1 R^T L with R of q
+    normalised (``rotation.to_matrix``'s formula), dq/dt = 0.5 [0, omega] q."""
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    r = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+         (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+         (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+    body = np.empty(3)
+    for j in range(3):                                  # R^T L
+        body[j] = r[0][j] * momentum[0] + r[1][j] * momentum[1] + r[2][j] * momentum[2]
+    spin = np.empty(3)
+    for i in range(3):                                  # I^-1 (R^T L)
+        spin[i] = inv_inertia[i, 0] * body[0] + inv_inertia[i, 1] * body[1] + inv_inertia[i, 2] * body[2]
+    ox = r[0][0] * spin[0] + r[0][1] * spin[1] + r[0][2] * spin[2]
+    oy = r[1][0] * spin[0] + r[1][1] * spin[1] + r[1][2] * spin[2]
+    oz = r[2][0] * spin[0] + r[2][1] * spin[1] + r[2][2] * spin[2]
+    bw, bx, by, bz = q[0], q[1], q[2], q[3]
+    out[0] = 0.5 * (0.0 * bw - ox * bx - oy * by - oz * bz)
+    out[1] = 0.5 * (0.0 * bx + ox * bw + oy * bz - oz * by)
+    out[2] = 0.5 * (0.0 * by - ox * bz + oy * bw + oz * bx)
+    out[3] = 0.5 * (0.0 * bz + ox * by - oy * bx + oz * bw)
+
+
+def _rotation_step(a, e, q, f, h, inv_inertia, momentum, out):
+    """One step of the first-same-as-last pair (a (s,s), e (s,): ``rigid_kernel.coefficients``)
+    from q, f (4,) over h (s): out (3,4) = [q_new, f_new, err], ``integrator.rk_step``'s sums."""
+    stages = a.shape[0]
+    k = np.empty((stages, 4))
+    k[0] = f
+    stage = np.empty(4)
+    for i in range(1, stages):
+        for c in range(4):
+            acc = 0.0
+            for j in range(i):
+                acc += a[i, j] * k[j, c]
+            stage[c] = q[c] + h * acc
+        _rotation_rhs(stage, inv_inertia, momentum, k[i])
+    for c in range(4):
+        acc = 0.0
+        for j in range(stages):
+            acc += e[j] * k[j, c]
+        out[0, c] = stage[c]
+        out[1, c] = k[stages - 1, c]
+        out[2, c] = h * acc
+
+
+if jit.ENABLED:
+    _rotation_rhs = jit.compile_kernel(_rotation_rhs)
+    rotation_step = jit.compile_kernel(_rotation_step)
+else:
+    rotation_step = None
+

@@ -86,10 +86,12 @@ def test_the_compiled_loop_gives_the_python_loops_contacts(monkeypatch, scene):
         assert a.start_time == pytest.approx(b.start_time, abs=1e-9)
         assert a.end_time == pytest.approx(b.end_time, abs=1e-9)
         np.testing.assert_allclose(a.end_position, b.end_position, atol=1e-9)
-    # the recorded steps too: the dense output inside the contacts
+    # the recorded steps too: the dense output inside the contacts, to the ends' tolerance (a
+    # difference at rounding level can move a bracketed event by up to EVENT_TOL, 1e-9 s,
+    # which a later contact of the spinning blob carries to ~1e-8 m)
     times = np.concatenate([np.linspace(c.start_time, c.end_time, 9)[1:-1] for c in slow.contacts])
     for a, b in zip(fast.sample(times), slow.sample(times)):     # positions, orientations, in contact
-        np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9)
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9)
     # most steps were the kernel's (the rest: band rebuilds, the ends, the fallbacks)
     total = sum(len(p.t) - 1 for p in fast.phases if isinstance(p, ContactPhase))
     assert sum(steps) > 0.6 * total
