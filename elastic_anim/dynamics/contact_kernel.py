@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import jit
 from . import rigid_kernel
-from .integrator import ERROR_FLOOR, MAX_FACTOR, MIN_FACTOR, NONFINITE_FACTOR, SAFETY
+from .integrator import ERROR_FLOOR, MAX_FACTOR, MIN_FACTOR, NONFINITE_FACTOR, SAFETY, quintic_basis
 from .penetration import LocalClip
 
 STOP_END_TIME, STOP_CHUNK, STOP_END, STOP_SUNK, STOP_STEP = 0, 1, 2, 3, 4
@@ -72,12 +72,7 @@ def _end_height(s, h, y0, f0, y1, f1, point, normal, vertices, all_vertices, cle
     (``integrator.hermite_quintic``), the quaternion on its cubic (``hermite_cubic``), the
     same products in the same order; y (13,) is scratch."""
     s2, s3 = s * s, s * s * s
-    h00 = 1 - 10 * s3 + 15 * s3 * s - 6 * s3 * s2
-    h10 = s - 6 * s3 + 8 * s3 * s - 3 * s3 * s2
-    h20 = 0.5 * s2 - 1.5 * s3 + 1.5 * s3 * s - 0.5 * s3 * s2
-    h01 = 10 * s3 - 15 * s3 * s + 6 * s3 * s2
-    h11 = -4 * s3 + 7 * s3 * s - 3 * s3 * s2
-    h21 = 0.5 * s3 - s3 * s + 0.5 * s3 * s2
+    h00, h10, h20, h01, h11, h21 = quintic_basis(s)
     for c in range(3):
         y[c] = (h00 * y0[c] + h * h10 * y0[3 + c] + h * h * h20 * f0[3 + c] + h01 * y1[c]
                 + h * h11 * y1[3 + c] + h * h * h21 * f1[3 + c])
@@ -161,6 +156,7 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
 
 
 if jit.ENABLED:
+    quintic_basis = jit.compile_kernel(quintic_basis, inline=True)
     _lowest_height = jit.compile_kernel(_lowest_height)
     lowest_kernel = _lowest_height
     end_height_kernel = jit.compile_kernel(_end_height)

@@ -72,6 +72,16 @@ def grow_factor(en: float, exponent: float = ERROR_EXPONENT) -> float:
     return min(MAX_FACTOR, SAFETY * max(en, ERROR_FLOOR) ** exponent)
 
 
+def quintic_basis(s):
+    """The quintic Hermite basis matching value, slope and curvature at both ends of a step,
+    at fractions s (a float, or an array: the same expressions either way):
+    (h00, h10, h20, h01, h11, h21), the weights of x0, h v0, h^2 a0, x1, h v1, h^2 a1."""
+    s2, s3 = s * s, s * s * s
+    return (1 - 10 * s3 + 15 * s3 * s - 6 * s3 * s2, s - 6 * s3 + 8 * s3 * s - 3 * s3 * s2,
+            0.5 * s2 - 1.5 * s3 + 1.5 * s3 * s - 0.5 * s3 * s2, 10 * s3 - 15 * s3 * s + 6 * s3 * s2,
+            -4 * s3 + 7 * s3 * s - 3 * s3 * s2, 0.5 * s3 - s3 * s + 0.5 * s3 * s2)
+
+
 def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):
     """Quintic Hermite interpolation of position and velocity on a step.
 
@@ -81,13 +91,7 @@ def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):
     """
     s = np.asarray(s, dtype=np.float64)[:, None]
     s2, s3 = s * s, s * s * s
-    # Basis of the quintic matching value, slope and curvature at both ends.
-    h00 = 1 - 10 * s3 + 15 * s3 * s - 6 * s3 * s2
-    h10 = s - 6 * s3 + 8 * s3 * s - 3 * s3 * s2
-    h20 = 0.5 * s2 - 1.5 * s3 + 1.5 * s3 * s - 0.5 * s3 * s2
-    h01 = 10 * s3 - 15 * s3 * s + 6 * s3 * s2
-    h11 = -4 * s3 + 7 * s3 * s - 3 * s3 * s2
-    h21 = 0.5 * s3 - s3 * s + 0.5 * s3 * s2
+    h00, h10, h20, h01, h11, h21 = quintic_basis(s)
     x = h00 * x0 + h * h10 * v0 + h * h * h20 * a0 + h01 * x1 + h * h11 * v1 + h * h * h21 * a1
     d00 = -30 * s2 + 60 * s3 - 30 * s3 * s
     d10 = 1 - 18 * s2 + 32 * s3 - 15 * s3 * s
