@@ -159,7 +159,6 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     plain = None if rigid is None else ContactSteps.of(compiled, TABLEAU, tol)
     # With the compiled loop every lowest height is its measure, so both loops end alike.
     lowest = lowest_through(clippers) if plain is None else plain.lowest_height(lowest_through(clippers))
-    end_step = None if plain is None else (lambda Y, F, h: compiled.step(TABLEAU, Y, F, h))
     n_step = 0
     while True:
         if n_step >= MAX_STEPS_PER_CONTACT:
@@ -209,7 +208,7 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         Y_new[:, 6:10] /= np.linalg.norm(Y_new[:, 6:10], axis=1)[:, None]
         g_new = lowest(Y_new[0, 0:3], Y_new[0, 6:10])
         if penetrated and g_new >= 0.0:
-            t, Y, F = locate_end(model, on, lowest, t, Y, F, t_new, Y_new, F_new, plain, end_step)
+            t, Y, F = locate_end(model, on, lowest, t, Y, F, t_new, Y_new, F_new, plain)
             run.ended = True
             if record:
                 run.ts.append(t), run.ys.append(Y[0]), run.fs.append(F[0])
@@ -260,13 +259,13 @@ def rigid_error_norm(err: np.ndarray, tol: np.ndarray) -> float:
     return float(np.sqrt(((err / tol) ** 2).sum() / PAPER_STATE))
 
 
-def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1, plain=None, step=None):
+def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1, plain=None):
     """End of contact inside the step [t0, t1] (s) where member 0's lowest height goes
     from < 0 to >= 0: bracket it on member 0's dense output to ``EVENT_TOL``, then take
     one exact step of every member to the bracket's late end; if that lands still inside
     (interpolation error), move later (``retry_end``), never past t1. -> (t, Y, F).
-    ``plain`` (a ``ContactSteps``) measures the dense output's heights compiled, ``step``
-    (Y, F, h) -> (Y, F, errors) or None takes the exact steps compiled (else ``rk_step``)."""
+    ``plain`` (a ``ContactSteps``): the dense output's heights and the exact steps compiled
+    (its law's ``step``; ``rk_step`` where that needs the Python law)."""
     h = t1 - t0
     y0, f0, y1, f1 = Y0[0], F0[0], Y1[0], F1[0]
 
@@ -281,7 +280,7 @@ def locate_end(model, rhs, lowest, t0, Y0, F0, t1, Y1, F1, plain=None, step=None
     _, b = bracket_root(height, t0, height(t0), t1, height(t1), EVENT_TOL)
     nudge = [EVENT_TOL]
     for _ in range(END_RETRIES):
-        exact = None if step is None else step(Y0, F0, b - t0)
+        exact = None if plain is None else plain.compiled.step(TABLEAU, Y0, F0, b - t0)
         if exact is None:
             Y_e, F_e, _ = rk_step(TABLEAU, rhs, Y0, F0, b - t0)
         else:

@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import jit
 from . import rigid_kernel
-from .integrator import ERROR_FLOOR, MAX_FACTOR, MIN_FACTOR, NONFINITE_FACTOR, SAFETY, quintic_basis
+from .integrator import ERROR_FLOOR, MAX_FACTOR, MIN_FACTOR, NONFINITE_FACTOR, SAFETY, cubic_basis, quintic_basis
 from .penetration import LocalClip
 
 STOP_END_TIME, STOP_CHUNK, STOP_END, STOP_SUNK, STOP_STEP = 0, 1, 2, 3, 4
@@ -71,14 +71,13 @@ def _end_height(s, h, y0, f0, y1, f1, point, normal, vertices, all_vertices, cle
     from y0, f0 to y1, f1 (13,): the position on the step's quintic Hermite
     (``integrator.hermite_quintic``), the quaternion on its cubic (``hermite_cubic``), the
     same products in the same order; y (13,) is scratch."""
-    s2, s3 = s * s, s * s * s
     h00, h10, h20, h01, h11, h21 = quintic_basis(s)
     for c in range(3):
         y[c] = (h00 * y0[c] + h * h10 * y0[3 + c] + h * h * h20 * f0[3 + c] + h01 * y1[c]
                 + h * h11 * y1[3 + c] + h * h * h21 * f1[3 + c])
-    c0, c1, c2, c3 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h, -2 * s3 + 3 * s2, (s3 - s2) * h
+    b0, b1, b2, b3 = cubic_basis(s)
     for c in range(6, 10):
-        y[c] = c0 * y0[c] + c1 * f0[c] + c2 * y1[c] + c3 * f1[c]
+        y[c] = b0 * y0[c] + b1 * h * f0[c] + b2 * y1[c] + b3 * h * f1[c]
     return _lowest_height(y, point, normal, vertices, all_vertices, clearance)
 
 
@@ -157,6 +156,7 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
 
 if jit.ENABLED:
     quintic_basis = jit.compile_kernel(quintic_basis, inline=True)
+    cubic_basis = jit.compile_kernel(cubic_basis, inline=True)
     _lowest_height = jit.compile_kernel(_lowest_height)
     lowest_kernel = _lowest_height
     end_height_kernel = jit.compile_kernel(_end_height)

@@ -15,7 +15,7 @@ g m/s^2, omega rad/s, q w,x,y,z; t s.
   scalar-arithmetic ``flight_one`` (same formulas; the contact search's hot path), (1,…) arrays.
 * ``next_contact``: the first time in (s.t, t_end] at which the lowest vertex of the rest
   mesh reaches a collider, or None. ``safe_time`` first jumps in closed form (no drag) to
-  when the centre of mass can come within the bounding radius of a plane (``positive_roots``
+  when the centre of mass can come within the bounding radius of a plane (``integrator.first_positive_root``
   of its height quadratic; no jump with a mesh collider); then conservative advancement
   steps by the lowest height (m; for a mesh collider the exact gap, ``model.lowest_height``)
   over a bound on how fast it can fall (m/s: the speed along the planes' normals, or the
@@ -40,7 +40,7 @@ from .. import rotation as rot
 from ..errors import SimulationError
 from . import flight_kernel
 from .contact import EVENT_TOL
-from .integrator import bracket_root
+from .integrator import bracket_root, first_positive_root
 from .state import Deadline
 
 #: The contact search gives up (with an error naming the initial state) after this many steps.
@@ -112,15 +112,15 @@ def next_contact(model, s, t_end: float) -> float | None:
     t = max(s.t, safe_time(model, s, t_end))
     spin = model.spin_bound(s) * model.size
     accel = float(np.linalg.norm(model.gravity))
-    normals = np.array([c.normal for c, plane in zip(model.colliders, model.is_plane) if plane])
-    # A mesh collider can be met from any direction: bound the approach by the full speed.
-    any_way = model.has_mesh
     # Leaving a contact, g starts at ~0 and grows: a minimum advance avoids stalling there.
     min_dt = MIN_ADVANCE * model.size / (float(np.linalg.norm(s.v)) + spin + np.sqrt(accel * model.size) + 1e-12)
     deadline = Deadline(model.time_limit)
     compiled = flight_kernel.PlaneSearch.of(model, s)
     if compiled is not None:
         return compiled_search(compiled, t, t_end, spin, accel, min_dt, deadline)
+    normals = np.array([c.normal for c, plane in zip(model.colliders, model.is_plane) if plane])
+    # A mesh collider can be met from any direction: bound the approach by the full speed.
+    any_way = model.has_mesh
     g, _ = flight_height(model, s, t)
     jump = model.drag_rate == 0.0
     for n_iter in range(MAX_SEARCH_STEPS):
@@ -183,9 +183,9 @@ def safe_time(model, s, t_end: float, t: float | None = None) -> float:
         if h0 <= 0.0:
             return t
         vn, gn = float(v @ c.normal), float(model.gravity @ c.normal)
-        roots = positive_roots(0.5 * gn, vn, h0)
-        if roots:
-            first = min(first, t + min(roots))
+        root = first_positive_root(0.5 * gn, vn, h0)
+        if root < np.inf:
+            first = min(first, t + root)
     # Back off by a relative hair so rounding can never put the start past the contact.
     return max(t, first - JUMP_BACKOFF * max(1.0, first))
 
@@ -199,13 +199,4 @@ def bracket_flight(model, s, a: float, b: float) -> float:
     return a
 
 
-def positive_roots(a: float, b: float, c: float) -> list:
-    """Real roots > 0 of a tau^2 + b tau + c (closed form, cancellation-free)."""
-    if a == 0.0:
-        return [-c / b] if b != 0.0 and -c / b > 0 else []
-    disc = b * b - 4.0 * a * c
-    if disc < 0.0:
-        return []
-    qq = -0.5 * (b + math.copysign(math.sqrt(disc), b))
-    roots = [qq / a] + ([c / qq] if qq != 0.0 else [])
-    return [r for r in roots if r > 0.0]
+

@@ -22,6 +22,8 @@ import numpy as np
 
 from .. import jit
 from .contact_kernel import readonly
+from .integrator import first_positive_root
+from .rigid_kernel import rotation_matrix
 
 #: ``_search``'s outcomes: t reached t_end, a crossing bracketed, ``chunk`` steps taken.
 SEARCH_END, SEARCH_FOUND, SEARCH_CHUNK = 0, 1, 2
@@ -49,10 +51,7 @@ def _pose(x, v, q, omega, gravity, tau, out):
 def _lowest(pose, points, normals, vertices):
     """Smallest height (m) of a vertex above any plane at pose (7,) (``rotation.to_matrix``'s
     matrix of the quaternion as it is)."""
-    w, x, y, z = pose[3], pose[4], pose[5], pose[6]
-    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_matrix(pose[3], pose[4], pose[5], pose[6])
     best = np.inf
     for k in range(points.shape[0]):
         n0, n1, n2 = normals[k, 0], normals[k, 1], normals[k, 2]
@@ -89,19 +88,7 @@ def _safe_time(t, t0, x, v, gravity, points, normals, size, t_end, backoff):
         h0 -= size
         if h0 <= 0.0:
             return t
-        a, b, c0 = 0.5 * gn, vn, h0              # flight.positive_roots' closed form
-        root = np.inf
-        if a == 0.0:
-            if b != 0.0 and -c0 / b > 0:
-                root = -c0 / b
-        else:
-            disc = b * b - 4.0 * a * c0
-            if disc >= 0.0:
-                qq = -0.5 * (b + math.copysign(math.sqrt(disc), b))
-                if qq / a > 0.0:
-                    root = qq / a
-                if qq != 0.0 and c0 / qq > 0.0:
-                    root = min(root, c0 / qq)
+        root = first_positive_root(0.5 * gn, vn, h0)
         if root < np.inf:
             first = min(first, t + root)
     return max(t, first - backoff * max(1.0, first))
@@ -142,6 +129,7 @@ def _search(t, g, t_end, t0, x, v, q, omega, gravity, points, normals, vertices,
 
 
 if jit.ENABLED:
+    first_positive_root = jit.compile_kernel(first_positive_root, inline=True)
     _pose = jit.compile_kernel(_pose, inline=True)
     _lowest = jit.compile_kernel(_lowest)
     _safe_time = jit.compile_kernel(_safe_time)

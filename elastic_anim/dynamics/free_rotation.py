@@ -15,15 +15,13 @@ stored step's). q is (4,) w,x,y,z; t s.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .. import jit
 from .. import rotation as rot
 from ..errors import SimulationError
 from .integrator import dopri_step, grow_factor, shrink_factor
-from .rigid_kernel import coefficients
+from .rigid_kernel import coefficients, rotation_matrix, unit_quaternion
 from .tableaus import DOPRI5
 
 #: Absolute error allowed per step on the unit quaternion (the flight's orientation).
@@ -116,20 +114,16 @@ class FreeRotation:
 def _rotation_rhs(q, inv_inertia, momentum, out):
     """``FreeRotation._rhs`` at q (4,) into out (4,): omega = R I^-1 R^T L with R of q
     normalised (``rotation.to_matrix``'s formula), dq/dt = 0.5 [0, omega] q."""
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
-    r = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-         (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-         (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
-    body = np.empty(3)
-    for j in range(3):                                  # R^T L
-        body[j] = r[0][j] * momentum[0] + r[1][j] * momentum[1] + r[2][j] * momentum[2]
+    w, x, y, z = unit_quaternion(q[0], q[1], q[2], q[3])
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_matrix(w, x, y, z)
+    lx, ly, lz = momentum[0], momentum[1], momentum[2]
+    b0, b1, b2 = r00 * lx + r10 * ly + r20 * lz, r01 * lx + r11 * ly + r21 * lz, r02 * lx + r12 * ly + r22 * lz
     spin = np.empty(3)
     for i in range(3):                                  # I^-1 (R^T L)
-        spin[i] = inv_inertia[i, 0] * body[0] + inv_inertia[i, 1] * body[1] + inv_inertia[i, 2] * body[2]
-    ox = r[0][0] * spin[0] + r[0][1] * spin[1] + r[0][2] * spin[2]
-    oy = r[1][0] * spin[0] + r[1][1] * spin[1] + r[1][2] * spin[2]
-    oz = r[2][0] * spin[0] + r[2][1] * spin[1] + r[2][2] * spin[2]
+        spin[i] = inv_inertia[i, 0] * b0 + inv_inertia[i, 1] * b1 + inv_inertia[i, 2] * b2
+    ox = r00 * spin[0] + r01 * spin[1] + r02 * spin[2]
+    oy = r10 * spin[0] + r11 * spin[1] + r12 * spin[2]
+    oz = r20 * spin[0] + r21 * spin[1] + r22 * spin[2]
     bw, bx, by, bz = q[0], q[1], q[2], q[3]
     out[0] = 0.5 * (0.0 * bw - ox * bx - oy * by - oz * bz)
     out[1] = 0.5 * (0.0 * bx + ox * bw + oy * bz - oz * by)

@@ -8,6 +8,8 @@ works on any state array: a single state (10,) or a batch (B,10) advanced with s
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .tableaus import DOPRI5, Tableau
@@ -103,13 +105,33 @@ def hermite_quintic(x0, v0, a0, x1, v1, a1, h: float, s: np.ndarray):
     return x, v
 
 
+def cubic_basis(s):
+    """The cubic Hermite basis at fractions s (a float or an array): the weights of
+    y0, h dy0, y1, h dy1."""
+    s2, s3 = s * s, s * s * s
+    return 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+
+
 def hermite_cubic(y0, dy0, y1, dy1, h: float, s: np.ndarray):
     """Cubic Hermite of (m,) values with slopes over a step h at fractions s (k,) -> (k,m)
     (or of (k,m) values on k steps h (k,1))."""
-    s = np.asarray(s, dtype=np.float64)[:, None]
-    s2, s3 = s * s, s * s * s
-    return ((2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * dy0
-            + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * dy1)
+    b0, b1, b2, b3 = cubic_basis(np.asarray(s, dtype=np.float64)[:, None])
+    return b0 * y0 + b1 * h * dy0 + b2 * y1 + b3 * h * dy1
+
+
+def first_positive_root(a: float, b: float, c: float) -> float:
+    """The smallest real root > 0 of a tau^2 + b tau + c (closed form, cancellation-free),
+    or inf where there is none."""
+    if a == 0.0:
+        return -c / b if b != 0.0 and -c / b > 0 else np.inf
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return np.inf
+    qq = -0.5 * (b + math.copysign(math.sqrt(disc), b))
+    root = qq / a if qq / a > 0.0 else np.inf
+    if qq != 0.0 and c / qq > 0.0:
+        root = min(root, c / qq)
+    return root
 
 
 def bracket_root(fun, a: float, fa: float, b: float, fb: float, tol: float):
