@@ -21,8 +21,6 @@ from .errors import SimulationError
 #: holds when the run starts: a 2-core / 24 GB machine stays usable for others.
 DEFAULT_TIME_LIMIT = 600.0
 GB = 1024 ** 3
-#: The time budget's alarm repeats this often (s) until the run has stopped (``budget``).
-ALARM_REPEAT = 0.25
 DEFAULT_MEMORY_LIMIT = 4 * GB
 
 #: The address-space cap of ``budget`` leaves at least this much (bytes) above what the
@@ -82,17 +80,10 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
     _Active.memory_limit = memory_limit or math.inf
     restore = []
     main = threading.current_thread() is threading.main_thread()
-    disarm = None
     if time_limit and main and hasattr(signal, "setitimer"):
         old = signal.signal(signal.SIGALRM, _time_up(time_limit))
-        # Repeating: an exception raised inside a __del__ (numba's compiler frees objects
-        # that way) is printed and dropped by Python, so the alarm comes again until the
-        # block ends.
-        signal.setitimer(signal.ITIMER_REAL, time_limit, ALARM_REPEAT)
-
-        def disarm():
-            signal.setitimer(signal.ITIMER_REAL, 0)
-            signal.signal(signal.SIGALRM, old)
+        signal.setitimer(signal.ITIMER_REAL, time_limit)
+        restore.append(lambda: (signal.setitimer(signal.ITIMER_REAL, 0), signal.signal(signal.SIGALRM, old)))
     if memory_limit and _statm_bytes():
         import resource  # POSIX only: imported where it is used
         soft, hard = resource.getrlimit(resource.RLIMIT_AS)
@@ -111,8 +102,6 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
                               f"memory budget (--memory-limit): lower fps, the duration or "
                               f"the mesh resolution, or raise the memory limit") from None
     finally:
-        if disarm is not None:
-            disarm()                    # first: no alarm may interrupt the rest
         for undo in reversed(restore):
             undo()
         _Active.memory_limit = saved_memory

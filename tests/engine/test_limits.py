@@ -92,28 +92,6 @@ def test_time_budget_raises_a_typed_error():
                 pass
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
-def test_time_budget_outlasts_an_alarm_dropped_in_a_finaliser():
-    """An exception raised inside ``__del__`` is printed and dropped by Python (numba's
-    compiler frees its objects that way): the alarm comes again and the budget still ends
-    the run."""
-    import time
-
-    class SlowFinaliser:
-        def __del__(self):
-            end = time.perf_counter() + 0.4       # the first alarm (at 0.2 s) lands in here
-            while time.perf_counter() < end:
-                pass
-
-    start = time.perf_counter()
-    with pytest.raises(SimulationError, match=r"longer than the 0.2 s time budget"):
-        with limits.budget(0.2, None):
-            SlowFinaliser()
-            while time.perf_counter() < start + 5.0:
-                pass
-    assert time.perf_counter() - start < 2.0
-
-
 def test_memory_budget_turns_memory_error_into_a_typed_error():
     with pytest.raises(SimulationError, match=r"more than the 1.5 GB memory budget"):
         with limits.budget(None, 1.5 * limits.GB):
