@@ -13,6 +13,7 @@ import math
 import os
 import signal
 import threading
+import time
 import warnings
 
 from .errors import SimulationError
@@ -35,9 +36,12 @@ def size_text(n_bytes: float) -> str:
 
 
 class _Active:
-    """The memory budget (bytes) checks compare estimates with (set by ``budget``)."""
+    """The budgets in force (set by ``budget``): the memory budget (bytes) the estimates are
+    compared with, and the time budget (s) with the ``time.perf_counter`` reading it ends at."""
 
     memory_limit = DEFAULT_MEMORY_LIMIT
+    time_limit = math.inf
+    ends_at = math.inf
 
 
 def memory_limit() -> float:
@@ -55,12 +59,27 @@ def _statm_bytes() -> int:
         return 0
 
 
+def _time_up_error(limit: float) -> SimulationError:
+    return SimulationError(f"the run took longer than the {limit:.3g} s time budget "
+                           f"(--time-limit): shorten the duration, lower fps or kappa, or "
+                           f"raise the time limit")
+
+
 def _time_up(limit: float):
     def handler(signum, frame):
-        raise SimulationError(f"the run took longer than the {limit:.3g} s time budget "
-                              f"(--time-limit): shorten the duration, lower fps or kappa, or "
-                              f"raise the time limit")
+        raise _time_up_error(limit)
     return handler
+
+
+def check_time() -> None:
+    """Raise the time budget's SimulationError once it is spent (a no-op outside ``budget``).
+
+    The engine's loops call this between steps. The alarm alone is not enough: Python prints
+    and drops an exception raised inside a finaliser (``__del__``), and numba's compiler frees
+    its objects that way, so an alarm that lands there would let the run go on to the end.
+    """
+    if time.perf_counter() > _Active.ends_at:
+        raise _time_up_error(_Active.time_limit)
 
 
 @contextlib.contextmanager
@@ -69,15 +88,18 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
     """Run the block within ``time_limit`` s of wall clock and ``memory_limit`` bytes of
     memory for the whole process (None or 0: no limit of that kind).
 
-    The time limit is a SIGALRM timer (main thread, POSIX only). The memory limit is the
+    The time limit is a SIGALRM timer (main thread, POSIX only), and the deadline that
+    ``check_time`` (called by the engine's loops, in any thread) compares the clock with. The memory limit is the
     budget the estimates are checked against, and RLIMIT_AS (Linux): the address space is
     capped at the limit, but never below what the process maps now plus
     ``ADDRESS_HEADROOM``. Exceeding either raises ``SimulationError``; both are restored when
     the block ends. numpy's RuntimeWarnings (overflow, invalid value) are silenced inside: a
     command line run says one line on stderr, and every result is checked to be finite.
     """
-    saved_memory = _Active.memory_limit
+    saved = _Active.memory_limit, _Active.time_limit, _Active.ends_at
     _Active.memory_limit = memory_limit or math.inf
+    if time_limit and time.perf_counter() + time_limit < _Active.ends_at:
+        _Active.time_limit, _Active.ends_at = time_limit, time.perf_counter() + time_limit
     restore = []
     main = threading.current_thread() is threading.main_thread()
     if time_limit and main and hasattr(signal, "setitimer"):
@@ -104,7 +126,7 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
     finally:
         for undo in reversed(restore):
             undo()
-        _Active.memory_limit = saved_memory
+        _Active.memory_limit, _Active.time_limit, _Active.ends_at = saved
 
 
 def add_budget_arguments(parser) -> None:
@@ -121,4 +143,4 @@ def budget_of(args):
 
 
 __all__ = ["ADDRESS_HEADROOM", "DEFAULT_MEMORY_LIMIT", "DEFAULT_TIME_LIMIT", "GB", "add_budget_arguments",
-           "budget", "budget_of", "memory_limit", "size_text"]
+           "budget", "budget_of", "check_time", "memory_limit", "size_text"]

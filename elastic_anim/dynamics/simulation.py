@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import blas
 from .. import rotation as rot
+from ..budgets import check_time
 from ..errors import CancelledError, ParameterError, SimulationError
 from ..limits import check_bounces, check_dynamics
 from .model import BounceModel
@@ -87,6 +88,7 @@ def _phases(model, start, contact, segments, duration, progress) -> Trajectory:
     h0 = None
     in_contact = model.lowest_height(state.x, state.q)[0] < 0.0
     while state.t < duration:
+        check_time()
         if len(phases) > MAX_PHASES:
             raise SimulationError(f"more than {MAX_PHASES} phases; the body is chattering on the "
                                   f"collider (raise damping or shorten the range)")

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..budgets import check_time
 from ..errors import ParameterError, SimulationError
 
 #: A contact that needs more accepted + rejected steps than this is refused (too stiff).
@@ -128,7 +129,9 @@ class Deadline:
             self.check_clock(what)
 
     def check_clock(self, what: str):
-        """Raise SimulationError if the budget is spent (reads the clock now)."""
+        """Raise SimulationError if this loop's budget or the caller's time budget
+        (``budgets.check_time``) is spent (reads the clock now)."""
+        check_time()
         if time.perf_counter() > self.at:
             raise SimulationError(f"{what} took longer than {self.limit:g} s; the contact is "
                                   f"too stiff for the mass or the range too long")

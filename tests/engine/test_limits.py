@@ -92,6 +92,30 @@ def test_time_budget_raises_a_typed_error():
                 pass
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_time_budget_ends_the_run_after_an_alarm_dropped_in_a_finaliser():
+    """Python prints and drops an exception raised inside ``__del__`` (numba's compiler frees
+    its objects that way). An alarm that lands there is lost, yet the simulation's own clock
+    checks still end the run with the budget's error."""
+    import time
+
+    from elastic_anim.dynamics import simulate
+    from elastic_anim.scene import parse_scene
+
+    class SlowFinaliser:
+        def __del__(self):
+            end = time.perf_counter() + 0.4       # the alarm (at 0.2 s) lands in here
+            while time.perf_counter() < end:
+                pass
+
+    s = parse_scene(scene(**{"time.duration": 30.0}))
+    with pytest.raises(SimulationError, match=r"longer than the 0.2 s time budget"):
+        with limits.budget(0.2, None):
+            SlowFinaliser()
+            simulate(s.body, **s.simulate_kwargs())
+    simulate(s.body, **{**s.simulate_kwargs(), "duration": 0.5})     # the budget has ended
+
+
 def test_memory_budget_turns_memory_error_into_a_typed_error():
     with pytest.raises(SimulationError, match=r"more than the 1.5 GB memory budget"):
         with limits.budget(None, 1.5 * limits.GB):
