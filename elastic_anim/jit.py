@@ -11,6 +11,7 @@ where that is read-only, so only the first run on a machine compiles.
 from __future__ import annotations
 
 import os
+import sys
 
 #: Set (to anything but "" or "0") to keep the numpy loops even where numba is installed.
 DISABLE_ENV = "ELASTIC_ANIM_NO_JIT"
@@ -39,6 +40,28 @@ def compile_kernel(function, inline: bool = False):
         return _jit.njit(cache=True, **options)(function)
     except RuntimeError:        # no writable cache folder: compile in every process
         return _jit.njit(cache=False, **options)(function)
+
+
+def skip_blas_probe() -> None:
+    """Spare a short process numba's BLAS probe: at its first compile or cache load numba
+    imports all of ``scipy.linalg`` (0.12-0.25 s here) only to learn whether ``np.dot`` can
+    use BLAS inside ``np.correlate`` / ``np.convolve``. No kernel here calls a BLAS routine,
+    so the probe is answered "no BLAS" once, and numba's own check is put back for any later
+    caller. For the command line's own process only: in Blender other add-ons share numba.
+    A no-op where numba is off, already probed, or laid out differently."""
+    if not ENABLED or "numba.np.arraymath" in sys.modules:
+        return
+    try:
+        from numba.np import linalg
+        check = linalg.ensure_blas
+    except (ImportError, AttributeError):
+        return
+
+    def no_blas():
+        linalg.ensure_blas = check
+        raise ImportError("no BLAS routine is compiled in this process")
+
+    linalg.ensure_blas = no_blas
 
 
 _jit = _numba()

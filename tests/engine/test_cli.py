@@ -124,3 +124,24 @@ def test_contact_model_and_velocities_in_the_output(tmp_path):
         flying = ~(touching[:-2] | touching[1:-1] | touching[2:])       # the neighbours too
         np.testing.assert_allclose(mid[flying], vel[1:-1][flying], atol=2e-4)
     assert outs["paper"]["frames"][-1]["position"] != outs["rigid"]["frames"][-1]["position"]
+
+
+@pytest.mark.skipif(not __import__("elastic_anim.jit").jit.ENABLED, reason="numba is off")
+def test_the_command_line_skips_numbas_blas_probe_and_keeps_its_blas():
+    """A command does not import scipy.linalg for numba's BLAS probe (no kernel calls BLAS),
+    and numba still compiles ``np.dot`` afterwards in that process."""
+    code = ("import runpy, sys\n"
+            "sys.argv = ['elastic_anim', *sys.argv[1:]]\n"
+            "try:\n    runpy.run_module('elastic_anim', run_name='__main__')\n"
+            "except SystemExit as e:\n    assert e.code == 0, e.code\n"
+            "print('scipy.linalg' in sys.modules)\n"
+            "import numba, numpy as np\n"
+            "print(numba.njit(lambda a: np.dot(a, a))(np.ones(3)))\n")
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        with open(os.path.join(d, "s.json"), "w") as fh:
+            json.dump(scene(), fh)
+        p = subprocess.run([sys.executable, "-c", code, "simulate", os.path.join(d, "s.json"), "-o",
+                            os.path.join(d, "o.json")], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split()[-2:] == ["False", "3.0"]
