@@ -20,6 +20,9 @@ All coordinates in metres, one frame for proxy and render vertices.
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
@@ -69,6 +72,28 @@ def parts(faces: np.ndarray, n: int) -> np.ndarray:
     e = edges_of(np.asarray(faces, dtype=np.int64), n)
     graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
     return connected_components(graph, directed=False)[1]
+
+
+#: ``part_count`` answers kept by the faces' content (a rebake asks again for the same mesh).
+PART_COUNTS_KEPT = 8
+_part_counts: OrderedDict = OrderedDict()
+
+
+def part_count(faces: np.ndarray, n: int) -> int:
+    """How many connected parts the (F, 3) triangles over ``n`` vertices form (vertices no
+    face uses are not counted). Kept by the faces' content: the connected-components pass
+    costs ~10 ms for 20k faces against ~1 ms for the digest, and every bake of the same mesh
+    asks again."""
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    key = (int(n), f.shape, hashlib.blake2b(f.tobytes(), digest_size=16).digest())
+    count = _part_counts.get(key)
+    if count is None:
+        count = _part_counts[key] = len(np.unique(parts(f, n)[np.unique(f)]))
+        while len(_part_counts) > PART_COUNTS_KEPT:
+            _part_counts.popitem(last=False)
+    else:
+        _part_counts.move_to_end(key)
+    return count
 
 
 def cap_holes(vertices, faces) -> tuple[np.ndarray, np.ndarray]:

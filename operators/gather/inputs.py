@@ -17,7 +17,7 @@ import bpy
 from ...elastic_anim.dynamics import DEFAULT_RTOL, DRAFT_RTOL, ContactParams
 from ...elastic_anim.errors import MeshError
 from ...elastic_anim.mesh import PROXY_PROBLEMS, ElasticBody
-from ...elastic_anim.physics_proxy import parts
+from ...elastic_anim.physics_proxy import part_count
 from ...ui.properties import keep_made_with_defaults
 from .. import bpy_io, transform
 from ..bake import record
@@ -137,7 +137,7 @@ def world_body(context, obj, m0: np.ndarray, mass: float) -> tuple[ElasticBody, 
             if mode == 'MESH' or err.problem not in PROXY_PROBLEMS:
                 raise checks.mesh_error(obj, err, proxy_hint=mode == 'MESH') from None
         else:
-            if mode == 'MESH' or len(np.unique(parts(body.faces, len(vertices))[np.unique(body.faces)])) == 1:
+            if mode == 'MESH' or part_count(body.faces, len(vertices)) == 1:
                 return body, None
     return proxy.proxy_body(context, obj, m0, mass, vertices, faces), vertices
 

@@ -30,7 +30,7 @@ import bpy
 
 from ...elastic_anim.errors import MeshError
 from ...elastic_anim.mesh import ElasticBody
-from ...elastic_anim.physics_proxy import cap_holes, enclose, parts, struts
+from ...elastic_anim.physics_proxy import cap_holes, enclose, part_count, struts
 from .. import bpy_io
 from .errors import MeshInputError
 
@@ -118,11 +118,11 @@ def voxel_proxy(context, vertices: np.ndarray, faces: np.ndarray, nodes: int = P
     if len(pf) == 0:
         raise MeshError("zero_volume", "the voxel remesh of the mesh is empty: it encloses "
                         "no volume")
-    if len(np.unique(parts(pf, len(pv))[np.unique(pf)])) > 1:
+    if part_count(pf, len(pv)) > 1:
         size = float(np.ptp(pv, axis=0).max())
         sv, sf = struts(pv, pf, max(STRUT_FRACTION * size, STRUT_VOXELS * voxel))
         pv, pf = remeshed(context, np.concatenate([v, sv]), np.concatenate([f, sf + len(v)]), voxel)
-        if len(np.unique(parts(pf, len(pv))[np.unique(pf)])) > 1:
+        if part_count(pf, len(pv)) > 1:
             raise MeshError("too_many_parts", "the loose parts of the mesh could not be joined "
                             "into one body")
     return pv, pf

@@ -237,3 +237,21 @@ def test_follower_squash_equals_the_body_squash_on_shared_vertices():
     np.testing.assert_allclose(follower.local_vertices, v[keep] - body.center_of_mass)
     with pytest.raises(ParameterError):
         FollowerBody(body, np.full((3, 3), np.nan))
+
+
+def test_part_count_matches_trimesh_and_is_kept_by_content():
+    """``part_count`` against trimesh's own connected parts; a second call with the same
+    faces (a copy) answers from the kept count, a changed mesh is counted again."""
+    from elastic_anim.physics_proxy import _part_counts, part_count
+
+    one = trimesh.creation.icosphere(subdivisions=2)
+    two = trimesh.util.concatenate([one, one.copy().apply_translation([3.0, 0, 0])])
+    for mesh in (one, two):
+        faces = np.asarray(mesh.faces)
+        assert part_count(faces, len(mesh.vertices)) == len(mesh.split(only_watertight=False))
+        kept = len(_part_counts)
+        assert part_count(faces.copy(), len(mesh.vertices)) == len(mesh.split(only_watertight=False))
+        assert len(_part_counts) == kept
+    joined = np.asarray(two.faces).copy()
+    joined[0] = [0, len(one.vertices), len(one.vertices) + 1]      # one face bridges the two
+    assert part_count(joined, len(two.vertices)) == 1
