@@ -380,6 +380,13 @@ class TreeClip:
 
     clip = limited(SMALL_WORK_THREADS)(_clip)
 
+    def rebuild(self, rotation: np.ndarray, position: np.ndarray, reach: float = 0.0) -> None:
+        """The band built at the pose (rotation (3,3), position (3,) m) for the poses within
+        ``reach`` (m; at least the clipper's margin) of it: a coming step's vertex motion."""
+        self.band = TreeBand(self.tree, *_plane_pose(self.plane, rotation, position),
+                             max(self.margin, float(reach)))
+        self.rebuilds += 1
+
     @limited(SMALL_WORK_THREADS)
     def clip_batch(self, rotation: np.ndarray, position: np.ndarray):
         """``LocalClip.clip_batch``: volumes (B,), centroids (B,3) (the lowest vertex where
@@ -421,11 +428,10 @@ BAND_PER_DEPTH = 1.0
 #: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones
 #: through a ``LocalClip``'s ``DirectBand``.
 TREE_FACES = 100000
-#: A ``TreeClip``'s band reaches this fraction of the mesh's radius R beyond the plane. The
-#: wider the band, the more faces each clip classifies and the fewer rebuilds (a walk of the
-#: tree, ~0.24 ms at 196608 faces). A 196608-face body's 1000-frame bounce with the compiled
-#: loops (``clip_kernels``; R 1.3 m): 0.005 4.71 s, 0.01 4.17 s, 0.02 4.33 s, 0.04 4.57 s
-#: (the numpy loops, 10x dearer per face, were quickest at 0.005).
+#: A ``TreeClip``'s band reaches at least this fraction of the mesh's radius R beyond the
+#: plane (a compiled step rebuilds it to reach the step's motion: ``rigid_kernel.STEP_REACH``).
+#: Wider: more faces per clip, fewer rebuilds (a tree walk, ~0.24 ms at 196608 faces). That
+#: body's 1000-frame bounce (R 1.3 m): 0.005 4.71 s, 0.01 4.17 s, 0.02 4.33 s, 0.04 4.57 s.
 TREE_BAND_MARGIN = 0.01
 #: Bands of meshes with more faces than this rebuild by the per-vertex clearances
 #: (``LocalClip._clearances``: a 20480-face ball rolling on a floor rebuilt 207 times instead

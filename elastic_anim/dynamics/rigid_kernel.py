@@ -322,13 +322,39 @@ class CompiledPlaneLaw:
             if status == STATUS_OK:
                 self.law.volume = volumes
                 return Y_new, F_new, [err]
-            if status != STATUS_REBUILD or len(Y) > 1 or type(self.clipper) is not LocalClip or attempt:
+            if status != STATUS_REBUILD or len(Y) > 1 or attempt:
                 return None
             # A stage left the band: rebuild it at the step's start (a band is exact at any
             # pose within its clearance) and take the step again.
             q = Y[0, 6:10] / np.sqrt(Y[0, 6:10] @ Y[0, 6:10])
-            self.clipper.rebuild(rot.to_matrix(q.tolist()), Y[0, 0:3])
+            pose = rot.to_matrix(q.tolist()), Y[0, 0:3]
+            if type(self.clipper) is LocalClip:
+                self.clipper.rebuild(*pose)        # its band grows with the depth
+            else:
+                # A TreeBand's margin is small (a fraction of the size): it is made to reach
+                # every stage of this step, or the step would be Python's, stage by stage.
+                self.clipper.rebuild(*pose, STEP_REACH * step_reach(Y[0], F[0], h,
+                                                                    self.clipper.mesh.bounding_radius))
         return None
+
+
+#: A TreeBand rebuilt for a step reaches this many times ``step_reach``'s first-order bound
+#: (the stages' own velocities and turns differ from the start's, and the band then serves
+#: the next steps too). The 196608-face blob's first 300 frames (26 contacts, this machine,
+#: noisy): Python steps on every band exit 3.27-3.32 s (609 Python steps, 512 rebuilds);
+#: 2x 1.82-1.97 s (155, 556); 4x 1.70-1.86 s (155, 303); 8x was slower over 1000 frames.
+STEP_REACH = 4.0
+
+
+def step_reach(y: np.ndarray, f: np.ndarray, h: float, radius: float) -> float:
+    """First-order bound (m) on how far any vertex moves over a step of h (s) from state y
+    (13,) with dy/dt f (13,): |v| h + |a| h^2 / 2 for the centre and R |omega| h for the
+    turn (|omega| = 2 |dq/dt| for a unit quaternion)."""
+    speed = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+    accel = math.sqrt(f[3] * f[3] + f[4] * f[4] + f[5] * f[5])
+    qdot = math.sqrt(f[6] * f[6] + f[7] * f[7] + f[8] * f[8] + f[9] * f[9])
+    qnorm = math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+    return speed * h + 0.5 * accel * h * h + radius * 2.0 * qdot / qnorm * h
 
 
 _TABLES = {}

@@ -199,3 +199,36 @@ def test_a_compiled_step_equals_the_runge_kutta_step(monkeypatch, members):
         assert np.abs(reference[2][0]).max() > 1e3 * 1e-13 * 2e-3 * np.abs(fs).max()
         checked += 1
     assert checked > 5
+
+
+def test_a_step_that_leaves_a_tree_band_is_taken_compiled_on_a_band_built_for_it(monkeypatch):
+    """A large mesh's ``TreeBand`` covers a small margin: a step whose stages leave it is
+    taken again on a band rebuilt at the step's start with the step's reach, and it equals
+    ``integrator.rk_step`` of the Python law (which rebuilds its bands stage by stage)."""
+    from elastic_anim.dynamics import integrator
+    from elastic_anim.dynamics.contact import TABLEAU
+
+    monkeypatch.setattr(penetration, "TREE_FACES", 10)
+    clear_prepared_meshes()
+    law, states = recorded_contact(monkeypatch, ball(), (0.0, 0.2, 1.0), ContactParams(1e4, 2.0, friction=0.3),
+                                   (0, 2, 1))
+    clear_prepared_meshes()
+    compiled = law.compiled
+    clipper = law.clippers[0]
+    assert isinstance(clipper, penetration.TreeClip)
+    y = states[len(states) // 2][None].copy()
+    law.compiled = None
+    f = law(y, True)
+    h = 2e-2                                     # moves the ball far beyond the band's margin
+    y_slow, f_slow, (err_slow,) = integrator.rk_step(TABLEAU, lambda s: law(s, True), y, f, h)
+    assert np.abs(y_slow[0, :3] - y[0, :3]).max() > 2.0 * clipper.margin
+    law.compiled = compiled
+    q = y[0, 6:10] / np.linalg.norm(y[0, 6:10])
+    clipper.rebuild(rot.to_matrix(q.tolist()), y[0, :3])          # the band at the start only
+    before = clipper.rebuilds
+    step = compiled.step(TABLEAU, y, f, h)
+    assert step is not None and clipper.rebuilds == before + 1
+    y_fast, f_fast, (err_fast,) = step
+    np.testing.assert_allclose(y_fast, y_slow, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(f_fast, f_slow, rtol=1e-9, atol=1e-9 * np.abs(f_slow).max())
+    np.testing.assert_allclose(err_fast, err_slow, atol=1e-9 * np.abs(y_slow).max())
