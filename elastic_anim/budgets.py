@@ -89,8 +89,8 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
     memory for the whole process (None or 0: no limit of that kind).
 
     The time limit is a SIGALRM timer (main thread, POSIX only), and the deadline that
-    ``check_time`` (called by the engine's loops, in any thread) compares the clock with. The memory limit is the
-    budget the estimates are checked against, and RLIMIT_AS (Linux): the address space is
+    ``check_time`` (called by the engine's loops, in any thread) compares the clock with.
+    The memory limit is the budget the estimates are checked against, and RLIMIT_AS (Linux): the address space is
     capped at the limit, but never below what the process maps now plus
     ``ADDRESS_HEADROOM``. Exceeding either raises ``SimulationError``; both are restored when
     the block ends. numpy's RuntimeWarnings (overflow, invalid value) are silenced inside: a
@@ -98,8 +98,9 @@ def budget(time_limit: float | None = DEFAULT_TIME_LIMIT,
     """
     saved = _Active.memory_limit, _Active.time_limit, _Active.ends_at
     _Active.memory_limit = memory_limit or math.inf
-    if time_limit and time.perf_counter() + time_limit < _Active.ends_at:
-        _Active.time_limit, _Active.ends_at = time_limit, time.perf_counter() + time_limit
+    ends_at = time.perf_counter() + time_limit if time_limit else math.inf
+    if ends_at < _Active.ends_at:               # a nested budget keeps the earlier deadline
+        _Active.time_limit, _Active.ends_at = time_limit, ends_at
     restore = []
     main = threading.current_thread() is threading.main_thread()
     if time_limit and main and hasattr(signal, "setitimer"):

@@ -264,8 +264,8 @@ class LocalClip:
             return -np.inf
         return float(self.clear[k]) - max(0.0, self.h_ref - h)
 
-    def rebuild(self, rotation: np.ndarray, position: np.ndarray) -> None:
-        """Build the band again at the pose (rotation (3,3), position (3,) m)."""
+    def rebuild(self, rotation: np.ndarray, position: np.ndarray, reach: float = 0.0) -> None:
+        """Build the band again at the pose (rotation (3,3), position (3,) m); ``reach`` unused (grows with depth)."""
         self._build(rotation, position)
 
     def compiled_band(self):

@@ -325,16 +325,11 @@ class CompiledPlaneLaw:
             if status != STATUS_REBUILD or len(Y) > 1 or attempt:
                 return None
             # A stage left the band: rebuild it at the step's start (a band is exact at any
-            # pose within its clearance) and take the step again.
+            # pose within its clearance), reaching this step's motion (a TreeBand's own margin
+            # is a small fraction of the size), and take the step again.
             q = Y[0, 6:10] / np.sqrt(Y[0, 6:10] @ Y[0, 6:10])
-            pose = rot.to_matrix(q.tolist()), Y[0, 0:3]
-            if type(self.clipper) is LocalClip:
-                self.clipper.rebuild(*pose)        # its band grows with the depth
-            else:
-                # A TreeBand's margin is small (a fraction of the size): it is made to reach
-                # every stage of this step, or the step would be Python's, stage by stage.
-                self.clipper.rebuild(*pose, STEP_REACH * step_reach(Y[0], F[0], h,
-                                                                    self.clipper.mesh.bounding_radius))
+            reach = STEP_REACH * step_reach(Y[0], F[0], h, self.clipper.mesh.bounding_radius)
+            self.clipper.rebuild(rot.to_matrix(q.tolist()), Y[0, 0:3], reach)
         return None
 
 
