@@ -258,12 +258,14 @@ class Squash:
             touched |= (height < 0.0).any(axis=1)
         self.deformer.prefetch(np.flatnonzero(touched))
 
-    def frames(self, trajectory, times, progress=None, dtype=np.float64):
+    def frames(self, trajectory, times, progress=None, dtype=np.float64, transform=None):
         """Squash of every sampled time in contact.
 
         Returns (indices (k,) into ``times``, displacements (k, n, 3) body frame, of
         ``dtype``: float32 halves the memory, e.g. 1 GB instead of 2 for 100k vertices and
-        900 contact frames; each frame is computed in float64). ``progress`` is called with
+        900 contact frames; each frame is computed in float64). ``transform``: an optional
+        (3, 3) matrix each frame's displacements are multiplied by on the right, in float64
+        before the cast (e.g. body frame -> mesh space). ``progress`` is called with
         the done fraction and may return True to cancel. The result array is allocated once
         (no per-frame copies held in a list).
         """
@@ -277,7 +279,13 @@ class Squash:
         # the libraries for their counts costs ~0.1 ms a frame)
         with Threads(SMALL_WORK_THREADS):
             for count, i in enumerate(idx):
-                keep[count] = self.displacement(pos[i], ori[i], out=out[count]) is not None
+                if transform is None:
+                    keep[count] = self.displacement(pos[i], ori[i], out=out[count]) is not None
+                    continue
+                d = self.displacement(pos[i], ori[i])
+                if d is not None:
+                    np.matmul(d, transform, out=out[count], casting="same_kind")
+                keep[count] = d is not None
                 if progress is not None and progress((count + 1) / len(idx)):
                     raise CancelledError("squash cancelled")
         if not np.all(keep):

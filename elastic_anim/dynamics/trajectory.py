@@ -45,28 +45,42 @@ class Trajectory:
                     peak_volume=p.peak_volume, collider=p.collider,
                     kappa=p.params.kappa, damping=p.params.damping, friction=p.params.friction)
             for p in phases if isinstance(p, ContactPhase)]
+        self._steps = None
+        self._last_sample = None
 
     def sample(self, times):
-        """Positions (k,3) m, orientations (k,4) w,x,y,z and in_contact (k,) bool at times (k,) s."""
+        """Positions (k,3) m, orientations (k,4) w,x,y,z and in_contact (k,) bool at times (k,) s.
+
+        The last call's times and result are kept: a bake samples its frame times twice (the
+        keys and the squash), and the second call returns copies of the first's arrays."""
         times = np.asarray(times, dtype=np.float64).reshape(-1)
+        last = self._last_sample
+        if last is not None and np.array_equal(last[0], times):
+            return last[1].copy(), last[2].copy(), last[3].copy()
         pos = np.empty((len(times), 3))
         ori = np.empty((len(times), 4))
         contact = np.zeros(len(times), dtype=bool)
         which = np.clip(np.searchsorted(self._starts, times, side="right") - 1, 0, len(self.phases) - 1)
-        for i in np.unique(which):
+        steps = self._contact_steps()
+        in_phase = steps.count[which] > 0
+        for i in np.unique(which[~in_phase]):
             sel = np.flatnonzero(which == i)
-            p = self.phases[i]
-            if isinstance(p, FlightPhase):
-                x, _, q = self.model.flight(p.start, times[sel])
-            else:
-                x, q = _sample_contact(p, times[sel])
-                contact[sel] = (times[sel] < p.t[-1]) | (not p.ended)
-            pos[sel], ori[sel] = x, q
+            pos[sel], _, ori[sel] = self.model.flight(self.phases[i].start, times[sel])
+        sel = np.flatnonzero(in_phase)
+        if len(sel):
+            pos[sel], ori[sel], contact[sel] = steps.sample(times[sel], which[sel])
         # Keep quaternion signs continuous so interpolation in Blender never flips.
         if len(ori) > 1:
             flips = np.cumprod(np.where(np.einsum("ij,ij->i", ori[1:], ori[:-1]) < 0, -1.0, 1.0))
             ori[1:] *= flips[:, None]
-        return pos, ori, contact
+        self._last_sample = (times.copy(), pos, ori, contact)
+        return pos.copy(), ori.copy(), contact.copy()
+
+    def _contact_steps(self) -> "_ContactSteps":
+        """Every contact phase's step ends in one set of arrays (built at the first sample)."""
+        if self._steps is None:
+            self._steps = _ContactSteps(self.phases)
+        return self._steps
 
     def sample_velocities(self, times):
         """Centre-of-mass velocities (k,3) m/s and world angular velocities (k,3) rad/s at
@@ -98,19 +112,50 @@ def _phase_start(p) -> float:
     return p.start.t if isinstance(p, FlightPhase) else float(p.t[0])
 
 
-def _sample_contact(p: ContactPhase, times: np.ndarray):
-    """Quintic Hermite positions and normalised cubic Hermite orientations inside a contact."""
-    tt = np.clip(times, p.t[0], p.t[-1])
-    k = np.clip(np.searchsorted(p.t, tt, side="right") - 1, 0, max(len(p.t) - 2, 0))
-    if len(p.t) == 1:
-        return np.tile(p.x[0], (len(tt), 1)), np.tile(p.q[0], (len(tt), 1))
-    # every sample on its own step at once (each step's h and ends per sample: the same
-    # arithmetic as one step at a time, without a Python loop over the steps)
-    h = p.t[k + 1] - p.t[k]
-    s = (tt - p.t[k]) / h
-    x, _ = hermite_quintic(p.x[k], p.v[k], p.a[k], p.x[k + 1], p.v[k + 1], p.a[k + 1], h[:, None], s)
-    q = hermite_cubic(p.q[k], p.qdot[k], p.q[k + 1], p.qdot[k + 1], h[:, None], s)
-    return x, rot.normalize(q)
+class _ContactSteps:
+    """The step ends of every contact phase, concatenated in time order: t (m,) s, x, v, a
+    (m,3), q, qdot (m,4), and per phase of the trajectory its first row ``offset`` (P,), its
+    step count ``count`` (P,) (0 for a flight) and ``ended`` (P,). ``sample`` then takes the
+    samples of every contact in one pass of array arithmetic: the arithmetic of sampling each
+    phase alone, element for element, without a loop over the phases (a bake's 20 contacts
+    cost ~0.4 ms each that way)."""
+
+    def __init__(self, phases: list):
+        count = np.array([len(p.t) if isinstance(p, ContactPhase) else 0 for p in phases], dtype=np.int64)
+        self.count = count
+        self.offset = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+        self.ended = np.array([bool(getattr(p, "ended", True)) for p in phases])
+        contacts = [p for p in phases if isinstance(p, ContactPhase)]
+
+        def joined(name, width):
+            return (np.concatenate([getattr(p, name) for p in contacts]) if contacts
+                    else np.zeros((0, width)))
+        self.t = joined("t", 1).reshape(-1)
+        self.x, self.v, self.a = joined("x", 3), joined("v", 3), joined("a", 3)
+        self.q, self.qdot = joined("q", 4), joined("qdot", 4)
+
+    def sample(self, times: np.ndarray, which: np.ndarray):
+        """Quintic Hermite positions (k,3), normalised cubic Hermite orientations (k,4) and
+        in_contact (k,) at times (k,) s, each inside the contact phase ``which`` (k,) (an
+        index into the trajectory's phases), clipped to its span."""
+        off, n = self.offset[which], self.count[which]
+        first, last = self.t[off], self.t[off + n - 1]
+        tt = np.minimum(np.maximum(times, first), last)
+        in_contact = (times < last) | ~self.ended[which]
+        pos = self.x[off].copy()                 # a one-step phase: its only point
+        ori = self.q[off].copy()
+        multi = np.flatnonzero(n > 1)
+        if len(multi):
+            o, tm = off[multi], tt[multi]
+            # the step inside its own phase (as searching the phase's t alone would find)
+            k = o + np.clip(np.searchsorted(self.t, tm, side="right") - 1 - o, 0, n[multi] - 2)
+            h = self.t[k + 1] - self.t[k]
+            s = (tm - self.t[k]) / h
+            x, _ = hermite_quintic(self.x[k], self.v[k], self.a[k], self.x[k + 1], self.v[k + 1],
+                                   self.a[k + 1], h[:, None], s)
+            q = hermite_cubic(self.q[k], self.qdot[k], self.q[k + 1], self.qdot[k + 1], h[:, None], s)
+            pos[multi], ori[multi] = x, rot.normalize(q)
+        return pos, ori, in_contact
 
 
 def _contact_velocities(p: ContactPhase, times: np.ndarray):

@@ -56,7 +56,11 @@ def subdivide(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.n
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     pairs = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    edges, inverse = np.unique(pairs, axis=0, return_inverse=True)
+    # one int64 key per edge (a n + b, a < b < n): sorted as the pairs are, and a 1-D unique
+    # is ~8x faster than unique rows
+    n = max(len(v), 1)
+    keys, inverse = np.unique(pairs[:, 0] * n + pairs[:, 1], return_inverse=True)
+    edges = np.stack([keys // n, keys % n], axis=1)
     mid = len(v) + inverse.reshape(3, len(f)).T               # (m, 3) nodes of edges 01, 12, 20
     a, b, c = f[:, 0], f[:, 1], f[:, 2]
     ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]

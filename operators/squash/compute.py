@@ -197,14 +197,13 @@ def compute(obj, inputs, result, progress=None, ahead=None) -> SquashBake | None
     squash.colliders = list(inputs.colliders)        # the bake's planes and meshes
     squash.peak_pressure = 0.0
     t2 = time.perf_counter()
-    # float32 from the start and mapped to mesh-local in place, frame by frame: a 100k-vertex,
-    # 1000-frame bake holds ~1 GB of offsets instead of float64 copies of several GB
-    indices, offsets = squash.frames(result.trajectory, inputs.times, progress, dtype=np.float32)
-    t3 = time.perf_counter()
+    # float32 from the start, each frame mapped to mesh-local in float64 as it is computed: a
+    # 100k-vertex, 1000-frame bake holds ~1 GB of offsets instead of float64 copies of several GB
     m0 = np.asarray(inputs.matrix_world, dtype=np.float64)
     to_local = np.linalg.inv(m0[:3, :3]).T
-    for frame_offsets in offsets:
-        frame_offsets[...] = frame_offsets.astype(np.float64) @ to_local
+    indices, offsets = squash.frames(result.trajectory, inputs.times, progress, dtype=np.float32,
+                                     transform=to_local)
+    t3 = time.perf_counter()
     cage, fallback = None, ""
     if compact and len(indices):
         cage, fallback = build_cage(squash.proxy_local, squash.proxy_faces, squash.render_local,

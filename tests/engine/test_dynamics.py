@@ -253,3 +253,58 @@ def test_a_batch_of_one_is_the_single_contact(ball, contact_model):
     assert ends[0].t == single.end.t
     np.testing.assert_array_equal(ends[0].x, single.end.x)
     np.testing.assert_array_equal(ends[0].v, single.end.v)
+
+
+def _phase_by_phase(traj, times):
+    """Contact samples the plain way: each contact phase's own steps searched alone."""
+    from elastic_anim import rotation as rot
+    from elastic_anim.dynamics.integrator import hermite_cubic, hermite_quintic
+    from elastic_anim.dynamics.state import ContactPhase
+    starts = np.array([p.t[0] if isinstance(p, ContactPhase) else p.start.t for p in traj.phases])
+    which = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(traj.phases) - 1)
+    pos, ori, contact = np.full((len(times), 3), np.nan), np.full((len(times), 4), np.nan), np.zeros(len(times), bool)
+    for i in np.unique(which):
+        p, sel = traj.phases[i], np.flatnonzero(which == i)
+        if not isinstance(p, ContactPhase):
+            continue
+        tt = np.clip(times[sel], p.t[0], p.t[-1])
+        k = np.clip(np.searchsorted(p.t, tt, side="right") - 1, 0, len(p.t) - 2)
+        h = p.t[k + 1] - p.t[k]
+        s = (tt - p.t[k]) / h
+        pos[sel] = hermite_quintic(p.x[k], p.v[k], p.a[k], p.x[k + 1], p.v[k + 1], p.a[k + 1], h[:, None], s)[0]
+        ori[sel] = rot.normalize(hermite_cubic(p.q[k], p.qdot[k], p.q[k + 1], p.qdot[k + 1], h[:, None], s))
+        contact[sel] = (times[sel] < p.t[-1]) | (not p.ended)
+    return pos, ori, contact
+
+
+@pytest.mark.parametrize("duration", [4.0, None])
+def test_sampling_every_contact_at_once_equals_sampling_each_alone(ball, duration):
+    """The contacts' samples are taken in one pass over all their steps: the same bits as
+    searching each phase's own steps, at the step ends, the located ends, outside the range
+    and in a contact the time range cuts short; a repeated sample returns fresh copies."""
+    whole = drop(ball, duration=4.0, damping=0.5)
+    c = whole.contacts
+    assert len(c) >= 3
+    traj = whole if duration else drop(ball, duration=0.5 * (c[2].start_time + c[2].end_time), damping=0.5)
+    assert traj.contacts[-1].end_time is None or duration
+    steps = np.concatenate([p.t for p in traj.phases if hasattr(p, "qdot")])
+    spans = [np.linspace(x.start_time - 1e-3, (x.end_time or traj.duration) + 1e-3, 301) for x in traj.contacts]
+    times = np.concatenate([np.linspace(-0.2, traj.duration + 0.2, 3001), steps, *spans,
+                            [x.start_time for x in traj.contacts]])
+    pos, ori, contact = traj.sample(times)
+    ref_pos, ref_ori, ref_contact = _phase_by_phase(traj, times)
+    in_contact_phase = ~np.isnan(ref_pos[:, 0])
+    assert in_contact_phase.sum() > 800
+    np.testing.assert_array_equal(pos[in_contact_phase], ref_pos[in_contact_phase])
+    # the sign of a quaternion is made continuous along the whole sample
+    np.testing.assert_array_equal(np.abs(ori[in_contact_phase]), np.abs(ref_ori[in_contact_phase]))
+    np.testing.assert_array_equal(contact[in_contact_phase], ref_contact[in_contact_phase])
+    assert not contact[~in_contact_phase].any()
+    beyond = times > traj.duration
+    assert beyond.any() and np.all(contact[beyond] == (duration is None))
+    kept = [a.copy() for a in (pos, ori, contact)]
+    for _ in range(2):          # the result is the caller's own: changing it changes no later one
+        pos[:], ori[:], contact[:] = 0.0, 0.0, False
+        pos, ori, contact = traj.sample(times)
+        for first, again in zip(kept, (pos, ori, contact)):
+            np.testing.assert_array_equal(first, again)
