@@ -9,11 +9,18 @@ left at the end is frozen too before the interpreter tears down. Collection stay
 the command works, so a long bake still frees its cycles. numba's BLAS probe, which would
 import all of scipy.linalg at the first compiled call, is answered before it runs
 (``jit.skip_blas_probe``).
+
+Where ``PYTHONDONTWRITEBYTECODE`` is set (common in containers and CI machines) Python keeps
+no compiled bytecode, and every command would compile the engine's ~60 modules from source
+again (about 0.2 s of a one-second refit here). The command line writes the bytecode of what
+it imports to ``__pycache__`` beside the sources, where numba already keeps the compiled
+loops (nothing is written where that folder is read-only).
 """
 
 import gc
 import sys
 
+sys.dont_write_bytecode = False
 gc.disable()
 from .cli import main  # noqa: E402  (imported with the collector off, see above)
 from .jit import skip_blas_probe  # noqa: E402

@@ -26,6 +26,7 @@ from .. import rotation as rot
 from ..errors import SimulationError
 from .contact_kernel import (
     PENETRATED,
+    REJECTED,
     STOP_CHUNK,
     STOP_END,
     STOP_END_TIME,
@@ -153,7 +154,11 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
     run = ContactRun(t, Y, F, False, dominant, 0.0, 0.0, t)
     if record:
         run.ts.append(t), run.ys.append(Y[0]), run.fs.append(F[0])
-    penetrated = False
+    penetrated = rejected = False
+    # Friction's stick-slip switches are kinks of the force a retried step must not grow
+    # back into at once; without friction (PAPER, or RIGID with mu = 0) the steps are those
+    # of the plain control, so a frictionless RIGID ball takes exactly PAPER's steps.
+    hold = rigid is not None and any(p.friction > 0.0 for p in params)
     deadline = Deadline(model.time_limit)
     # Runs of plain steps as one compiled call (``contact_kernel``); Python takes the rest.
     plain = None if rigid is None else ContactSteps.of(compiled, TABLEAU, tol)
@@ -169,12 +174,13 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         if t >= t_end:
             break
         if plain is not None:
-            clock = np.array([t, h, run.t_needed, run.first_step, run.peak_volume, penetrated, 0.0, 0.0])
+            clock = np.array([t, h, run.t_needed, run.first_step, run.peak_volume, penetrated, rejected, hold,
+                              0.0, 0.0])
             done = plain.run(Y, F, clock, t_end, h_max, MAX_STEPS_PER_CONTACT - n_step)
             if done is not None:
                 stop, Y, F, ts, ys, fs = done
                 t, h, run.t_needed, run.first_step, run.peak_volume = (float(v) for v in clock[:5])
-                penetrated = bool(clock[PENETRATED])
+                penetrated, rejected = bool(clock[PENETRATED]), bool(clock[REJECTED])
                 taken = int(clock[TAKEN])
                 on.evaluations += (TABLEAU.stages - 1) * taken
                 if record and len(ts):
@@ -198,9 +204,11 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         en = TABLEAU.norm([norm(err[0], tol) for err in errs])
         if not np.isfinite(en):
             h *= NONFINITE_FACTOR
+            rejected = True
             continue
         if en > 1.0:
             h *= shrink_factor(en, TABLEAU.exponent)
+            rejected = True
             continue
         if not run.first_step:
             run.first_step = h
@@ -222,7 +230,8 @@ def integrate_contact(model, Y0: np.ndarray, t0: float, params, index: int, t_en
         if record:
             run.ts.append(t_new), run.ys.append(Y_new[0]), run.fs.append(F_new[0])
         t, Y, F = t_new, Y_new, F_new
-        h *= grow_factor(en, TABLEAU.exponent)
+        h *= grow_factor(en, TABLEAU.exponent, rejected and hold)
+        rejected = False
     run.t, run.Y, run.F = t, Y, F
     run.first_step = run.first_step or h
     run.rhs, run.lowest = rhs, lowest

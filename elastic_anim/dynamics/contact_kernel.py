@@ -35,9 +35,10 @@ STOP_END_TIME, STOP_CHUNK, STOP_END, STOP_SUNK, STOP_STEP = 0, 1, 2, 3, 4
 CAPACITY = 64
 #: Slots of ``_advance``'s ``clock`` (in and out): t s, h s, the latest step end needed
 #: ``t_needed`` s, the first accepted step s (0: none yet), member 0's peak volume m^3,
-#: penetrated (0/1); out only: steps taken (accepted, rejected, and the one a ``STOP_END`` or
-#: ``STOP_SUNK`` leaves to Python), steps accepted.
-T, H, T_NEEDED, FIRST_STEP, PEAK_VOLUME, PENETRATED, TAKEN, ACCEPTED = range(8)
+#: penetrated (0/1), the last try rejected (0/1), hold (0/1: an accepted step right after a
+#: rejected try does not grow, ``integrator.grow_factor``); out only: steps taken (accepted,
+#: rejected, and the one a ``STOP_END`` or ``STOP_SUNK`` leaves to Python), steps accepted.
+T, H, T_NEEDED, FIRST_STEP, PEAK_VOLUME, PENETRATED, REJECTED, HOLD, TAKEN, ACCEPTED = range(10)
 #: The error norm divides the squares' sum by the PAPER state's size (``contact.rigid_error_norm``).
 NORM_COUNT = 10.0
 
@@ -93,6 +94,7 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
     t, h = clock[T], clock[H]
     t_needed, first_step, peak = clock[T_NEEDED], clock[FIRST_STEP], clock[PEAK_VOLUME]
     penetrated = clock[PENETRATED] > 0.0
+    rejected, hold = clock[REJECTED] > 0.0, clock[HOLD] > 0.0
     taken = accepted = 0
     stop = STOP_CHUNK
     while True:
@@ -117,9 +119,11 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
         en = math.sqrt(acc / NORM_COUNT)
         if not math.isfinite(en):
             h *= NONFINITE_FACTOR
+            rejected = True
             continue
         if en > 1.0:
             h *= max(MIN_FACTOR, SAFETY * en ** exponent)
+            rejected = True
             continue
         for b in range(count):
             q = math.sqrt(Y_new[b, 6] ** 2 + Y_new[b, 7] ** 2 + Y_new[b, 8] ** 2 + Y_new[b, 9] ** 2)
@@ -147,9 +151,11 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
         Y[:, :] = Y_new
         F[:, :] = F_new
         accepted += 1
-        h *= min(MAX_FACTOR, SAFETY * max(en, ERROR_FLOOR) ** exponent)
+        h *= min(1.0 if rejected and hold else MAX_FACTOR, SAFETY * max(en, ERROR_FLOOR) ** exponent)
+        rejected = False
     clock[T], clock[H], clock[T_NEEDED], clock[FIRST_STEP], clock[PEAK_VOLUME] = t, h, t_needed, first_step, peak
     clock[PENETRATED] = 1.0 if penetrated else 0.0
+    clock[REJECTED] = 1.0 if rejected else 0.0
     clock[TAKEN], clock[ACCEPTED] = taken, accepted
     return stop
 
@@ -261,7 +267,7 @@ def warm_up() -> None:
     (a, e), args, band_args, y, f = rigid_kernel.sample_arguments()
     corners, data, base, vertices, radius, clearance = band_args
     scratch = [np.empty((1, 13)) for _ in range(3)]
-    clock = np.array([0.0, 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    clock = np.array([0.0, 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     advance_kernel(a, e, -0.2, np.full(13, 1e-6), 1e-3, 1e-3, 2, y.copy(), f.copy(), clock,
                    *args, corners, data, base, vertices, readonly(vertices), radius, clearance,
                    *scratch, np.zeros(1), np.empty(CAPACITY), np.empty((CAPACITY, 13)),

@@ -20,10 +20,10 @@ The state of one member is y = [x (3) m, v (3) m/s, q (4) w,x,y,z]; a batch is Y
 
 RIGID (``RigidContactForce``): per collider the push kappa V acts along the collider's
 normal n at the centroid c of the penetrating volume (a torque (c - x) x F about the centre
-of mass); R damps the normal velocity v_n of the body at c; Coulomb friction
--mu N v_t / max(|v_t|, ``SLIP_SPEED``) acts on its tangential slip v_t there (N the normal
-force, never negative; the regularisation is viscous below ``SLIP_SPEED``, so it only
-removes energy). Rotation is dynamic: the state carries the world angular momentum L (3)
+of mass); R damps the normal velocity v_n of the body at c; Coulomb friction acts against
+its tangential slip v_t there with |F_t| = mu N tanh(m_eff |v_t| / (tau mu N)) (N the normal
+force, never negative; ``FRICTION_RELAXATION``): mu N while it slides, viscous as the slip
+stops, so it only removes energy. Rotation is dynamic: the state carries the world angular momentum L (3)
 kg m^2/s, omega = R I^-1 R^T L with I the rest mesh's inertia about its centre of mass, and
 dL/dt is the torque. State y = [x (3), v (3), q (4), L (3)], a batch Y (B,13).
 
@@ -55,10 +55,12 @@ from .state import ContactParams
 LENGTH_FLOOR = 1e-12
 #: RIGID friction relaxes the slip of the contact point with the time constant
 #: tau = FRICTION_RELAXATION * sqrt(m / (kappa size^2)) (a fraction of the contact's own time
-#: scale) below the Coulomb cap: |F_t| = min(mu N, m_eff |v_t| / tau), m_eff the body's
+#: scale) below the Coulomb cap: |F_t| = mu N tanh(m_eff |v_t| / (tau mu N)), m_eff the body's
 #: effective mass for a push at that point along the slip. It opposes the slip (never adds
-#: energy), is continuous (no chatter at rolling), and its rate 1/tau stays within the
-#: explicit steps the contact takes anyway.
+#: energy), never exceeds mu N, and is smooth where sliding turns to rolling: a plain
+#: min(mu N, m_eff |v_t| / tau) has a kink there that the contact's steps retry across (a
+#: third more steps per rolling contact). Its rate 1/tau stays within the explicit steps the
+#: contact takes anyway.
 FRICTION_RELAXATION = 0.5
 #: State sizes of the two models: [x, v, q] and [x, v, q, L].
 PAPER_STATE = 10
@@ -372,7 +374,9 @@ class RigidContactForce:
         turned = lever @ inv_world[0].T if len(lever) == 1 else np.matmul(inv_world, lever[:, :, None])[:, :, 0]
         turn = (lever * turned).sum(axis=1)
         relaxed = self.relax_rate * speed / (self.inv_mass + turn)
-        grip = np.minimum(self.friction * np.maximum(normal, 0.0), relaxed)
+        cap = self.friction * np.maximum(normal, 0.0)
+        held = cap > 0.0
+        grip = np.where(held, cap * np.tanh(relaxed / np.where(held, cap, 1.0)), 0.0)
         return normal[:, None] * n - grip[:, None] * t_hat
 
 

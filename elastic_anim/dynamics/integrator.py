@@ -15,8 +15,9 @@ import numpy as np
 from .tableaus import DOPRI5, Tableau
 
 # Step-size control (Hairer, Norsett & Wanner, II.4): h_new = h * SAFETY * err^exponent
-# (the tableau's, -1/(error order + 1)), clipped to [MIN_FACTOR, MAX_FACTOR]; a step whose
-# error norm is not finite is retried at NONFINITE_FACTOR of its size.
+# (the tableau's, -1/(error order + 1)), clipped to [MIN_FACTOR, MAX_FACTOR] (to 1 right
+# after a rejected try); a step whose error norm is not finite is retried at
+# NONFINITE_FACTOR of its size.
 SAFETY = 0.9
 MIN_FACTOR = 0.2
 MAX_FACTOR = 5.0
@@ -69,9 +70,12 @@ def shrink_factor(en: float, exponent: float = ERROR_EXPONENT) -> float:
     return max(MIN_FACTOR, SAFETY * en ** exponent)
 
 
-def grow_factor(en: float, exponent: float = ERROR_EXPONENT) -> float:
-    """Factor for the step after an accepted step with error norm ``en`` <= 1."""
-    return min(MAX_FACTOR, SAFETY * max(en, ERROR_FLOOR) ** exponent)
+def grow_factor(en: float, exponent: float = ERROR_EXPONENT, after_reject: bool = False) -> float:
+    """Factor for the step after an accepted step with error norm ``en`` <= 1; at most 1
+    when the try before it was rejected (``after_reject``): a step retried down to a size
+    that passes does not grow at once, so across a kink of the force (a stick-slip switch)
+    the steps do not swing between too large and retried (as scipy's RK45 does)."""
+    return min(1.0 if after_reject else MAX_FACTOR, SAFETY * max(en, ERROR_FLOOR) ** exponent)
 
 
 def quintic_basis(s):

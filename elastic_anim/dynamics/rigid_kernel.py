@@ -154,7 +154,8 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
                     + ly * (inv[1, 0] * lx + inv[1, 1] * ly + inv[1, 2] * lz)
                     + lz * (inv[2, 0] * lx + inv[2, 1] * ly + inv[2, 2] * lz))
             relaxed = k[3] * speed / (k[4] + turn)
-            grip = min(k[2] * max(normal, 0.0), relaxed)
+            cap = k[2] * max(normal, 0.0)
+            grip = cap * math.tanh(relaxed / cap) if cap > 0.0 else 0.0
             fx, fy, fz = fx - grip * ux, fy - grip * uy, fz - grip * uz
     if volume > 0.0 or on:
         tx, ty, tz = ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx

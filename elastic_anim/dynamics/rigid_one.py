@@ -111,5 +111,6 @@ def _push(k: Scalars, n, vol, arm, v, w, on, inv) -> tuple:
     turn = (lx * (a0 * lx + a1 * ly + a2 * lz) + ly * (b0 * lx + b1 * ly + b2 * lz)
             + lz * (c0 * lx + c1 * ly + c2 * lz))
     relaxed = k.relax_rate * speed / (k.inv_mass + turn)
-    grip = min(mu * max(normal, 0.0), relaxed)
+    cap = mu * max(normal, 0.0)
+    grip = cap * math.tanh(relaxed / cap) if cap > 0.0 else 0.0
     return normal * n0 - grip * tx, normal * n1 - grip * ty, normal * n2 - grip * tz

@@ -145,3 +145,27 @@ def test_the_command_line_skips_numbas_blas_probe_and_keeps_its_blas():
                             os.path.join(d, "o.json")], capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     assert p.stdout.split()[-2:] == ["False", "3.0"]
+
+
+def test_the_command_line_keeps_its_bytecode_where_python_is_told_not_to(tmp_path):
+    """With PYTHONDONTWRITEBYTECODE set, a command still leaves the compiled bytecode of the
+    engine modules it imported beside their sources (of the copy it ran from), so the next
+    command does not compile them again; other Python processes still write none."""
+    import shutil
+    copy = tmp_path / "elastic_anim"
+    shutil.copytree(os.path.join(ROOT, "elastic_anim"), copy,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    (tmp_path / "s.json").write_text(json.dumps(scene(time={"duration": 0.2, "fps": 24})))
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", ELASTIC_ANIM_NO_JIT="1")
+    p = subprocess.run([sys.executable, "-m", "elastic_anim", "simulate", "s.json", "-o", "o.json", "-q"],
+                       capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert p.returncode == 0, p.stderr
+    tag = sys.implementation.cache_tag
+    for module in ("cli", "scene", "dynamics/simulation", "dynamics/contact"):
+        folder, name = os.path.split(module)
+        assert (copy / folder / "__pycache__" / f"{name}.{tag}.pyc").is_file(), module
+    # a plain import in the same environment still writes nothing (the setting is the user's)
+    other = tmp_path / "other.py"
+    other.write_text("X = 1\n")
+    subprocess.run([sys.executable, "-c", "import other"], cwd=tmp_path, env=env, check=True)
+    assert not (tmp_path / "__pycache__").exists()

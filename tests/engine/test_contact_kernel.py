@@ -145,5 +145,6 @@ def test_a_spent_time_budget_raises_from_either_loop(monkeypatch, loop):
     start = State(0.0, np.array([0.0, 0.0, 0.5 + 1e-9]), np.array([1.0, 0.0, -3.0]),
                   np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
     model.time_limit = 1e-9
+    model.rtol = 1e-10          # many more steps than the clock's stride (``DEADLINE_STRIDE``)
     with pytest.raises(SimulationError, match="took longer than"):
         model.contact(start, ContactParams(1e5, 0.0), 0, 5.0)

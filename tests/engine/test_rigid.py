@@ -252,7 +252,9 @@ def rigid_rhs(body, params, normal=np.array([0.0, 0.0, 1.0])):
                 t = slip / speed
                 lever = np.cross(arm, t)
                 m_eff = 1.0 / (1.0 / body.mass + lever @ inv_w @ lever)
-                force = force - min(params.friction * max(nf, 0.0), relax * m_eff * speed) * t
+                cap = params.friction * max(nf, 0.0)
+                grip = cap * np.tanh(relax * m_eff * speed / cap) if cap > 0 else 0.0
+                force = force - grip * t
             torque = np.cross(arm, force)
         qdot = 0.5 * rot.multiply(np.concatenate([[0.0], w]), q)
         return np.concatenate([v, G + force / body.mass, qdot, torque])
