@@ -77,6 +77,25 @@ def test_sliding_ball_leaves_rolling_at_five_sevenths(ball):
     assert np.linalg.norm(slip) < 1e-3 * v0
 
 
+def test_a_sliding_box_loses_mu_times_the_normal_impulse_of_its_speed():
+    """Coulomb while it slides: a flat box thrown along the floor (hopping a little) changes
+    its horizontal momentum by mu times the floor's normal impulse, which is the change of
+    its vertical momentum plus m g t (closed form, to 0.5 % of the speed it loses; the box
+    rocks a little, and the friction acts at the centroid of the sunk volume)."""
+    m = trimesh.creation.box(extents=(0.8, 0.8, 0.1))
+    body = ElasticBody(np.asarray(m.vertices), np.asarray(m.faces), mass=2.0)
+    mu = 0.3
+    traj = simulate(body, [PlaneCollider()], G, position=[0, 0, 0.052], velocity=[2.0, 0, 0],
+                    contact=ContactParams(2e5, 20.0, friction=mu), duration=1.0)
+    t = np.linspace(traj.contacts[0].start_time + 0.01, 0.5, 50)
+    v, _ = traj.sample_velocities(t)
+    assert v[-1, 0] > 0.3                       # still sliding forward at the end
+    lost = v[:, 0] - v[0, 0]
+    coulomb = -mu * ((v[:, 2] - v[0, 2]) - G[2] * (t - t[0]))
+    print(f"speed lost {-lost[-1]:.4f} m/s, Coulomb's {-coulomb[-1]:.4f} m/s")
+    assert np.abs(lost - coulomb).max() < 5e-3 * np.abs(lost).max()
+
+
 def test_tumbling_box_keeps_its_energy_without_damping_and_friction():
     """R = mu = 0: the contact force is conservative (buoyancy-like), so the total energy at
     every contact end equals the energy at the start within 0.1 %."""
