@@ -133,7 +133,8 @@ class ContactDeformer:
         return rot, c
 
     @limited(SMALL_WORK_THREADS)       # contact-set-sized systems: one BLAS thread (see blas)
-    def deform(self, world_vertices, plane_point, plane_normal, node_planes=None) -> np.ndarray:
+    def deform(self, world_vertices, plane_point, plane_normal, node_planes=None,
+               rotation=None) -> np.ndarray:
         """Displacements (n, 3) [m, world frame] squashing the body onto the plane(s).
 
         Args:
@@ -143,8 +144,15 @@ class ContactDeformer:
             node_planes: optional ``(nodes (m,) int, points (m, 3), normals (m, 3))``: plane
                 j holds only node ``nodes[j]`` (a mesh collider's tangent plane nearest to
                 it); a node may have several.
+            rotation: optional (3, 3): the pose's rotation when the caller placed
+                ``world_vertices`` itself (vertices @ rotation.T + a translation); without it
+                the pose is found by least squares and checked to be rigid (``rigid_pose``,
+                about 1 ms at 800 nodes).
         """
-        rot, _ = self.rigid_pose(world_vertices)
+        if rotation is None:
+            rot, _ = self.rigid_pose(world_vertices)
+        else:
+            rot = np.asarray(rotation, dtype=np.float64)
         w = np.asarray(world_vertices, dtype=np.float64)
         points, normals = _planes(plane_point, plane_normal)
         k = len(points)

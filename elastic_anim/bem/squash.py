@@ -131,9 +131,9 @@ class Squash:
         points = np.array([c.point for c, _, _ in touching]).reshape(-1, 3)
         normals = np.array([c.normal for c, _, _ in touching]).reshape(-1, 3)
         if meshes:
-            du, node_planes = self._mesh_deform(proxy_world, points, normals, meshes)
+            du, node_planes = self._mesh_deform(proxy_world, points, normals, meshes, r)
         else:
-            du, node_planes = self.deformer.deform(proxy_world, points, normals), None
+            du, node_planes = self.deformer.deform(proxy_world, points, normals, rotation=r), None
         if self.deformer.poisson_ratio >= VOLUME_NU_MIN:
             du = self._keep_volume(proxy_world, du, points, normals, node_planes)
         self.peak_pressure = max(self.peak_pressure, self.deformer.peak_pressure)
@@ -188,8 +188,9 @@ class Squash:
                 moved = True
         return moved
 
-    def _mesh_deform(self, proxy_world, points, normals, meshes) -> np.ndarray:
-        """World displacements (p, 3) of the proxy nodes against the planes and meshes.
+    def _mesh_deform(self, proxy_world, points, normals, meshes, r) -> np.ndarray:
+        """World displacements (p, 3) of the proxy nodes against the planes and meshes (r (3, 3):
+        the pose's rotation, ``proxy_world`` = proxy_local @ r.T + x).
 
         Each node near a mesh gets the tangent plane of its closest point; after a solve the
         squashed nodes still inside a mesh get the tangent plane at their new closest point
@@ -208,7 +209,8 @@ class Squash:
         tol = NODE_INSIDE_TOL * self.size
         du = None
         for _ in range(MAX_PLANE_ROUNDS):
-            du = self.deformer.deform(proxy_world, points, normals, node_planes=(nodes, pts, nrms))
+            du = self.deformer.deform(proxy_world, points, normals, node_planes=(nodes, pts, nrms),
+                                      rotation=r)
             squashed = proxy_world + du
             added = False
             for surface, _ in meshes:

@@ -59,6 +59,17 @@ def test_one_sided_contact(nu):
         assert cd.peak_pressure == pytest.approx(cd.pressures.max())
 
 
+def test_a_known_rotation_gives_the_least_squares_poses_squash():
+    """The caller that placed the nodes passes its rotation (no pose recovery): the same
+    squash as recovering it from the nodes, to rounding."""
+    cd = deformer(0.3)
+    rot = rotation([1, 2, 0.5], 0.7)
+    world, u, floor = press(cd, 0.05, rot)
+    given = cd.deform(world, [0.0, 0.0, floor], [0.0, 0.0, 1.0], rotation=rot)
+    np.testing.assert_allclose(given, u, rtol=0, atol=1e-12 * cd.size)
+    assert len(cd.contact_nodes) >= 3
+
+
 def test_zero_penetration_gives_zero_displacement():
     cd = deformer(0.3)
     world = cd.vertices + [0.0, 0.0, 1.0]
