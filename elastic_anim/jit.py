@@ -10,6 +10,8 @@ where that is read-only, so only the first run on a machine compiles.
 
 from __future__ import annotations
 
+import glob
+import hashlib
 import os
 import sys
 
@@ -64,6 +66,51 @@ def skip_blas_probe() -> None:
     linalg.ensure_blas = no_blas
 
 
+#: The package's folders whose modules hold compiled kernels (numba caches each module's
+#: kernels in the folder's ``__pycache__``).
+KERNEL_FOLDERS = ("dynamics", "bem")
+#: The digest of those folders' sources the caches were compiled from (``drop_stale_caches``).
+DIGEST_FILE = "kernels.digest"
+
+
+def drop_stale_caches(package: str) -> bool:
+    """Remove the numba caches of the kernel folders under ``package`` (a folder path) when
+    any of their sources changed since the caches were written; True if it removed any.
+
+    numba checks a cached kernel against its own source file's time stamp and size only,
+    yet a kernel carries the machine code of the kernels it calls from other files: after a
+    callee alone changed, the caller's old code (old callee included) would load. So one
+    digest of all the folders' sources is kept beside the caches, and where it differs
+    their numba files (``*.nbi``, ``*.nbc``: numba's caches of this package's modules, no
+    other file) are removed before any kernel loads. Nothing happens where the folders are
+    read-only (numba then caches in its user folder: a new install is a new path there)."""
+    digest = hashlib.blake2b(digest_size=16)
+    sources = sorted(p for folder in KERNEL_FOLDERS for p in glob.glob(os.path.join(package, folder, "*.py")))
+    for path in [os.path.join(package, "jit.py"), *sources]:
+        with open(path, "rb") as fh:
+            digest.update(os.path.relpath(path, package).encode() + b"\0" + fh.read())
+    stamp = os.path.join(package, "__pycache__", DIGEST_FILE)
+    try:
+        with open(stamp) as fh:
+            if fh.read() == digest.hexdigest():
+                return False
+    except OSError:
+        pass
+    stale = [p for folder in KERNEL_FOLDERS for ext in ("nbi", "nbc")
+             for p in glob.glob(os.path.join(package, folder, "__pycache__", f"*.{ext}"))]
+    try:
+        for path in stale:
+            os.remove(path)
+        os.makedirs(os.path.dirname(stamp), exist_ok=True)
+        with open(stamp, "w") as fh:
+            fh.write(digest.hexdigest())
+    except OSError:
+        return False
+    return bool(stale)
+
+
 _jit = _numba()
 #: numba is importable and not turned off.
 ENABLED = _jit is not None
+if ENABLED:
+    drop_stale_caches(os.path.dirname(os.path.abspath(__file__)))

@@ -106,19 +106,45 @@ def _band_sums_batch(s, vertices, faces, area, offset, centre4, h, nb):
     return out
 
 
-def _corner_face_sums(corners, data, h, nb, out):
-    """Add the faces' terms at one pose to out (4,): corners (k,3,3) m, data (k,8) [area
-    (3), offset, centre4 (4)] (``FaceTree.face_data``' layout)."""
+#: Columns of a leaf row (``FaceTree.leaf_rows``): its slab's centre (3) m, unit normal
+#: (3), half thickness m and radius m (``clip_tree._slabs``), then its faces' 16 whole-face
+#: sums [whole_const (4), whole_area (12)].
+LEAF_COLUMNS = 24
+
+
+def _face_sums(leaves, corners, data, h, nb, out):
+    """Add the faces' terms at one pose to out (4,): corners (F,3,3) m, data (F,8) [area
+    (3), offset, centre4 (4)] (``FaceTree.face_data``' layout). With leaves (K,24) (their
+    rows, ``LEAF_COLUMNS``; faces k*L..(k+1)*L-1 are leaf k's), a leaf whose slab lies wholly
+    above the plane adds nothing (each of its faces would be skipped), one wholly below adds
+    its whole-face sums (linear in h nb: the same terms summed in another order), and only
+    the faces of leaves the plane may cut are classified: a large mesh's contact band is
+    mostly leaves near but off the waterline. No leaves (K = 0): every face is classified.
+    (One loop, written out: a face helper called per face, even inlined, was 10x slower.)"""
     n0, n1, n2 = nb[0], nb[1], nb[2]
-    for f in range(corners.shape[0]):
-        s0 = corners[f, 0, 0] * n0 + corners[f, 0, 1] * n1 + corners[f, 0, 2] * n2 + h
-        s1 = corners[f, 1, 0] * n0 + corners[f, 1, 1] * n1 + corners[f, 1, 2] * n2 + h
-        s2 = corners[f, 2, 0] * n0 + corners[f, 2, 1] * n1 + corners[f, 2, 2] * n2 + h
-        if s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0:
-            continue
-        d = data[f, 3] + h * (data[f, 0] * n0 + data[f, 1] * n1 + data[f, 2] * n2)
-        corner_sums(out, s0, s1, s2, _point(corners[f], 0), _point(corners[f], 1),
-                    _point(corners[f], 2), d, data[f, 4], data[f, 5], data[f, 6])
+    count = leaves.shape[0]
+    per = corners.shape[0] // count if count else corners.shape[0]
+    for k in range(max(count, 1)):
+        if count:
+            s = leaves[k, 0] * n0 + leaves[k, 1] * n1 + leaves[k, 2] * n2 + h
+            c = leaves[k, 3] * n0 + leaves[k, 4] * n1 + leaves[k, 5] * n2
+            r = leaves[k, 6] * abs(c) + leaves[k, 7] * math.sqrt(max(1.0 - c * c, 0.0))
+            if s - r >= 0.0:
+                continue
+            if s + r < 0.0:
+                for i in range(4):
+                    out[i] += leaves[k, 8 + i] + h * (leaves[k, 12 + 3 * i] * n0 + leaves[k, 13 + 3 * i] * n1
+                                                       + leaves[k, 14 + 3 * i] * n2)
+                continue
+        for f in range(k * per, (k + 1) * per):
+            s0 = corners[f, 0, 0] * n0 + corners[f, 0, 1] * n1 + corners[f, 0, 2] * n2 + h
+            s1 = corners[f, 1, 0] * n0 + corners[f, 1, 1] * n1 + corners[f, 1, 2] * n2 + h
+            s2 = corners[f, 2, 0] * n0 + corners[f, 2, 1] * n1 + corners[f, 2, 2] * n2 + h
+            if s0 >= 0.0 and s1 >= 0.0 and s2 >= 0.0:
+                continue
+            d = data[f, 3] + h * (data[f, 0] * n0 + data[f, 1] * n1 + data[f, 2] * n2)
+            corner_sums(out, s0, s1, s2, _point(corners[f], 0), _point(corners[f], 1),
+                        _point(corners[f], 2), d, data[f, 4], data[f, 5], data[f, 6])
     return out
 
 
@@ -228,11 +254,11 @@ if ENABLED:
     corner_sums = jit.compile_kernel(_corner_sums)
     band_sums = jit.compile_kernel(_band_sums)
     band_sums_batch = jit.compile_kernel(_band_sums_batch)
-    corner_face_sums = jit.compile_kernel(_corner_face_sums)
+    face_sums = jit.compile_kernel(_face_sums)
     clearances = jit.compile_kernel(_clearances)
     _slab_bounds = jit.compile_kernel(_slab_bounds, inline=True)
     tree_lowest = jit.compile_kernel(_tree_lowest)
     tree_band = jit.compile_kernel(_tree_band)
 else:
-    corner_sums = band_sums = band_sums_batch = corner_face_sums = clearances = None
+    corner_sums = band_sums = band_sums_batch = face_sums = clearances = None
     tree_lowest = tree_band = None

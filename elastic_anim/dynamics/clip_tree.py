@@ -86,6 +86,10 @@ class FaceTree:
             self.corners.reshape(k1, -1, 3), leaf_area.reshape(k1, LEAF_GROUP, 3).sum(axis=1), slack)
         self.leaf_sums = whole.reshape(k2, LEAF_FACES, 16).sum(axis=1)            # (K2,16)
         self.top_sums = self.leaf_sums.reshape(k1, LEAF_GROUP, 16).sum(axis=1)     # (K1,16)
+        #: (K2, 24) each leaf's bounds and sums in one row (``clip_kernels.LEAF_COLUMNS``).
+        self.leaf_rows = np.ascontiguousarray(np.concatenate([
+            self.leaf_centres, self.leaf_normals, self.leaf_thick[:, None], self.leaf_radii[:, None],
+            self.leaf_sums], axis=1))
         self._group = np.arange(LEAF_GROUP)
         #: (m) the largest distance of a vertex from the centre of mass.
         self.radius = float(np.sqrt((vertices * vertices).sum(axis=1).max())) if len(vertices) else 0.0
@@ -234,6 +238,9 @@ class TreeBand:
         self.leaf_ids = leaves
         self.corners = tree.face_corners.reshape(-1, LEAF_FACES, 3, 3)[leaves].reshape(-1, 3, 3)
         self.data = tree.face_data[leaves].reshape(-1, 8)
+        #: (k, 24) the band's leaves' rows (``FaceTree.leaf_rows``): a leaf off the plane at
+        #: a pose is skipped or added whole (``clip_kernels.face_sums``).
+        self.leaf_rows = tree.leaf_rows[leaves]
         self.leaves = len(leaves)
 
     @functools.cached_property
@@ -253,7 +260,7 @@ class TreeBand:
         if not self.leaves:
             return out
         if clip_kernels.ENABLED:
-            return clip_kernels.corner_face_sums(self.corners, self.data, h, nb, out)
+            return clip_kernels.face_sums(self.leaf_rows, self.corners, self.data, h, nb, out)
         s = (nb @ self.columns + h).reshape(-1, 3, LEAF_FACES)               # (k,3,L) m
         b0, b1, b2 = s[:, 0] < 0.0, s[:, 1] < 0.0, s[:, 2] < 0.0
         full = b0 & b1 & b2

@@ -26,9 +26,10 @@ import math
 import numpy as np
 
 from .. import jit
-from . import rigid_kernel
+from . import clip_kernels, rigid_kernel
+from .clip_tree import LEAF_GROUP
 from .integrator import ERROR_FLOOR, MAX_FACTOR, MIN_FACTOR, NONFINITE_FACTOR, SAFETY, cubic_basis, quintic_basis
-from .penetration import LocalClip
+from .penetration import LocalClip, TreeClip
 
 STOP_END_TIME, STOP_CHUNK, STOP_END, STOP_SUNK, STOP_STEP = 0, 1, 2, 3, 4
 #: Accepted steps per call at most: the record's buffers (then Python checks the clock).
@@ -43,16 +44,20 @@ T, H, T_NEEDED, FIRST_STEP, PEAK_VOLUME, PENETRATED, REJECTED, HOLD, TAKEN, ACCE
 NORM_COUNT = 10.0
 
 
-def _lowest_height(y, point, normal, vertices, all_vertices, clearance):
+def _lowest_height(y, point, normal, vertices, all_vertices, clearance, tree):
     """Height (m) above the plane of member 0's lowest vertex at y (13,), its quaternion
-    normalised: the band's lowest while it is below the band's clearance, else the whole
-    mesh's (``LocalClip.lowest_height``)."""
+    normalised: for a ``FaceTree`` mesh (``tree``, ``tree_arrays``, with blocks) the tree's
+    walk (``TreeClip.lowest_height``), else the band's lowest while it is below the band's
+    clearance, else the whole mesh's (``LocalClip.lowest_height``)."""
     qw, qx, qy, qz = rigid_kernel.unit_quaternion(y[6], y[7], y[8], y[9])
     # the plane normal in the body frame: normal . R
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rigid_kernel.rotation_matrix(qw, qx, qy, qz)
     n0, n1, n2 = normal[0], normal[1], normal[2]
     b0, b1, b2 = n0 * r00 + n1 * r10 + n2 * r20, n0 * r01 + n1 * r11 + n2 * r21, n0 * r02 + n1 * r12 + n2 * r22
     h = (y[0] - point[0]) * n0 + (y[1] - point[1]) * n1 + (y[2] - point[2]) * n2
+    if tree[0].shape[0] > 0:
+        return clip_kernels.tree_lowest(tree[0], tree[1], tree[2], tree[3], tree[4], tree[5], tree[6],
+                                        tree[7], LEAF_GROUP, tree[8], h, b0, b1, b2)[0]
     if vertices.shape[0] > 0:
         low = np.inf
         for i in range(vertices.shape[0]):
@@ -67,7 +72,7 @@ def _lowest_height(y, point, normal, vertices, all_vertices, clearance):
     return h + low
 
 
-def _end_height(s, h, y0, f0, y1, f1, point, normal, vertices, all_vertices, clearance, y):
+def _end_height(s, h, y0, f0, y1, f1, point, normal, vertices, all_vertices, clearance, tree, y):
     """Member 0's lowest height (m, ``_lowest_height``) at the fraction s of a step of h (s)
     from y0, f0 to y1, f1 (13,): the position on the step's quintic Hermite
     (``integrator.hermite_quintic``), the quaternion on its cubic (``hermite_cubic``), the
@@ -79,17 +84,19 @@ def _end_height(s, h, y0, f0, y1, f1, point, normal, vertices, all_vertices, cle
     b0, b1, b2, b3 = cubic_basis(s)
     for c in range(6, 10):
         y[c] = b0 * y0[c] + b1 * h * f0[c] + b2 * y1[c] + b3 * h * f1[c]
-    return _lowest_height(y, point, normal, vertices, all_vertices, clearance)
+    return _lowest_height(y, point, normal, vertices, all_vertices, clearance, tree)
 
 
 def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inertia, clip_normal,
-             push_normals, point, corners, data, base, vertices, all_vertices, radius, clearance,
-             Y_new, F_new, err, volumes, ts, ys, fs):
+             push_normals, point, corners, data, base, vertices, leaves, all_vertices, radius,
+             clearance, tree, Y_new, F_new, err, volumes, ts, ys, fs):
     """Plain steps of a contact from (Y, F) at ``clock[T]`` with next step ``clock[H]``,
     the contact terms on: Y and F are advanced in place, ``clock`` updated, member 0's
     accepted step ends written to ts (k,), ys, fs (k,13); returns the ``STOP_*`` that ended
     the run. ``a``, ``e``: the tableau (``rigid_kernel._fsal_step``), ``exponent`` its
-    step-control exponent; at most ``tries`` steps and ``ts``' length accepted ones."""
+    step-control exponent; at most ``tries`` steps and ``ts``' length accepted ones. The
+    lowest height of each step is the band's and the mesh's (all_vertices (n,3) m), or the
+    face tree's walk (``tree``: ``tree_arrays``, or ``NO_TREE``)."""
     count, n = Y.shape
     t, h = clock[T], clock[H]
     t_needed, first_step, peak = clock[T_NEEDED], clock[FIRST_STEP], clock[PEAK_VOLUME]
@@ -106,8 +113,8 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
         t_needed = max(t_needed, t + min(h, h_max))
         h = min(h, t_end - t, h_max)
         status = rigid_kernel.fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals,
-                                        point, 1, corners, data, base, vertices, radius, clearance,
-                                        Y_new, F_new, err, volumes)
+                                        point, 1, corners, data, base, vertices, leaves, radius,
+                                        clearance, Y_new, F_new, err, volumes)
         if status != rigid_kernel.STATUS_OK:
             stop = STOP_STEP
             break
@@ -129,7 +136,7 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
             q = math.sqrt(Y_new[b, 6] ** 2 + Y_new[b, 7] ** 2 + Y_new[b, 8] ** 2 + Y_new[b, 9] ** 2)
             for c in range(6, 10):
                 Y_new[b, c] /= q
-        g = _lowest_height(Y_new[0], point, clip_normal, vertices, all_vertices, clearance)
+        g = _lowest_height(Y_new[0], point, clip_normal, vertices, all_vertices, clearance, tree)
         if penetrated and g >= 0.0:
             stop = STOP_END                     # Python takes this step again and ends there
             break
@@ -179,9 +186,24 @@ def readonly(array: np.ndarray) -> np.ndarray:
     return view
 
 
+def tree_arrays(tree) -> tuple:
+    """A ``FaceTree``'s bounds for ``_lowest_height``'s walk: top blocks' centres (K1,3),
+    normals (K1,3), half thicknesses (K1,) and radii (K1,), the same of the leaves (K2,...),
+    and the leaves' corners (K2,3L,3), all m; writable C-ordered float64 like ``NO_TREE``
+    (one compiled signature for either mesh)."""
+    return tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (
+        tree.top_centres, tree.top_normals, tree.top_thick, tree.top_radii, tree.leaf_centres,
+        tree.leaf_normals, tree.leaf_thick, tree.leaf_radii, tree.corners))
+
+
+#: ``tree_arrays`` of no tree (a ``LocalClip``'s mesh: its band and vertices answer).
+NO_TREE = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3)),
+           np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3, 3)))
+
+
 class ContactSteps:
     """``_advance`` for one contact: a ``rigid_kernel.CompiledPlaneLaw`` on a ``LocalClip``
-    (``of`` returns None for any other law, a ``TreeClip``, or without numba), the
+    or a ``TreeClip`` (``of`` returns None for any other law, or without numba), the
     tableau's coefficients and the contact's tolerances (13,)."""
 
     def __init__(self, compiled, tableau, tol: np.ndarray):
@@ -190,11 +212,13 @@ class ContactSteps:
         self.exponent = float(tableau.exponent)
         self.stages = tableau.stages
         self.tol = np.array(tol, dtype=np.float64)
-        self.all_vertices = readonly(compiled.clipper.mesh.local_vertices)
+        clipper = compiled.clipper
+        self.all_vertices = readonly(clipper.mesh.local_vertices)
+        self.tree = tree_arrays(clipper.tree) if type(clipper) is TreeClip else NO_TREE
 
     @staticmethod
     def of(compiled, tableau, tol: np.ndarray):
-        if (advance_kernel is None or compiled is None or type(compiled.clipper) is not LocalClip
+        if (advance_kernel is None or compiled is None or type(compiled.clipper) not in (LocalClip, TreeClip)
                 or not tableau.fsal or len(tableau.errors) != 1 or np.shape(tol) != (13,)):
             return None
         warm_up()
@@ -211,7 +235,8 @@ class ContactSteps:
             if band is None:
                 return fallback(x, q)
             y[0:3], y[6:10] = x, q
-            return lowest_kernel(y, law.point, law.clip_normal, band[3], self.all_vertices, law.clearance)
+            return lowest_kernel(y, law.point, law.clip_normal, band[3], self.all_vertices, law.clearance,
+                                 self.tree)
         return lowest
 
     def step_height(self, t0: float, h: float, y0, f0, y1, f1, fallback):
@@ -226,7 +251,7 @@ class ContactSteps:
             if band is None:
                 return fallback(t)
             return end_height_kernel((t - t0) / h, h, *ends, law.point, law.clip_normal, band[3],
-                                     self.all_vertices, law.clearance, y)
+                                     self.all_vertices, law.clearance, self.tree, y)
         return height
 
     def run(self, Y: np.ndarray, F: np.ndarray, clock: np.ndarray, t_end: float, h_max: float,
@@ -248,7 +273,7 @@ class ContactSteps:
                               int(tries), Y, F, clock, law.constants, law.inv_inertia,
                               law.clip_normal, law.push_normals, law.point, *band,
                               self.all_vertices, law.clipper.mesh.bounding_radius, law.clearance,
-                              *scratch, volumes, ts, ys, fs)
+                              self.tree, *scratch, volumes, ts, ys, fs)
         if clock[TAKEN]:
             law.law.volume = volumes
         k = int(clock[ACCEPTED])
@@ -265,14 +290,14 @@ def warm_up() -> None:
         return
     _warm[0] = True
     (a, e), args, band_args, y, f = rigid_kernel.sample_arguments()
-    corners, data, base, vertices, radius, clearance = band_args
+    corners, data, base, vertices, leaves, radius, clearance = band_args
     scratch = [np.empty((1, 13)) for _ in range(3)]
     clock = np.array([0.0, 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     advance_kernel(a, e, -0.2, np.full(13, 1e-6), 1e-3, 1e-3, 2, y.copy(), f.copy(), clock,
-                   *args, corners, data, base, vertices, readonly(vertices), radius, clearance,
-                   *scratch, np.zeros(1), np.empty(CAPACITY), np.empty((CAPACITY, 13)),
+                   *args, corners, data, base, vertices, leaves, readonly(vertices), radius, clearance,
+                   NO_TREE, *scratch, np.zeros(1), np.empty(CAPACITY), np.empty((CAPACITY, 13)),
                    np.empty((CAPACITY, 13)))
     point, normal, row, slope = args[4], args[2], np.ascontiguousarray(y[0]), np.ascontiguousarray(f[0])
-    lowest_kernel(np.zeros(13), point, normal, vertices, readonly(vertices), clearance)
+    lowest_kernel(np.zeros(13), point, normal, vertices, readonly(vertices), clearance, NO_TREE)
     end_height_kernel(0.5, 1e-4, row, slope, row, slope, point, normal, vertices, readonly(vertices),
-                      clearance, np.zeros(13))
+                      clearance, NO_TREE, np.zeros(13))

@@ -4,8 +4,7 @@ This is V and the contact centroid of equation (1): the undeformed (rest) mesh p
 current pose, clipped by the collider's half-space. The clipped solid is closed by the cap
 polygon in the plane; taking signed tetrahedra from an apex ON the plane makes the cap's
 contribution vanish, so only the clipped surface triangles are summed (exact for any closed
-polyhedron, convex or not).
-"""
+polyhedron, convex or not)."""
 
 from __future__ import annotations
 
@@ -270,11 +269,12 @@ class LocalClip:
 
     def compiled_band(self):
         """The band for the compiled law (``rigid_kernel._rigid_plane``): ((corners (F,3,3)
-        m, data (F,8), base (16,) zeros, vertices (k,3) m), clearance (6 + 2T,))."""
+        m, data (F,8), base (16,) zeros, vertices (k,3) m, leaf rows (0,24): none),
+        clearance (6 + 2T,))."""
         fine = [*self.turns, *self.clear] if self.fine else []
         clearance = np.array([self.h_ref, *self.nb_ref, self.margin, self.mesh.bounding_radius, *fine],
                              dtype=np.float64)
-        return (*self.band.corner_data, NO_BASE, self.band.vertices), clearance
+        return (*self.band.corner_data, NO_BASE, self.band.vertices, NO_LEAVES), clearance
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
@@ -365,7 +365,8 @@ class TreeClip:
         b = self.band
         if b is None:
             return None
-        return (b.corners, b.data, b.base, NO_VERTICES), np.array([b.h_ref, *b.nb_ref, b.margin, self.tree.radius])
+        return ((b.corners, b.data, b.base, NO_VERTICES, b.leaf_rows),
+                np.array([b.h_ref, *b.nb_ref, b.margin, self.tree.radius]))
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane
@@ -419,10 +420,10 @@ def _lowest_points(s, vertices, rotation, position):
     return position + np.matmul(rotation, low[:, :, None])[:, :, 0]
 
 
-#: The whole-face sums below a ``DirectBand``: none (it holds every face that may be inside).
-NO_BASE = np.zeros(16)
-#: A ``TreeBand``'s vertices for the lowest-vertex search: none (its tree walk answers).
-NO_VERTICES = np.zeros((0, 3))
+#: What one band kind has and the other has not: a ``DirectBand`` no whole-face sums below
+#: it (it holds every face that may be inside) and no leaf rows (``TreeBand.leaf_rows``:
+#: every face is classified); a ``TreeBand`` no vertices (its tree walk finds the lowest).
+NO_BASE, NO_LEAVES, NO_VERTICES = np.zeros(16), np.zeros((0, 24)), np.zeros((0, 3))
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
 #: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones
@@ -430,20 +431,19 @@ BAND_PER_DEPTH = 1.0
 TREE_FACES = 100000
 #: A ``TreeClip``'s band reaches at least this fraction of the mesh's radius R beyond the
 #: plane (a compiled step rebuilds it to reach the step's motion: ``rigid_kernel.STEP_REACH``).
-#: Wider: more faces per clip, fewer rebuilds (a tree walk, ~0.24 ms at 196608 faces). That
-#: body's 1000-frame bounce (R 1.3 m): 0.005 4.71 s, 0.01 4.17 s, 0.02 4.33 s, 0.04 4.57 s.
-TREE_BAND_MARGIN = 0.01
+#: Wider: more leaves per clip (most skipped or added whole), fewer rebuilds (a tree walk and
+#: a copy, ~0.3 ms at 196608 faces). bench_scale's 1000-frame blob (R 1.3 m), this machine:
+#: 0.005 4.33-4.47 s, 0.01 4.49-4.51 s, 0.02 3.99-4.03 s, 0.04 4.23-4.25 s.
+TREE_BAND_MARGIN = 0.02
 #: Bands of meshes with more faces than this rebuild by the per-vertex clearances
 #: (``LocalClip._clearances``: a 20480-face ball rolling on a floor rebuilt 207 times instead
 #: of 357 in 10 s); smaller meshes keep the bound |dh| + R |dn| < m, so their clips (and
 #: the published PAPER numbers) stay bit for bit (another band sums in another order).
 FINE_CLEARANCE_FACES = 5000
-#: A fine band (``FINE_CLEARANCE_FACES``) starts this many times wider than asked: with the
-#: compiled clip (a few ns per face) a wider band costs less than the rebuilds it saves
-#: (~0.5 ms each at 20480 faces). A 20480-face ball's soft 250-frame throw (19 contacts):
-#: 89 rebuilds at 1x, 0.115-0.118 s; 42 at 4x, 0.107 s. Reaching twice the depth as well
-#: tripled a refit's out-of-reach drag (its lockstep batches clip the whole band at every
-#: pose).
+#: A fine band (``FINE_CLEARANCE_FACES``) starts this many times wider than asked: compiled
+#: clips (a few ns a face) cost less than the rebuilds saved (~0.5 ms at 20480 faces; a soft
+#: 250-frame throw: 89 rebuilds at 1x, 0.115-0.118 s; 42 at 4x, 0.107 s). Twice the depth as
+#: well tripled a refit's out-of-reach drag (its batches clip the whole band at every pose).
 FINE_BAND_WIDTH = 4.0
 #: Turns of the body-frame normal a band is checked for: m / R times 1, 2, 4, 8 (beyond
 #: that it is rebuilt; more steps cost each rebuild more than they save).

@@ -28,7 +28,7 @@ import numpy as np
 from .. import jit
 from .. import rotation as rot
 from . import clip_kernels
-from .penetration import NO_BASE, LocalClip, TreeClip
+from .penetration import NO_BASE, NO_LEAVES, LocalClip, TreeClip
 
 #: Results of ``_rigid_plane``: the derivative is valid; the band must be rebuilt at this
 #: pose first; this evaluation needs the Python law (contact on with nothing inside).
@@ -65,13 +65,14 @@ def rotation_matrix(qw, qx, qy, qz):
 
 
 def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
-                 corners, data, base, vertices, radius, clearance, out):
+                 corners, data, base, vertices, leaves, radius, clearance, out):
     """Fill out (13,) with dY/dt at y; returns (status, V m^3). ``touching``: 1 contact
     terms on, 0 off, -1 where V > 0. The band: corners (F,3,3) m and data (F,8) of its faces
     (``FaceTree.face_data``' layout) and base (16,) the whole-face sums of the faces deeper
     than it (``TreeBand.base``; zeros for a ``DirectBand``) and vertices (k,3) m its vertices
     (a ``DirectBand``'s: the lowest of them is the body's lowest while the clearance is
-    positive; none for a ``TreeBand``). ``radius`` (m): nothing is
+    positive; none for a ``TreeBand``), leaves (K,24) a ``TreeBand``'s leaf rows (none for a
+    ``DirectBand``: ``clip_kernels.face_sums``). ``radius`` (m): nothing is
     inside above it. ``clearance`` (6 + 2T,) [h_ref m, nb_ref (3), margin m, R m, then for a
     fine band T turns and T clearances (m); T = 0 for the bound margin - |dh| - R |dn|]
     (``LocalClip._clearance``, ``TreeBand.moved``)."""
@@ -108,7 +109,7 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
         for i in range(4):
             sums[i] = base[i] + h * (base[4 + 3 * i] * nb[0] + base[5 + 3 * i] * nb[1]
                                      + base[6 + 3 * i] * nb[2])
-        clip_kernels.corner_face_sums(corners, data, h, nb, sums)
+        clip_kernels.face_sums(leaves, corners, data, h, nb, sums)
         three_v = sums[3]
         if three_v > 0.0:                       # (an empty band sums to zero)
             volume = three_v / 3.0
@@ -174,7 +175,7 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
 
 
 def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touching,
-                       corners, data, base, vertices, radius, clearance, out, volumes):
+                       corners, data, base, vertices, leaves, radius, clearance, out, volumes):
     """``_rigid_plane`` for B members Y (B,13) with constants K (B,9) and push normals (B,3):
     out (B,13), volumes (B,) m^3; the contact terms switch for every member as member 0's
     do (``touching`` -1: where member 0's V > 0). Returns the first status that is not
@@ -182,7 +183,8 @@ def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touc
     flag = touching
     for b in range(Y.shape[0]):
         status, volume = _rigid_plane_one(Y[b], K[b], inv_inertia, clip_normal, push_normals[b], point,
-                                          flag, corners, data, base, vertices, radius, clearance, out[b])
+                                          flag, corners, data, base, vertices, leaves, radius, clearance,
+                                          out[b])
         if status != STATUS_OK:
             return status
         volumes[b] = volume
@@ -192,7 +194,7 @@ def _rigid_plane_batch(Y, K, inv_inertia, clip_normal, push_normals, point, touc
 
 
 def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point, touching,
-               corners, data, base, vertices, radius, clearance, Y_new, F_new, err, volumes):
+               corners, data, base, vertices, leaves, radius, clearance, Y_new, F_new, err, volumes):
     """One step of size h (s) of a first-same-as-last Runge-Kutta pair (a (s,s) its stage
     coefficients, lower triangle; e (s,) its error weights) from Y (B,13), F = dY/dt there,
     with the contact terms as ``touching`` says (1 on, as ``contact.ContactEquation`` has
@@ -213,7 +215,7 @@ def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point, 
                     acc += a[i, j] * k[j, b, c]
                 stage[b, c] = Y[b, c] + h * acc
         status = _rigid_plane_batch(stage, K, inv_inertia, clip_normal, push_normals, point, touching,
-                                    corners, data, base, vertices, radius, clearance, k[i], volumes)
+                                    corners, data, base, vertices, leaves, radius, clearance, k[i], volumes)
         if status != STATUS_OK:
             return status
     for b in range(count):
@@ -389,12 +391,12 @@ def warm_up() -> None:
     band.pose_sums(0.1, nb)
     band.sums_batch(np.ascontiguousarray(band.vertices @ nb + 0.1)[None], np.array([0.1]), nb[None])
     face_corners, data = band.corner_data
-    clip_kernels.corner_face_sums(face_corners, data, 0.1, nb, np.zeros(4))
+    clip_kernels.face_sums(NO_LEAVES, face_corners, data, 0.1, nb, np.zeros(4))
     clip_kernels.clearances(band.vertices @ nb + 0.1, np.ones(4), 0.1, 0.05, 1.0, np.ones(4), np.empty(4))
     y = np.array([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
     constants = np.array([[1e4, 1.0, 0.5, 10.0, 1.0, 0.0, 0.0, 0.0, -9.81]])
     args = (constants, np.eye(3), -nb, np.array([[0.0, 0.0, 1.0]]), np.zeros(3))
-    band_args = (face_corners, data, NO_BASE, band.vertices, 1.0, np.array([0.1, *nb, 0.5, 1.0]))
+    band_args = (face_corners, data, NO_BASE, band.vertices, NO_LEAVES, 1.0, np.array([0.1, *nb, 0.5, 1.0]))
     out = np.empty((1, 13))
     rigid_plane_batch(y, *args, -1, *band_args, out, np.empty(1))
     from .tableaus import DOPRI5

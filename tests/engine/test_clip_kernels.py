@@ -93,6 +93,28 @@ def test_tree_band_sums_equal_the_numpy_loops(blob, monkeypatch):
         np.testing.assert_allclose(compiled, reference, rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.skipif(not clip_kernels.ENABLED, reason="numba is not installed or turned off")
+def test_a_bands_leaves_off_the_plane_are_skipped_or_added_whole_to_rounding(blob):
+    """``face_sums`` with a ``TreeBand``'s leaf rows skips the leaves wholly above the plane
+    and adds the whole-face sums of those wholly below: equal to rounding to classifying
+    every face, on poses where both kinds of leaf occur (a wide band, poses off its own)."""
+    body, faces = blob
+    tree = FaceTree(faces)
+    kinds = np.zeros(3, dtype=int)            # leaves above, below, cut by the plane
+    for h, nb in poses(body):
+        band = TreeBand(tree, h, nb, 0.2)
+        for dh in (-0.05, 0.0, 0.05):
+            rows = band.leaf_rows
+            s = rows[:, 0:3] @ nb + h + dh
+            c = rows[:, 3:6] @ nb
+            r = rows[:, 6] * np.abs(c) + rows[:, 7] * np.sqrt(np.maximum(1.0 - c * c, 0.0))
+            kinds += [(s - r >= 0).sum(), (s + r < 0).sum(), ((s - r < 0) & (s + r >= 0)).sum()]
+            by_leaf = clip_kernels.face_sums(rows, band.corners, band.data, h + dh, nb, np.zeros(4))
+            by_face = clip_kernels.face_sums(np.zeros((0, 24)), band.corners, band.data, h + dh, nb, np.zeros(4))
+            np.testing.assert_allclose(by_leaf, by_face, rtol=1e-12, atol=1e-15)
+    assert (kinds > 100).all(), kinds
+
+
 def test_a_simulation_with_the_compiled_loops_matches_one_without(blob, monkeypatch):
     """Rounding-level differences in the clips flip some of the step control's accept/reject
     decisions, so the two runs differ by their integration error: far inside the engine's

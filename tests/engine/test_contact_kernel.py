@@ -1,8 +1,9 @@
 """The compiled contact loop (``contact_kernel``) against the Python loop it stands in for
 (the same compiled law and steps, one step per Python iteration): the same steps accepted
 and rejected, so the same contacts to rounding, for a rolling fine ball, a spinning
-non-convex blob on a tilted floor, a tumbling box and lockstep members; and its stops
-(sunk, out of time) raise what the Python loop raises."""
+non-convex blob on a tilted floor (also through its face tree, as a large mesh clips), a
+tumbling box and lockstep members; and its stops (sunk, out of time) raise what the Python
+loop raises."""
 
 import numpy as np
 import pytest
@@ -15,8 +16,10 @@ from elastic_anim.dynamics import (
     ContactParams,
     PlaneCollider,
     State,
+    clear_prepared_meshes,
     contact,
     contact_kernel,
+    penetration,
     simulate,
 )
 from elastic_anim.dynamics.state import ContactPhase
@@ -34,8 +37,9 @@ def python_loop(monkeypatch):
     monkeypatch.setattr(contact.ContactSteps, "of", staticmethod(lambda *args: None))
 
 
-def count_kernel_steps(monkeypatch) -> list:
-    """Spy on ``ContactSteps.run``: a list that collects the steps each call accepted."""
+def count_kernel_steps(monkeypatch, trees: list | None = None) -> list:
+    """Spy on ``ContactSteps.run``: a list that collects the steps each call accepted (and in
+    ``trees`` whether each call walked a face tree for its lowest heights)."""
     accepted = []
     original = contact_kernel.ContactSteps.run
 
@@ -43,6 +47,8 @@ def count_kernel_steps(monkeypatch) -> list:
         done = original(self, *args)
         if done is not None:
             accepted.append(len(done[3]))
+            if trees is not None:
+                trees.append(self.tree[0].shape[0] > 0)
         return done
 
     monkeypatch.setattr(contact_kernel.ContactSteps, "run", spy)
@@ -66,6 +72,9 @@ SCENES = {
     "blob on a tilted floor": (lambda: bumpy_blob(4), PlaneCollider([0, 0, 0.1], [0.15, -0.1, 1.0]), dict(
         position=[0, 0, 2.0], velocity=[1.0, 0.5, 0], angular_velocity=[3, -1, 2],
         contact=ContactParams(1e5, 1.0, friction=0.5), duration=3.0)),
+    "blob through its face tree": (lambda: bumpy_blob(4), PlaneCollider([0, 0, 0.1], [0.15, -0.1, 1.0]), dict(
+        position=[0, 0, 2.0], velocity=[1.0, 0.5, 0], angular_velocity=[3, -1, 2],
+        contact=ContactParams(1e5, 1.0, friction=0.5), duration=3.0)),
     "tumbling box": (box, PlaneCollider(), dict(
         position=[0, 0, 0.9], velocity=[0.5, 0, 0], angular_velocity=[4, 2, -3],
         contact=ContactParams(2e5, 0.5, friction=0.4), duration=2.0)),
@@ -75,12 +84,20 @@ SCENES = {
 @pytest.mark.parametrize("scene", SCENES)
 def test_the_compiled_loop_gives_the_python_loops_contacts(monkeypatch, scene):
     make, plane, kwargs = SCENES[scene]
+    trees = []
+    if "tree" in scene:         # the product's threshold is for far larger meshes
+        monkeypatch.setattr(penetration, "TREE_FACES", 1000)
+        clear_prepared_meshes()
     body = make()
-    steps = count_kernel_steps(monkeypatch)
-    fast = simulate(body, [plane], G, **kwargs)
-    with monkeypatch.context() as m:
-        python_loop(m)
-        slow = simulate(body, [plane], G, **kwargs)
+    steps = count_kernel_steps(monkeypatch, trees)
+    try:
+        fast = simulate(body, [plane], G, **kwargs)
+        with monkeypatch.context() as m:
+            python_loop(m)
+            slow = simulate(body, [plane], G, **kwargs)
+    finally:
+        clear_prepared_meshes()
+    assert all(trees) == ("tree" in scene) and trees
     assert len(fast.contacts) == len(slow.contacts) >= 3
     for a, b in zip(fast.contacts, slow.contacts):
         assert a.start_time == pytest.approx(b.start_time, abs=1e-9)

@@ -204,9 +204,13 @@ def test_tree_matches_the_full_clip_while_rolling_and_sinking(bumpy, tree_meshes
                 np.testing.assert_allclose(cen[i], xs[i] + r[i] @ low, atol=1e-12)
 
 
-def test_tree_band_is_reused_for_nearby_poses_and_stays_exact(bumpy, tree_meshes):
+def test_tree_band_is_reused_for_nearby_poses_and_stays_exact(bumpy, tree_meshes, monkeypatch):
     """Poses 0.5 mm and 0.2 mrad apart (a contact's consecutive clips): the TreeClip's band
-    is kept for several of them, and every clip equals the face-by-face one."""
+    (its margin 1 % of the radius here, the counts below are for it) is kept for several of
+    them, and every clip equals the face-by-face one."""
+    from elastic_anim.dynamics import penetration
+
+    monkeypatch.setattr(penetration, "TREE_BAND_MARGIN", 0.01)
     cm = ClippingMesh(bumpy.local_vertices, bumpy.faces)
     full_mesh = direct_mesh(bumpy)
     plane = PlaneCollider([0.1, -0.2, 0.05], [0.2, 0.1, 1.0])

@@ -149,7 +149,7 @@ def test_a_bake_and_a_refit_compile_nothing_after_the_warm_up():
     from elastic_anim.refit import RefitOptions, refit, targets_from_moves
 
     contact_kernel.warm_up()
-    dispatchers = [clip_kernels.band_sums, clip_kernels.band_sums_batch, clip_kernels.corner_face_sums,
+    dispatchers = [clip_kernels.band_sums, clip_kernels.band_sums_batch, clip_kernels.face_sums,
                    clip_kernels.clearances,
                    rigid_kernel.rigid_plane_batch, rigid_kernel.fsal_step, contact_kernel.advance_kernel]
     warmed = [list(d.signatures) for d in dispatchers]     # (other tests may add their own)
@@ -209,6 +209,7 @@ def test_a_step_that_leaves_a_tree_band_is_taken_compiled_on_a_band_built_for_it
     from elastic_anim.dynamics.contact import TABLEAU
 
     monkeypatch.setattr(penetration, "TREE_FACES", 10)
+    monkeypatch.setattr(penetration, "TREE_BAND_MARGIN", 0.01)      # the step below leaves it
     clear_prepared_meshes()
     law, states = recorded_contact(monkeypatch, ball(), (0.0, 0.2, 1.0), ContactParams(1e4, 2.0, friction=0.3),
                                    (0, 2, 1))
