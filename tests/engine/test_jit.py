@@ -2,10 +2,6 @@
 own file only, so a change to any kernel folder's source must drop every kernel cache of the
 package, and nothing else; an unchanged package keeps them."""
 
-import os
-
-import pytest
-
 from elastic_anim import jit
 
 
@@ -54,17 +50,18 @@ def test_a_changed_kernel_source_drops_every_kernel_cache_and_nothing_else(tmp_p
     assert jit.drop_stale_caches(str(tmp_path))
 
 
-def test_a_read_only_package_is_left_alone(tmp_path):
+def test_a_package_it_cannot_write_is_left_as_it_is(tmp_path, monkeypatch):
+    """Where the caches cannot be removed (a read-only install; simulated, as root may write
+    anything) nothing is reported removed and no digest is written, so a later run that can
+    write still drops them."""
     files = layout(tmp_path)
-    for folder in jit.KERNEL_FOLDERS:
-        os.chmod(tmp_path / folder / "__pycache__", 0o555)
-    os.chmod(tmp_path, 0o555)
-    try:
-        if os.access(tmp_path / "bem" / "__pycache__", os.W_OK):
-            pytest.skip("this user writes read-only folders (root)")
+
+    def refuse(path):
+        raise PermissionError(path)
+
+    with monkeypatch.context() as m:
+        m.setattr(jit.os, "remove", refuse)
         assert not jit.drop_stale_caches(str(tmp_path))
-        assert all(p.exists() for p in files.values())
-    finally:
-        os.chmod(tmp_path, 0o755)
-        for folder in jit.KERNEL_FOLDERS:
-            os.chmod(tmp_path / folder / "__pycache__", 0o755)
+    assert all(p.exists() for p in files.values())
+    assert not (tmp_path / "__pycache__" / jit.DIGEST_FILE).exists()
+    assert jit.drop_stale_caches(str(tmp_path))
