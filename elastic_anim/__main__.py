@@ -8,7 +8,8 @@ what they made is frozen (``gc.freeze``: kept out of every later collection), an
 left at the end is frozen too before the interpreter tears down. Collection stays on while
 the command works, so a long bake still frees its cycles. numba's BLAS probe, which would
 import all of scipy.linalg at the first compiled call, is answered before it runs
-(``jit.skip_blas_probe``).
+(``jit.skip_blas_probe``), and each compiled loop loads where it is first called, not all
+of them at the first contact as Blender wants them for a drag (``jit.load_on_first_use``).
 
 Where ``PYTHONDONTWRITEBYTECODE`` is set (common in containers and CI machines) Python keeps
 no compiled bytecode, and every command would compile the engine's ~60 modules from source
@@ -23,9 +24,10 @@ import sys
 sys.dont_write_bytecode = False
 gc.disable()
 from .cli import main  # noqa: E402  (imported with the collector off, see above)
-from .jit import skip_blas_probe  # noqa: E402
+from .jit import load_on_first_use, skip_blas_probe  # noqa: E402
 
 skip_blas_probe()
+load_on_first_use()
 
 gc.freeze()
 gc.enable()

@@ -109,6 +109,23 @@ def drop_stale_caches(package: str) -> bool:
     return bool(stale)
 
 
+#: [load every compiled loop at the first contact] (``loads_ahead``).
+_AHEAD = [True]
+
+
+def load_on_first_use() -> None:
+    """For a short process without a drag (the command line): each compiled loop loads
+    where it is first called, instead of all of them at the first contact
+    (``rigid_kernel.warm_up``, ~10 ms a loop, some a run never calls)."""
+    _AHEAD[0] = False
+
+
+def loads_ahead() -> bool:
+    """Whether the first contact loads every compiled loop (so that in Blender no load or
+    compile lands in the middle of a drag): True unless ``load_on_first_use`` was called."""
+    return _AHEAD[0]
+
+
 _jit = _numba()
 #: numba is importable and not turned off.
 ENABLED = _jit is not None

@@ -286,7 +286,7 @@ _warm = [False]
 def warm_up() -> None:
     """Compile (or load) ``advance_kernel`` once per process on the argument types the
     engine passes (with ``rigid_kernel.warm_up``'s sample arguments)."""
-    if _warm[0] or advance_kernel is None:
+    if _warm[0] or advance_kernel is None or not jit.loads_ahead():
         return
     _warm[0] = True
     (a, e), args, band_args, y, f = rigid_kernel.sample_arguments()

@@ -381,7 +381,7 @@ def warm_up() -> None:
     A large mesh's tree walks (``clip_kernels.tree_lowest``, ``tree_band``) are left to its
     first bake: every process would pay ~50 ms to load them, and a fresh install 1.4 s to
     compile them, for meshes that mostly never need them."""
-    if _warm[0] or rigid_plane_batch is None:
+    if _warm[0] or rigid_plane_batch is None or not jit.loads_ahead():
         return
     _warm[0] = True
     from .clip_faces import DirectBand, FaceSet

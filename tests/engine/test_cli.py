@@ -169,3 +169,40 @@ def test_the_command_line_keeps_its_bytecode_where_python_is_told_not_to(tmp_pat
     other.write_text("X = 1\n")
     subprocess.run([sys.executable, "-c", "import other"], cwd=tmp_path, env=env, check=True)
     assert not (tmp_path / "__pycache__").exists()
+
+
+LOADS_PROBE = """
+import json, sys
+from elastic_anim import jit
+if sys.argv[1] == "first-use":
+    jit.load_on_first_use()
+from elastic_anim.dynamics import ContactParams, PlaneCollider, clip_kernels, rigid_kernel, simulate
+from elastic_anim.mesh import ElasticBody, icosphere
+body = ElasticBody(*icosphere(0.5, 2), mass=1.0)
+t = simulate(body, [PlaneCollider()], (0, 0, -9.81), position=[0, 0, 1.0], velocity=[1.0, 0, 0],
+             contact=ContactParams(5e4, 2.0, friction=0.3), duration=1.5)
+print(json.dumps({"warmed": rigid_kernel._warm[0], "clearances": len(clip_kernels.clearances.signatures),
+                  "ends": [c.end_time for c in t.contacts]}))
+"""
+
+
+def test_the_command_line_loads_each_compiled_loop_where_it_is_first_called(tmp_path):
+    """The command line (``jit.load_on_first_use``, set by ``__main__``) skips the first
+    contact's loading of every compiled loop that Blender wants ahead of a drag: a run that
+    never needs a fine band's clearances does not load them, and its motion is the same."""
+    from elastic_anim import jit
+    if not jit.ENABLED:
+        pytest.skip("numba is not installed or turned off")
+    with open(os.path.join(ROOT, "elastic_anim", "__main__.py")) as fh:
+        assert "load_on_first_use()" in fh.read()
+    probe = tmp_path / "probe.py"
+    probe.write_text(LOADS_PROBE)
+    runs = {}
+    for mode in ("ahead", "first-use"):
+        p = subprocess.run([sys.executable, str(probe), mode], capture_output=True, text=True, cwd=ROOT,
+                           env=dict(os.environ, PYTHONPATH=ROOT))
+        assert p.returncode == 0, p.stderr
+        runs[mode] = json.loads(p.stdout.strip().splitlines()[-1])
+    assert runs["ahead"]["warmed"] and runs["ahead"]["clearances"] >= 1
+    assert not runs["first-use"]["warmed"] and runs["first-use"]["clearances"] == 0
+    assert runs["first-use"]["ends"] == runs["ahead"]["ends"] and len(runs["ahead"]["ends"]) >= 2
