@@ -423,7 +423,7 @@ def _lowest_points(s, vertices, rotation, position):
 #: What one band kind has and the other has not: a ``DirectBand`` no whole-face sums below
 #: it (it holds every face that may be inside) and no leaf rows (``TreeBand.leaf_rows``:
 #: every face is classified); a ``TreeBand`` no vertices (its tree walk finds the lowest).
-NO_BASE, NO_LEAVES, NO_VERTICES = np.zeros(16), np.zeros((0, 24)), np.zeros((0, 3))
+NO_BASE, NO_LEAVES, NO_VERTICES = np.zeros(16), np.zeros((0, clip_kernels.LEAF_COLUMNS)), np.zeros((0, 3))
 #: A rebuilt band reaches this many times the current depth above the plane.
 BAND_PER_DEPTH = 1.0
 #: Meshes with more faces than this clip through a ``FaceTree`` (``TreeClip``), smaller ones

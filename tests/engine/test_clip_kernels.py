@@ -12,7 +12,8 @@ from elastic_anim import jit
 from elastic_anim import rotation as rot
 from elastic_anim.dynamics import ContactParams, PlaneCollider, clip_kernels, simulate
 from elastic_anim.dynamics.clip_faces import DirectBand, FaceSet
-from elastic_anim.dynamics.clip_tree import FaceTree, TreeBand
+from elastic_anim.dynamics.clip_tree import FaceTree, TreeBand, slab_reach
+from elastic_anim.dynamics.penetration import NO_LEAVES
 
 
 def test_the_compiled_loops_are_on_where_numba_is_installed():
@@ -107,10 +108,10 @@ def test_a_bands_leaves_off_the_plane_are_skipped_or_added_whole_to_rounding(blo
             rows = band.leaf_rows
             s = rows[:, 0:3] @ nb + h + dh
             c = rows[:, 3:6] @ nb
-            r = rows[:, 6] * np.abs(c) + rows[:, 7] * np.sqrt(np.maximum(1.0 - c * c, 0.0))
+            r = slab_reach(c, rows[:, 6], rows[:, 7])
             kinds += [(s - r >= 0).sum(), (s + r < 0).sum(), ((s - r < 0) & (s + r >= 0)).sum()]
             by_leaf = clip_kernels.face_sums(rows, band.corners, band.data, h + dh, nb, np.zeros(4))
-            by_face = clip_kernels.face_sums(np.zeros((0, 24)), band.corners, band.data, h + dh, nb, np.zeros(4))
+            by_face = clip_kernels.face_sums(NO_LEAVES, band.corners, band.data, h + dh, nb, np.zeros(4))
             np.testing.assert_allclose(by_leaf, by_face, rtol=1e-12, atol=1e-15)
     assert (kinds > 100).all(), kinds
 

@@ -42,7 +42,7 @@ def test_a_changed_kernel_source_drops_every_kernel_cache_and_nothing_else(tmp_p
     assert jit.drop_stale_caches(str(tmp_path))
     assert not numba_files(files)
     assert all(files[k].exists() for k in everything if k.endswith((".pyc", ".txt")))
-    # so does a change of the compile options (jit.py) or a new kernel module
+    # so does a new kernel module
     for p in files.values():
         p.write_text("x")
     assert not jit.drop_stale_caches(str(tmp_path))
