@@ -227,6 +227,25 @@ class FaceBlocks:
         mark[hit[hit >= 0]] = True
         return np.flatnonzero(mark)
 
+    def band(self, vertices: np.ndarray, faces: np.ndarray, nb: np.ndarray, h: float, base: float,
+             per_depth: float, compiled: bool = True):
+        """A plane's band at a pose (h m, body-frame normal nb (3,)): (heights (n,) m of the
+        vertices (n,3) m, increasing indices of the faces (F,3) with a corner below the margin,
+        the margin m: ``base``, or ``per_depth`` times the deepest vertex's depth where that is
+        more). ``compiled``: in one compiled pass where numba is (a 20480-face ball: 0.07
+        against 0.2 ms in numpy; a small mesh gains less than loading the loop costs once)."""
+        if compiled and clip_kernels.ENABLED:
+            s, out = np.empty(len(vertices)), np.empty(len(faces), dtype=np.int64)
+            count, m = clip_kernels.band_faces(vertices, faces, self.centres, self.radii, self.members,
+                                               float(nb[0]), float(nb[1]), float(nb[2]), h, base,
+                                               per_depth, s, out)
+            return s, out[:count], m
+        s = vertices @ nb + h
+        m = max(base, per_depth * -float(s.min()))
+        cand = self.below(self.centres @ nb + h, m)
+        h0, h1, h2 = (s[faces[cand, i]] for i in range(3))                  # corner heights (F,)
+        return s, cand[np.minimum(np.minimum(h0, h1), h2) < m], m
+
 
 def morton(points: np.ndarray) -> np.ndarray:
     """Z-order keys (n,) of points (n,3): 10 bits per axis over their bounding box."""

@@ -174,6 +174,33 @@ def _clearances(s, norms2, h, m, top, turns, out):
                     out[t] = value
 
 
+def _band_faces(vertices, faces, centres, radii, members, n0, n1, n2, h, base, per_depth, s, out):
+    """``clip_faces.FaceBlocks.band`` in one pass: the vertices' heights s (n,) m over the plane
+    at the pose (h m, body-frame normal (n0, n1, n2)), the band's margin m (``base``, or
+    ``per_depth`` times the deepest vertex's depth where that is more) and in out (F,) the
+    increasing indices of the faces with a corner below m, among the faces of the blocks
+    (centres (K,3) m, radii (K,) m, members (K,b), -1 padding) that may reach below m;
+    returns (face count, m). vertices (n,3) m, faces (F,3) vertex indices."""
+    low = np.inf
+    for i in range(vertices.shape[0]):
+        height = vertices[i, 0] * n0 + vertices[i, 1] * n1 + vertices[i, 2] * n2 + h
+        s[i] = height
+        low = min(low, height)
+    m = max(base, per_depth * -low)
+    mark = np.zeros(faces.shape[0], dtype=np.bool_)
+    for k in range(centres.shape[0]):
+        if centres[k, 0] * n0 + centres[k, 1] * n1 + centres[k, 2] * n2 + h - radii[k] < m:
+            for j in range(members.shape[1]):
+                if members[k, j] >= 0:
+                    mark[members[k, j]] = True
+    count = 0
+    for f in range(faces.shape[0]):
+        if mark[f] and min(s[faces[f, 0]], s[faces[f, 1]], s[faces[f, 2]]) < m:
+            out[count] = f
+            count += 1
+    return count, m
+
+
 def _slab_bounds(centres, normals, thick, radii, i, h, n0, n1, n2):
     """Lowest and highest heights (m) over the plane that slab i's points can have:
     ``clip_tree.slab_reach`` around its centre's height."""
@@ -256,9 +283,10 @@ if ENABLED:
     band_sums_batch = jit.compile_kernel(_band_sums_batch)
     face_sums = jit.compile_kernel(_face_sums)
     clearances = jit.compile_kernel(_clearances)
+    band_faces = jit.compile_kernel(_band_faces)
     _slab_bounds = jit.compile_kernel(_slab_bounds, inline=True)
     tree_lowest = jit.compile_kernel(_tree_lowest)
     tree_band = jit.compile_kernel(_tree_band)
 else:
-    corner_sums = band_sums = band_sums_batch = face_sums = clearances = None
+    corner_sums = band_sums = band_sums_batch = face_sums = clearances = band_faces = None
     tree_lowest = tree_band = None

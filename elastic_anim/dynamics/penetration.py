@@ -87,7 +87,6 @@ class ClippingMesh:
         self.prepared = clip_cache.prepared(local_vertices, faces, len(faces) > TREE_FACES)
         self.local_vertices, self.faces = self.prepared.vertices, self.prepared.faces
         self.tree = self.prepared.tree
-        self.columns = [np.ascontiguousarray(self.faces[:, i]) for i in range(3)]
         #: (n,) squared distances of the vertices from the centre of mass, m^2.
         self.norms2 = np.einsum("ij,ij->i", self.local_vertices, self.local_vertices)
         self.bounding_radius = float(np.linalg.norm(self.local_vertices, axis=1).max())
@@ -202,16 +201,15 @@ class LocalClip:
         mesh, plane = self.mesh, self.plane
         h = float((position - plane.point) @ plane.normal)
         nb = plane.normal @ rotation
-        s = mesh.local_vertices @ nb + h
         # The band grows with the depth, so deep contacts do not rebuild at every step.
-        m = self.margin = max(self.base_margin, BAND_PER_DEPTH * -float(s.min()))
-        cand = mesh.blocks.below(mesh.blocks.centres @ nb + h, m)
-        h0, h1, h2 = (s[column[cand]] for column in mesh.columns)            # corner heights (F,)
-        near = np.minimum(np.minimum(h0, h1), h2) < m
-        self.h_ref, self.nb_ref = h, nb
-        self.band = DirectBand(mesh.face_set, cand[near])
+        s, faces, m = mesh.blocks.band(mesh.local_vertices, mesh.faces, nb, h, self.base_margin, BAND_PER_DEPTH,
+                                       compiled=self.fine)
+        self.h_ref, self.nb_ref, self.margin = h, nb, m
+        self.band = DirectBand(mesh.face_set, faces)
         if self.fine:
             self._clearances(s, h, m)
+        fine = (self.turns, self.clear) if self.fine else ()
+        self.clearance_row = np.concatenate([[h, *nb.tolist(), m, mesh.bounding_radius], *fine])
         #: The band's vertices: every vertex below m (the lowest is among them while the
         #: clearance is positive).
         self.vertices = self.band.vertices
@@ -271,10 +269,7 @@ class LocalClip:
         """The band for the compiled law (``rigid_kernel._rigid_plane``): ((corners (F,3,3)
         m, data (F,8), base (16,) zeros, vertices (k,3) m, leaf rows (0,24): none),
         clearance (6 + 2T,))."""
-        fine = [*self.turns, *self.clear] if self.fine else []
-        clearance = np.array([self.h_ref, *self.nb_ref, self.margin, self.mesh.bounding_radius, *fine],
-                             dtype=np.float64)
-        return (*self.band.corner_data, NO_BASE, self.band.vertices, NO_LEAVES), clearance
+        return (*self.band.corner_data, NO_BASE, self.band.vertices, NO_LEAVES), self.clearance_row
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
         plane = self.plane

@@ -139,7 +139,8 @@ def test_a_simulation_with_the_compiled_loops_matches_one_without(blob, monkeypa
 
 def test_the_band_clearances_equal_the_numpy_loops(monkeypatch):
     """``LocalClip._clearances`` (a 20480-face band's per-vertex bounds) compiled and in
-    numpy, at bands built at several poses: the same minimum of the same terms."""
+    numpy, at bands built at several poses: the same minimum of the same terms, to the
+    rounding of the vertex heights (the compiled band pass sums them in another order)."""
     from elastic_anim.dynamics.penetration import ClippingMesh
 
     body = bumpy_blob(5)
@@ -157,7 +158,7 @@ def test_the_band_clearances_equal_the_numpy_loops(monkeypatch):
         with monkeypatch.context() as m:
             numpy_loops(m)
             band.rebuild(r, x)
-        np.testing.assert_array_equal(fast, band.clear)
+        np.testing.assert_allclose(fast, band.clear, rtol=0, atol=1e-14)
 
 
 def test_the_tree_lowest_corner_equals_the_numpy_walk_and_the_brute_force(blob, monkeypatch):
@@ -191,3 +192,28 @@ def test_a_tree_band_walked_compiled_keeps_the_numpy_walks_leaves_and_sums(blob,
             np.testing.assert_allclose(band.base, reference.base, rtol=1e-12, atol=1e-15)
             np.testing.assert_allclose(band.sums(h + 0.5 * margin, nb), expected, rtol=1e-12, atol=1e-15)
             assert np.array_equal(band.columns, reference.columns)
+
+
+def test_a_band_found_in_one_compiled_pass_is_the_numpy_band(monkeypatch):
+    """``FaceBlocks.band`` compiled and in numpy at random poses of a 20480-face blob, from
+    grazing to deep and with the margin taken from the depth: the same faces in the same
+    order, the same margin and vertex heights to rounding."""
+    from elastic_anim.dynamics.penetration import ClippingMesh
+
+    body = bumpy_blob(5)
+    mesh = ClippingMesh(body.local_vertices, body.faces)
+    rng = np.random.default_rng(11)
+    sizes = []
+    for k in range(24):
+        nb = rot.normalize(rng.normal(size=3))
+        h = -float((body.local_vertices @ nb).min()) - 0.2 * k / 24
+        fast = mesh.blocks.band(mesh.local_vertices, mesh.faces, nb, h, 0.03, 1.0)
+        with monkeypatch.context() as m:
+            numpy_loops(m)
+            slow = mesh.blocks.band(mesh.local_vertices, mesh.faces, nb, h, 0.03, 1.0)
+        np.testing.assert_array_equal(fast[1], slow[1])
+        np.testing.assert_allclose(fast[0], slow[0], rtol=0, atol=1e-14)
+        assert fast[2] == pytest.approx(slow[2], rel=1e-14)
+        sizes.append(len(fast[1]))
+    # the band is a part of the mesh that grows with the depth (the margin too)
+    assert 0 < min(sizes) < max(sizes) < len(mesh.faces) / 2
