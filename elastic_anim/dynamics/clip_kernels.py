@@ -107,15 +107,17 @@ def _band_sums_batch(s, vertices, faces, area, offset, centre4, h, nb):
 
 
 #: Columns of a leaf row (``FaceTree.leaf_rows``): its slab's centre (3) m, unit normal
-#: (3), half thickness m and radius m (``clip_tree._slabs``), then its faces' 16 whole-face
-#: sums [whole_const (4), whole_area (12)].
-LEAF_COLUMNS = 24
+#: (3), half thickness m and radius m (``clip_tree._slabs``), its faces' 16 whole-face
+#: sums [whole_const (4), whole_area (12)], then its first face and the face after its last
+#: (rows of the tree's face arrays, exact in a float64).
+LEAF_COLUMNS = 26
 
 
 def _face_sums(leaves, corners, data, h, nb, out):
     """Add the faces' terms at one pose to out (4,): corners (F,3,3) m, data (F,8) [area
-    (3), offset, centre4 (4)] (``FaceTree.face_data``' layout). With leaves (K,24) (their
-    rows, ``LEAF_COLUMNS``; faces k*L..(k+1)*L-1 are leaf k's), a leaf whose slab lies wholly
+    (3), offset, centre4 (4)] (``FaceTree.face_data``' layout). With leaves (K,26) (the
+    band's leaf rows, ``LEAF_COLUMNS``, naming their faces' rows of corners and data: a
+    ``TreeBand`` passes the whole tree's, nothing copied), a leaf whose slab lies wholly
     above the plane adds nothing (each of its faces would be skipped), one wholly below adds
     its whole-face sums (linear in h nb: the same terms summed in another order), and only
     the faces of leaves the plane may cut are classified: a large mesh's contact band is
@@ -123,8 +125,8 @@ def _face_sums(leaves, corners, data, h, nb, out):
     (One loop, written out: a face helper called per face, even inlined, was 10x slower.)"""
     n0, n1, n2 = nb[0], nb[1], nb[2]
     count = leaves.shape[0]
-    per = corners.shape[0] // count if count else corners.shape[0]
     for k in range(max(count, 1)):
+        first, end = 0, corners.shape[0]
         if count:
             s = leaves[k, 0] * n0 + leaves[k, 1] * n1 + leaves[k, 2] * n2 + h
             c = leaves[k, 3] * n0 + leaves[k, 4] * n1 + leaves[k, 5] * n2
@@ -136,7 +138,8 @@ def _face_sums(leaves, corners, data, h, nb, out):
                     out[i] += leaves[k, 8 + i] + h * (leaves[k, 12 + 3 * i] * n0 + leaves[k, 13 + 3 * i] * n1
                                                        + leaves[k, 14 + 3 * i] * n2)
                 continue
-        for f in range(k * per, (k + 1) * per):
+            first, end = int(leaves[k, 24]), int(leaves[k, 25])
+        for f in range(first, end):
             s0 = corners[f, 0, 0] * n0 + corners[f, 0, 1] * n1 + corners[f, 0, 2] * n2 + h
             s1 = corners[f, 1, 0] * n0 + corners[f, 1, 1] * n1 + corners[f, 1, 2] * n2 + h
             s2 = corners[f, 2, 0] * n0 + corners[f, 2, 1] * n1 + corners[f, 2, 2] * n2 + h

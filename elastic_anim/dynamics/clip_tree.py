@@ -86,10 +86,13 @@ class FaceTree:
             self.corners.reshape(k1, -1, 3), leaf_area.reshape(k1, LEAF_GROUP, 3).sum(axis=1), slack)
         self.leaf_sums = whole.reshape(k2, LEAF_FACES, 16).sum(axis=1)            # (K2,16)
         self.top_sums = self.leaf_sums.reshape(k1, LEAF_GROUP, 16).sum(axis=1)     # (K1,16)
-        #: (K2, 24) each leaf's bounds and sums in one row (``clip_kernels.LEAF_COLUMNS``).
+        #: (K2, 26) each leaf's bounds, sums and faces in one row (``clip_kernels.LEAF_COLUMNS``).
+        first = np.arange(k2, dtype=np.float64)[:, None] * LEAF_FACES
         self.leaf_rows = np.ascontiguousarray(np.concatenate([
             self.leaf_centres, self.leaf_normals, self.leaf_thick[:, None], self.leaf_radii[:, None],
-            self.leaf_sums], axis=1))
+            self.leaf_sums, first, first + LEAF_FACES], axis=1))
+        #: (Fp, 8) ``face_data`` by face (a view), for the compiled sums of the faces of any leaves.
+        self.face_rows = self.face_data.reshape(-1, 8)
         self._group = np.arange(LEAF_GROUP)
         #: (m) the largest distance of a vertex from the centre of mass.
         self.radius = float(np.sqrt((vertices * vertices).sum(axis=1).max())) if len(vertices) else 0.0
@@ -233,15 +236,23 @@ class TreeBand:
                             tree.leaf_radii[leaves]) + margin
             self.base = base + (s2 < -r2).astype(np.float64) @ tree.leaf_sums[leaves]   # (16,)
             leaves = leaves[np.abs(s2) <= r2]
-        #: The band's leaves (k,) int, their corners (k L,3,3) by face and face data (k L,8)
-        #: (``FaceTree``'s layouts), contiguous.
+        #: The band's leaves (k,) int.
         self.leaf_ids = leaves
-        self.corners = tree.face_corners.reshape(-1, LEAF_FACES, 3, 3)[leaves].reshape(-1, 3, 3)
-        self.data = tree.face_data[leaves].reshape(-1, 8)
-        #: (k, 24) the band's leaves' rows (``FaceTree.leaf_rows``): a leaf off the plane at
-        #: a pose is skipped or added whole (``clip_kernels.face_sums``).
+        #: (k, 26) the band's leaves' rows (``FaceTree.leaf_rows``): a leaf off the plane at
+        #: a pose is skipped or added whole, the others' faces are read from the tree's arrays
+        #: (``clip_kernels.face_sums``): a rebuild copies these rows only, not the faces.
         self.leaf_rows = tree.leaf_rows[leaves]
         self.leaves = len(leaves)
+
+    @functools.cached_property
+    def corners(self) -> np.ndarray:
+        """The band's leaves' corners (k L,3,3) by face, contiguous (the numpy clip's copy)."""
+        return self._tree.face_corners.reshape(-1, LEAF_FACES, 3, 3)[self.leaf_ids].reshape(-1, 3, 3)
+
+    @functools.cached_property
+    def data(self) -> np.ndarray:
+        """The band's leaves' face data (k L,8) [area (3), offset, centre4 (4)], contiguous."""
+        return self._tree.face_data[self.leaf_ids].reshape(-1, 8)
 
     @functools.cached_property
     def columns(self) -> np.ndarray:
@@ -260,7 +271,8 @@ class TreeBand:
         if not self.leaves:
             return out
         if clip_kernels.ENABLED:
-            return clip_kernels.face_sums(self.leaf_rows, self.corners, self.data, h, nb, out)
+            return clip_kernels.face_sums(self.leaf_rows, self._tree.face_corners, self._tree.face_rows, h, nb,
+                                          out)
         s = (nb @ self.columns + h).reshape(-1, 3, LEAF_FACES)               # (k,3,L) m
         b0, b1, b2 = s[:, 0] < 0.0, s[:, 1] < 0.0, s[:, 2] < 0.0
         full = b0 & b1 & b2

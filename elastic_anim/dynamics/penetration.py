@@ -267,7 +267,7 @@ class LocalClip:
 
     def compiled_band(self):
         """The band for the compiled law (``rigid_kernel._rigid_plane``): ((corners (F,3,3)
-        m, data (F,8), base (16,) zeros, vertices (k,3) m, leaf rows (0,24): none),
+        m, data (F,8), base (16,) zeros, vertices (k,3) m, leaf rows (0,26): none),
         clearance (6 + 2T,))."""
         return (*self.band.corner_data, NO_BASE, self.band.vertices, NO_LEAVES), self.clearance_row
 
@@ -360,7 +360,7 @@ class TreeClip:
         b = self.band
         if b is None:
             return None
-        return ((b.corners, b.data, b.base, NO_VERTICES, b.leaf_rows),
+        return ((self.tree.face_corners, self.tree.face_rows, b.base, NO_VERTICES, b.leaf_rows),
                 np.array([b.h_ref, *b.nb_ref, b.margin, self.tree.radius]))
 
     def _clip(self, rotation: np.ndarray, position: np.ndarray) -> Penetration:
@@ -427,8 +427,9 @@ TREE_FACES = 100000
 #: A ``TreeClip``'s band reaches at least this fraction of the mesh's radius R beyond the
 #: plane (a compiled step rebuilds it to reach the step's motion: ``rigid_kernel.STEP_REACH``).
 #: Wider: more leaves per clip (most skipped or added whole), fewer rebuilds (a tree walk and
-#: a copy, ~0.3 ms at 196608 faces). bench_scale's 1000-frame blob (R 1.3 m), this machine:
-#: 0.005 4.33-4.47 s, 0.01 4.49-4.51 s, 0.02 3.99-4.03 s, 0.04 4.23-4.25 s.
+#: a copy of the band's leaf rows). bench_scale's 1000-frame blob (R 1.3 m), this machine, when
+#: a rebuild also copied the band's faces (~0.3 ms at 196608 faces): 0.005 4.33-4.47 s,
+#: 0.01 4.49-4.51 s, 0.02 3.99-4.03 s, 0.04 4.23-4.25 s; after, 0.01 and 0.02 alike (noisy).
 TREE_BAND_MARGIN = 0.02
 #: Bands of meshes with more faces than this rebuild by the per-vertex clearances
 #: (``LocalClip._clearances``: a 20480-face ball rolling on a floor rebuilt 207 times instead

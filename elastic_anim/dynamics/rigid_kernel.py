@@ -68,10 +68,11 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
                  corners, data, base, vertices, leaves, radius, clearance, out):
     """Fill out (13,) with dY/dt at y; returns (status, V m^3). ``touching``: 1 contact
     terms on, 0 off, -1 where V > 0. The band: corners (F,3,3) m and data (F,8) of its faces
-    (``FaceTree.face_data``' layout) and base (16,) the whole-face sums of the faces deeper
+    (``FaceTree.face_data``' layout; a ``TreeBand``'s are the whole tree's, its leaf rows
+    name the faces of its leaves) and base (16,) the whole-face sums of the faces deeper
     than it (``TreeBand.base``; zeros for a ``DirectBand``) and vertices (k,3) m its vertices
     (a ``DirectBand``'s: the lowest of them is the body's lowest while the clearance is
-    positive; none for a ``TreeBand``), leaves (K,24) a ``TreeBand``'s leaf rows (none for a
+    positive; none for a ``TreeBand``), leaves (K,26) a ``TreeBand``'s leaf rows (none for a
     ``DirectBand``: ``clip_kernels.face_sums``). ``radius`` (m): nothing is
     inside above it. ``clearance`` (6 + 2T,) [h_ref m, nb_ref (3), margin m, R m, then for a
     fine band T turns and T clearances (m); T = 0 for the bound margin - |dh| - R |dn|]

@@ -96,9 +96,10 @@ def test_tree_band_sums_equal_the_numpy_loops(blob, monkeypatch):
 
 @pytest.mark.skipif(not clip_kernels.ENABLED, reason="numba is not installed or turned off")
 def test_a_bands_leaves_off_the_plane_are_skipped_or_added_whole_to_rounding(blob):
-    """``face_sums`` with a ``TreeBand``'s leaf rows skips the leaves wholly above the plane
-    and adds the whole-face sums of those wholly below: equal to rounding to classifying
-    every face, on poses where both kinds of leaf occur (a wide band, poses off its own)."""
+    """``face_sums`` with a ``TreeBand``'s leaf rows skips the leaves wholly above the plane,
+    adds the whole-face sums of those wholly below and reads the faces of the others from
+    the whole tree's arrays: equal to rounding to classifying every face of the band's own
+    copy, on poses where every kind of leaf occurs (a wide band, poses off its own)."""
     body, faces = blob
     tree = FaceTree(faces)
     kinds = np.zeros(3, dtype=int)            # leaves above, below, cut by the plane
@@ -110,7 +111,7 @@ def test_a_bands_leaves_off_the_plane_are_skipped_or_added_whole_to_rounding(blo
             c = rows[:, 3:6] @ nb
             r = slab_reach(c, rows[:, 6], rows[:, 7])
             kinds += [(s - r >= 0).sum(), (s + r < 0).sum(), ((s - r < 0) & (s + r >= 0)).sum()]
-            by_leaf = clip_kernels.face_sums(rows, band.corners, band.data, h + dh, nb, np.zeros(4))
+            by_leaf = clip_kernels.face_sums(rows, tree.face_corners, tree.face_rows, h + dh, nb, np.zeros(4))
             by_face = clip_kernels.face_sums(NO_LEAVES, band.corners, band.data, h + dh, nb, np.zeros(4))
             np.testing.assert_allclose(by_leaf, by_face, rtol=1e-12, atol=1e-15)
     assert (kinds > 100).all(), kinds
