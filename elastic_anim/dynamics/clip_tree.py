@@ -97,6 +97,16 @@ class FaceTree:
         #: (m) the largest distance of a vertex from the centre of mass.
         self.radius = float(np.sqrt((vertices * vertices).sum(axis=1).max())) if len(vertices) else 0.0
 
+    @functools.cached_property
+    def walk_arrays(self) -> tuple:
+        """The bounds ``contact_kernel._lowest_height``'s walk takes: top blocks' centres
+        (K1,3), normals (K1,3), half thicknesses (K1,) and radii (K1,), the same of the leaves
+        (K2,...), and the leaves' corners (K2,3L,3), all m; writable C-ordered float64 like
+        ``contact_kernel.NO_TREE`` (one compiled signature for either mesh)."""
+        return tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (
+            self.top_centres, self.top_normals, self.top_thick, self.top_radii, self.leaf_centres,
+            self.leaf_normals, self.leaf_thick, self.leaf_radii, self.corners))
+
     @property
     def faces(self) -> int:
         """Number of faces (padding included)."""

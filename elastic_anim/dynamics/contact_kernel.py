@@ -46,7 +46,7 @@ NORM_COUNT = 10.0
 
 def _lowest_height(y, point, normal, vertices, all_vertices, clearance, tree):
     """Height (m) above the plane of member 0's lowest vertex at y (13,), its quaternion
-    normalised: for a ``FaceTree`` mesh (``tree``, ``tree_arrays``, with blocks) the tree's
+    normalised: for a ``FaceTree`` mesh (``tree``, ``FaceTree.walk_arrays``) the tree's
     walk (``TreeClip.lowest_height``), else the band's lowest while it is below the band's
     clearance, else the whole mesh's (``LocalClip.lowest_height``)."""
     qw, qx, qy, qz = rigid_kernel.unit_quaternion(y[6], y[7], y[8], y[9])
@@ -96,7 +96,7 @@ def _advance(a, e, exponent, tol, t_end, h_max, tries, Y, F, clock, K, inv_inert
     the run. ``a``, ``e``: the tableau (``rigid_kernel._fsal_step``), ``exponent`` its
     step-control exponent; at most ``tries`` steps and ``ts``' length accepted ones. The
     lowest height of each step is the band's and the mesh's (all_vertices (n,3) m), or the
-    face tree's walk (``tree``: ``tree_arrays``, or ``NO_TREE``)."""
+    face tree's walk (``tree``: ``FaceTree.walk_arrays``, or ``NO_TREE``)."""
     count, n = Y.shape
     t, h = clock[T], clock[H]
     t_needed, first_step, peak = clock[T_NEEDED], clock[FIRST_STEP], clock[PEAK_VOLUME]
@@ -186,19 +186,12 @@ def readonly(array: np.ndarray) -> np.ndarray:
     return view
 
 
-def tree_arrays(tree) -> tuple:
-    """A ``FaceTree``'s bounds for ``_lowest_height``'s walk: top blocks' centres (K1,3),
-    normals (K1,3), half thicknesses (K1,) and radii (K1,), the same of the leaves (K2,...),
-    and the leaves' corners (K2,3L,3), all m; writable C-ordered float64 like ``NO_TREE``
-    (one compiled signature for either mesh)."""
-    return tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (
-        tree.top_centres, tree.top_normals, tree.top_thick, tree.top_radii, tree.leaf_centres,
-        tree.leaf_normals, tree.leaf_thick, tree.leaf_radii, tree.corners))
-
-
-#: ``tree_arrays`` of no tree (a ``LocalClip``'s mesh: its band and vertices answer).
+#: ``FaceTree.walk_arrays`` of no tree (a ``LocalClip``'s mesh: its band and vertices answer).
 NO_TREE = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3)),
            np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3, 3)))
+#: The mesh's vertices for a ``FaceTree`` mesh: none (its walk answers; read-only like a
+#: prepared mesh's, so both meshes share one compiled signature).
+NO_MESH_VERTICES = readonly(np.zeros((0, 3)))
 
 
 class ContactSteps:
@@ -213,8 +206,10 @@ class ContactSteps:
         self.stages = tableau.stages
         self.tol = np.array(tol, dtype=np.float64)
         clipper = compiled.clipper
-        self.all_vertices = readonly(clipper.mesh.local_vertices)
-        self.tree = tree_arrays(clipper.tree) if type(clipper) is TreeClip else NO_TREE
+        if type(clipper) is TreeClip:          # built once per mesh, not per contact
+            self.all_vertices, self.tree = NO_MESH_VERTICES, clipper.tree.walk_arrays
+        else:
+            self.all_vertices, self.tree = readonly(clipper.mesh.local_vertices), NO_TREE
 
     @staticmethod
     def of(compiled, tableau, tol: np.ndarray):
