@@ -40,16 +40,15 @@ import tempfile
 import time
 import types
 
-USER_DIR = tempfile.mkdtemp(prefix="elastic_anim_bench_user_")
-os.environ["BLENDER_USER_RESOURCES"] = USER_DIR      # before bpy is imported
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+import extension_zip  # noqa: E402
+
+USER_DIR = extension_zip.throwaway_user_folder("elastic_anim_bench_user_")  # before bpy
 
 import numpy as np  # noqa: E402
 
 import bpy  # noqa: E402
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "tools"))
-import extension_zip  # noqa: E402
 
 EXT = "bl_ext.user_default.elastic_anim"
 FPS = 24

@@ -18,7 +18,6 @@ import os
 import resource
 import subprocess
 import sys
-import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -36,10 +35,10 @@ def _resident_mb() -> float:
 
 def one(count: int, subdivisions: int, deform: bool) -> dict:
     """Bake ``count`` objects in this process (bpy imported here, after the user folder)."""
-    os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="elastic_anim_bench_user_")
-    import bpy
     sys.path.insert(0, os.path.join(ROOT, "tools"))
     import extension_zip
+    extension_zip.throwaway_user_folder("elastic_anim_bench_user_")   # before bpy
+    import bpy
     extension_zip.install(extension_zip.ensure_built(stdout=sys.stderr))
     scene = bpy.context.scene
     for obj in list(bpy.data.objects):           # the factory cube, camera and light

@@ -1,4 +1,5 @@
-"""The built linux-x64 extension zip: where it is, rebuilding it when stale, installing it.
+"""The built linux-x64 extension zip: where it is, rebuilding it when stale, installing it
+into a throwaway Blender user folder that is removed when the process exits.
 
 Shared by the Blender tests (tests/blender/conftest.py) and the benchmarks that drive the
 installed extension (bench/bench_bake.py), so both always test what ``make build`` ships.
@@ -6,9 +7,12 @@ installed extension (bench/bench_bake.py), so both always test what ``make build
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import tomllib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -16,6 +20,18 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SOURCES = ("__init__.py", "blender_manifest.toml", "operators", "ui", "elastic_anim",
            "requirements.txt")
 MODULE = "bl_ext.user_default.elastic_anim"
+
+
+def throwaway_user_folder(prefix: str) -> str:
+    """A new empty Blender user folder, made the one bpy uses (call before importing bpy).
+
+    Installing the zip unpacks its wheels there (about 0.5 GB), so the folder is removed when
+    the process exits: a run of the benchmarks or tests leaves nothing behind in the temp dir.
+    """
+    folder = tempfile.mkdtemp(prefix=prefix)
+    os.environ["BLENDER_USER_RESOURCES"] = folder
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
 
 
 def zip_path() -> str:

@@ -8,25 +8,21 @@ scipy or trimesh, so those must come from the wheels the zip carries, not from t
 holds the bpy module (which has them for the engine tests).
 """
 
-import atexit
 import importlib
 import importlib.abc
 import importlib.machinery
 import os
 import shutil
 import sys
-import tempfile
 
 import pytest
-
-USER_DIR = tempfile.mkdtemp(prefix="elastic_anim_blender_user_")
-os.environ["BLENDER_USER_RESOURCES"] = USER_DIR
-atexit.register(shutil.rmtree, USER_DIR, ignore_errors=True)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 EXT_MODULE = "bl_ext.user_default.elastic_anim"
 sys.path.insert(0, os.path.join(ROOT, "tools"))
 import extension_zip as extension_zip_tools  # noqa: E402
+
+USER_DIR = extension_zip_tools.throwaway_user_folder("elastic_anim_blender_user_")
 
 #: top-level packages the extension bundles as wheels (numpy is Blender's own)
 BUNDLED = ("scipy", "trimesh", "numba", "llvmlite")
