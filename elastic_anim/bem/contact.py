@@ -18,7 +18,6 @@ a plane are added. Displacements are independent of E; pressures scale with E.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg as sla
 
 from ..blas import SMALL_WORK_THREADS, limited
 from ..errors import ParameterError, SimulationError
@@ -196,9 +195,12 @@ class ContactDeformer:
     def _solve(self, flat_depth: np.ndarray, pairs: "_Pairs"):
         """Active-set solve of the contact LCP; flat_depth (P,) [m] of the (node, plane) pairs.
 
-        Gaps are checked on the pairs within ``CANDIDATE_MARGIN * max depth`` of their plane (only those can
-        be pushed through it); the full field is checked once at the end and the candidate
-        margin widened if anything else went through.
+        Gaps are checked on the candidate pairs, those within ``CANDIDATE_MARGIN * max
+        depth`` of their plane (only those can be pushed through it); the full field is
+        checked once at the end and the candidate margin widened if anything else went
+        through. The active set is always a subset of the candidates, so each iteration takes
+        one block, the active pairs' normal response at every candidate (a, c), and both the
+        system and the gaps are read from it.
         """
         n = self.n
         tol = GAP_TOL * self.size
@@ -211,7 +213,8 @@ class ContactDeformer:
         response = self._response
         have = np.zeros(pairs.count, dtype=bool)
         margin = CANDIDATE_MARGIN * flat_depth.max()
-        cand = np.flatnonzero(flat_depth > -margin)
+        cand = np.flatnonzero(flat_depth > -margin)        # sorted, holds every active pair
+        cols, cand_normals = pairs.columns(cand)
         p = np.zeros(0)
         its = 0
         for its in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
@@ -221,9 +224,13 @@ class ContactDeformer:
                 blocks = self.compliance.blocks(pairs.node[need])          # (m, 3, 3n)
                 response[need] = np.einsum("md,mdc->mc", pairs.normal[need], blocks)
                 have[need] = True
-            p = sla.lu_solve(sla.lu_factor(_normal_block(response, active, active, pairs).T,
-                                           check_finite=False),
-                             flat_depth[active], check_finite=False)
+            sub = response[np.ix_(active, cols)].reshape(len(active), len(cand), 3)
+            k_ac = np.einsum("acd,cd->ac", sub, cand_normals)           # (a, c) [m/Pa]
+            at = np.searchsorted(cand, active)                          # active among cand
+            try:
+                p = np.linalg.solve(k_ac[:, at].T, flat_depth[active])
+            except np.linalg.LinAlgError:
+                p = np.full(len(active), np.nan)
             solved = active
             if not np.all(np.isfinite(p)):
                 raise SimulationError("the contact system is singular (overlapping planes?)")
@@ -232,11 +239,11 @@ class ContactDeformer:
                 if len(active) == 0:
                     return np.zeros(3 * n), np.zeros(0), active, its
                 continue
-            gap = flat_depth[cand] - p @ _normal_block(response, active, cand, pairs)
-            gap[np.isin(cand, active)] = 0.0
+            gap = flat_depth[cand] - p @ k_ac
+            gap[at] = 0.0
             add = cand[gap > tol]
             if len(add) == 0:
-                u = np.einsum("s,sc->c", p, response[active])
+                u = p @ response[active]
                 full = flat_depth - pairs.normal_displacement(u.reshape(n, 3))
                 full[active] = 0.0
                 add = np.flatnonzero(full > tol)
@@ -244,10 +251,11 @@ class ContactDeformer:
                     return u, p, active, its
                 margin *= 2.0
                 cand = np.union1d(np.flatnonzero(flat_depth > -margin), add)
+                cols, cand_normals = pairs.columns(cand)
             active = np.union1d(active, add)
         # no convergence (cycling): keep the last solve without pulling pressures
         p = np.maximum(p, 0.0)
-        return np.einsum("s,sc->c", p, response[solved]), p, solved, its
+        return p @ response[solved], p, solved, its
 
 
 class _Pairs:
@@ -264,17 +272,15 @@ class _Pairs:
         self.normal = np.concatenate([np.tile(nb, (n, 1)), extra_nb]) if len(nodes) else np.tile(nb, (n, 1))
         self.count = n * k + len(nodes)
 
+    def columns(self, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Displacement columns (3 len(pairs),) of the nodes of ``pairs`` (x, y, z of each in
+        turn) and their normals (len(pairs), 3)."""
+        nodes = self.node[pairs]
+        return (3 * nodes[:, None] + np.arange(3)).ravel(), self.normal[pairs]
+
     def normal_displacement(self, u: np.ndarray) -> np.ndarray:
         """(P,) displacement along each pair's normal for node displacements u (n, 3)."""
         grid = (u @ self.nb.T).ravel()
         if len(self.extra_nodes) == 0:
             return grid
         return np.concatenate([grid, np.einsum("md,md->m", u[self.extra_nodes], self.extra_nb)])
-
-
-def _normal_block(response, src, dst, pairs: _Pairs):
-    """(len(src), len(dst)) normal displacement at pairs dst due to unit pressure at src."""
-    nodes = pairs.node[dst]
-    cols = (3 * nodes[:, None] + np.arange(3)).ravel()
-    sub = response[np.ix_(src, cols)].reshape(len(src), len(dst), 3)
-    return np.einsum("std,td->st", sub, pairs.normal[dst])

@@ -167,6 +167,33 @@ def test_two_planes_and_determinism():
     assert np.array_equal(u1, u2)
 
 
+@pytest.mark.parametrize("depths", [(0.04, 0.03, 0.0), (0.07, 0.01, 0.02), (0.002, 0.05, 0.03)])
+def test_the_squash_meets_the_contact_conditions_of_every_pair(depths):
+    """Against three planes (floor, wall, a tilted plane) the solve's answer is the LCP's:
+    every node in front of every plane, non-negative pressures, each pressed node on one
+    plane, and the displacement field the compliance gives for those pressures and no other
+    load (the inertia-relieved rows, not the active-set iteration, are the reference)."""
+    cd = deformer(0.3)
+    world = cd.vertices + [0.0, 0.0, 1.0]                  # body frame = world orientation
+    tilted = np.array([0.6, 0.0, 0.8])
+    nrm = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], tilted])
+    lowest = [world[:, 2].min(), -world[:, 0].max(), (world @ tilted).min()]
+    pts = np.array([n * (low + d) for n, low, d in zip(nrm, lowest, depths)])
+    u = cd.deform(world, pts, nrm)
+    gap = (world + u) @ nrm.T - np.einsum("pd,pd->p", pts, nrm)    # (n, 3) [m]
+    tol = 1e-9 * cd.size
+    assert gap.min() >= -tol
+    pressed = np.flatnonzero(cd.pressures > 0.0)
+    assert np.all(cd.pressures >= 0.0) and len(pressed) >= 3
+    plane = np.argmin(np.abs(gap[pressed]), axis=1)
+    assert np.all(np.abs(gap[pressed, plane]) < tol)
+    assert set(plane) == {j for j, d in enumerate(depths) if d > 0.0}
+    rows = cd.compliance.blocks(pressed)                               # (m, 3, 3n)
+    load = cd.pressures[pressed] / E
+    expected = np.einsum("m,md,mdc->c", load, nrm[plane], rows).reshape(-1, 3)
+    np.testing.assert_allclose(u, expected, rtol=0, atol=1e-9 * np.abs(u).max())
+
+
 def test_deform_validation():
     cd = deformer(0.3)
     world = cd.vertices + 1.0
