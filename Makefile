@@ -47,10 +47,17 @@ dist: venv             ## the zips of all four platforms
 # Engine tests on Python 3.11 (numpy 1.26) and 3.13 (numpy 2.5), then the same installed-zip
 # Blender tests on every Blender of the matrix. All venvs are made first, so a pinned bpy that
 # has left the package index stops the run before any test.
-test: venvs
+# Two at a time where the jobs share nothing: the venvs (mostly waiting on downloads) and the
+# two engine suites (each single-threaded; their compiled-loop caches are named per Python).
+# The Blender suites run one by one: their watchdog and time-limit tests measure wall time.
+# --output-sync prints each job's output whole when it ends, not interleaved.
+PAIR := --no-print-directory -j2 --output-sync=target
+test:
+	$(MAKE) $(PAIR) venvs
 	$(MAKE) --no-print-directory lint test-engine build test-matrix $(if $(filter 0,$(shell id -u)),test-gui,no-gui)
 
-test-engine: test-engine-311 test-engine-313
+test-engine:
+	$(MAKE) $(PAIR) test-engine-311 test-engine-313
 
 test-engine-311: venv
 	$(PY) $(ENGINE_PYTEST)
