@@ -14,6 +14,7 @@ import importlib.machinery
 import os
 import shutil
 import sys
+import tempfile
 
 import pytest
 
@@ -62,6 +63,15 @@ def ext(extension_zip):
     """The installed and enabled extension module."""
     extension_zip_tools.install(extension_zip)
     return importlib.import_module(EXT_MODULE)
+
+
+@pytest.fixture(scope="session")
+def worker_user():
+    """One Blender user folder for every Blender subprocess of the session (a farm worker's
+    or a pipeline machine's): the first run installs the zip there and compiles the
+    extension's loops (about a minute), later runs find both, as on a real worker."""
+    with tempfile.TemporaryDirectory(prefix="ea_worker_user_") as user:
+        yield user
 
 
 @pytest.fixture(scope="session")

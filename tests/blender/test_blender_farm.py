@@ -10,10 +10,7 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
-
-import pytest
 
 import bpy
 
@@ -24,13 +21,6 @@ from flamenco_job import BAKE_SCRIPT, compile_job, python_argv, run_in_order  # 
 
 TASK_TIMEOUT = 240  # s
 VARIABLES = {"blender": "blender", "blenderArgs": "-b -y"}   # Flamenco's default blenderArgs
-
-
-@pytest.fixture(scope="module")
-def worker_user():
-    """One Blender user folder for every task of this module (the first task installs)."""
-    with tempfile.TemporaryDirectory(prefix="ea_farm_user_") as user:
-        yield user
 
 
 def save_shot(path, names):

@@ -6,8 +6,6 @@ import subprocess
 import sys
 import tempfile
 
-import pytest
-
 import bpy
 
 from blender_helpers import ROOT, add_icosphere
@@ -19,23 +17,23 @@ def _run(args, user_dir):
                           env=env, capture_output=True, text=True, timeout=240)
 
 
-def test_bake_blend_installs_and_bakes(ext, scene, extension_zip, tmp_path):
+def test_bake_blend_installs_and_bakes(ext, scene, extension_zip, tmp_path, worker_user):
     ball = add_icosphere(location=(0.0, 0.0, 2.0), name="Ball")
     ball.elastic_anim.initial_velocity = (1.0, 0.0, 0.0)
     add_icosphere(location=(4.0, 0.0, 2.0), name="Other")   # not enabled: not baked
     src = str(tmp_path / "scene.blend")
     out = str(tmp_path / "baked.blend")
     bpy.ops.wm.save_as_mainfile(filepath=src, copy=True)
-    with tempfile.TemporaryDirectory(prefix="ea_bake_blend_user_") as user:
-        proc = _run([src, "--object", "Ball", "--save", out, "--zip", extension_zip], user)
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        assert "Ball: frames 1-48" in proc.stdout
-        with bpy.data.libraries.load(out) as (data_from, _):
-            assert "EA Ball" in data_from.actions
-            assert "EA Other" not in data_from.actions
-        # Second run in the same user folder: the installed extension is enabled, no zip needed.
-        proc = _run([out, "--object", "Nope"], user)
-        assert proc.returncode == 2 and "no object named Nope" in proc.stderr
+    # --zip installs the extension unless an earlier run of the session did
+    proc = _run([src, "--object", "Ball", "--save", out, "--zip", extension_zip], worker_user)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Ball: frames 1-48" in proc.stdout
+    with bpy.data.libraries.load(out) as (data_from, _):
+        assert "EA Ball" in data_from.actions
+        assert "EA Other" not in data_from.actions
+    # The same user folder again: the installed extension is enabled, no zip needed.
+    proc = _run([out, "--object", "Nope"], worker_user)
+    assert proc.returncode == 2 and "no object named Nope" in proc.stderr
 
 
 def test_bake_blend_reports_a_failing_bake(ext, scene, tmp_path, extension_zip):
@@ -48,13 +46,6 @@ def test_bake_blend_reports_a_failing_bake(ext, scene, tmp_path, extension_zip):
                      "--zip", extension_zip], user)
     assert proc.returncode == 1
     assert "bake_blend: Sheet: Error:" in proc.stderr and "mesh" in proc.stderr
-
-
-@pytest.fixture(scope="module")
-def shared_user():
-    """A Blender user folder kept for the module's runs (the first run installs the zip)."""
-    with tempfile.TemporaryDirectory(prefix="ea_bake_blend_user_") as user:
-        yield user
 
 
 def _save_shots(tmp_path):
@@ -76,11 +67,11 @@ def _summary(path):
         return json.load(fh)
 
 
-def test_bake_blend_several_files_in_processes(ext, scene, extension_zip, tmp_path, shared_user):
+def test_bake_blend_several_files_in_processes(ext, scene, extension_zip, tmp_path, worker_user):
     files = _save_shots(tmp_path)
     out = tmp_path / "out"
     proc = _run([*files, "--output-dir", str(out), "--jobs", "2", "--zip", extension_zip],
-                shared_user)
+                worker_user)
     assert proc.returncode == 2, proc.stdout + proc.stderr            # the worst of 0, 1, 2
     assert "bake_blend: 1 of 3 files baked; failed: " in proc.stdout
     good, bad, missing = (_summary(out / f"{n}.bake.json") for n in ("good", "open", "missing"))
@@ -99,17 +90,17 @@ def test_bake_blend_several_files_in_processes(ext, scene, extension_zip, tmp_pa
 
 
 def test_bake_blend_one_failing_file_does_not_stop_the_next(ext, scene, extension_zip, tmp_path,
-                                                            shared_user):
+                                                            worker_user):
     good, bad, _ = _save_shots(tmp_path)
     junk = tmp_path / "junk.blend"
     junk.write_text("not a blend file")
     proc = _run([bad, str(junk), good, "--output-dir", str(tmp_path / "out"),
-                 "--zip", extension_zip], shared_user)                # one process
+                 "--zip", extension_zip], worker_user)                # one process
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert _summary(tmp_path / "out" / "open.bake.json")["exit_code"] == 1
     assert "cannot open" in _summary(tmp_path / "out" / "junk.bake.json")["errors"][0]
     assert _summary(tmp_path / "out" / "good.bake.json")["objects"][0]["baked"]
     with bpy.data.libraries.load(str(tmp_path / "out" / "good.blend")) as (data_from, _):
         assert "EA Ball" in data_from.actions
-    proc = _run([bad, good, "--save", str(tmp_path / "x.blend")], shared_user)
+    proc = _run([bad, good, "--save", str(tmp_path / "x.blend")], worker_user)
     assert proc.returncode == 2 and "--save and --summary take one file" in proc.stderr
