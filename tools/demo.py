@@ -21,10 +21,8 @@ import argparse
 import glob
 import importlib
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXT_MODULE = "bl_ext.user_default.elastic_anim"
@@ -124,59 +122,56 @@ def main(argv=None) -> int:
     os.makedirs(out, exist_ok=True)
     zip_path = find_zip(args.zip)
 
-    user = tempfile.mkdtemp(prefix="elastic_anim_demo_user_")
-    os.environ["BLENDER_USER_RESOURCES"] = user    # before bpy is imported
-    try:
-        import numpy as np
+    import extension_zip  # tools/ is on sys.path: a user folder removed at exit
+    extension_zip.throwaway_user_folder("elastic_anim_demo_user_")  # before bpy is imported
+    import numpy as np
 
-        import bpy
+    import bpy
 
-        log(f"installing {os.path.relpath(zip_path, ROOT)} into a throwaway user folder")
-        bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
-                                                 enable_on_install=True)
-        pipeline = importlib.import_module(EXT_MODULE + ".operators.pipeline")
-        gather = importlib.import_module(EXT_MODULE + ".operators.gather.inputs").gather
+    log(f"installing {os.path.relpath(zip_path, ROOT)} into a throwaway user folder")
+    bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                             enable_on_install=True)
+    pipeline = importlib.import_module(EXT_MODULE + ".operators.pipeline")
+    gather = importlib.import_module(EXT_MODULE + ".operators.gather.inputs").gather
 
-        ball, floor = build_scene(bpy)
-        scene = bpy.context.scene
-        # The same inputs the operator reads, simulated once more for a dense curve.
-        inputs = gather(bpy.context, ball)
-        result = pipeline.simulate(inputs)
-        traj = result.trajectory
-        dense_t = np.linspace(0.0, inputs.duration, 2000)
-        dense_x = np.asarray(traj.sample(dense_t)[0])
+    ball, floor = build_scene(bpy)
+    scene = bpy.context.scene
+    # The same inputs the operator reads, simulated once more for a dense curve.
+    inputs = gather(bpy.context, ball)
+    result = pipeline.simulate(inputs)
+    traj = result.trajectory
+    dense_t = np.linspace(0.0, inputs.duration, 2000)
+    dense_x = np.asarray(traj.sample(dense_t)[0])
 
-        log("baking")
-        assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
-        # Centre of mass of the baked object at each frame: matrix_world applied to the
-        # body's centre in object space (frame_set per frame is fine for a plot).
-        com_local = np.linalg.inv(inputs.matrix_world) @ np.append(inputs.body.center_of_mass, 1.0)
-        frames_x = []
-        for f in inputs.frames:
-            scene.frame_set(int(f))
-            m = np.array(ball.matrix_world, dtype=np.float64)
-            frames_x.append((m @ com_local)[:3])
-        frames_x = np.array(frames_x)
-        err = np.abs(frames_x - result.positions).max()
-        log(f"baked centre of mass vs engine: max error {err:.2e} m")
-        scene.frame_set(scene.frame_start)
+    log("baking")
+    assert bpy.ops.elastic_anim.bake() == {'FINISHED'}
+    # Centre of mass of the baked object at each frame: matrix_world applied to the
+    # body's centre in object space (frame_set per frame is fine for a plot).
+    com_local = np.linalg.inv(inputs.matrix_world) @ np.append(inputs.body.center_of_mass, 1.0)
+    frames_x = []
+    for f in inputs.frames:
+        scene.frame_set(int(f))
+        m = np.array(ball.matrix_world, dtype=np.float64)
+        frames_x.append((m @ com_local)[:3])
+    frames_x = np.array(frames_x)
+    err = np.abs(frames_x - result.positions).max()
+    log(f"baked centre of mass vs engine: max error {err:.2e} m")
+    scene.frame_set(scene.frame_start)
 
-        blend = os.path.join(out, "demo.blend")
-        bpy.context.preferences.filepaths.save_version = 0   # no demo.blend1
-        bpy.ops.wm.save_as_mainfile(filepath=blend)
-        log(f"saved {os.path.relpath(blend, ROOT)}")
-        png = os.path.join(out, "demo.png")
-        n = len(traj.contacts)
-        plot(png, dense_t, dense_x, frames_x, traj.contacts,
-             f"Ball thrown onto the floor: {len(inputs.frames)} frames baked, {n} contacts "
-             f"(kappa = {ball.elastic_anim.kappa:.0f} N/m³, R = {ball.elastic_anim.damping:g} N s/m)")
-        log(f"wrote {os.path.relpath(png, ROOT)}")
+    blend = os.path.join(out, "demo.blend")
+    bpy.context.preferences.filepaths.save_version = 0   # no demo.blend1
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    log(f"saved {os.path.relpath(blend, ROOT)}")
+    png = os.path.join(out, "demo.png")
+    n = len(traj.contacts)
+    plot(png, dense_t, dense_x, frames_x, traj.contacts,
+         f"Ball thrown onto the floor: {len(inputs.frames)} frames baked, {n} contacts "
+         f"(kappa = {ball.elastic_anim.kappa:.0f} N/m³, R = {ball.elastic_anim.damping:g} N s/m)")
+    log(f"wrote {os.path.relpath(png, ROOT)}")
 
-        import demo_refit  # tools/ is on sys.path (this script's folder)
-        refit_png = demo_refit.run(bpy, ball, out, log)["png"]
-        log(f"wrote {os.path.relpath(refit_png, ROOT)}")
-    finally:
-        shutil.rmtree(user, ignore_errors=True)
+    import demo_refit  # tools/ is on sys.path (this script's folder)
+    refit_png = demo_refit.run(bpy, ball, out, log)["png"]
+    log(f"wrote {os.path.relpath(refit_png, ROOT)}")
     return 0
 
 

@@ -24,9 +24,7 @@ import argparse
 import math
 import os
 import re
-import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 
@@ -396,21 +394,18 @@ def main(argv=None) -> int:
         parser.error(f"{blend} does not exist: run tools/demo.py first (make demo runs both)")
     zip_path = demo.find_zip(args.zip)
 
-    user = tempfile.mkdtemp(prefix="elastic_anim_strip_user_")
-    os.environ["BLENDER_USER_RESOURCES"] = user    # before bpy is imported
-    try:
-        import bpy
+    import extension_zip  # tools/ is on sys.path: a user folder removed at exit
+    extension_zip.throwaway_user_folder("elastic_anim_strip_user_")  # before bpy is imported
+    import bpy
 
-        demo.log(f"installing {os.path.relpath(zip_path, demo.ROOT)} for the squash strip")
-        bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
-                                                 enable_on_install=True)
-        res = run(bpy, blend, out, demo.log)
-        demo.log(f"Suzanne baked in {res['bake_seconds']:.1f} s; {res['tiles']} tiles rendered "
-                 f"in {res['render_seconds']:.1f} s")
-        demo.log(f"wrote {os.path.relpath(res['png'], demo.ROOT)} and "
-                 f"{os.path.relpath(res['blend'], demo.ROOT)}")
-    finally:
-        shutil.rmtree(user, ignore_errors=True)
+    demo.log(f"installing {os.path.relpath(zip_path, demo.ROOT)} for the squash strip")
+    bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                             enable_on_install=True)
+    res = run(bpy, blend, out, demo.log)
+    demo.log(f"Suzanne baked in {res['bake_seconds']:.1f} s; {res['tiles']} tiles rendered "
+             f"in {res['render_seconds']:.1f} s")
+    demo.log(f"wrote {os.path.relpath(res['png'], demo.ROOT)} and "
+             f"{os.path.relpath(res['blend'], demo.ROOT)}")
     return 0
 
 

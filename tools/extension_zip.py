@@ -1,5 +1,5 @@
-"""The built linux-x64 extension zip: where it is, rebuilding it when stale, installing it
-into a throwaway Blender user folder that is removed when the process exits.
+"""The built linux-x64 extension zip: where it is, rebuilding it when stale, installing it;
+and the throwaway Blender user folders it is installed into (removed when the process exits).
 
 Shared by the Blender tests (tests/blender/conftest.py) and the benchmarks that drive the
 installed extension (bench/bench_bake.py), so both always test what ``make build`` ships.

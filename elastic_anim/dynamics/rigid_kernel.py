@@ -6,8 +6,9 @@ Python around them: ``rigid_one``'s scalar law, the band's pose and clearance te
 centroid, some forty small calls (~35 us on this project's 2-core machine, against a 4 us
 clip). Here the whole evaluation is one compiled function: quaternion to matrix, omega,
 the pose against the plane, the band's clearance test, the clip sums, the centroid, the
-push, damping and relaxed Coulomb friction, dq/dt and the torque: the same law term for
-term as ``rigid_one`` (``tests/engine/test_rigid_kernel.py`` holds the two equal to rounding).
+push with its damping and relaxed Coulomb friction (``rigid_one.push`` itself, compiled in),
+dq/dt and the torque: the same law term for term as ``rigid_one``
+(``tests/engine/test_rigid_kernel.py`` holds the two equal to rounding).
 
 It leaves to the Python law what changes the band or needs the whole mesh: a pose beyond the
 band's clearance (``STATUS_REBUILD``: the Python clip rebuilds the band there) and a contact
@@ -29,6 +30,7 @@ from .. import jit
 from .. import rotation as rot
 from . import clip_kernels
 from .penetration import NO_BASE, NO_LEAVES, LocalClip, TreeClip
+from .rigid_one import push as contact_push
 
 #: Results of ``_rigid_plane``: the derivative is valid; the band must be rebuilt at this
 #: pose first; this evaluation needs the Python law (contact on with nothing inside).
@@ -136,29 +138,12 @@ def _rigid_plane(y, k, inv_inertia, clip_normal, push_normal, point, touching,
         cx = x0 + (r[0, 0] * p0 + r[0, 1] * p1 + r[0, 2] * p2)
         cy = x1 + (r[1, 0] * p0 + r[1, 1] * p1 + r[1, 2] * p2)
         cz = x2 + (r[2, 0] * p0 + r[2, 1] * p1 + r[2, 2] * p2)
-    n0, n1, n2 = push_normal[0], push_normal[1], push_normal[2]
-    normal = k[0] * volume
-    fx, fy, fz = normal * n0, normal * n1, normal * n2
     ax, ay, az = cx - x0, cy - x1, cz - x2         # the push's arm (zero push where V = 0)
-    if on:
-        px = y[3] + (w1 * az - w2 * ay)              # velocity of the centroid point
-        py = y[4] + (w2 * ax - w0 * az)
-        pz = y[5] + (w0 * ay - w1 * ax)
-        vn = px * n0 + py * n1 + pz * n2
-        normal = normal - k[1] * vn
-        fx, fy, fz = normal * n0, normal * n1, normal * n2
-        sx, sy, sz = px - vn * n0, py - vn * n1, pz - vn * n2
-        speed = math.sqrt(sx * sx + sy * sy + sz * sz)
-        if speed > 0.0 and k[2] != 0.0:
-            ux, uy, uz = sx / speed, sy / speed, sz / speed
-            lx, ly, lz = ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux
-            turn = (lx * (inv[0, 0] * lx + inv[0, 1] * ly + inv[0, 2] * lz)
-                    + ly * (inv[1, 0] * lx + inv[1, 1] * ly + inv[1, 2] * lz)
-                    + lz * (inv[2, 0] * lx + inv[2, 1] * ly + inv[2, 2] * lz))
-            relaxed = k[3] * speed / (k[4] + turn)
-            cap = k[2] * max(normal, 0.0)
-            grip = cap * math.tanh(relaxed / cap) if cap > 0.0 else 0.0
-            fx, fy, fz = fx - grip * ux, fy - grip * uy, fz - grip * uz
+    fx, fy, fz = contact_push(k[0], k[1], k[2], k[3], k[4],
+                              (push_normal[0], push_normal[1], push_normal[2]), volume,
+                              (ax, ay, az), (y[3], y[4], y[5]), (w0, w1, w2), on,
+                              ((inv[0, 0], inv[0, 1], inv[0, 2]), (inv[1, 0], inv[1, 1], inv[1, 2]),
+                               (inv[2, 0], inv[2, 1], inv[2, 2])))
     if volume > 0.0 or on:
         tx, ty, tz = ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx
     else:
@@ -231,6 +216,7 @@ def _fsal_step(a, e, Y, F, h, K, inv_inertia, clip_normal, push_normals, point, 
 
 
 if jit.ENABLED:
+    contact_push = jit.compile_kernel(contact_push, inline=True)
     unit_quaternion = jit.compile_kernel(unit_quaternion, inline=True)
     rotation_matrix = jit.compile_kernel(rotation_matrix, inline=True)
     band_clearance = jit.compile_kernel(_band_clearance)

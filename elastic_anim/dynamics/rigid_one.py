@@ -70,7 +70,8 @@ def rigid_one(law, Y: np.ndarray, touching: bool | None) -> np.ndarray:
         cx, cy, cz = clip[1][0].tolist()
         ax, ay, az = cx - x0, cy - x1, cz - x2
         on = touching and (len(clips) == 1 or vol > 0.0)
-        px, py, pz = _push(k, (n0, n1, n2), vol, (ax, ay, az), (v0, v1, v2), (w0, w1, w2), on, inv)
+        px, py, pz = push(k.kappa, k.damping, k.friction, k.relax_rate, k.inv_mass, (n0, n1, n2),
+                          vol, (ax, ay, az), (v0, v1, v2), (w0, w1, w2), on, inv)
         fx, fy, fz = fx + px, fy + py, fz + pz
         tx, ty, tz = tx + (ay * pz - az * py), ty + (az * px - ax * pz), tz + (ax * py - ay * px)
     g0, g1, g2 = k.gravity
@@ -85,12 +86,17 @@ def rigid_one(law, Y: np.ndarray, touching: bool | None) -> np.ndarray:
     return out
 
 
-def _push(k: Scalars, n, vol, arm, v, w, on, inv) -> tuple:
+def push(kappa, damping, mu, relax_rate, inv_mass, n, vol, arm, v, w, on, inv) -> tuple:
     """``RigidContactForce._push`` of one member: force (3 floats, N) of one plane with unit
-    normal n at the centroid ``arm`` (m from the centre of mass), body velocity v (m/s),
-    angular velocity w (rad/s), world inverse inertia ``inv`` (3 rows)."""
+    normal n (3 floats) on the volume ``vol`` (m^3) inside it, at the centroid ``arm`` (m from
+    the centre of mass), body velocity v (m/s), angular velocity w (rad/s), world inverse
+    inertia ``inv`` (3 rows of 3); the contact terms (damping, friction) only where ``on``.
+    Constants: kappa N/m^3, R N s/m, mu, the slip relaxation rate 1/s, 1/m 1/kg.
+
+    Plain floats and tuples only: the Python law calls it as it is and ``rigid_kernel``
+    compiles it into its evaluation (one spelling of the law for both)."""
     n0, n1, n2 = n
-    normal = k.kappa * vol
+    normal = kappa * vol
     if not on:
         return normal * n0, normal * n1, normal * n2
     ax, ay, az = arm
@@ -99,10 +105,9 @@ def _push(k: Scalars, n, vol, arm, v, w, on, inv) -> tuple:
     py = v[1] + (w2 * ax - w0 * az)
     pz = v[2] + (w0 * ay - w1 * ax)
     vn = px * n0 + py * n1 + pz * n2
-    normal = normal - k.damping * vn
+    normal = normal - damping * vn
     sx, sy, sz = px - vn * n0, py - vn * n1, pz - vn * n2
     speed = math.sqrt(sx * sx + sy * sy + sz * sz)
-    mu = k.friction
     if not speed > 0.0 or mu == 0.0:
         return normal * n0, normal * n1, normal * n2
     tx, ty, tz = sx / speed, sy / speed, sz / speed
@@ -110,7 +115,7 @@ def _push(k: Scalars, n, vol, arm, v, w, on, inv) -> tuple:
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = inv
     turn = (lx * (a0 * lx + a1 * ly + a2 * lz) + ly * (b0 * lx + b1 * ly + b2 * lz)
             + lz * (c0 * lx + c1 * ly + c2 * lz))
-    relaxed = k.relax_rate * speed / (k.inv_mass + turn)
+    relaxed = relax_rate * speed / (inv_mass + turn)
     cap = mu * max(normal, 0.0)
     grip = cap * math.tanh(relaxed / cap) if cap > 0.0 else 0.0
     return normal * n0 - grip * tx, normal * n1 - grip * ty, normal * n2 - grip * tz
