@@ -50,8 +50,9 @@ dist: venv             ## the zips of all four platforms
 # Two at a time where the jobs share nothing: the venvs (mostly waiting on downloads) and the
 # two engine suites (each single-threaded; their compiled-loop caches are named per Python).
 # The Blender suites run one by one: their watchdog and time-limit tests measure wall time.
-# --output-sync prints each job's output whole when it ends, not interleaved.
-PAIR := --no-print-directory -j2 --output-sync=target
+# --output-sync prints each job's output whole when it ends, not interleaved (GNU make 4+;
+# make 3.81, as macOS ships it, runs the pairs with their output interleaved).
+PAIR := --no-print-directory -j2 $(if $(filter 3.%,$(MAKE_VERSION)),,--output-sync=target)
 test:
 	$(MAKE) $(PAIR) venvs
 	$(MAKE) --no-print-directory lint test-engine build test-matrix $(if $(filter 0,$(shell id -u)),test-gui,no-gui)
