@@ -129,8 +129,7 @@ def main(argv=None) -> int:
     import bpy
 
     log(f"installing {os.path.relpath(zip_path, ROOT)} into a throwaway user folder")
-    bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
-                                             enable_on_install=True)
+    extension_zip.install(zip_path)
     pipeline = importlib.import_module(EXT_MODULE + ".operators.pipeline")
     gather = importlib.import_module(EXT_MODULE + ".operators.gather.inputs").gather
 

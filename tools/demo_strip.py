@@ -399,8 +399,7 @@ def main(argv=None) -> int:
     import bpy
 
     demo.log(f"installing {os.path.relpath(zip_path, demo.ROOT)} for the squash strip")
-    bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
-                                             enable_on_install=True)
+    extension_zip.install(zip_path)
     res = run(bpy, blend, out, demo.log)
     demo.log(f"Suzanne baked in {res['bake_seconds']:.1f} s; {res['tiles']} tiles rendered "
              f"in {res['render_seconds']:.1f} s")
