@@ -20,6 +20,7 @@ import numpy as np
 from .. import rotation as rot
 from ..blas import SMALL_WORK_THREADS, Threads, limited
 from ..errors import CancelledError
+from . import spread_kernel
 from .collider_planes import TriangleSurface
 from .contact import ContactDeformer
 from .proxy import build_proxy, interpolation_matrix
@@ -39,6 +40,8 @@ NODE_INSIDE_TOL = 1e-9
 #: a node's new tangent plane replaces its old one when their normals' cosine exceeds this
 #: (two nearly parallel planes on one node would make the contact system singular)
 SAME_PLANE_COSINE = 0.999
+#: the ``transform`` of a displacement that is not mapped anywhere
+IDENTITY = np.eye(3)
 #: rounds of clamping render vertices onto planes and meshes (a vertex moved onto one
 #: collider may end inside another at a corner)
 CLAMP_ROUNDS = 4
@@ -97,26 +100,34 @@ class Squash:
         return len(self.proxy_local)
 
     @limited(SMALL_WORK_THREADS)       # small products and solves: one BLAS thread (see blas)
-    def displacement(self, x: np.ndarray, q: np.ndarray, out: np.ndarray | None = None
-                     ) -> np.ndarray | None:
+    def displacement(self, x: np.ndarray, q: np.ndarray, out: np.ndarray | None = None,
+                     transform: np.ndarray | None = None) -> np.ndarray | None:
         """Body-frame displacements (n,3) m of the render vertices at pose (x, q), or None
         when the body touches no collider.
 
         Everything per render vertex is done in the body frame (the colliders are moved
         into it): one height per vertex and plane (a signed distance per vertex and mesh),
-        one sparse interpolation product and the clamp. ``out`` is an optional (n, 3) array to write the result
-        into (cast to its dtype).
+        one sparse interpolation product and the clamp (against planes only, one compiled
+        pass: ``spread_kernel``). ``out`` is an optional (n, 3) array to write the result
+        into (cast to its dtype); ``transform`` an optional (3, 3) matrix the result is
+        multiplied by on the right, in float64 before the cast.
         """
         r = rot.to_matrix(rot.normalize(np.asarray(q, dtype=np.float64)))
         x = np.asarray(x, dtype=np.float64)
         touching = []
         for c in self.planes:
             nb = r.T @ c.normal                              # collider normal, body frame
-            # einsum, not matmul: no BLAS thread pool for these long matrix-vector products
-            # (on a loaded machine its spinning threads cost more than they gain)
-            h0 = np.einsum("ij,j->i", self.render_local, nb)  # height - (x - point) . normal
-            h0 += float((x - c.point) @ c.normal)
-            if float(h0.min()) < 0.0:
+            offset = float((x - c.point) @ c.normal)
+            if spread_kernel.ENABLED:
+                h0 = np.empty(len(self.render_local))
+                low = spread_kernel.heights(self.render_local, nb, offset, h0)
+            else:
+                # einsum, not matmul: no BLAS thread pool for these long matrix-vector
+                # products (on a loaded machine its spinning threads cost more than they gain)
+                h0 = np.einsum("ij,j->i", self.render_local, nb)  # height - offset
+                h0 += offset
+                low = float(h0.min())
+            if low < 0.0:
                 touching.append((c, nb, h0))
         meshes = []
         if self.surfaces:
@@ -139,6 +150,8 @@ class Squash:
         self.peak_pressure = max(self.peak_pressure, self.deformer.peak_pressure)
         self.squashed_nodes = proxy_world + du
         du_body = du @ r
+        if not meshes and spread_kernel.ENABLED:
+            return self._spread(du_body, touching, out, transform)
         d = self.weights @ du_body                           # body frame (n, 3)
         clamped = self._clamp_planes(d, touching, du_body, np.zeros(0, dtype=np.int64))
         if meshes:
@@ -148,10 +161,26 @@ class Squash:
                 if not moved or not touching:
                     break
                 clamped = self._clamp_planes(d, touching, du_body, clamped)
+        if transform is not None:
+            d = d @ transform
         if out is not None:
             out[...] = d
             return out
         return d
+
+    def _spread(self, du_body, touching, out, transform) -> np.ndarray:
+        """The compiled interpolation, clamp onto the touching planes and ``transform`` of
+        the proxy's body-frame displacements du_body (p, 3) into ``out`` (n, 3) (a new float64
+        array when None)."""
+        n = len(self.render_local)
+        if out is None:
+            out = np.empty((n, 3))
+        h0 = np.array([h for _, _, h in touching]).reshape(-1, n)
+        nbs = np.array([nb for _, nb, _ in touching], dtype=np.float64).reshape(-1, 3)
+        w = self.weights
+        spread_kernel.spread(w.indptr, w.indices, w.data, du_body, h0, nbs,
+                             IDENTITY if transform is None else transform, out)
+        return out
 
     @staticmethod
     def _clamp_planes(d, touching, du_body, clamped):
@@ -281,13 +310,8 @@ class Squash:
         # the libraries for their counts costs ~0.1 ms a frame)
         with Threads(SMALL_WORK_THREADS):
             for count, i in enumerate(idx):
-                if transform is None:
-                    keep[count] = self.displacement(pos[i], ori[i], out=out[count]) is not None
-                    continue
-                d = self.displacement(pos[i], ori[i])
-                if d is not None:
-                    np.matmul(d, transform, out=out[count], casting="same_kind")
-                keep[count] = d is not None
+                keep[count] = self.displacement(pos[i], ori[i], out=out[count],
+                                                transform=transform) is not None
                 if progress is not None and progress((count + 1) / len(idx)):
                     raise CancelledError("squash cancelled")
         if not np.all(keep):

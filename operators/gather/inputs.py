@@ -58,6 +58,9 @@ class BakeInputs:
     # (n, 3) world vertices of the user's mesh at M0 when ``body`` is a physics proxy of it
     # (Physics Body: Auto on a mesh that is not one closed solid, or Voxel Proxy), else None
     render_vertices: np.ndarray | None = None
+    # (m, 3) int64 triangles of the user's mesh as read (``bpy_io.mesh_triangles``), so the
+    # squash's cage does not triangulate the mesh again; None: read them when needed
+    mesh_triangles: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -116,9 +119,10 @@ def start_matrices(context, obj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return basis0, parent, m0
 
 
-def world_body(context, obj, m0: np.ndarray, mass: float) -> tuple[ElasticBody, np.ndarray | None]:
-    """The physics body placed by ``M0`` (world space) and, when it is a proxy, the (n, 3)
-    world vertices of the mesh that follow it (else None).
+def world_body(context, obj, m0: np.ndarray, mass: float
+               ) -> tuple[ElasticBody, np.ndarray | None, np.ndarray]:
+    """The physics body placed by ``M0`` (world space), when it is a proxy the (n, 3) world
+    vertices of the mesh that follow it (else None), and the mesh's triangles (m, 3) as read.
 
     Physics Body (``physics_proxy``): 'MESH' is the mesh itself, refused unless it is a closed
     solid; 'AUTO' the mesh itself when it is one closed, connected solid, else a voxel proxy
@@ -138,8 +142,8 @@ def world_body(context, obj, m0: np.ndarray, mass: float) -> tuple[ElasticBody, 
                 raise checks.mesh_error(obj, err, proxy_hint=mode == 'MESH') from None
         else:
             if mode == 'MESH' or part_count(body.faces, len(vertices)) == 1:
-                return body, None
-    return proxy.proxy_body(context, obj, m0, mass, vertices, faces), vertices
+                return body, None, faces
+    return proxy.proxy_body(context, obj, m0, mass, vertices, faces), vertices, faces
 
 
 def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> BakeInputs:
@@ -160,7 +164,7 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
     times = (frames - first) / fps
     checks.check_scene_transform(obj, scene)
     basis0, parent, m0 = start_matrices(context, obj)
-    body, render = world_body(context, obj, m0, float(settings.mass))
+    body, render, triangles = world_body(context, obj, m0, float(settings.mass))
     colliders = collider.scene_colliders(settings, body.center_of_mass, obj, scene, warnings, first)
     point, normal = collider.reference_plane(colliders, body.center_of_mass)
     depth = collider.start_depth(colliders, body.vertices)
@@ -179,4 +183,5 @@ def gather(context, obj: bpy.types.Object, warnings: list | None = None) -> Bake
         angular_velocity=np.array(settings.initial_angular_velocity, dtype=np.float64),
         contact=base_params(settings), air_drag=float(settings.air_drag),
         segments=engine_segments(settings), contact_model=settings.contact_model.lower(),
-        rtol=ACCURACY_RTOL[settings.accuracy], render_vertices=render)
+        rtol=ACCURACY_RTOL[settings.accuracy], render_vertices=render,
+        mesh_triangles=triangles)

@@ -186,7 +186,11 @@ def compute(obj, inputs, result, progress=None, ahead=None) -> SquashBake | None
     folder = disk_cache.cache_folder()
     storage = resolved_storage_code(settings)
     compact = storage == STORAGE_COMPACT
-    triangles = bpy_io.mesh_triangles(obj.data) if compact else None
+    triangles = None
+    if compact:
+        triangles = inputs.mesh_triangles
+        if triangles is None or len(triangles) != len(obj.data.loop_triangles):
+            triangles = bpy_io.mesh_triangles(obj.data)
     rest = bpy_io.mesh_vertices(obj.data) if compact else None
     # Blender data read: from here on only the engine (the modal bake's worker thread).
     if progress is not None and progress(0.0):

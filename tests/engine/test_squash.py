@@ -95,6 +95,35 @@ def test_float32_frames_match_and_out_argument(bounce):
     assert np.array_equal(out, disp[0])
 
 
+def test_compiled_spread_equals_the_numpy_path(bounce, monkeypatch):
+    """The compiled heights, interpolation, clamp and transform (``spread_kernel``) against
+    the numpy calls they replace, in a corner of two planes (a vertex clamped onto both) and
+    mapped by a transform into float32 as a bake does."""
+    from elastic_anim.bem import spread_kernel
+    if not spread_kernel.ENABLED:
+        pytest.skip("numba is off: only the numpy path exists")
+    ball, traj, sq, times, idx, disp = bounce
+    wall = PlaneCollider(point=(0.0, 0.0, 0.0), normal=(-0.6, 0.0, 0.8))
+    corner = Squash(ball, [FLOOR, wall], poisson_ratio=0.3, node_budget=400,
+                    proxy=(sq.proxy_local + ball.center_of_mass, sq.proxy_faces))
+    transform = np.array([[0.9, 0.1, 0.0], [-0.1, 0.9, 0.2], [0.0, -0.2, 1.1]])
+    q = rot.normalize(np.array([0.9, 0.2, -0.3, 0.1]))
+    for lift in (0.45, 0.42):
+        x = np.array([0.05, 0.0, lift])
+        compiled = corner.displacement(x, q)
+        mapped = corner.displacement(x, q, out=np.empty(compiled.shape, np.float32),
+                                     transform=transform)
+        with monkeypatch.context() as m:
+            m.setattr(spread_kernel, "ENABLED", False)
+            numpy_path = corner.displacement(x, q)
+            numpy_mapped = corner.displacement(x, q, out=np.empty(compiled.shape, np.float32),
+                                               transform=transform)
+        scale = np.abs(numpy_path).max()
+        assert scale > 1e-3                                  # a real squash, both planes
+        assert np.abs(compiled - numpy_path).max() <= 1e-12 * scale
+        assert np.abs(mapped - numpy_mapped).max() <= 1e-6 * scale
+
+
 # ---- mesh colliders: each node against the tangent plane of the surface nearest to it ----
 
 def _stairs():
