@@ -246,11 +246,17 @@ def scaling_vertices(main_rec) -> list:
 
 
 def rigid_only() -> dict:
-    """The rigid simulation of the main case 3 times (wall and process CPU seconds)."""
+    """The rigid simulation of the main case once untimed (``first_run_s``: in a fresh
+    process it also loads or compiles the numba loops), then 3 times (wall and process CPU
+    seconds, min and median of those three)."""
     from elastic_anim import blas
 
     v, f = blob(7)
     body = ElasticBody(v, f, mass=1.0)
+    t0 = time.perf_counter()
+    run_simulation(body, 1000)
+    first = time.perf_counter() - t0
+    log(f"first simulate {first:.2f} s")
     runs, cpu = [], []
     for _ in range(3):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -262,7 +268,7 @@ def rigid_only() -> dict:
     runs.sort()
     cpu.sort()
     return {"render_vertices": len(v), "render_faces": len(f), "frames": 1000,
-            "contacts": len(traj.contacts), "simulate_runs_s": in_order,
+            "contacts": len(traj.contacts), "first_run_s": round(first, 3), "simulate_runs_s": in_order,
             "simulate_s_min_median": [round(runs[0], 3), round(runs[1], 3)],
             "simulate_cpu_s_min_median": [round(cpu[0], 3), round(cpu[1], 3)], "blas": blas.info()}
 
