@@ -4,9 +4,9 @@
 ``Squash.displacement`` against planes does, per render vertex, a few multiply-adds: its
 height over each plane, the interpolation (three barycentric weights of proxy node
 displacements), the clamp onto the planes it ended below and the map to mesh space. As
-numpy calls these make five passes over (n, 3) arrays with a temporary each, plus a slow
-float64 -> float32 cast (about 2 ms a frame at 10k vertices); here they are one pass with
-the vertex's three numbers in registers. The same arithmetic in the same order as the
+numpy calls these make four passes over (n, 3) arrays with a temporary each, the last with a
+slow float64 -> float32 cast (about 1.4 ms a frame at 10k vertices, 0.9 ms of it the map and
+cast); here they are one pass with the vertex's three numbers in registers. The same arithmetic in the same order as the
 numpy path (``tests/engine/test_squash.py`` holds them equal). Without numba
 (``jit.ENABLED`` false) the numpy path runs.
 
