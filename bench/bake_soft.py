@@ -49,27 +49,28 @@ def wrap_engine_stages(timer, engine) -> list:
 
 
 
-#: The warm rebakes of the soft scenario: one contact constant changed by each factor in turn
-#: (every value new, so the motion is integrated again; the squash caches are warm).
-WARM_CHANGES = {"kappa": (1.05, 1.1, 1.15, 1.2), "damping": (1.05, 1.1, 1.15, 1.2)}
+#: The warm rebakes of the soft scenario: one contact constant changed by each factor in turn,
+#: softer and stiffer (every value new, so the motion is integrated again; the squash caches
+#: hold what earlier bakes solved, and a softer or new contact still solves new compliance rows).
+WARM_CHANGES = {"kappa": (1.05, 0.9, 1.2, 0.8, 1.5), "damping": (1.05, 0.8, 1.2, 0.5, 1.5)}
 
 
-def changed_rebakes(bench, obj, timer, ext, name: str, runs: int) -> dict:
-    """Rebakes after ``name`` (a contact constant) changed: min / median seconds of ``runs``
-    (after one untimed rebake that warms the caches for the new contact frames) and each
-    stage's min / median. The constant is restored (and baked) afterwards."""
+def changed_rebakes(bench, obj, timer, ext, name: str) -> dict:
+    """Rebakes after ``name`` (a contact constant) changed by each of its ``WARM_CHANGES``
+    factors, each from the base bake, as an animator tweaks a value: every rebake timed (the
+    first change after the cold bake included), then the constant restored and baked
+    untimed. Min / median seconds and each stage's min / median."""
     settings = obj.elastic_anim
     base = getattr(settings, name)
     factors = WARM_CHANGES[name]
     timed = []
-    for factor in factors[:runs + 1]:
+    for factor in factors:
         setattr(settings, name, base * factor)
         timed.append(bench.timed_bake(obj, timer, ext))
-    setattr(settings, name, base)
-    bench.timed_bake(obj, timer, ext)
-    timed = timed[1:]
+        setattr(settings, name, base)
+        bench.timed_bake(obj, timer, ext)
     stages = sorted({k for run in timed for k in run[1]})
-    return {"factors": list(factors[1:runs + 1]), "seconds": bench.min_median(run[0] for run in timed),
+    return {"factors": list(factors), "seconds": bench.min_median(run[0] for run in timed),
             "stages_s": {k: bench.min_median(run[1].get(k, 0.0) for run in timed) for k in stages}}
 
 
@@ -114,7 +115,7 @@ def soft_scenario(args, ext, engine, timer, bench) -> dict:
     out["cold_squash_counts"] = {k: v for k, v in runs[0][2].items() if isinstance(v, int)}
     rigid = out["cold_stages_s"].get("rigid_simulate", {}).get("median", 0.0)
     out["rigid_share_of_cold_median"] = round(rigid / out["cold_s"]["median"], 4)
-    out["warm_changed"] = {name: changed_rebakes(bench, obj, timer, ext, name, args.runs)
+    out["warm_changed"] = {name: changed_rebakes(bench, obj, timer, ext, name)
                            for name in WARM_CHANGES}
     out["load_average_after_ours"] = [round(x, 2) for x in os.getloadavg()]
     bench.reset_scene(args.frames)

@@ -23,9 +23,9 @@ The machine's load average is in the JSON: on a shared machine every number scal
 ``--runs`` times (default 3; caches emptied before each) and prints min and median of the
 bake and of every stage (``ENGINE_STAGES``: proxy decimation, BEM assembly, dense solve,
 interpolation, contact solves, volume keeping; plus rigid simulation and squash writing),
-then rebakes after kappa or R changed (``WARM_CHANGES``, warm squash caches, min / median of
-``--runs``), then Blender's Soft Body of the same mesh from the same height (``--softbody-runs``,
-default 1).
+then rebakes after kappa or R changed (``WARM_CHANGES``: five factors each, softer and
+stiffer, each from the base bake, all timed; warm squash caches; min / median), then Blender's Soft
+Body of the same mesh from the same height (``--softbody-runs``, default 1).
 """
 
 import argparse
