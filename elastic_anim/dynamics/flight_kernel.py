@@ -1,6 +1,7 @@
 """The flight's contact search compiled (numba): ``flight.next_contact``'s conservative
 advancement for a body over planes only, without air drag, spinning at a constant rate
-(PAPER, or an isotropic RIGID body).
+(PAPER, or an isotropic RIGID body: ``PlaneSearch``) or wobbling (a RIGID body whose
+orientation comes from its flight's ``free_rotation.FreeRotation``: ``WobbleSearch``).
 
 In Python each advancement step costs two closed-form flights and a lowest height over the
 whole mesh in small numpy calls, about 0.1 ms, and a bounce's search takes tens of steps
@@ -8,7 +9,11 @@ whole mesh in small numpy calls, about 0.1 ms, and a bounce's search takes tens 
 those steps in one call: the same closed form (``flight.flight_one``), the same lowest height
 (``BounceModel.lowest_height``: every vertex against every plane), the same step bound and
 closed-form jump (``flight.safe_time``), in the same order, so the same steps to rounding;
-the crossing is then bracketed in Python on ``_height``.
+the crossing is then bracketed in Python on ``_height``. A wobbling body's orientation is
+``FreeRotation.at``'s (one more rotation step from the stored step before the time, the same
+compiled step), read from the stored steps; where the search needs a time past the last one it
+stops (``SEARCH_TABLE``, or ``SEARCH_TABLE_JUMP`` before a closed-form jump) and Python stores
+more steps and calls again from where it stopped.
 
 Shapes: x, v, q, omega the flight's start (3,), (3,), (4,), (3,) (m, m/s, -, rad/s); points,
 normals (k,3) the planes; vertices (n,3) m the rest mesh about its centre of mass.
@@ -21,14 +26,21 @@ import math
 import numpy as np
 
 from .. import jit
+from . import free_rotation
 from .contact_kernel import readonly
 from .integrator import first_positive_root
-from .rigid_kernel import rotation_matrix
+from .rigid_kernel import coefficients, rotation_matrix
+from .tableaus import DOPRI5
 
-#: ``_search``'s outcomes: t reached t_end, a crossing bracketed, ``chunk`` steps taken.
-SEARCH_END, SEARCH_FOUND, SEARCH_CHUNK = 0, 1, 2
+#: ``_search``'s outcomes: t reached t_end, a crossing bracketed, ``chunk`` steps taken;
+#: ``_wobble_search``'s too, and: the next step, or the jump after the step taken, needs the
+#: orientation past the stored rotation steps (``out[2]``: the time it needs).
+SEARCH_END, SEARCH_FOUND, SEARCH_CHUNK, SEARCH_TABLE, SEARCH_TABLE_JUMP = 0, 1, 2, 3, 4
 #: Advancement steps per compiled call (then Python checks the wall clock).
 CHUNK = 4096
+#: A wobbling body's rotation steps are stored this far (s) past the time the search needs
+#: (fewer calls; the steps are the same however far ahead they are stored).
+ROTATION_LOOKAHEAD = 0.1
 
 
 def _pose(x, v, q, omega, gravity, tau, out):
@@ -94,6 +106,24 @@ def _safe_time(t, t0, x, v, gravity, points, normals, size, t_end, backoff):
     return max(t, first - backoff * max(1.0, first))
 
 
+def _next_time(t, g, t_end, t0, v, gravity, normals, spin, accel, min_dt):
+    """The advancement's next time from t (s), lowest height g (m) there: g over a bound on
+    how fast it can fall (the speed along the planes' normals plus ``spin`` m/s, growing by
+    ``accel`` over the step), at least ``min_dt``, at most t_end."""
+    tau = t - t0
+    rate = 0.0
+    for k in range(normals.shape[0]):
+        vn = 0.0
+        for i in range(3):
+            vn += normals[k, i] * (v[i] + tau * gravity[i])
+        rate = max(rate, abs(vn))
+    rate += spin + 1e-12
+    dt = max(g, 0.0) / rate
+    rate += accel * dt                       # the speed can grow over the step
+    dt = max(max(g, 0.0) / rate, min_dt)
+    return min(t + dt, t_end)
+
+
 def _search(t, g, t_end, t0, x, v, q, omega, gravity, points, normals, vertices, spin, accel,
             min_dt, size, backoff, steps, out):
     """Up to ``steps`` advancement steps from t (s), lowest height g (m) there: returns the
@@ -103,18 +133,7 @@ def _search(t, g, t_end, t0, x, v, q, omega, gravity, points, normals, vertices,
         if t >= t_end:
             out[0], out[1] = t, g
             return SEARCH_END
-        tau = t - t0
-        rate = 0.0
-        for k in range(points.shape[0]):
-            vn = 0.0
-            for i in range(3):
-                vn += normals[k, i] * (v[i] + tau * gravity[i])
-            rate = max(rate, abs(vn))
-        rate += spin + 1e-12
-        dt = max(g, 0.0) / rate
-        rate += accel * dt                       # the speed can grow over the step
-        dt = max(max(g, 0.0) / rate, min_dt)
-        t_next = min(t + dt, t_end)
+        t_next = _next_time(t, g, t_end, t0, v, gravity, normals, spin, accel, min_dt)
         g_next = _height(t_next, t0, x, v, q, omega, gravity, points, normals, vertices, pose)
         if g_next < 0.0:
             out[0], out[1] = t, t_next
@@ -128,15 +147,97 @@ def _search(t, g, t_end, t0, x, v, q, omega, gravity, points, normals, vertices,
     return SEARCH_CHUNK
 
 
+def _wobble_pose(t, t0, x, v, gravity, rotation, out, scratch):
+    """``flight.flight`` of a wobbling body at time t (s): out (7,) [x (3), q (4)], q at
+    (t - t0) + t0 as ``FreeRotation.at`` gives it from the stored steps ``rotation`` (ts (k,),
+    qs (k,4), fs (k,4), the tableau's a and e, the inverse inertia (3,3), the angular
+    momentum (3,)), which reach that time; scratch (3,4)."""
+    ts, qs, fs, a, e, inv_inertia, momentum = rotation
+    tau = t - t0
+    c = 0.5 * tau * tau
+    for i in range(3):
+        out[i] = x[i] + tau * v[i] + c * gravity[i]
+    tt = tau + t0
+    if tt <= ts[0]:
+        out[3:7] = qs[0]
+        return
+    lo, hi = 0, ts.shape[0]                      # searchsorted(ts, tt, side="right") - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if ts[mid] <= tt:
+            lo = mid + 1
+        else:
+            hi = mid
+    k = lo - 1
+    if ts[k] == tt:
+        out[3:7] = qs[k]
+        return
+    free_rotation.rotation_step(a, e, qs[k], fs[k], tt - ts[k], inv_inertia, momentum, scratch)
+    norm = math.sqrt(scratch[0, 0] ** 2 + scratch[0, 1] ** 2 + scratch[0, 2] ** 2 + scratch[0, 3] ** 2)
+    for j in range(4):
+        out[3 + j] = scratch[0, j] / norm
+
+
+def _wobble_height(t, t0, x, v, gravity, points, normals, vertices, rotation, pose, scratch):
+    """The lowest height (m) at time t (s) of a wobbling body's flight (``_wobble_pose``)."""
+    _wobble_pose(t, t0, x, v, gravity, rotation, pose, scratch)
+    return _lowest(pose, points, normals, vertices)
+
+
+def _reached(t, t0, ts):
+    """True when the stored rotation steps ts reach the time ``_wobble_pose`` reads at t."""
+    return (t - t0) + t0 <= ts[ts.shape[0] - 1]
+
+
+def _wobble_search(t, g, pending, t_end, t0, x, v, gravity, points, normals, vertices, spin,
+                   accel, min_dt, size, backoff, steps, rotation, out):
+    """``_search`` for a wobbling body (its orientation from ``rotation``, ``_wobble_pose``):
+    up to ``steps`` advancement steps from t (s), height g (m); ``pending``: the jump after
+    the last step is still to be taken (the call before stopped there with
+    ``SEARCH_TABLE_JUMP``). Returns the ``SEARCH_*`` outcome with out (3,) = [t, t_next] (the
+    bracket), [t, g, time needed] (``SEARCH_TABLE*``) or [t, g] (where it stopped)."""
+    pose, scratch = np.empty(7), np.empty((3, 4))
+    ts = rotation[0]
+    for _ in range(steps):
+        if not pending:
+            if t >= t_end:
+                out[0], out[1] = t, g
+                return SEARCH_END
+            t_next = _next_time(t, g, t_end, t0, v, gravity, normals, spin, accel, min_dt)
+            if not _reached(t_next, t0, ts):
+                out[0], out[1], out[2] = t, g, t_next
+                return SEARCH_TABLE
+            g_next = _wobble_height(t_next, t0, x, v, gravity, points, normals, vertices, rotation, pose, scratch)
+            if g_next < 0.0:
+                out[0], out[1] = t, t_next
+                return SEARCH_FOUND
+            t, g = t_next, g_next
+        pending = False
+        t_safe = _safe_time(t, t0, x, v, gravity, points, normals, size, t_end, backoff)
+        if t_safe > t:                           # risen clear of every plane: jump
+            if not _reached(t_safe, t0, ts):
+                out[0], out[1], out[2] = t, g, t_safe
+                return SEARCH_TABLE_JUMP
+            t = t_safe
+            g = _wobble_height(t, t0, x, v, gravity, points, normals, vertices, rotation, pose, scratch)
+    out[0], out[1] = t, g
+    return SEARCH_CHUNK
+
+
 if jit.ENABLED:
     first_positive_root = jit.compile_kernel(first_positive_root, inline=True)
     _pose = jit.compile_kernel(_pose, inline=True)
     _lowest = jit.compile_kernel(_lowest)
     _safe_time = jit.compile_kernel(_safe_time)
+    _next_time = jit.compile_kernel(_next_time, inline=True)
     height_kernel = _height = jit.compile_kernel(_height)
     search_kernel = jit.compile_kernel(_search)
+    _wobble_pose = jit.compile_kernel(_wobble_pose)
+    _reached = jit.compile_kernel(_reached, inline=True)
+    wobble_height_kernel = _wobble_height = jit.compile_kernel(_wobble_height)
+    wobble_search_kernel = jit.compile_kernel(_wobble_search)
 else:
-    height_kernel = search_kernel = None
+    height_kernel = search_kernel = wobble_height_kernel = wobble_search_kernel = None
 
 
 class PlaneSearch:
@@ -158,10 +259,13 @@ class PlaneSearch:
 
     @staticmethod
     def of(model, s):
-        if (search_kernel is None or model.has_mesh or model.drag_rate != 0.0
-                or model.mesh.tree is not None or model.free_rotation(s) is not None):
+        """The compiled search from ``s`` (a ``WobbleSearch`` for a body that wobbles), or None."""
+        if search_kernel is None or model.has_mesh or model.drag_rate != 0.0 or model.mesh.tree is not None:
             return None
-        return PlaneSearch(model, s)
+        free = model.free_rotation(s)
+        if free is None:
+            return PlaneSearch(model, s)
+        return WobbleSearch(model, s, free) if np.isfinite(free.h) else None
 
     def height(self, t: float) -> float:
         """The lowest height (m) at time t (s)."""
@@ -180,3 +284,44 @@ class PlaneSearch:
                                 float(spin), float(accel), float(min_dt), self.size,
                                 float(backoff), CHUNK, out)
         return int(outcome), float(out[0]), float(out[1])
+
+
+class WobbleSearch(PlaneSearch):
+    """``PlaneSearch`` for a body that wobbles in flight: its orientation from the flight's
+    ``FreeRotation`` (``free``), whose steps are stored as far as the search needs them."""
+
+    def __init__(self, model, s, free):
+        super().__init__(model, s)
+        self.free = free
+        self._scratch = np.empty((3, 4))
+
+    def _rotation(self, t: float) -> tuple:
+        """The stored rotation steps (``_wobble_pose``'s ``rotation``), reaching time t (s)."""
+        free = self.free
+        if free.ts[-1] < t:
+            free.extend_to(t + ROTATION_LOOKAHEAD)
+        ts, qs, fs = free.table()
+        a, e = coefficients(DOPRI5)
+        return ts, qs, fs, a, e, free.inv_inertia, free.momentum
+
+    def height(self, t: float) -> float:
+        x, v, _, _ = self.start
+        t = float(t)
+        return wobble_height_kernel(t, self.t0, x, v, self.gravity, self.points, self.normals,
+                                    self.vertices, self._rotation((t - self.t0) + self.t0),
+                                    self._pose, self._scratch)
+
+    def steps(self, t: float, g: float, t_end: float, spin: float, accel: float,
+              min_dt: float, backoff: float) -> tuple[int, float, float]:
+        x, v, _, _ = self.start
+        out = np.empty(3)
+        pending, reach = False, float(t)
+        while True:
+            outcome = wobble_search_kernel(float(t), float(g), pending, float(t_end), self.t0, x, v,
+                                           self.gravity, self.points, self.normals, self.vertices,
+                                           float(spin), float(accel), float(min_dt), self.size,
+                                           float(backoff), CHUNK, self._rotation(reach), out)
+            if outcome not in (SEARCH_TABLE, SEARCH_TABLE_JUMP):
+                return int(outcome), float(out[0]), float(out[1])
+            t, g, reach = float(out[0]), float(out[1]), (float(out[2]) - self.t0) + self.t0
+            pending = outcome == SEARCH_TABLE_JUMP

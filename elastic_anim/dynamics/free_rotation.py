@@ -61,6 +61,7 @@ class FreeRotation:
         self.fs = [self._rhs(self.qs[0])]
         spin = float(np.linalg.norm(omega0))
         self.h = FIRST_ANGLE / spin if spin > 0.0 else np.inf
+        self._table = None
 
     def omega(self, q: np.ndarray) -> np.ndarray:
         """World angular velocity (3,) rad/s at orientation q (4,)."""
@@ -77,13 +78,25 @@ class FreeRotation:
         t = float(t)
         if t <= self.ts[0] or not np.isfinite(self.h):
             return self.qs[0].copy()
-        while self.ts[-1] < t:
-            self._extend()
+        self.extend_to(t)
         k = int(np.searchsorted(self.ts, t, side="right")) - 1
         if self.ts[k] == t:
             return self.qs[k].copy()
         q, _, _ = self._step(self.qs[k], self.fs[k], t - self.ts[k])
         return q / np.linalg.norm(q)
+
+    def extend_to(self, t: float) -> None:
+        """Store accepted steps until they reach time t (s) (the steps do not depend on how
+        far ahead they are stored: each is the one after the last)."""
+        while self.ts[-1] < t:
+            self._extend()
+
+    def table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The stored steps as arrays: their start times ts (k,) s, orientations qs (k,4)
+        and dq/dt fs (k,4) (what ``at`` steps from; new arrays, rebuilt after each extension)."""
+        if self._table is None or len(self._table[0]) != len(self.ts):
+            self._table = (np.array(self.ts), np.array(self.qs), np.array(self.fs))
+        return self._table
 
     def _step(self, q: np.ndarray, f: np.ndarray, h: float):
         """``integrator.dopri_step`` of this rotation from q, f (4,) over h (s): (q, f, err),
