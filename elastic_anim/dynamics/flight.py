@@ -23,8 +23,9 @@ g m/s^2, omega rad/s, q w,x,y,z; t s.
   spin times the radius), so no contact is stepped over at any speed; the crossing is
   bracketed by ``bracket_flight`` to ``EVENT_TOL`` s and its early end returned (V = 0 there).
 
-Over planes only, without drag and at a constant spin, the advancement runs compiled
-(``flight_kernel``: the same steps to rounding).
+Over planes only and without drag, the advancement runs compiled (``flight_kernel``: the same
+steps to rounding), at a constant spin or wobbling (the orientation then read from the
+flight's stored free-rotation steps).
 
 ``BounceModel.flight`` / ``next_contact`` delegate here. This module does not import the
 model; it only uses its attributes and its ``lowest_height``.

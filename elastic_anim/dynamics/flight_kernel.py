@@ -242,8 +242,8 @@ else:
 
 class PlaneSearch:
     """``flight.next_contact``'s search from state ``s`` compiled (``of`` returns None where
-    it does not apply: a mesh collider, air drag, a wobbling body, a large mesh's tree, or
-    without numba)."""
+    it does not apply: a mesh collider, air drag, a large mesh's tree, a wobbling body that
+    does not spin (its orientation stays), or without numba)."""
 
     def __init__(self, model, s):
         # Fresh writable copies and a read-only mesh, whatever the caller holds: numba
