@@ -32,8 +32,8 @@ from .integrator import first_positive_root
 from .rigid_kernel import coefficients, rotation_matrix
 from .tableaus import DOPRI5
 
-#: ``_search``'s outcomes: t reached t_end, a crossing bracketed, ``chunk`` steps taken;
-#: ``_wobble_search``'s too, and: the next step, or the jump after the step taken, needs the
+#: ``_search``'s outcomes: t reached t_end, a crossing bracketed, ``chunk`` steps taken, and
+#: (a wobbling body only) the next step, or the jump after the step taken, needs the
 #: orientation past the stored rotation steps (``out[2]``: the time it needs).
 SEARCH_END, SEARCH_FOUND, SEARCH_CHUNK, SEARCH_TABLE, SEARCH_TABLE_JUMP = 0, 1, 2, 3, 4
 #: Advancement steps per compiled call (then Python checks the wall clock).
@@ -78,12 +78,6 @@ def _lowest(pose, points, normals, vertices):
     return best
 
 
-def _height(t, t0, x, v, q, omega, gravity, points, normals, vertices, pose):
-    """The lowest height (m) at time t (s) of the flight that starts at t0; pose (7,) scratch."""
-    _pose(x, v, q, omega, gravity, t - t0, pose)
-    return _lowest(pose, points, normals, vertices)
-
-
 def _safe_time(t, t0, x, v, gravity, points, normals, size, t_end, backoff):
     """``flight.safe_time`` from t (s): the latest time before which the centre of mass stays
     more than ``size`` (m) above every plane."""
@@ -124,40 +118,11 @@ def _next_time(t, g, t_end, t0, v, gravity, normals, spin, accel, min_dt):
     return min(t + dt, t_end)
 
 
-def _search(t, g, t_end, t0, x, v, q, omega, gravity, points, normals, vertices, spin, accel,
-            min_dt, size, backoff, steps, out):
-    """Up to ``steps`` advancement steps from t (s), lowest height g (m) there: returns the
-    ``SEARCH_*`` outcome with out (2,) = [t, t_next] (the bracket) or [t, g] (where it stopped)."""
-    pose = np.empty(7)
-    for _ in range(steps):
-        if t >= t_end:
-            out[0], out[1] = t, g
-            return SEARCH_END
-        t_next = _next_time(t, g, t_end, t0, v, gravity, normals, spin, accel, min_dt)
-        g_next = _height(t_next, t0, x, v, q, omega, gravity, points, normals, vertices, pose)
-        if g_next < 0.0:
-            out[0], out[1] = t, t_next
-            return SEARCH_FOUND
-        t, g = t_next, g_next
-        t_safe = _safe_time(t, t0, x, v, gravity, points, normals, size, t_end, backoff)
-        if t_safe > t:                           # risen clear of every plane: jump
-            t = t_safe
-            g = _height(t, t0, x, v, q, omega, gravity, points, normals, vertices, pose)
-    out[0], out[1] = t, g
-    return SEARCH_CHUNK
-
-
-def _wobble_pose(t, t0, x, v, gravity, rotation, out, scratch):
-    """``flight.flight`` of a wobbling body at time t (s): out (7,) [x (3), q (4)], q at
-    (t - t0) + t0 as ``FreeRotation.at`` gives it from the stored steps ``rotation`` (ts (k,),
-    qs (k,4), fs (k,4), the tableau's a and e, the inverse inertia (3,3), the angular
-    momentum (3,)), which reach that time; scratch (3,4)."""
+def _wobble_orientation(tt, rotation, out, scratch):
+    """out[3:7] = q at time tt (s) as ``FreeRotation.at`` gives it from the stored steps
+    ``rotation`` (``_height``), which reach tt: one more rotation step from the stored step
+    before tt (``free_rotation.rotation_step``, the one ``at`` takes), normalised; scratch (3,4)."""
     ts, qs, fs, a, e, inv_inertia, momentum = rotation
-    tau = t - t0
-    c = 0.5 * tau * tau
-    for i in range(3):
-        out[i] = x[i] + tau * v[i] + c * gravity[i]
-    tt = tau + t0
     if tt <= ts[0]:
         out[3:7] = qs[0]
         return
@@ -178,24 +143,33 @@ def _wobble_pose(t, t0, x, v, gravity, rotation, out, scratch):
         out[3 + j] = scratch[0, j] / norm
 
 
-def _wobble_height(t, t0, x, v, gravity, points, normals, vertices, rotation, pose, scratch):
-    """The lowest height (m) at time t (s) of a wobbling body's flight (``_wobble_pose``)."""
-    _wobble_pose(t, t0, x, v, gravity, rotation, pose, scratch)
+def _height(t, t0, x, v, q, omega, gravity, points, normals, vertices, rotation, pose, scratch):
+    """The lowest height (m) at time t (s) of the flight that starts at t0 (``_lowest``);
+    pose (7,) and scratch (3,4) are scratch. The orientation turns at the constant spin omega
+    where ``rotation`` holds no steps (``NO_ROTATION``), else it is a wobbling body's: the
+    stored free-rotation steps (ts (k,) s, qs (k,4), fs (k,4), the tableau's a and e, the
+    inverse inertia (3,3), the angular momentum (3,)) at (t - t0) + t0, as ``flight.flight``
+    asks ``FreeRotation.at``."""
+    tau = t - t0
+    _pose(x, v, q, omega, gravity, tau, pose)
+    if rotation[0].shape[0] > 0:
+        _wobble_orientation(tau + t0, rotation, pose, scratch)
     return _lowest(pose, points, normals, vertices)
 
 
 def _reached(t, t0, ts):
-    """True when the stored rotation steps ts reach the time ``_wobble_pose`` reads at t."""
-    return (t - t0) + t0 <= ts[ts.shape[0] - 1]
+    """True when the stored rotation steps ts (none: a constant spin) reach the time
+    ``_height`` reads at t."""
+    return ts.shape[0] == 0 or (t - t0) + t0 <= ts[ts.shape[0] - 1]
 
 
-def _wobble_search(t, g, pending, t_end, t0, x, v, gravity, points, normals, vertices, spin,
-                   accel, min_dt, size, backoff, steps, rotation, out):
-    """``_search`` for a wobbling body (its orientation from ``rotation``, ``_wobble_pose``):
-    up to ``steps`` advancement steps from t (s), height g (m); ``pending``: the jump after
-    the last step is still to be taken (the call before stopped there with
-    ``SEARCH_TABLE_JUMP``). Returns the ``SEARCH_*`` outcome with out (3,) = [t, t_next] (the
-    bracket), [t, g, time needed] (``SEARCH_TABLE*``) or [t, g] (where it stopped)."""
+def _search(t, g, pending, t_end, t0, x, v, q, omega, gravity, points, normals, vertices, spin,
+            accel, min_dt, size, backoff, steps, rotation, out):
+    """Up to ``steps`` advancement steps from t (s), lowest height g (m) there (the
+    orientation as ``_height``'s); ``pending``: the jump after the last step is still to be
+    taken (the call before stopped there with ``SEARCH_TABLE_JUMP``). Returns the
+    ``SEARCH_*`` outcome with out (3,) = [t, t_next] (the bracket), [t, g, time needed]
+    (``SEARCH_TABLE*``) or [t, g] (where it stopped)."""
     pose, scratch = np.empty(7), np.empty((3, 4))
     ts = rotation[0]
     for _ in range(steps):
@@ -207,7 +181,8 @@ def _wobble_search(t, g, pending, t_end, t0, x, v, gravity, points, normals, ver
             if not _reached(t_next, t0, ts):
                 out[0], out[1], out[2] = t, g, t_next
                 return SEARCH_TABLE
-            g_next = _wobble_height(t_next, t0, x, v, gravity, points, normals, vertices, rotation, pose, scratch)
+            g_next = _height(t_next, t0, x, v, q, omega, gravity, points, normals, vertices, rotation, pose,
+                             scratch)
             if g_next < 0.0:
                 out[0], out[1] = t, t_next
                 return SEARCH_FOUND
@@ -219,7 +194,7 @@ def _wobble_search(t, g, pending, t_end, t0, x, v, gravity, points, normals, ver
                 out[0], out[1], out[2] = t, g, t_safe
                 return SEARCH_TABLE_JUMP
             t = t_safe
-            g = _wobble_height(t, t0, x, v, gravity, points, normals, vertices, rotation, pose, scratch)
+            g = _height(t, t0, x, v, q, omega, gravity, points, normals, vertices, rotation, pose, scratch)
     out[0], out[1] = t, g
     return SEARCH_CHUNK
 
@@ -230,14 +205,16 @@ if jit.ENABLED:
     _lowest = jit.compile_kernel(_lowest)
     _safe_time = jit.compile_kernel(_safe_time)
     _next_time = jit.compile_kernel(_next_time, inline=True)
+    _reached = jit.compile_kernel(_reached, inline=True)
+    _wobble_orientation = jit.compile_kernel(_wobble_orientation)
     height_kernel = _height = jit.compile_kernel(_height)
     search_kernel = jit.compile_kernel(_search)
-    _wobble_pose = jit.compile_kernel(_wobble_pose)
-    _reached = jit.compile_kernel(_reached, inline=True)
-    wobble_height_kernel = _wobble_height = jit.compile_kernel(_wobble_height)
-    wobble_search_kernel = jit.compile_kernel(_wobble_search)
 else:
-    height_kernel = search_kernel = wobble_height_kernel = wobble_search_kernel = None
+    height_kernel = search_kernel = None
+
+#: ``_height``'s rotation of a body spinning at a constant rate: no stored steps.
+NO_ROTATION = (np.zeros(0), np.zeros((0, 4)), np.zeros((0, 4)), *coefficients(DOPRI5), np.zeros((3, 3)),
+               np.zeros(3))
 
 
 class PlaneSearch:
@@ -255,7 +232,7 @@ class PlaneSearch:
         self.start = [np.array(a, dtype=np.float64) for a in (s.x, s.v, s.q, s.omega)]
         self.t0 = float(s.t)
         self.size = float(model.size)
-        self._pose = np.empty(7)
+        self._pose, self._scratch = np.empty(7), np.empty((3, 4))
 
     @staticmethod
     def of(model, s):
@@ -267,23 +244,34 @@ class PlaneSearch:
             return PlaneSearch(model, s)
         return WobbleSearch(model, s, free) if np.isfinite(free.h) else None
 
+    def _rotation(self, t: float) -> tuple:
+        """``_height``'s rotation, reaching time t (s): none for a constant spin."""
+        return NO_ROTATION
+
     def height(self, t: float) -> float:
         """The lowest height (m) at time t (s)."""
-        x, v, q, omega = self.start
-        return height_kernel(float(t), self.t0, x, v, q, omega, self.gravity, self.points,
-                             self.normals, self.vertices, self._pose)
+        t = float(t)
+        return height_kernel(t, self.t0, *self.start, self.gravity, self.points, self.normals,
+                             self.vertices, self._rotation((t - self.t0) + self.t0), self._pose,
+                             self._scratch)
 
     def steps(self, t: float, g: float, t_end: float, spin: float, accel: float,
               min_dt: float, backoff: float) -> tuple[int, float, float]:
         """Up to ``CHUNK`` advancement steps from t (s), height g (m) there: (``SEARCH_*``,
-        then t, t_next for ``SEARCH_FOUND``, else t, g where it stopped)."""
-        x, v, q, omega = self.start
-        out = np.empty(2)
-        outcome = search_kernel(float(t), float(g), float(t_end), self.t0, x, v, q, omega,
-                                self.gravity, self.points, self.normals, self.vertices,
-                                float(spin), float(accel), float(min_dt), self.size,
-                                float(backoff), CHUNK, out)
-        return int(outcome), float(out[0]), float(out[1])
+        then t, t_next for ``SEARCH_FOUND``, else t, g where it stopped). Where the search
+        needs rotation steps not yet stored, they are stored and it goes on from where it
+        stopped."""
+        out = np.empty(3)
+        pending, reach = False, float(t)
+        while True:
+            outcome = search_kernel(float(t), float(g), pending, float(t_end), self.t0, *self.start,
+                                    self.gravity, self.points, self.normals, self.vertices,
+                                    float(spin), float(accel), float(min_dt), self.size,
+                                    float(backoff), CHUNK, self._rotation(reach), out)
+            if outcome not in (SEARCH_TABLE, SEARCH_TABLE_JUMP):
+                return int(outcome), float(out[0]), float(out[1])
+            t, g, reach = float(out[0]), float(out[1]), (float(out[2]) - self.t0) + self.t0
+            pending = outcome == SEARCH_TABLE_JUMP
 
 
 class WobbleSearch(PlaneSearch):
@@ -293,35 +281,11 @@ class WobbleSearch(PlaneSearch):
     def __init__(self, model, s, free):
         super().__init__(model, s)
         self.free = free
-        self._scratch = np.empty((3, 4))
+        self._tableau = coefficients(DOPRI5)
 
     def _rotation(self, t: float) -> tuple:
-        """The stored rotation steps (``_wobble_pose``'s ``rotation``), reaching time t (s)."""
+        """The stored rotation steps, reaching time t (s)."""
         free = self.free
         if free.ts[-1] < t:
             free.extend_to(t + ROTATION_LOOKAHEAD)
-        ts, qs, fs = free.table()
-        a, e = coefficients(DOPRI5)
-        return ts, qs, fs, a, e, free.inv_inertia, free.momentum
-
-    def height(self, t: float) -> float:
-        x, v, _, _ = self.start
-        t = float(t)
-        return wobble_height_kernel(t, self.t0, x, v, self.gravity, self.points, self.normals,
-                                    self.vertices, self._rotation((t - self.t0) + self.t0),
-                                    self._pose, self._scratch)
-
-    def steps(self, t: float, g: float, t_end: float, spin: float, accel: float,
-              min_dt: float, backoff: float) -> tuple[int, float, float]:
-        x, v, _, _ = self.start
-        out = np.empty(3)
-        pending, reach = False, float(t)
-        while True:
-            outcome = wobble_search_kernel(float(t), float(g), pending, float(t_end), self.t0, x, v,
-                                           self.gravity, self.points, self.normals, self.vertices,
-                                           float(spin), float(accel), float(min_dt), self.size,
-                                           float(backoff), CHUNK, self._rotation(reach), out)
-            if outcome not in (SEARCH_TABLE, SEARCH_TABLE_JUMP):
-                return int(outcome), float(out[0]), float(out[1])
-            t, g, reach = float(out[0]), float(out[1]), (float(out[2]) - self.t0) + self.t0
-            pending = outcome == SEARCH_TABLE_JUMP
+        return (*free.table(), *self._tableau, free.inv_inertia, free.momentum)

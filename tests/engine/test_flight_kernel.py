@@ -101,8 +101,7 @@ def test_the_wobbling_height_is_the_models_lowest_height():
               np.array([0.9, 0.1, -0.3, 0.2]) / np.linalg.norm([0.9, 0.1, -0.3, 0.2]), np.array([1.0, -2.0, 4.0]))
     search = flight_kernel.PlaneSearch.of(model, s)
     assert type(search) is flight_kernel.WobbleSearch
-    times = [0.0, *np.linspace(0.0, 0.6, 13)[1:]]
-    for t in times:
+    for t in np.linspace(0.0, 0.6, 13):
         assert search.height(t) == pytest.approx(flight.flight_height(model, s, t)[0], abs=1e-12)
     stored = model.free_rotation(s).ts
     for t in stored[1:6]:                                                # exactly on a stored step
